@@ -1,0 +1,108 @@
+"""Typed, frozen configurations with strict dict/CLI overrides.
+
+Every choice the paper leaves open lives here, with the reason in docs/choices.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Scales of the five terms of Eq. (2) plus the targets they track."""
+
+    lin_vel: float = 0.1  # r_lv: forward-velocity tracking, exp kernel
+    yaw_rate: float = 0.02  # r_av_t: yaw-rate tracking (target 0), exp kernel
+    ang_vel: float = 0.005  # r_av_p: roll/pitch-rate penalty
+    smoothness: float = 0.025  # r_s: foot-target second difference penalty
+    torque: float = 0.00002  # r_tp: sum of squared torques penalty
+    target_vx: float = 0.3  # m/s, walking forward along +x
+    lin_vel_sigma: float = 0.2  # m/s
+    yaw_rate_sigma: float = 1.0  # rad/s
+    smoothness_scale: float = 0.01  # m; second differences are measured in this unit
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The A1 in PMTG: TG at 60 Hz, IK + PD at 240 Hz."""
+
+    model_xml: str = "scene.xml"
+    episode_seconds: float = 5.0
+    ctrl_dt: float = 1.0 / 60.0
+    substeps: int = 4  # physics steps (1/240 s) per control step
+    kp: tuple[float, float, float] = (100.0, 100.0, 100.0)  # abduction, thigh, knee
+    kd: tuple[float, float, float] = (1.0, 2.0, 2.0)
+    foot_height: float = -0.25  # h of Eq. (1): nominal foot z in the hip frame (m)
+    residual_scale: tuple[float, float, float] = (0.03, 0.03, 0.03)  # m per unit action
+    freq_scale: float = 0.5  # Hz per unit action (per-leg f_i)
+    min_trunk_height: float = 0.12  # m above the terrain (or beam top) under the trunk
+    max_tilt: float = 0.8  # rad of roll or pitch
+    spawn_clearance: float = 0.003  # m between the lowest foot and the ground at reset
+    env_encoding: bool = False  # add one-hot (type, variant) to the observation (Enc.)
+    nan_return: float = -1000.0  # return reported for a simulation that produced NaN
+    reward: RewardConfig = RewardConfig()
+
+    @property
+    def episode_steps(self) -> int:
+        return int(round(self.episode_seconds / self.ctrl_dt))
+
+
+def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for k, v in values.items():
+        if k not in fields:
+            raise KeyError(
+                f"unknown config key {where}{k!r}; allowed: {', '.join(sorted(fields))}"
+            )
+        default = getattr(cls(), k)
+        if dataclasses.is_dataclass(default):
+            if not isinstance(v, dict):
+                raise TypeError(f"config key {where}{k} must be a mapping")
+            v = _build(type(default), v, f"{where}{k}.")
+        elif isinstance(default, tuple):
+            v = tuple(type(default[0])(e) for e in v)
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                raise TypeError(f"config key {where}{k} must be true/false, got {v!r}")
+        elif default is not None and not isinstance(v, type(default)):
+            v = type(default)(v)
+        kwargs[k] = v
+    return cls(**kwargs)
+
+
+def from_dict(cls: type[T], values: dict[str, Any]) -> T:
+    """Builds a config, raising KeyError for a key that does not exist."""
+    return _build(cls, values, "")
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def apply_overrides(cfg: T, overrides: list[str]) -> T:
+    """Applies dotted ``key=value`` overrides (values parsed as JSON when they can be)."""
+    d = to_dict(cfg)
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} is not KEY=VALUE")
+        key, raw = item.split("=", 1)
+        try:
+            val = json.loads(raw)
+        except json.JSONDecodeError:
+            val = raw
+        node = d
+        parts = key.split(".")
+        for p in parts[:-1]:
+            if not isinstance(node.get(p), dict):
+                raise KeyError(f"unknown config key {key!r}")
+            node = node[p]
+        if parts[-1] not in node:
+            raise KeyError(f"unknown config key {key!r}; allowed at that level: {', '.join(sorted(node))}")
+        node[parts[-1]] = val
+    return from_dict(type(cfg), d)

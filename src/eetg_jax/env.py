@@ -1,0 +1,239 @@
+"""The A1 in MJX under the PMTG controller: a pure ``reset`` / ``step`` environment.
+
+One world = one robot on its own heightfield (``hfield_data`` is per world). The action
+(16,) in [-1, 1] is the residual policy output: 12 foot-position residuals (hip frames)
+and 4 per-leg frequency offsets f_i (paper Sec. III-B). Each control step (60 Hz)
+advances the TG, solves IK once for the target feet, then runs ``substeps`` PD-controlled
+physics steps at 240 Hz (the IK of a fixed target is the same at every substep).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from eetg_jax import kinematics, terrain, tg
+from eetg_jax.config import EnvConfig
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models" / "a1"
+ACTION_SIZE = 16
+NQ_BASE = 7  # free joint: position (3) + quaternion (4)
+
+
+@struct.dataclass
+class EnvState:
+    """Per-world state; every field is a pytree leaf (vmap-friendly)."""
+
+    data: mjx.Data
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array  # float32 1.0 once the episode has ended (fall or NaN)
+    nan: jax.Array  # float32 1.0 if the simulation produced NaN/diverged
+    hfield: jax.Array  # (NY * NX,) this world's hfield_data
+    genotype: jax.Array  # (5,) TG parameters
+    task: terrain.EnvTask
+    cell: jax.Array  # nominal grid cell (for the Enc. one-hot)
+    phase: jax.Array  # (4,) TG phases (rad)
+    freq: jax.Array  # (4,) current leg frequencies f0 + f_i (Hz)
+    feet_prev: jax.Array  # (2, 4, 3) foot targets of the last two control steps
+    metrics: dict
+    step_count: jax.Array
+
+
+def load_mj_model(config: EnvConfig) -> mujoco.MjModel:
+    path = MODELS_DIR / config.model_xml
+    if not path.exists():
+        raise FileNotFoundError(f"model file {path} not found")
+    return mujoco.MjModel.from_xml_path(str(path))
+
+
+def quat_to_rpy(q: jax.Array) -> jax.Array:
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return jnp.stack([roll, pitch, yaw])
+
+
+def quat_to_mat(q: jax.Array) -> jax.Array:
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+class A1Env:
+    """Reset/step of one world; vmap it for a batch (see rollout.py).
+
+    The object is immutable after construction: everything that fixes shapes or compiled
+    code (model, config) is set in __init__.
+    """
+
+    def __init__(self, config: EnvConfig = EnvConfig()):
+        self.config = config
+        self.mj_model = load_mj_model(config)
+        if abs(self.mj_model.opt.timestep * config.substeps - config.ctrl_dt) > 1e-6:
+            raise ValueError(
+                f"timestep {self.mj_model.opt.timestep} x substeps {config.substeps} != ctrl_dt {config.ctrl_dt}"
+            )
+        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+        self._data0 = mjx.make_data(self.mjx_model)
+        self._kp = jnp.tile(jnp.asarray(config.kp, jnp.float32), 4)
+        self._kd = jnp.tile(jnp.asarray(config.kd, jnp.float32), 4)
+        self._hip_y = jnp.asarray(kinematics.L_HIP)
+        self._res_scale = jnp.asarray(config.residual_scale, jnp.float32)
+
+    @property
+    def observation_size(self) -> int:
+        return 65 + (terrain.NUM_TYPES + terrain.NUM_VARIANTS if self.config.env_encoding else 0)
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_SIZE
+
+    # ----------------------------------------------------------------- reset
+    def reset(self, genotype: jax.Array, task: terrain.EnvTask, key: jax.Array, cell: jax.Array) -> EnvState:
+        """Spawns the robot standing in its TG's initial pose on the start pad."""
+        h = terrain.heights(task, key)
+        hfield = terrain.to_hfield_data(h)
+        phase = tg.phase_offsets(genotype)
+        feet = self._feet_targets(genotype, phase, jnp.zeros((4, 3)))
+        q = kinematics.legs_ik(feet)
+        feet_base = kinematics.legs_fk(q)
+        ground = terrain.height_at(h, terrain.START[0], terrain.START[1])
+        z0 = ground - jnp.min(feet_base[:, 2]) + 0.02 + self.config.spawn_clearance
+        qpos = jnp.concatenate([jnp.array([terrain.START[0], terrain.START[1]]), z0[None], jnp.array([1.0, 0, 0, 0]), q])
+        data = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
+        data = mjx.forward(self._model(hfield), data)
+        freq = jnp.full((4,), tg.F0)
+        zero = jnp.float32(0.0)
+        metrics = {k: zero for k in self.reward_terms()}
+        state = EnvState(
+            data=data, obs=jnp.zeros(self.observation_size), reward=zero, done=zero, nan=zero,
+            hfield=hfield, genotype=genotype, task=task, cell=jnp.asarray(cell, jnp.int32),
+            phase=phase, freq=freq, feet_prev=jnp.stack([feet, feet]), metrics=metrics,
+            step_count=jnp.int32(0),
+        )
+        return state.replace(obs=self._obs(state))
+
+    # ------------------------------------------------------------------ step
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """One 60 Hz control step. A finished world is frozen (its reward is 0)."""
+        cfg = self.config
+        action = jnp.clip(action, -1.0, 1.0)
+        f_res = action[12:] * cfg.freq_scale
+        phase = tg.advance_phase(state.phase, f_res, cfg.ctrl_dt)
+        feet = self._feet_targets(state.genotype, phase, action[:12].reshape(4, 3) * self._res_scale)
+        q_target = kinematics.legs_ik(feet)
+        model = self._model(state.hfield)
+
+        def substep(data, _):
+            q, qd = data.qpos[NQ_BASE:], data.qvel[6:]
+            tau = self._kp * (q_target - q) - self._kd * qd
+            data = mjx.step(model, data.replace(ctrl=tau))
+            return data, jnp.sum(jnp.square(jnp.clip(tau, -33.5, 33.5)))
+
+        data, tau_sq = jax.lax.scan(substep, state.data, None, length=cfg.substeps)
+        new = state.replace(
+            data=data, phase=phase, freq=jnp.maximum(tg.F0 + f_res, 0.0),
+            feet_prev=jnp.stack([feet, state.feet_prev[0]]), step_count=state.step_count + 1,
+        )
+        terms = self._reward_terms(new, feet, state.feet_prev, jnp.mean(tau_sq))
+        reward = sum(terms.values())
+        nan = self._diverged(data)
+        fell = self._fell(new)
+        alive = 1.0 - state.done
+        done = jnp.maximum(state.done, jnp.maximum(fell, nan).astype(jnp.float32))
+        # Keep a frozen copy of a finished world so NaNs never propagate further.
+        data = jax.tree.map(lambda a, b: jnp.where(state.done > 0, a, b), state.data, data)
+        reward = jnp.where(nan, 0.0, reward) * alive
+        metrics = {k: state.metrics[k] + jnp.where(nan, 0.0, v) * alive for k, v in terms.items()}
+        new = new.replace(
+            data=data, reward=reward, done=done, nan=jnp.maximum(state.nan, nan * alive),
+            metrics=metrics,
+        )
+        return new.replace(obs=jnp.where(nan, 0.0, self._obs(new)))
+
+    # --------------------------------------------------------------- helpers
+    def _model(self, hfield: jax.Array) -> mjx.Model:
+        return self.mjx_model.replace(hfield_data=hfield)
+
+    def _feet_targets(self, genotype, phase, residual):
+        """TG foot targets (Eq. 1) plus the policy residuals, in the hip frames (4, 3)."""
+        return tg.foot_targets(genotype, phase, self._hip_y, self.config.foot_height) + residual
+
+    @staticmethod
+    def _diverged(data: mjx.Data) -> jax.Array:
+        bad = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
+        return (bad | (jnp.max(jnp.abs(data.qvel)) > 200.0)).astype(jnp.float32)
+
+    def _fell(self, state: EnvState) -> jax.Array:
+        qpos = state.data.qpos
+        up_z = quat_to_mat(qpos[3:7])[2, 2]  # world z of the trunk's z axis
+        rpy = quat_to_rpy(qpos[3:7])
+        tilted = (jnp.abs(rpy[0]) > self.config.max_tilt) | (jnp.abs(rpy[1]) > self.config.max_tilt) | (up_z < 0)
+        h = state.hfield.reshape(terrain.NY, terrain.NX).T * terrain.Z_RANGE + terrain.Z_BASE
+        ground = jnp.maximum(terrain.height_at(h, qpos[0], qpos[1]), terrain.support_top(state.task))
+        low = qpos[2] - ground < self.config.min_trunk_height
+        return (tilted | low).astype(jnp.float32)
+
+    def base_velocities(self, data: mjx.Data):
+        """(world linear velocity, base-frame linear velocity, base-frame angular velocity)."""
+        rot = quat_to_mat(data.qpos[3:7])
+        v_world = data.qvel[:3]
+        return v_world, rot.T @ v_world, data.qvel[3:6]
+
+    @staticmethod
+    def reward_terms() -> tuple[str, ...]:
+        return ("lin_vel", "yaw_rate", "ang_vel", "smoothness", "torque")
+
+    def _reward_terms(self, state: EnvState, feet, feet_prev, tau_sq) -> dict:
+        """The five terms of Eq. (2), each already multiplied by its scale."""
+        rc = self.config.reward
+        v_world, _, w_base = self.base_velocities(state.data)
+        lin_err = jnp.square(v_world[0] - rc.target_vx) + jnp.square(v_world[1])
+        d2 = (feet - 2 * feet_prev[0] + feet_prev[1]) / rc.smoothness_scale
+        return {
+            "lin_vel": rc.lin_vel * jnp.exp(-lin_err / rc.lin_vel_sigma**2),
+            "yaw_rate": rc.yaw_rate * jnp.exp(-jnp.square(w_base[2]) / rc.yaw_rate_sigma**2),
+            "ang_vel": -rc.ang_vel * (jnp.square(w_base[0]) + jnp.square(w_base[1])),
+            "smoothness": -rc.smoothness * jnp.sum(jnp.square(d2)),
+            "torque": -rc.torque * tau_sq,
+        }
+
+    def _obs(self, state: EnvState) -> jax.Array:
+        """Flat observation: robot state (paper Sec. IV-A) + TG phase, frequency, params."""
+        d = state.data
+        _, v_base, w_base = self.base_velocities(d)
+        q, qd = d.qpos[NQ_BASE:], d.qvel[6:]
+        x = state.genotype
+        tg_params = (x[:4] - jnp.asarray(tg.TG_LOW[:4])) / jnp.asarray(tg.TG_HIGH[:4] - tg.TG_LOW[:4])
+        parts = [
+            quat_to_rpy(d.qpos[3:7]),  # 3
+            v_base,  # 3
+            w_base,  # 3
+            q,  # 12
+            qd * 0.1,  # 12, rad/s scaled to O(1)
+            kinematics.legs_fk(q).reshape(-1),  # 12 foot positions, base frame
+            jnp.sin(state.phase),  # 4
+            jnp.cos(state.phase),  # 4
+            state.freq,  # 4
+            tg_params,  # 4
+            jax.nn.one_hot(tg.gait_index(x), 4),  # 4
+        ]
+        if self.config.env_encoding:
+            parts += [
+                jax.nn.one_hot(state.cell // terrain.NUM_VARIANTS, terrain.NUM_TYPES),
+                jax.nn.one_hot(state.cell % terrain.NUM_VARIANTS, terrain.NUM_VARIANTS),
+            ]
+        return jnp.concatenate(parts).astype(jnp.float32)

@@ -1,0 +1,118 @@
+"""Batched, jitted episodes: one ``vmap`` over worlds, one ``lax.scan`` over time.
+
+Every world has its own cell, terrain noise, TG genotype and (optionally) its own policy
+parameters, so a whole MAP-Elites batch or ARS population is a single call.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from eetg_jax import terrain
+from eetg_jax.env import A1Env, EnvState
+
+# policy_fn(params, obs) -> action (16,) in [-1, 1]
+PolicyFn = Callable[[Any, jax.Array], jax.Array]
+
+
+class RolloutResult(NamedTuple):
+    """Per-world episode summaries, each of shape (B,) unless noted."""
+
+    ret: jax.Array  # total reward; cfg.nan_return where the simulation produced NaN
+    distance_x: jax.Array  # trunk x displacement (m) until the episode ended
+    mean_vx: jax.Array  # distance_x / time alive (m/s)
+    fell: jax.Array  # bool: ended by a fall
+    nan: jax.Array  # bool: ended by NaN / divergence
+    steps: jax.Array  # int: control steps alive
+    terms: dict  # per reward term, summed over the episode
+    obs: jax.Array | None  # (T, B, obs) observations seen by the policy (if asked)
+    obs_mask: jax.Array | None  # (T, B) 1 where the observation came from a live world
+
+
+def _episode(
+    env: A1Env,
+    num_steps: int,
+    policy_fn: PolicyFn | None,
+    keep_obs: bool,
+    genotype: jax.Array,
+    task: terrain.EnvTask,
+    key: jax.Array,
+    cell: jax.Array,
+    policy_params: Any,
+):
+    state = env.reset(genotype, task, key, cell)
+    x0 = state.data.qpos[0]
+
+    def body(carry, _):
+        s, ret = carry
+        action = jnp.zeros(env.action_size) if policy_fn is None else policy_fn(policy_params, s.obs)
+        alive = 1.0 - s.done
+        obs = s.obs
+        s = env.step(s, action)
+        out = (obs, alive) if keep_obs else None
+        return (s, ret + s.reward), (out, s.data.qpos[0], alive)
+
+    (s, ret), (out, xs, alive) = jax.lax.scan(body, (state, jnp.float32(0.0)), None, length=num_steps)
+    steps = jnp.sum(alive).astype(jnp.int32)
+    # Distance until the last live step (a fallen world's frozen position is kept anyway).
+    dist = jnp.where(s.nan > 0, 0.0, xs[-1] - x0)
+    nan = s.nan > 0
+    result = RolloutResult(
+        ret=jnp.where(nan, env.config.nan_return, ret),
+        distance_x=dist,
+        mean_vx=dist / jnp.maximum(steps * env.config.ctrl_dt, 1e-6),
+        fell=(s.done > 0) & ~nan,
+        nan=nan,
+        steps=steps,
+        terms=s.metrics,
+        obs=out[0] if keep_obs else None,
+        obs_mask=out[1] if keep_obs else None,
+    )
+    return result
+
+
+def make_rollout(
+    env: A1Env,
+    num_steps: int | None = None,
+    policy_fn: PolicyFn | None = None,
+    params_axis: Any = None,
+    keep_obs: bool = False,
+) -> Callable[..., RolloutResult]:
+    """Returns a jitted ``rollout(genotypes, tasks, keys, cells, policy_params)``.
+
+    Args:
+      env: the environment.
+      num_steps: control steps per episode (default: the config's episode length).
+      policy_fn: ``policy_fn(params, obs) -> action``; None runs the open-loop TG.
+      params_axis: vmap in_axes of ``policy_params`` (0 = one set per world, None =
+        shared, or a pytree of those).
+      keep_obs: also return the observations (T, B, obs) and their live mask, e.g. for
+        the ARS observation normaliser.
+
+    The returned function takes genotypes (B, 5), tasks (EnvTask of (B,) arrays),
+    terrain keys (B,), nominal cells (B,) and policy_params, and returns a
+    RolloutResult whose observation axis is time-major.
+    """
+    num_steps = num_steps or env.config.episode_steps
+    ep = functools.partial(_episode, env, num_steps, policy_fn, keep_obs)
+    batched = jax.vmap(ep, in_axes=(0, 0, 0, 0, params_axis))
+
+    def rollout(genotypes, tasks, keys, cells, policy_params=None):
+        res = batched(genotypes, tasks, keys, cells, policy_params)
+        if keep_obs:
+            res = res._replace(obs=jnp.swapaxes(res.obs, 0, 1), obs_mask=jnp.swapaxes(res.obs_mask, 0, 1))
+        return res
+
+    return jax.jit(rollout)
+
+
+def cell_batch(cells: jax.Array, key: jax.Array, noise: bool):
+    """(tasks, terrain keys) for a batch of cells, with parameter noise if asked."""
+    k_noise, k_terrain = jax.random.split(key)
+    n = cells.shape[0]
+    tasks = jax.vmap(lambda c, k: terrain.cell_task(c, k, noise))(cells, jax.random.split(k_noise, n))
+    return tasks, jax.random.split(k_terrain, n)

@@ -1,0 +1,176 @@
+"""The 4 x 20 environment grid and its heightfield terrain, generated in JAX.
+
+Cell ``c = type * 20 + variant``; type 0 slope (deg), 1 stairs (step height, m),
+2 uneven (max square height, m), 3 beam (width, m). Each world's terrain is a pure
+function of (type, parameter, key), so a batch of worlds with different cells and noise
+is one ``vmap``. Geometry choices the paper leaves open are in docs/environments.md.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ENV_TYPES = ("slope", "stairs", "uneven", "beam")
+NUM_TYPES = 4
+NUM_VARIANTS = 20
+NUM_CELLS = NUM_TYPES * NUM_VARIANTS
+# Parameter range of each type (paper Sec. IV-A): slope deg, stairs m, uneven m, beam m.
+PARAM_LOW = np.array([-11.5, -0.1, -0.1, 0.25], dtype=np.float32)
+PARAM_HIGH = np.array([11.5, 0.1, 0.1, 0.75], dtype=np.float32)
+PARAM_UNITS = ("deg", "m", "m", "m")
+# Training / evaluation noise: one cell's width of the parameter (paper Sec. III-B).
+CELL_WIDTH = (PARAM_HIGH - PARAM_LOW) / (NUM_VARIANTS - 1)
+
+# Heightfield sample grid (metres). x along the walking direction, y across it.
+X_MIN, X_MAX, NX = -1.0, 3.0, 101  # 0.04 m along x
+Y_MIN, Y_MAX, NY = -0.8, 0.8, 81  # 0.02 m across (beam edges need the finer step)
+DX = (X_MAX - X_MIN) / (NX - 1)
+DY = (Y_MAX - Y_MIN) / (NY - 1)
+Z_BASE = -1.5  # world z of hfield value 0
+Z_RANGE = 2.5  # world z of hfield value 1 is Z_BASE + Z_RANGE
+START = (0.0, 0.0)  # robot's initial (x, y)
+START_PAD = 0.35  # flat pad |x| <= START_PAD around the start, every type
+STAIR_TREAD = 0.3  # m
+SQUARE_SIZE = 0.2  # m, uneven terrain squares
+BEAM_DROP = 1.0  # m below the beam top
+
+XS = np.linspace(X_MIN, X_MAX, NX, dtype=np.float32)
+YS = np.linspace(Y_MIN, Y_MAX, NY, dtype=np.float32)
+
+
+class EnvTask(NamedTuple):
+    """One world's environment: type index and its (possibly noisy) parameter."""
+
+    env_type: jax.Array  # int32 ()
+    param: jax.Array  # float32 ()
+
+
+def cell_param(cell: jax.Array) -> jax.Array:
+    """Nominal parameter of grid cell(s)."""
+    t, v = cell // NUM_VARIANTS, cell % NUM_VARIANTS
+    lo, w = jnp.asarray(PARAM_LOW)[t], jnp.asarray(CELL_WIDTH)[t]
+    return lo + v * w
+
+
+def cell_task(cell: jax.Array, key: jax.Array | None = None, noise: bool = False) -> EnvTask:
+    """EnvTask of cell(s), with Gaussian noise of one cell width on the parameter if asked.
+
+    A noisy beam width is kept >= 0.1 m so the beam exists.
+    """
+    cell = jnp.asarray(cell, jnp.int32)
+    t = cell // NUM_VARIANTS
+    p = cell_param(cell)
+    if noise:
+        p = p + jax.random.normal(key, p.shape) * jnp.asarray(CELL_WIDTH)[t]
+        p = jnp.where(t == 3, jnp.maximum(p, 0.1), p)
+    return EnvTask(t, p.astype(jnp.float32))
+
+
+def _slope(param, key, X, Y):
+    del key, Y
+    run = jnp.maximum(X - START_PAD, 0.0)
+    return run * jnp.tan(jnp.deg2rad(param))
+
+
+def _stairs(param, key, X, Y):
+    del key, Y
+    # First riser at the pad's end; a negative step height makes a descending flight,
+    # so the robot starts on top.
+    n = jnp.where(X >= START_PAD, jnp.floor((X - START_PAD) / STAIR_TREAD) + 1.0, 0.0)
+    return n * param
+
+
+def square_index(x, y):
+    """Index of the uneven-terrain square holding (x, y); the 1e-4 keeps samples that
+    sit on a square's edge in one square whatever the float rounding."""
+    ix = jnp.floor((x - X_MIN) / SQUARE_SIZE + 1e-4).astype(jnp.int32)
+    iy = jnp.floor((y - Y_MIN) / SQUARE_SIZE + 1e-4).astype(jnp.int32)
+    return ix, iy
+
+
+def _uneven(param, key, X, Y):
+    # Squares of fixed size with heights U(0, max); max < 0 gives holes.
+    ix, iy = square_index(X, Y)
+    n = int(np.ceil((X_MAX - X_MIN) / SQUARE_SIZE)) + 1
+    m = int(np.ceil((Y_MAX - Y_MIN) / SQUARE_SIZE)) + 1
+    u = jax.random.uniform(key, (n, m))
+    h = u[ix, iy] * param
+    return jnp.where(jnp.abs(X) <= START_PAD, 0.0, h)
+
+
+def _beam(param, key, X, Y):
+    del key, X
+    return jnp.where(jnp.abs(Y) <= param / 2.0, 0.0, -BEAM_DROP)
+
+
+def heights(task: EnvTask, key: jax.Array) -> jax.Array:
+    """Terrain heights (NX, NY) in metres at the sample grid XS x YS."""
+    X, Y = jnp.meshgrid(jnp.asarray(XS), jnp.asarray(YS), indexing="ij")
+    branches = [lambda p, k, f=f: f(p, k, X, Y) for f in (_slope, _stairs, _uneven, _beam)]
+    return jax.lax.switch(task.env_type, branches, task.param, key).astype(jnp.float32)
+
+
+def to_hfield_data(h: jax.Array) -> jax.Array:
+    """Heights (NX, NY) -> MuJoCo hfield_data (NY * NX,), normalised to [0, 1].
+
+    MuJoCo stores rows along y (``data[r * ncol + c]``, c indexing x).
+    """
+    return jnp.clip((h - Z_BASE) / Z_RANGE, 0.0, 1.0).T.reshape(-1)
+
+
+def height_at(h: jax.Array, x: jax.Array, y: jax.Array) -> jax.Array:
+    """Bilinear terrain height at world (x, y) from heights (NX, NY)."""
+    fx = jnp.clip((x - X_MIN) / DX, 0.0, NX - 1.001)
+    fy = jnp.clip((y - Y_MIN) / DY, 0.0, NY - 1.001)
+    i, j = jnp.floor(fx).astype(jnp.int32), jnp.floor(fy).astype(jnp.int32)
+    a, b = fx - i, fy - j
+    return (
+        h[i, j] * (1 - a) * (1 - b)
+        + h[i + 1, j] * a * (1 - b)
+        + h[i, j + 1] * (1 - a) * b
+        + h[i + 1, j + 1] * a * b
+    )
+
+
+def support_top(task: EnvTask) -> jax.Array:
+    """Height the trunk must stay above (plus a clearance): the beam top on beams, so a
+    robot over the drop counts as fallen; -inf elsewhere."""
+    return jnp.where(task.env_type == 3, 0.0, -jnp.inf)
+
+
+def parse_env(spec: str) -> tuple[int, float, int | None]:
+    """Parses ``TYPE:INDEX`` or ``TYPE=VALUE`` into (type, parameter, cell or None).
+
+    Raises ValueError naming the bad part and what is allowed.
+    """
+    m = re.fullmatch(r"\s*([a-z]+)\s*([:=])\s*(\S+)\s*", spec)
+    if not m:
+        raise ValueError(f"bad environment spec {spec!r}: use TYPE:INDEX (stairs:19) or TYPE=VALUE (slope=-5.0)")
+    name, sep, val = m.groups()
+    if name not in ENV_TYPES:
+        raise ValueError(f"unknown environment type {name!r}; allowed: {', '.join(ENV_TYPES)}")
+    t = ENV_TYPES.index(name)
+    if sep == ":":
+        if not re.fullmatch(r"\d+", val) or not 0 <= int(val) < NUM_VARIANTS:
+            raise ValueError(f"bad cell index {val!r} for {name}; allowed: 0..{NUM_VARIANTS - 1}")
+        cell = t * NUM_VARIANTS + int(val)
+        return t, float(cell_param(jnp.int32(cell))), cell
+    try:
+        p = float(val)
+    except ValueError:
+        raise ValueError(f"environment value {val!r} is not a number") from None
+    if not PARAM_LOW[t] - 1e-6 <= p <= PARAM_HIGH[t] + 1e-6:
+        raise ValueError(
+            f"{name}={p} out of range [{PARAM_LOW[t]:g}, {PARAM_HIGH[t]:g}] {PARAM_UNITS[t]}"
+        )
+    return t, p, None
+
+
+def cell_name(cell: int) -> str:
+    t, v = divmod(int(cell), NUM_VARIANTS)
+    return f"{ENV_TYPES[t]}:{v}"

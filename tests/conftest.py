@@ -1,0 +1,46 @@
+"""Shared, session-scoped compiled functions: MJX compiles cost ~10-20 s each on CPU."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from eetg_jax import rollout as R  # noqa: E402
+from eetg_jax import terrain, tg  # noqa: E402
+from eetg_jax.config import EnvConfig  # noqa: E402
+from eetg_jax.env import A1Env  # noqa: E402
+from eetg_jax.utils import enable_compile_cache  # noqa: E402
+
+enable_compile_cache()
+
+
+@pytest.fixture(scope="session")
+def env():
+    return A1Env(EnvConfig(episode_seconds=5.0))
+
+
+@pytest.fixture(scope="session")
+def open_loop(env):
+    """Runs open-loop TGs over a batch of exactly 80 worlds (one compile)."""
+    ro = R.make_rollout(env)
+
+    def run(genotypes, cells, seed=0, noise=False):
+        genotypes = jnp.broadcast_to(jnp.asarray(genotypes, jnp.float32), (80, 5))
+        cells = jnp.broadcast_to(jnp.asarray(cells, jnp.int32), (80,))
+        tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise)
+        return jax.tree.map(np.asarray, ro(genotypes, tasks, keys, cells))
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def all_cells():
+    return np.arange(terrain.NUM_CELLS, dtype=np.int32)
+
+
+def genotype(spec: str) -> np.ndarray:
+    return tg.parse_tg(spec)

@@ -1,0 +1,50 @@
+"""The MJCF A1 against a1_facts.md (MuJoCo C, no JAX)."""
+
+import mujoco
+import numpy as np
+
+from eetg_jax import kinematics
+from eetg_jax.config import EnvConfig
+from eetg_jax.env import load_mj_model
+
+
+def _model_data(q):
+    m = load_mj_model(EnvConfig())
+    d = mujoco.MjData(m)
+    d.qpos[:3] = (0, 0, 0.5)
+    d.qpos[3:7] = (1, 0, 0, 0)
+    d.qpos[7:] = q
+    mujoco.mj_forward(m, d)
+    return m, d
+
+
+def test_total_mass_and_trunk():
+    m, _ = _model_data(kinematics.STAND_ANGLES)
+    assert abs(m.body_subtreemass[1] - 12.453) < 1e-3
+    assert abs(m.body_mass[m.body("trunk").id] - 4.713) < 1e-6
+
+
+def test_hip_positions_and_joint_ranges():
+    m, d = _model_data(kinematics.STAND_ANGLES)
+    for i, leg in enumerate(("FR", "FL", "RR", "RL")):
+        np.testing.assert_allclose(d.xpos[m.body(f"{leg}_hip").id] - d.xpos[1], kinematics.HIP_POS[i], atol=1e-6)
+        assert np.allclose(m.jnt_range[m.joint(f"{leg}_calf_joint").id], (-2.69653369433, -0.916297857297))
+        assert np.allclose(m.jnt_range[m.joint(f"{leg}_hip_joint").id], (-0.802851455917, 0.802851455917))
+    assert np.allclose(m.actuator_ctrlrange, [[-33.5, 33.5]] * 12)
+
+
+def test_foot_at_standing_pose_matches_facts_and_fk():
+    m, d = _model_data(kinematics.STAND_ANGLES)
+    for i, leg in enumerate(("FR", "FL", "RR", "RL")):
+        foot = d.site_xpos[m.site(f"{leg}_foot_site").id] - d.xpos[1]
+        expect = kinematics.HIP_POS[i] + np.array([0.0, kinematics.L_HIP[i], -0.2486])
+        np.testing.assert_allclose(foot, expect, atol=2e-4)
+    np.testing.assert_allclose(
+        np.asarray(kinematics.legs_fk(np.asarray(kinematics.STAND_ANGLES)))[:, 2], -0.2486, atol=2e-4
+    )
+
+
+def test_only_feet_collide():
+    m, _ = _model_data(kinematics.STAND_ANGLES)
+    colliding = [m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]]
+    assert sorted(colliding) == sorted(["floor", "FR_foot", "FL_foot", "RR_foot", "RL_foot"])
