@@ -1,0 +1,211 @@
+"""Augmented Random Search, V2-t (Mania, Guy & Recht 2018, Alg. 2), as pure functions.
+
+EETG and PMTG train the residual policy with ARS (paper Sec. III-B). V2: the policy
+sees observations normalised by running statistics of all states visited so far
+(a masked Welford normaliser, ``brax.training.acme.running_statistics``); -t: only
+the b best directions, ranked by max(r+, r-), enter the update
+
+    theta <- theta + alpha / (b sigma_R) * sum_k (r+_k - r-_k) delta_k,
+
+with sigma_R the std of the 2b selected returns. Directions with a NaN (or
+infinite) return are dropped before ranking.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from brax.training.acme import running_statistics, specs
+from flax import struct
+
+NormalizerState = running_statistics.RunningStatisticsState
+EvaluateFn = Callable[
+    [jax.Array, jax.Array, NormalizerState], tuple[jax.Array, jax.Array, jax.Array]
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class ARSConfig:
+    """ARS settings.
+
+    Attributes:
+      num_directions: N, perturbation directions per iteration (2N rollouts).
+      top_directions: b, best directions used in the update.
+      step_size: alpha.
+      noise_std: nu, std of the parameter perturbation.
+    """
+
+    num_directions: int = 8
+    top_directions: int = 4
+    step_size: float = 0.02
+    noise_std: float = 0.03
+
+    def __post_init__(self):
+        if not 0 < self.top_directions <= self.num_directions:
+            raise ValueError(
+                f"top_directions={self.top_directions} must be in "
+                f"1..num_directions={self.num_directions}"
+            )
+
+
+@struct.dataclass
+class ARSState:
+    """ARS state.
+
+    Attributes:
+      policy_params: [P] flat policy parameters theta.
+      normalizer: running mean/std of the observations.
+      iteration: int32 scalar, number of tell calls so far.
+    """
+
+    policy_params: jax.Array
+    normalizer: NormalizerState
+    iteration: jax.Array
+
+
+def ars_init(
+    key: jax.Array,
+    obs_size: int,
+    num_params: int,
+    config: ARSConfig,
+    init_params: jax.Array | None = None,
+) -> ARSState:
+    """Initial state: theta = init_params, or zeros (a zero linear policy).
+
+    For an MLP pass ``network.init(key)`` (zero output layer, random hidden
+    layers): its output is zero as well, but with all-zero hidden layers a
+    perturbation would only change the output at second order in nu.
+    """
+    del key, config
+    params = (
+        jnp.zeros((num_params,), jnp.float32) if init_params is None else init_params
+    )
+    normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.float32))
+    return ARSState(jnp.asarray(params, jnp.float32), normalizer, jnp.int32(0))
+
+
+def normalize_obs(obs: jax.Array, normalizer: NormalizerState) -> jax.Array:
+    """(obs - mean) / std with the running statistics, obs [..., obs_size]."""
+    return running_statistics.normalize(obs, normalizer)
+
+
+def ars_ask(
+    key: jax.Array, state: ARSState, config: ARSConfig
+) -> tuple[jax.Array, jax.Array]:
+    """Antithetic perturbations.
+
+    Returns:
+      deltas [N, P] ~ N(0, I) and params_batch [2N, P]: rows 0..N-1 are
+      theta + nu delta, rows N..2N-1 theta - nu delta (row i pairs with i + N).
+    """
+    theta = state.policy_params
+    deltas = jax.random.normal(key, (config.num_directions, theta.shape[0]))
+    step = config.noise_std * deltas
+    return deltas, jnp.concatenate([theta + step, theta - step], axis=0)
+
+
+def _update_normalizer(
+    normalizer: NormalizerState, obs: jax.Array, obs_mask: jax.Array
+) -> NormalizerState:
+    """Masked Welford update; non-finite or masked rows are ignored."""
+    obs_size = normalizer.mean.shape[-1]
+    flat = obs.reshape(-1, obs_size)
+    mask = obs_mask.reshape(-1).astype(bool) & jnp.all(jnp.isfinite(flat), axis=-1)
+    flat = jnp.where(mask[:, None], flat, 0.0)
+    new = running_statistics.update(normalizer, flat, weights=mask.astype(jnp.float32))
+    keep = jnp.any(mask)
+
+    def pick(a, b):
+        return jnp.where(keep, a, b)
+
+    return new.replace(
+        count=jax.tree.map(pick, new.count, normalizer.count),
+        mean=pick(new.mean, normalizer.mean),
+        summed_variance=pick(new.summed_variance, normalizer.summed_variance),
+        std=pick(new.std, normalizer.std),
+    )
+
+
+def _select_top(r_plus: jax.Array, r_minus: jax.Array, top: int) -> jax.Array:
+    """[N] bool: the top valid directions by max(r+, r-)."""
+    valid = jnp.isfinite(r_plus) & jnp.isfinite(r_minus)
+    score = jnp.where(valid, jnp.maximum(r_plus, r_minus), -jnp.inf)
+    _, index = jax.lax.top_k(score, top)
+    return jnp.zeros_like(valid).at[index].set(valid[index])
+
+
+def ars_update(
+    theta: jax.Array, deltas: jax.Array, returns: jax.Array, config: ARSConfig
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """The V2-t parameter step (Alg. 2, lines 6-7). Returns (theta, metrics)."""
+    n = config.num_directions
+    r_plus, r_minus = returns[:n], returns[n:]
+    selected = _select_top(r_plus, r_minus, config.top_directions)
+    both = jnp.concatenate([selected, selected])
+    b = jnp.sum(selected)
+    sigma_r = jnp.std(jnp.where(both, returns, 0.0), where=both)
+    sigma_r = jnp.where((b > 0) & (sigma_r > 0), sigma_r, 1.0)
+    diff = jnp.where(selected, r_plus - r_minus, 0.0)
+    step = config.step_size / (jnp.maximum(b, 1) * sigma_r) * (diff @ deltas)
+    finite = jnp.isfinite(returns)
+    metrics = {
+        "mean_return": jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.sum(finite),
+        "max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
+        "sigma_r": sigma_r,
+        "update_norm": jnp.linalg.norm(step),
+        "num_nan_directions": jnp.sum(~(finite[:n] & finite[n:])),
+        "num_selected": b,
+    }
+    return theta + step, metrics
+
+
+def ars_tell(
+    state: ARSState,
+    deltas: jax.Array,
+    returns: jax.Array,
+    obs: jax.Array,
+    obs_mask: jax.Array,
+    config: ARSConfig,
+) -> tuple[ARSState, dict[str, jax.Array]]:
+    """Updates theta from the 2N returns and the normaliser from the visited states.
+
+    Args:
+      state: ARS state used by ars_ask.
+      deltas: [N, P] from ars_ask.
+      returns: [2N] returns of params_batch (NaN = failed rollout).
+      obs: [..., obs_size] observations visited (e.g. [T, 2N, obs_size]).
+      obs_mask: obs.shape[:-1], True for observations that count (alive steps).
+      config: ARS settings.
+
+    Returns:
+      (state, metrics): mean/max return of the population, sigma_R, update norm,
+      number of NaN directions, number of directions used, evaluations (2N).
+    """
+    theta, metrics = ars_update(state.policy_params, deltas, returns, config)
+    state = ARSState(
+        policy_params=theta,
+        normalizer=_update_normalizer(state.normalizer, obs, obs_mask),
+        iteration=state.iteration + 1,
+    )
+    return state, {**metrics, "evaluations": jnp.int32(2 * config.num_directions)}
+
+
+def ars_step(
+    key: jax.Array, state: ARSState, evaluate_fn: EvaluateFn, config: ARSConfig
+) -> tuple[ARSState, dict[str, jax.Array]]:
+    """One ARS iteration: ask, evaluate the whole population in one call, tell.
+
+    ``evaluate_fn(key, params_batch [2N, P], normalizer) -> (returns [2N], obs
+    [..., obs_size], obs_mask obs.shape[:-1])`` receives the batch ordered as in
+    ars_ask and must roll out rows i and i + N in the same conditions (same cell,
+    same terrain and noise keys: draw them per direction and tile them twice), so
+    that r+ - r- measures the perturbation alone. It normalises observations with
+    the given (pre-update) normaliser, e.g. through normalize_obs.
+    """
+    key_ask, key_evaluate = jax.random.split(key)
+    deltas, params_batch = ars_ask(key_ask, state, config)
+    returns, obs, obs_mask = evaluate_fn(key_evaluate, params_batch, state.normalizer)
+    return ars_tell(state, deltas, returns, obs, obs_mask, config)

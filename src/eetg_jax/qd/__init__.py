@@ -1,0 +1,30 @@
+"""Multi-task MAP-Elites over TG genotypes (EETG, paper Sec. III-A)."""
+
+from eetg_jax.qd.emitters import iso_line_dd, select_parents, select_targets
+from eetg_jax.qd.map_elites import (
+    MEConfig,
+    MEState,
+    ScoringFn,
+    me_init,
+    me_scan,
+    me_step,
+    step_keys,
+)
+from eetg_jax.qd.repertoire import Repertoire, add, init_repertoire, qd_metrics
+
+__all__ = [
+    "MEConfig",
+    "MEState",
+    "Repertoire",
+    "ScoringFn",
+    "add",
+    "init_repertoire",
+    "iso_line_dd",
+    "me_init",
+    "me_scan",
+    "me_step",
+    "qd_metrics",
+    "select_parents",
+    "select_targets",
+    "step_keys",
+]

@@ -1,0 +1,210 @@
+"""ARS V2-t (eetg_jax.es) on synthetic control problems, and the policy network."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eetg_jax.es import (
+    ARSConfig,
+    ars_ask,
+    ars_init,
+    ars_step,
+    ars_tell,
+    ars_update,
+    normalize_obs,
+)
+from eetg_jax.networks import make_policy_network
+
+OBS_SIZE, HORIZON, DT = 2, 50, 0.1
+NETWORK = make_policy_network(OBS_SIZE, action_size=1, hidden=(16,))
+
+
+def rollout(params, normalizer, start):
+    """Double integrator driven to the origin; returns (return, obs [T, 2])."""
+
+    def step(x, _):
+        action = NETWORK.apply(params, normalize_obs(x, normalizer))[0]
+        pos, vel = x[0] + DT * x[1], x[1] + DT * 2.0 * action
+        reward = -(pos**2) - 0.1 * vel**2
+        return jnp.stack([pos, vel]), (reward, x)
+
+    _, (rewards, obs) = jax.lax.scan(step, start, None, length=HORIZON)
+    return jnp.sum(rewards), obs
+
+
+def evaluate_fn(key, params_batch, normalizer):
+    """One start state per direction, tiled so rows i and i + N share it."""
+    n = params_batch.shape[0] // 2
+    starts = jax.random.uniform(key, (n, OBS_SIZE), minval=-1.0, maxval=1.0)
+    starts = jnp.concatenate([starts, starts])
+    returns, obs = jax.vmap(rollout, in_axes=(0, None, 0))(
+        params_batch, normalizer, starts
+    )
+    obs = jnp.swapaxes(obs, 0, 1)  # [T, 2N, obs]
+    return returns, obs, jnp.ones(obs.shape[:-1], bool)
+
+
+def test_policy_network_starts_at_zero():
+    net = make_policy_network(10)
+    params = net.init(jax.random.key(0))
+    assert params.shape == (net.num_params,)
+    assert net.num_params == 10 * 64 + 64 + 64 * 64 + 64 + 64 * 16 + 16
+    obs = jax.random.normal(jax.random.key(1), (7, 10))
+    np.testing.assert_array_equal(net.apply(params, obs), 0.0)
+    perturbed = params + 0.1 * jax.random.normal(jax.random.key(2), params.shape)
+    out = net.apply(perturbed, obs)
+    assert out.shape == (7, 16) and jnp.all(jnp.abs(out) <= 1) and jnp.any(out != 0)
+
+
+def test_ask_is_antithetic():
+    config = ARSConfig(num_directions=6, top_directions=3, noise_std=0.05)
+    state = ars_init(jax.random.key(0), 3, 11, config, init_params=jnp.arange(11.0))
+    deltas, batch = ars_ask(jax.random.key(1), state, config)
+    assert deltas.shape == (6, 11) and batch.shape == (12, 11)
+    theta = state.policy_params
+    np.testing.assert_allclose(batch[:6], theta + 0.05 * deltas, rtol=1e-6)
+    np.testing.assert_allclose(batch[6:], theta - 0.05 * deltas, rtol=1e-6)
+
+
+def test_update_matches_formula():
+    config = ARSConfig(num_directions=4, top_directions=2, step_size=0.1)
+    deltas = jax.random.normal(jax.random.key(0), (4, 3))
+    returns = jnp.array([1.0, 5.0, 2.0, 0.0, 3.0, 1.0, 4.0, 9.0])
+    theta, m = ars_update(jnp.zeros(3), deltas, returns, config)
+    # max(r+, r-) = [3, 5, 4, 9]: the top 2 are directions 3 and 1.
+    sel = np.array([3, 1])
+    r = np.asarray(returns)
+    sigma = np.std(np.concatenate([r[:4][sel], r[4:][sel]]))
+    expected = 0.1 / (2 * sigma) * ((r[:4] - r[4:])[sel] @ np.asarray(deltas)[sel])
+    np.testing.assert_allclose(theta, expected, rtol=1e-5)
+    assert float(m["sigma_r"]) == pytest.approx(sigma)
+    assert int(m["num_nan_directions"]) == 0 and int(m["num_selected"]) == 2
+
+
+def test_nan_directions_are_excluded():
+    config = ARSConfig(num_directions=4, top_directions=2, step_size=0.1)
+    deltas = jax.random.normal(jax.random.key(0), (4, 3))
+    returns = jnp.array([1.0, jnp.nan, 2.0, 0.0, 3.0, 1.0, 4.0, jnp.nan])
+    theta, m = ars_update(jnp.zeros(3), deltas, returns, config)
+    # Directions 1 and 3 are NaN; 2 (max 4) and 0 (max 3) are the top 2.
+    sel = np.array([2, 0])
+    r = np.asarray(returns)
+    sigma = np.std(np.concatenate([r[:4][sel], r[4:][sel]]))
+    expected = 0.1 / (2 * sigma) * ((r[:4] - r[4:])[sel] @ np.asarray(deltas)[sel])
+    np.testing.assert_allclose(theta, expected, rtol=1e-5)
+    assert int(m["num_nan_directions"]) == 2
+    all_nan, m = ars_update(jnp.ones(3), deltas, jnp.full(8, jnp.nan), config)
+    np.testing.assert_array_equal(all_nan, 1.0)
+    assert int(m["num_selected"]) == 0 and np.isfinite(float(m["update_norm"]))
+
+
+def test_equal_returns_give_zero_step():
+    config = ARSConfig(num_directions=4, top_directions=2)
+    theta, m = ars_update(jnp.zeros(3), jnp.ones((4, 3)), jnp.ones(8), config)
+    np.testing.assert_array_equal(theta, 0.0)
+    assert float(m["sigma_r"]) == 1.0
+
+
+def test_normalizer_ignores_masked_and_nan_obs():
+    config = ARSConfig(num_directions=2, top_directions=1)
+    state = ars_init(jax.random.key(0), 2, 3, config)
+    obs = jnp.array([[[1.0, 2.0], [3.0, 4.0]], [[1e6, jnp.nan], [jnp.nan, 5.0]]])
+    mask = jnp.array([[True, True], [False, True]])  # [T=2, 2N=2]
+    deltas = jnp.zeros((2, 3))
+    state, _ = ars_tell(state, deltas, jnp.zeros(4), obs, mask, config)
+    np.testing.assert_allclose(state.normalizer.mean, [2.0, 3.0], rtol=1e-6)
+    np.testing.assert_allclose(state.normalizer.std, [1.0, 1.0], rtol=1e-6)
+    state, _ = ars_tell(state, deltas, jnp.zeros(4), obs, jnp.zeros_like(mask), config)
+    np.testing.assert_allclose(state.normalizer.mean, [2.0, 3.0], rtol=1e-6)
+    assert int(state.iteration) == 2
+
+
+def nan_evaluate_fn(key, params_batch, normalizer):
+    """evaluate_fn with NaN returns (and NaN, masked obs) for every third row."""
+    returns, obs, mask = evaluate_fn(key, params_batch, normalizer)
+    bad = jnp.arange(returns.shape[0]) % 3 == 0
+    obs = jnp.where(bad[None, :, None], jnp.nan, obs)
+    return jnp.where(bad, jnp.nan, returns), obs, mask & ~bad[None]
+
+
+def train(evaluate, iterations, config):
+    state = ars_init(
+        jax.random.key(0),
+        OBS_SIZE,
+        NETWORK.num_params,
+        config,
+        init_params=NETWORK.init(jax.random.key(1)),
+    )
+    step = jax.jit(functools.partial(ars_step, evaluate_fn=evaluate, config=config))
+    history = []
+    for key in jax.random.split(jax.random.key(2), iterations):
+        state, metrics = step(key, state)
+        history.append(metrics)
+    return state, jax.tree.map(lambda *x: np.stack(x), *history)
+
+
+def mean_return(state, num_starts=256):
+    starts = jax.random.uniform(
+        jax.random.key(99), (num_starts, OBS_SIZE), minval=-1, maxval=1
+    )
+    returns, _ = jax.vmap(rollout, in_axes=(None, None, 0))(
+        state.policy_params, state.normalizer, starts
+    )
+    return float(jnp.mean(returns))
+
+
+CONFIG = ARSConfig(num_directions=16, top_directions=8, step_size=0.05, noise_std=0.05)
+
+
+def test_ars_improves_double_integrator():
+    config = CONFIG
+    init = ars_init(
+        jax.random.key(0),
+        OBS_SIZE,
+        NETWORK.num_params,
+        config,
+        init_params=NETWORK.init(jax.random.key(1)),
+    )
+    before = mean_return(init)
+    state, history = train(evaluate_fn, 30, config)
+    after = mean_return(state)
+    assert after > 0.2 * before, (before, after)  # returns are negative
+    assert np.all(history["num_nan_directions"] == 0)
+    assert int(state.iteration) == 30
+
+
+def test_ars_with_nan_rows_stays_finite_and_learns():
+    init = ars_init(
+        jax.random.key(0),
+        OBS_SIZE,
+        NETWORK.num_params,
+        CONFIG,
+        init_params=NETWORK.init(jax.random.key(1)),
+    )
+    state, history = train(nan_evaluate_fn, 30, CONFIG)
+    assert mean_return(state) > 0.2 * mean_return(init)
+    assert np.all(np.isfinite(np.asarray(state.policy_params)))
+    assert np.all(np.isfinite(np.asarray(state.normalizer.mean)))
+    assert np.all(np.isfinite(np.asarray(state.normalizer.std)))
+    assert np.all(history["num_nan_directions"] > 0)
+    assert np.all(np.isfinite(history["update_norm"]))
+
+
+def test_ask_and_evaluate_keys_differ():
+    """The evaluation key must not be the one that drew the deltas."""
+    config = ARSConfig(num_directions=4, top_directions=2)
+    state = ars_init(jax.random.key(0), OBS_SIZE, NETWORK.num_params, config)
+    seen = {}
+
+    def recording_evaluate(key, params_batch, normalizer):
+        seen["key"], seen["batch"] = key, params_batch
+        return evaluate_fn(key, params_batch, normalizer)
+
+    ars_step(jax.random.key(5), state, recording_evaluate, config)
+    deltas = seen["batch"][:4] / config.noise_std  # theta = 0
+    same_key_deltas, _ = ars_ask(seen["key"], state, config)
+    assert not np.allclose(deltas, same_key_deltas)
+    np.testing.assert_allclose(seen["batch"][4:], -seen["batch"][:4])

@@ -1,0 +1,266 @@
+"""Synthetic tests (no physics) of the multi-task MAP-Elites of eetg_jax.qd."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eetg_jax import terrain, tg
+from eetg_jax.qd import (
+    MEConfig,
+    add,
+    init_repertoire,
+    iso_line_dd,
+    me_init,
+    me_scan,
+    me_step,
+    qd_metrics,
+    select_parents,
+    select_targets,
+    step_keys,
+)
+
+LOW, HIGH = jnp.asarray(tg.TG_LOW), jnp.asarray(tg.TG_HIGH)
+TARGETS = jax.random.uniform(jax.random.key(123), (terrain.NUM_CELLS, 4))
+
+
+def quadratic_scoring(key, genotypes, cells):
+    """Fitness -||normalised genotype[:4] - target(cell)||^2, in [-4, 0]."""
+    del key
+    z = (genotypes - LOW) / (HIGH - LOW)
+    fitness = -jnp.sum((z[:, :4] - TARGETS[cells]) ** 2, axis=-1)
+    return fitness, {"cell": cells.astype(jnp.float32)}
+
+
+def nan_scoring(key, genotypes, cells):
+    """quadratic_scoring, but NaN for genotypes with normalised swing > 0.5."""
+    fitness, extras = quadratic_scoring(key, genotypes, cells)
+    z_swing = (genotypes[:, 0] - LOW[0]) / (HIGH[0] - LOW[0])
+    return jnp.where(z_swing > 0.5, jnp.nan, fitness), extras
+
+
+def all_nan_scoring(key, genotypes, cells):
+    return jnp.full(cells.shape, jnp.nan), {}
+
+
+CONFIG = MEConfig(batch_size=64, qd_offset=-10.0)
+
+
+def run_scan(scoring_fn, num_steps=40, seed=0):
+    state, init_metrics = me_init(jax.random.key(seed), scoring_fn, CONFIG)
+    scan = jax.jit(
+        functools.partial(
+            me_scan, scoring_fn=scoring_fn, config=CONFIG, num_steps=num_steps
+        )
+    )
+    state, metrics = scan(jax.random.key(seed + 1), state)
+    return init_metrics, state, jax.tree.map(np.asarray, metrics)
+
+
+# Repertoire
+
+
+def test_add_elitism_collisions_and_force():
+    rep = init_repertoire()
+    g = jnp.arange(4 * 5, dtype=jnp.float32).reshape(4, 5)
+    rep = add(rep, g[:1], jnp.array([3]), jnp.array([1.0]))
+    assert bool(rep.filled[3]) and float(rep.fitnesses[3]) == 1.0
+    # Worse and equal do not replace; better does.
+    rep2 = add(rep, g[1:3], jnp.array([3, 3]), jnp.array([0.5, 1.0]))
+    np.testing.assert_array_equal(rep2.genotypes[3], g[0])
+    rep3 = add(rep, g[1:2], jnp.array([3]), jnp.array([2.0]))
+    np.testing.assert_array_equal(rep3.genotypes[3], g[1])
+    # A batch collision keeps the max, with its own genotype.
+    rep4 = add(
+        init_repertoire(), g, jnp.array([7, 7, 7, 2]), jnp.array([0.1, 5.0, 3.0, -1.0])
+    )
+    np.testing.assert_array_equal(rep4.genotypes[7], g[1])
+    assert float(rep4.fitnesses[7]) == 5.0 and float(rep4.fitnesses[2]) == -1.0
+    assert int(rep4.filled.sum()) == 2
+    # force inserts a worse solution.
+    rep5 = add(rep, g[2:3], jnp.array([3]), jnp.array([-3.0]), force=True)
+    np.testing.assert_array_equal(rep5.genotypes[3], g[2])
+    assert float(rep5.fitnesses[3]) == -3.0
+
+
+@pytest.mark.parametrize("force", [False, True])
+def test_add_never_inserts_nan_or_minus_inf(force):
+    g = jnp.ones((3, 5))
+    rep = add(
+        init_repertoire(),
+        g,
+        jnp.array([0, 1, 1]),
+        jnp.array([jnp.nan, -jnp.inf, jnp.nan]),
+        force=force,
+    )
+    assert not bool(rep.filled.any())
+    rep = add(
+        init_repertoire(),
+        g,
+        jnp.array([4, 4, 4]),
+        jnp.array([jnp.nan, 2.0, jnp.nan]),
+        force=force,
+    )
+    assert bool(rep.filled[4]) and float(rep.fitnesses[4]) == 2.0
+
+
+def test_qd_metrics_by_hand():
+    rep = add(
+        init_repertoire(),
+        jnp.zeros((3, 5)),
+        jnp.array([0, 1, 45]),
+        jnp.array([1.0, 3.0, -2.0]),
+    )
+    m = qd_metrics(rep, qd_offset=-10.0)
+    assert float(m["coverage"]) == pytest.approx(3 / 80)
+    assert float(m["qd_score"]) == pytest.approx(11 + 13 + 8)
+    assert float(m["max_fitness"]) == 3.0
+    tm = np.asarray(m["type_mean"])
+    assert tm[0] == pytest.approx(2.0) and tm[2] == pytest.approx(-2.0)
+    assert np.isnan(tm[1]) and np.isnan(tm[3])
+    empty = qd_metrics(init_repertoire(), qd_offset=-10.0)
+    assert float(empty["qd_score"]) == 0.0 and float(empty["coverage"]) == 0.0
+
+
+# Emitters
+
+
+def test_goal_switching_frequencies():
+    n, p = 100_000, 0.7
+    parents = jax.random.randint(jax.random.key(1), (n,), 0, terrain.NUM_CELLS)
+    targets = np.asarray(select_targets(jax.random.key(2), parents, p))
+    parent_type = np.asarray(parents) // terrain.NUM_VARIANTS
+    shift = (targets // terrain.NUM_VARIANTS - parent_type) % terrain.NUM_TYPES
+    freq = np.bincount(shift, minlength=4) / n
+    expected = np.array([p, (1 - p) / 3, (1 - p) / 3, (1 - p) / 3])
+    se = np.sqrt(expected * (1 - expected) / n)
+    assert np.all(np.abs(freq - expected) < 4 * se), freq
+    variants = np.bincount(targets % terrain.NUM_VARIANTS, minlength=20) / n
+    se_v = np.sqrt(0.05 * 0.95 / n)
+    assert np.all(np.abs(variants - 0.05) < 4 * se_v), variants
+
+
+def test_select_parents_uniform_among_filled():
+    cells = jnp.array([3, 10, 50, 79])
+    rep = add(init_repertoire(), jnp.ones((4, 5)) * cells[:, None], cells, jnp.zeros(4))
+    genotypes, chosen = select_parents(jax.random.key(0), rep, 40_000)
+    counts = np.bincount(np.asarray(chosen), minlength=80)
+    assert set(np.nonzero(counts)[0]) == {3, 10, 50, 79}
+    assert np.all(
+        np.abs(counts[[3, 10, 50, 79]] / 40_000 - 0.25) < 4 * np.sqrt(0.1875 / 40_000)
+    )
+    np.testing.assert_array_equal(genotypes[:, 0], chosen.astype(jnp.float32))
+
+
+def test_iso_only_mean_and_std():
+    n, sigma = 20_000, 0.01
+    x1 = jnp.broadcast_to((LOW + HIGH) / 2, (n, 5))
+    x2 = tg.random_genotypes(jax.random.key(5), n)
+    children = np.asarray(iso_line_dd(jax.random.key(6), x1, x2, sigma, 0.0))
+    std = sigma * np.asarray(HIGH - LOW)
+    np.testing.assert_array_less(np.abs(children.mean(0) - x1[0]), 4 * std / np.sqrt(n))
+    np.testing.assert_allclose(children.std(0), std, rtol=0.04)
+
+
+def test_line_only_on_the_line():
+    n, sigma = 20_000, 0.1
+    x1 = jnp.broadcast_to(LOW + 0.4 * (HIGH - LOW), (n, 5))
+    x2 = jnp.broadcast_to(
+        LOW + jnp.array([0.6, 0.5, 0.3, 0.45, 0.55]) * (HIGH - LOW), (n, 5)
+    )
+    children = np.asarray(iso_line_dd(jax.random.key(7), x1, x2, 0.0, sigma))
+    t = (children - x1) / (x2 - x1)  # one coefficient per child if on the line
+    np.testing.assert_allclose(t, t[:, :1] * np.ones((1, 5)), atol=1e-3)
+    spread = np.asarray(sigma * np.abs(x2[0] - x1[0]))
+    np.testing.assert_allclose(np.std(children - np.asarray(x1), 0), spread, rtol=0.04)
+    assert abs(t[:, 0].mean()) < 4 * sigma / np.sqrt(n)
+
+
+def test_iso_line_dd_stays_in_range():
+    x1 = tg.random_genotypes(jax.random.key(8), 5000)
+    x2 = tg.random_genotypes(jax.random.key(9), 5000)
+    children = np.asarray(iso_line_dd(jax.random.key(10), x1, x2, 0.5, 2.0))
+    assert np.all(children >= tg.TG_LOW) and np.all(children[:, :4] <= tg.TG_HIGH[:4])
+    assert np.all(children[:, 4] <= tg.GAIT_GENE_MAX)
+    assert np.all(np.asarray(tg.gait_index(jnp.asarray(children))) <= 3)
+
+
+# MAP-Elites
+
+
+def test_me_init_seeds_ten_percent():
+    state, metrics = me_init(jax.random.key(0), quadratic_scoring, CONFIG)
+    assert int(state.repertoire.filled.sum()) == 8
+    assert int(metrics["evaluations"]) == 8 and int(state.total_evaluations) == 8
+
+
+def test_map_elites_improves_synthetic_task():
+    init_metrics, state, m = run_scan(quadratic_scoring)
+    qd = np.concatenate([[float(init_metrics["qd_score"])], m["qd_score"]])
+    assert np.all(np.diff(qd) >= 0), "QD score decreased"
+    assert m["coverage"][-1] == 1.0
+    assert m["max_fitness"][-1] > float(init_metrics["max_fitness"])
+    assert m["mean_fitness"][-1] > m["mean_fitness"][0] + 0.1
+    assert np.all(m["evaluations"] == 64)
+    assert int(state.total_evaluations) == 8 + 40 * 64
+    assert m["type_mean"].shape == (40, 4)
+
+
+def test_nan_scores_never_enter():
+    _, state, m = run_scan(nan_scoring, num_steps=20)
+    rep = jax.tree.map(np.asarray, state.repertoire)
+    assert rep.filled.sum() > 0 and m["failed_evaluations"].sum() > 0
+    assert np.all(np.isfinite(rep.fitnesses[rep.filled]))
+    z_swing = (rep.genotypes[rep.filled, 0] - tg.TG_LOW[0]) / (
+        tg.TG_HIGH[0] - tg.TG_LOW[0]
+    )
+    assert np.all(z_swing <= 0.5)
+    assert np.all(np.isfinite(m["qd_score"]))
+
+
+def test_empty_grid_falls_back_to_random_parents():
+    state, metrics = me_init(jax.random.key(0), all_nan_scoring, CONFIG)
+    assert int(state.repertoire.filled.sum()) == 0
+    assert float(metrics["qd_score"]) == 0.0
+    state, metrics = jax.jit(
+        functools.partial(me_step, scoring_fn=quadratic_scoring, config=CONFIG)
+    )(jax.random.key(1), state)
+    assert int(state.repertoire.filled.sum()) > 10
+
+
+def test_step_keys_distinct():
+    keys = step_keys(jax.random.key(0))
+    data = {tuple(np.asarray(jax.random.key_data(k)).ravel()) for k in keys}
+    assert len(data) == len(keys)
+
+
+def test_parents_and_partners_use_distinct_keys():
+    """With iso off, reusing one key for x1 and x2 would give x2 == x1, so every
+    child would copy an elite exactly; distinct keys move most children."""
+    cells = jnp.arange(terrain.NUM_CELLS)
+    genotypes = tg.random_genotypes(jax.random.key(3), terrain.NUM_CELLS)
+    state, _ = me_init(jax.random.key(0), quadratic_scoring, CONFIG)
+    state = state.replace(
+        repertoire=add(init_repertoire(), genotypes, cells, jnp.zeros(80))
+    )
+    seen = []
+
+    def recording_scoring(key, children, targets):
+        def record(c, k):
+            seen.append((np.asarray(c), np.asarray(k)))
+
+        jax.debug.callback(record, children, jax.random.key_data(key))
+        return quadratic_scoring(key, children, targets)
+
+    config = MEConfig(batch_size=256, iso_sigma=0.0, qd_offset=-10.0)
+    key = jax.random.key(4)
+    step = jax.jit(
+        functools.partial(me_step, scoring_fn=recording_scoring, config=config)
+    )
+    jax.block_until_ready(step(key, state))
+    children, scoring_key = seen[0]
+    dist = np.min(np.abs(children[:, None, :] - np.asarray(genotypes)[None]).sum(-1), 1)
+    assert np.mean(dist > 1e-6) > 0.9
+    assert not np.array_equal(scoring_key, np.asarray(jax.random.key_data(key)))
