@@ -16,13 +16,14 @@ T = TypeVar("T")
 class RewardConfig:
     """Scales of the five terms of Eq. (2) plus the targets they track."""
 
-    lin_vel: float = 0.1  # r_lv: forward-velocity tracking, exp kernel
-    yaw_rate: float = 0.02  # r_av_t: yaw-rate tracking (target 0), exp kernel
+    # Tracking terms are concave in the velocity (a tent and a clipped parabola) so that
+    # oscillating about the target never pays more than moving steadily at it.
+    lin_vel: float = 0.1  # r_lv: 1 - |vx - target| / target (1 at the target, 0 at rest)
+    yaw_rate: float = 0.02  # r_av_t: max(1 - (yaw rate / sigma)^2, -1), target 0
     ang_vel: float = 0.005  # r_av_p: roll/pitch-rate penalty
     smoothness: float = 0.025  # r_s: foot-target second difference penalty
     torque: float = 0.00002  # r_tp: sum of squared torques penalty
     target_vx: float = 0.3  # m/s, walking forward along +x
-    lin_vel_sigma: float = 0.2  # m/s
     yaw_rate_sigma: float = 1.0  # rad/s
     smoothness_scale: float = 0.01  # m; second differences are measured in this unit
 
@@ -35,8 +36,10 @@ class EnvConfig:
     episode_seconds: float = 5.0
     ctrl_dt: float = 1.0 / 60.0
     substeps: int = 4  # physics steps (1/240 s) per control step
-    kp: tuple[float, float, float] = (100.0, 100.0, 100.0)  # abduction, thigh, knee
-    kd: tuple[float, float, float] = (1.0, 2.0, 2.0)
+    # PD gains of the PyBullet A1 PMTG code (a1_facts.md section 5, QD/OE active set);
+    # docs/open_loop_tgs.md compares them with others.
+    kp: tuple[float, float, float] = (100.0, 200.0, 200.0)  # abduction, thigh, knee
+    kd: tuple[float, float, float] = (1.0, 1.0, 1.0)
     foot_height: float = -0.25  # h of Eq. (1): nominal foot z in the hip frame (m)
     residual_scale: tuple[float, float, float] = (0.03, 0.03, 0.03)  # m per unit action
     freq_scale: float = 0.5  # Hz per unit action (per-leg f_i)
@@ -63,13 +66,13 @@ def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
         default = getattr(cls(), k)
         if dataclasses.is_dataclass(default):
             if not isinstance(v, dict):
-                raise TypeError(f"config key {where}{k} must be a mapping")
+                raise ValueError(f"config key {where}{k} must be a mapping")
             v = _build(type(default), v, f"{where}{k}.")
         elif isinstance(default, tuple):
             v = tuple(type(default[0])(e) for e in v)
         elif isinstance(default, bool):
             if not isinstance(v, bool):
-                raise TypeError(f"config key {where}{k} must be true/false, got {v!r}")
+                raise ValueError(f"config key {where}{k} must be true/false, got {v!r}")
         elif default is not None and not isinstance(v, type(default)):
             v = type(default)(v)
         kwargs[k] = v

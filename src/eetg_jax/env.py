@@ -201,11 +201,11 @@ class A1Env:
         """The five terms of Eq. (2), each already multiplied by its scale."""
         rc = self.config.reward
         v_world, _, w_base = self.base_velocities(state.data)
-        lin_err = jnp.square(v_world[0] - rc.target_vx) + jnp.square(v_world[1])
+        yaw = w_base[2] / rc.yaw_rate_sigma
         d2 = (feet - 2 * feet_prev[0] + feet_prev[1]) / rc.smoothness_scale
         return {
-            "lin_vel": rc.lin_vel * jnp.exp(-lin_err / rc.lin_vel_sigma**2),
-            "yaw_rate": rc.yaw_rate * jnp.exp(-jnp.square(w_base[2]) / rc.yaw_rate_sigma**2),
+            "lin_vel": rc.lin_vel * (1.0 - jnp.abs(v_world[0] - rc.target_vx) / rc.target_vx),
+            "yaw_rate": rc.yaw_rate * jnp.maximum(1.0 - jnp.square(yaw), -1.0),
             "ang_vel": -rc.ang_vel * (jnp.square(w_base[0]) + jnp.square(w_base[1])),
             "smoothness": -rc.smoothness * jnp.sum(jnp.square(d2)),
             "torque": -rc.torque * tau_sq,

@@ -1,0 +1,57 @@
+"""Matplotlib figures (Agg backend; drivers call these, the library never plots)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from eetg_jax import terrain  # noqa: E402
+
+
+def plot_heightfield(h: np.ndarray, title: str, path: str) -> None:
+    """Top view of heights (NX, NY) plus a side profile along y = 0."""
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 6), gridspec_kw={"height_ratios": [2, 1]})
+    ext = (terrain.X_MIN, terrain.X_MAX, terrain.Y_MIN, terrain.Y_MAX)
+    im = ax0.imshow(h.T, origin="lower", extent=ext, cmap="terrain", aspect="equal")
+    ax0.plot(*terrain.START, "r*", ms=12, label="start")
+    ax0.set(xlabel="x (m)", ylabel="y (m)", title=title)
+    ax0.legend(loc="upper right")
+    fig.colorbar(im, ax=ax0, label="height (m)")
+    ax1.plot(terrain.XS, h[:, terrain.NY // 2], "k-")
+    ax1.set(xlabel="x (m)", ylabel="z at y=0 (m)")
+    ax1.set_aspect("equal", adjustable="datalim")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_grid(fitness: np.ndarray, path: str, title: str = "Elite fitness per cell") -> None:
+    """The 4 x 20 grid heatmap (rows = environment types); empty cells blank."""
+    grid = np.asarray(fitness, dtype=float).reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)
+    grid = np.where(np.isfinite(grid), grid, np.nan)
+    fig, ax = plt.subplots(figsize=(10, 3))
+    im = ax.imshow(grid, cmap="viridis", aspect="auto")
+    ax.set_yticks(range(terrain.NUM_TYPES), terrain.ENV_TYPES)
+    lo, hi = terrain.PARAM_LOW, terrain.PARAM_HIGH
+    ax.set_xticks([0, 19], ["low", "high"])
+    ax.set_xlabel("variant (slope %g..%g deg, stairs/uneven %g..%g m, beam %g..%g m)" % (lo[0], hi[0], lo[1], hi[1], lo[3], hi[3]))
+    ax.set_title(title)
+    fig.colorbar(im, ax=ax, label="return")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_curves(xs, ys: dict, xlabel: str, ylabel: str, path: str, title: str = "") -> None:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, y in ys.items():
+        ax.plot(xs, y, label=name)
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    if len(ys) > 1:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,65 @@
+"""Videos of a rollout with MuJoCo's renderer (not jitted; the physics is MJX)."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eetg_jax.env import A1Env
+
+
+def trajectory(env: A1Env, genotype, task, key, cell, policy_fn=None, policy_params=None, num_steps=None):
+    """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's hfield data."""
+    num_steps = num_steps or env.config.episode_steps
+
+    @jax.jit
+    def run(genotype, task, key, cell, policy_params):
+        s = env.reset(genotype, task, key, cell)
+
+        def body(s, _):
+            a = jnp.zeros(env.action_size) if policy_fn is None else policy_fn(policy_params, s.obs)
+            s = env.step(s, a)
+            return s, (s.data.qpos, s.done)
+
+        _, (qs, done) = jax.lax.scan(body, s, None, length=num_steps)
+        return jnp.concatenate([s.data.qpos[None], qs]), done, s.hfield
+
+    return jax.tree.map(np.asarray, run(genotype, task, key, cell, policy_params))
+
+
+def render_rollout(env: A1Env, genotype, tasks, key, cell, out: str, fps: int = 30,
+                   width: int = 480, height: int = 360, policy_fn=None, policy_params: Any = None) -> dict:
+    """Writes an MP4 or GIF following the robot; returns a small summary."""
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    if os.environ["MUJOCO_GL"] == "osmesa":
+        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    import imageio.v2 as imageio
+    import mujoco
+
+    task = jax.tree.map(lambda a: a[0], tasks)
+    qpos, done, hfield = trajectory(env, genotype, task, key, cell, policy_fn, policy_params)
+    m = env.mj_model
+    m.hfield_data[:] = hfield
+    d = mujoco.MjData(m)
+    stride = max(1, round(1.0 / (fps * env.config.ctrl_dt)))
+    cam = mujoco.MjvCamera()
+    cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 135.0
+    frames = []
+    with mujoco.Renderer(m, height=height, width=width) as r:
+        for t in range(0, len(qpos), stride):
+            d.qpos[:] = qpos[t]
+            mujoco.mj_forward(m, d)
+            cam.lookat[:] = d.qpos[:3]
+            r.update_scene(d, camera=cam)
+            frames.append(r.render())
+    if out.endswith(".gif"):
+        imageio.mimsave(out, frames, duration=1.0 / fps, loop=0)
+    else:
+        imageio.mimsave(out, frames, fps=fps)
+    end = int(np.argmax(done)) if done.any() else len(done)
+    return {"out": out, "frames": len(frames), "distance_x": float(qpos[end, 0] - qpos[0, 0]),
+            "fell": bool(done.any())}

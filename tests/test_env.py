@@ -1,0 +1,107 @@
+"""The A1 in MJX on the grid: stands, walks, falls off beams, reproducible, NaN-safe."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import genotype
+from eetg_jax import terrain
+
+STAND = genotype("swing=0,turn=0,lift=0,y=0,gait=trot")
+TROT = genotype("swing=0.08,turn=0,lift=0.05,y=0,gait=trot")
+
+
+@pytest.fixture(scope="module")
+def standing(open_loop, all_cells):
+    return open_loop(STAND, all_cells)
+
+
+def test_every_cell_runs_in_one_batched_call(standing):
+    assert standing.ret.shape == (80,) and np.all(np.isfinite(standing.ret))
+    assert not standing.nan.any()
+
+
+def test_stands_still_and_upright_on_every_non_beam_cell(standing):
+    non_beam = slice(0, 60)
+    assert not standing.fell[non_beam].any()
+    assert np.all(standing.steps[non_beam] == 300)  # the full 5 s
+    assert np.all(np.abs(standing.distance_x[non_beam]) < 0.05)
+
+
+def test_plain_trot_walks_forward_on_near_flat_slopes(open_loop):
+    cells = np.array([9, 10] * 40, np.int32)  # slope cells -0.6 and +0.6 deg
+    r = open_loop(TROT, cells)
+    assert not r.fell.any()
+    assert np.all(r.distance_x >= 0.2), r.distance_x
+    assert r.mean_vx.min() > 0.04
+
+
+def test_trot_scores_more_than_standing_on_flat_ground(open_loop, standing):
+    r = open_loop(TROT, np.full(80, 10, np.int32))
+    assert r.ret[0] > standing.ret[10]
+
+
+def test_feet_outside_the_narrowest_beam_fall_and_the_episode_ends(open_loop, standing):
+    wide = genotype("swing=0,turn=0,lift=0.08,y=0.12,gait=trot")
+    r = open_loop(wide, np.full(80, 60, np.int32))  # beam 0.25 m wide
+    assert r.fell.all()
+    assert r.steps.max() < 300
+    assert r.ret[0] < standing.ret[10]  # rewards stop when the episode ends
+    # a wide beam with feet on it does not fall
+    assert not standing.fell[75:].any()
+
+
+def test_same_tg_cell_and_seed_give_the_same_numbers(open_loop):
+    cells = np.arange(40, 80, dtype=np.int32).repeat(2)
+    a = open_loop(TROT, cells, seed=7, noise=True)
+    b = open_loop(TROT, cells, seed=7, noise=True)
+    np.testing.assert_array_equal(a.ret, b.ret)
+    np.testing.assert_array_equal(a.distance_x, b.distance_x)
+    c = open_loop(TROT, cells, seed=8, noise=True)
+    assert not np.array_equal(a.ret, c.ret)
+
+
+def test_nan_simulation_is_flagged_with_a_very_low_return(open_loop, env):
+    x = np.tile(TROT, (80, 1))
+    x[3, 0] = np.nan
+    r = open_loop(x, np.full(80, 10, np.int32))
+    assert r.nan[3] and not r.nan[np.arange(80) != 3].any()
+    assert r.ret[3] == env.config.nan_return
+    assert np.all(np.isfinite(r.ret)) and np.isfinite(r.distance_x).all()
+
+
+def _state_with(env, qvel=None):
+    cell = jnp.int32(10)
+    st = env.reset(jnp.asarray(STAND), terrain.cell_task(cell), __import__("jax").random.key(0), cell)
+    if qvel is not None:
+        st = st.replace(data=st.data.replace(qvel=jnp.asarray(qvel, jnp.float32)))
+    return st
+
+
+def _terms(env, qvel, feet=None, feet_prev=None, tau_sq=0.0):
+    st = _state_with(env, qvel)
+    feet = jnp.zeros((4, 3)) if feet is None else feet
+    feet_prev = jnp.zeros((2, 4, 3)) if feet_prev is None else feet_prev
+    return {k: float(v) for k, v in env._reward_terms(st, feet, feet_prev, jnp.float32(tau_sq)).items()}
+
+
+def test_reward_terms_sign_and_scale(env):
+    rc = env.config.reward
+    v = np.zeros(18)
+    at_target = _terms(env, np.r_[rc.target_vx, v[1:]])
+    still = _terms(env, v)
+    assert at_target["lin_vel"] == pytest.approx(rc.lin_vel, rel=1e-4)
+    assert abs(still["lin_vel"]) < 1e-4  # nothing for standing still
+    too_fast = _terms(env, np.r_[2 * rc.target_vx, v[1:]])["lin_vel"]
+    assert abs(too_fast) < 1e-4 and at_target["lin_vel"] > _terms(env, np.r_[0.5 * rc.target_vx, v[1:]])["lin_vel"] > 0
+    assert still["yaw_rate"] == pytest.approx(rc.yaw_rate)
+    yawing = np.zeros(18); yawing[5] = rc.yaw_rate_sigma
+    assert abs(_terms(env, yawing)["yaw_rate"]) < 1e-4
+    yawing[5] = 10.0
+    assert _terms(env, yawing)["yaw_rate"] == pytest.approx(-rc.yaw_rate)  # clipped
+    rolling = np.zeros(18); rolling[3] = 2.0
+    assert _terms(env, rolling)["ang_vel"] == pytest.approx(-4 * rc.ang_vel, rel=1e-4)
+    assert still["ang_vel"] == 0.0 and still["smoothness"] == 0.0 and still["torque"] == 0.0
+    jerk = jnp.zeros((4, 3)).at[0, 0].set(rc.smoothness_scale)  # one 1-unit second difference
+    assert _terms(env, v, feet=jerk)["smoothness"] == pytest.approx(-rc.smoothness, rel=1e-4)
+    assert _terms(env, v, tau_sq=100.0)["torque"] == pytest.approx(-100 * rc.torque, rel=1e-5)
