@@ -33,6 +33,9 @@ class EnvConfig:
     """The A1 in PMTG: TG at 60 Hz, IK + PD at 240 Hz."""
 
     model_xml: str = "scene.xml"
+    # Contact solver (docs/model.md: chosen by the fall-through rate first, speed second).
+    solver_iterations: int = 2
+    ls_iterations: int = 4
     episode_seconds: float = 5.0
     ctrl_dt: float = 1.0 / 60.0
     substeps: int = 4  # physics steps (1/240 s) per control step

@@ -50,7 +50,10 @@ def load_mj_model(config: EnvConfig) -> mujoco.MjModel:
     path = MODELS_DIR / config.model_xml
     if not path.exists():
         raise FileNotFoundError(f"model file {path} not found")
-    return mujoco.MjModel.from_xml_path(str(path))
+    m = mujoco.MjModel.from_xml_path(str(path))
+    m.opt.iterations = config.solver_iterations
+    m.opt.ls_iterations = config.ls_iterations
+    return m
 
 
 def quat_to_rpy(q: jax.Array) -> jax.Array:
