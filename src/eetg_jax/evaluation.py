@@ -1,0 +1,58 @@
+"""The paper's evaluation protocol (Sec. IV-A): the final TG(s) and policy(ies) deployed
+in all 80 cells with Gaussian noise on the environment parameter, R replications.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eetg_jax import rollout as R
+from eetg_jax import terrain
+from eetg_jax.algorithms import common
+from eetg_jax.env import A1Env
+
+
+class Deployment:
+    """Compiled evaluation of one env / policy architecture over fixed-size batches.
+
+    ``evaluate(key, genotypes [80, 5], policy_params=None, per_cell=False)`` returns
+    returns [80, R]. policy_params is ``(flat [P] or [80, P], normalizer)``; per_cell
+    selects one parameter vector per cell (Ind. baselines).
+    """
+
+    def __init__(self, env: A1Env, net=None, replications: int = 20, batch_size: int = 320):
+        self.env, self.net, self.replications = env, net, replications
+        self.batch_size = min(batch_size, terrain.NUM_CELLS * replications)
+        self._open_loop = R.make_rollout(env)
+        if net is not None:
+            self._policy = R.make_rollout(env, policy_fn=common.policy_fn(net), params_axis=(0, None))
+
+    def evaluate(self, key, genotypes, policy_params: Any = None, per_cell: bool = False) -> np.ndarray:
+        n = terrain.NUM_CELLS * self.replications
+        cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), self.replications)
+        tasks, keys = R.cell_batch(cells, key, noise=True)
+        genotypes = jnp.asarray(genotypes)
+        out = []
+        for start in range(0, n, self.batch_size):
+            idx = jnp.arange(start, start + self.batch_size) % n  # pad the last batch by wrapping
+            c = cells[idx]
+            args = (genotypes[c], jax.tree.map(lambda a: a[idx], tasks), keys[idx], c)
+            if policy_params is None:
+                res = self._open_loop(*args)
+            else:
+                flat, norm = policy_params
+                flat = flat[c] if per_cell else jnp.broadcast_to(flat, (self.batch_size,) + flat.shape)
+                res = self._policy(*args, (flat, norm))
+            out.append(np.asarray(res.ret))
+        ret = np.concatenate(out)[:n]
+        return ret.reshape(self.replications, terrain.NUM_CELLS).T
+
+
+def per_type_medians(returns: np.ndarray) -> dict[str, float]:
+    """Median total reward per environment type over its 20 cells x R replications."""
+    r = returns.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS, -1)
+    return {name: float(np.median(r[i])) for i, name in enumerate(terrain.ENV_TYPES)}

@@ -1,0 +1,179 @@
+"""Run directories, orbax checkpoints, history.csv and the progress line (driver side).
+
+A run is a list of phases, each a number of jitted chunks ``chunk(key, carry) -> (carry,
+row)``. The key of chunk c of phase p is ``fold_in(fold_in(key(seed), p), c)``, so a run
+resumed from the checkpoint after any chunk ends exactly where an uninterrupted run ends.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+HISTORY_COLUMNS = ["phase", "chunk", "evaluations", "qd_score", "coverage", "max_fitness", "mean_return",
+                   "max_return", "wall_seconds"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Phase:
+    """One phase of a run.
+
+    Attributes:
+      name: e.g. "map_elites", "ars".
+      num_chunks: chunks to run.
+      start: ``start(key, carry) -> carry`` run once before the first chunk (e.g.
+        me_init, or ARS initialised from the repertoire).
+      chunk: ``chunk(key, carry) -> (carry, row)``; row is a dict of scalars with at
+        least "evaluations" (episodes this chunk).
+      chunk_evaluations: episodes spent by one chunk.
+      start_evaluations: episodes spent by ``start``.
+    """
+
+    name: str
+    num_chunks: int
+    start: Callable[[jax.Array, Any], Any]
+    chunk: Callable[[jax.Array, Any], tuple[Any, dict]]
+    chunk_evaluations: int
+    start_evaluations: int = 0
+
+
+def _scalar(v) -> float | str:
+    a = np.asarray(v)
+    if a.size != 1:
+        return ""
+    f = float(a.reshape(()))
+    return "" if math.isnan(f) else f
+
+
+class RunDir:
+    """runs/<name>/: config.json, history.csv, summary.json, checkpoints/, plots."""
+
+    def __init__(self, path: str | os.PathLike, resume: bool = False):
+        self.path = Path(path).resolve()
+        if self.path.exists() and any(self.path.iterdir()) and not resume:
+            raise FileExistsError(
+                f"run directory {self.path} already exists; use --resume to continue it or --run-dir for a new one"
+            )
+        if resume and not (self.path / "checkpoints").exists():
+            raise FileNotFoundError(f"no checkpoint to resume in {self.path / 'checkpoints'}")
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.ckpt = ocp.CheckpointManager(
+            self.path / "checkpoints", options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True)
+        )
+
+    def write_json(self, name: str, obj: dict) -> None:
+        tmp = self.path / (name + ".tmp")
+        tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+        tmp.replace(self.path / name)  # never leaves a half-written file behind
+
+    def write_history(self, rows: list[dict]) -> None:
+        cols = HISTORY_COLUMNS + sorted({k for r in rows for k in r} - set(HISTORY_COLUMNS))
+        tmp = self.path / "history.csv.tmp"
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols, restval="")
+            w.writeheader()
+            w.writerows(rows)
+        tmp.replace(self.path / "history.csv")
+
+    def save(self, step: int, carry: Any, meta: dict) -> None:
+        self.ckpt.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(carry), meta=ocp.args.JsonSave(meta)))
+        self.ckpt.wait_until_finished()
+
+    def restore(self, template: Any) -> tuple[Any, dict] | None:
+        step = self.ckpt.latest_step()
+        if step is None:
+            return None
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
+        out = self.ckpt.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
+        return out["state"], out["meta"]
+
+
+def _json_default(o):
+    if isinstance(o, (np.ndarray, jax.Array)):
+        return np.asarray(o).tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+class Progress:
+    """One status line on stderr: phase, evaluations / budget, evals/s, current best."""
+
+    def __init__(self, total: int, enabled: bool = True):
+        self.total, self.enabled = total, enabled
+
+    def update(self, phase: str, done: int, rate: float, best: float) -> None:
+        if not self.enabled:
+            return
+        width = 24
+        frac = min(done / max(self.total, 1), 1.0)
+        bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
+        sys.stderr.write(f"\r[{bar}] {phase:<11} {done:>9}/{self.total} episodes  {rate:8.1f} ep/s  best {best:8.3f}")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def run_phases(run: RunDir, phases: list[Phase], carry: Any, seed: int, resume: bool,
+               progress: bool = True, stop_after: int | None = None) -> tuple[Any, list[dict]]:
+    """Runs (or resumes) the phases, checkpointing after every chunk.
+
+    Args:
+      carry: the full state template (every phase's state), also the initial state.
+      stop_after: stop after this many chunks in this call (tests use it to simulate
+        a killed run).
+
+    Returns:
+      (final carry, history rows).
+    """
+    root = jax.random.key(seed)
+    pos, rows, evals = (0, -1), [], 0
+    if resume:
+        restored = run.restore(carry)
+        if restored is not None:
+            carry, meta = restored
+            pos, rows, evals = tuple(meta["position"]), meta["rows"], meta["evaluations"]
+    total = sum(p.start_evaluations + p.num_chunks * p.chunk_evaluations for p in phases)
+    bar = Progress(total, progress)
+    done_now = 0
+    for p_idx, phase in enumerate(phases):
+        if p_idx < pos[0]:
+            continue
+        key_p = jax.random.fold_in(root, p_idx)
+        first = pos[1] + 1 if p_idx == pos[0] else 0
+        if first == 0:
+            carry = phase.start(jax.random.fold_in(key_p, 1_000_000), carry)
+            evals += phase.start_evaluations
+        for c in range(first, phase.num_chunks):
+            t0 = time.time()
+            carry, row = phase.chunk(jax.random.fold_in(key_p, c), carry)
+            row = {k: _scalar(v) for k, v in jax.device_get(row).items()}
+            chunk_evals = int(row["evaluations"])
+            evals += chunk_evals
+            dt = time.time() - t0
+            row.update(phase=phase.name, chunk=c, evaluations=evals, wall_seconds=round(dt, 3))
+            rows.append(row)
+            run.save(len(rows), carry, {"position": [p_idx, c], "rows": rows, "evaluations": evals})
+            run.write_history(rows)
+            best = row.get("max_fitness", "")
+            best = row.get("max_return", "") if best == "" else best
+            bar.update(phase.name, evals, chunk_evals / max(dt, 1e-9), float(best) if best != "" else float("nan"))
+            done_now += 1
+            if stop_after is not None and done_now >= stop_after:
+                bar.close()
+                return carry, rows
+    bar.close()
+    return carry, rows
