@@ -1,0 +1,487 @@
+"""Throughput and contact-solver benchmark: MJX (batched, jitted) against MuJoCo C.
+
+``python -m eetg_jax bench --help``. Four measurements, all on the same A1 model:
+
+1. **MJX rollouts** (``rollout.make_rollout``) for each batch size: TG-only worlds and
+   worlds under the residual MLP (one random parameter vector per world). Every world
+   has its own cell drawn over the whole 4 x 20 grid with parameter noise, so every
+   world carries its own heightfield. Timed after an explicit compile (reported
+   separately) and one warm-up call, with ``jax.block_until_ready``.
+2. **MuJoCo C reference**: one thread, ``mujoco.mj_step`` on ``env.mj_model`` with the
+   heightfield of one cell and the same PD law. The joint targets (TG + IK at 60 Hz)
+   are precomputed with the env's own jitted functions; only the physics + PD loop is
+   timed.
+3. **Fall-through check** (``--fall-through``): for each solver iteration count,
+   standing and gently stepping robots on stairs and uneven cells (both signs); a world
+   has "fallen through" if a foot centre is ever more than ``--fall-tol`` below the
+   terrain surface under it, or the trunk is ever below it.
+4. **Largest batch** (``--find-max-batch``, GPU only): doubles the batch until XLA
+   reports out of memory.
+
+Physics steps/s = worlds x control steps x substeps / wall time; fallen worlds are
+frozen by the env but still computed, so they count like live ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import importlib.metadata
+import json
+import os
+import platform
+import statistics
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eetg_jax import kinematics, networks, terrain, tg
+from eetg_jax import rollout as R
+from eetg_jax.config import EnvConfig, apply_overrides, to_dict
+from eetg_jax.env import NQ_BASE, A1Env, quat_to_mat
+
+STAND_TG = "swing=0,turn=0,lift=0,y=0,gait=trot"
+STEP_TG = "swing=0.04,turn=0,lift=0.04,y=0,gait=trot"
+STAIRS_AND_UNEVEN = (1, 2)  # env types of the fall-through check
+
+
+# ------------------------------------------------------------------ inputs
+def world_batch(key: jax.Array, batch: int, tg_spec: str):
+    """(genotypes [B, 5], tasks, terrain keys [B], cells [B]): cells uniform over the
+    whole grid with parameter noise; genotypes random or all ``tg_spec``."""
+    k_cell, k_tg, k_task = jax.random.split(key, 3)
+    cells = jax.random.randint(k_cell, (batch,), 0, terrain.NUM_CELLS, jnp.int32)
+    if tg_spec == "random":
+        genotypes = tg.random_genotypes(k_tg, batch)
+    else:
+        genotypes = jnp.broadcast_to(jnp.asarray(tg.parse_tg(tg_spec)), (batch, 5))
+    tasks, keys = R.cell_batch(cells, k_task, noise=True)
+    return genotypes, tasks, keys, cells
+
+
+def random_policy(env: A1Env, key: jax.Array, batch: int, noise: float):
+    """(policy_fn, params [B, P]): the MLP of networks.py with its initial weights plus
+    N(0, noise) on every parameter, so the (zero-initialised) output is non-zero."""
+    net = networks.make_policy_network(env.observation_size, env.action_size)
+    k_init, k_noise = jax.random.split(key)
+    base = net.init(k_init)
+    params = base + noise * jax.random.normal(k_noise, (batch, net.num_params))
+    return net.apply, params
+
+
+# ------------------------------------------------------------------ timing
+def time_jitted(fn: Callable, args: tuple, repeats: int) -> dict[str, Any]:
+    """Compiles ``fn`` for ``args`` (timed), runs it once untimed, then ``repeats``
+    timed calls. Returns compile_s, times_s, best_s, median_s and the last output."""
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    out = jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return {
+        "compile_s": compile_s,
+        "times_s": times,
+        "best_s": min(times),
+        "median_s": statistics.median(times),
+        "out": out,
+    }
+
+
+def _rates(timing: dict, batch: int, num_steps: int, substeps: int) -> dict[str, Any]:
+    phys = batch * num_steps * substeps
+    return {
+        "batch": batch,
+        "control_steps": num_steps,
+        "physics_steps": phys,
+        "compile_s": timing["compile_s"],
+        "best_s": timing["best_s"],
+        "median_s": timing["median_s"],
+        "times_s": timing["times_s"],
+        "steps_per_s": phys / timing["best_s"],
+        "steps_per_s_median": phys / timing["median_s"],
+        "episodes_per_s": batch / timing["best_s"],
+    }
+
+
+def bench_rollout(env: A1Env, mode: str, batch: int, args) -> dict[str, Any]:
+    """One (mode, batch) row: ``mode`` is ``tg`` (open loop) or ``policy``."""
+    key = jax.random.key(args.seed)
+    k_world, k_pol = jax.random.split(key)
+    inputs = world_batch(k_world, batch, args.tg)
+    num_steps = env.config.episode_steps
+    if mode == "tg":
+        fn, call = R.make_rollout(env), inputs
+    else:
+        policy_fn, params = random_policy(env, k_pol, batch, args.policy_noise)
+        fn = R.make_rollout(env, policy_fn=policy_fn, params_axis=0)
+        call = (*inputs, params)
+    timing = time_jitted(fn, call, args.repeats)
+    res = timing["out"]
+    row = {"mode": mode, **_rates(timing, batch, num_steps, env.config.substeps)}
+    row["fell_rate"] = float(np.mean(np.asarray(res.fell)))
+    row["nan_rate"] = float(np.mean(np.asarray(res.nan)))
+    return row
+
+
+# ---------------------------------------------------------- MuJoCo C reference
+def c_reference(env: A1Env, args) -> dict[str, Any]:
+    """MuJoCo C, one thread, one world; times only the mj_step + PD loop."""
+    import mujoco
+
+    cfg = env.config
+    env_type, param, cell = terrain.parse_env(args.c_env)
+    task = terrain.EnvTask(jnp.int32(env_type), jnp.float32(param))
+    key = jax.random.key(args.seed)
+    genotype = jnp.asarray(tg.parse_tg(STEP_TG if args.tg == "random" else args.tg))
+    nominal = cell if cell is not None else env_type * terrain.NUM_VARIANTS
+    state = jax.jit(env.reset)(genotype, task, key, jnp.int32(nominal))
+    targets = np.asarray(_tg_joint_targets(env, genotype, state.phase, cfg.episode_steps))
+    m = copy.copy(env.mj_model)  # a deep copy; env.mj_model keeps its heightfield
+    m.hfield_data[:] = np.asarray(terrain.to_hfield_data(terrain.heights(task, key)))
+    d = mujoco.MjData(m)
+    kp, kd = np.tile(np.asarray(cfg.kp), 4), np.tile(np.asarray(cfg.kd), 4)
+    qpos0 = np.asarray(state.data.qpos, np.float64)
+    wall, steps, episodes, dist = 0.0, 0, 0, []
+    while steps < args.c_min_steps or episodes == 0:
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = qpos0
+        mujoco.mj_forward(m, d)
+        wall += _c_episode(m, d, targets, kp, kd, cfg.substeps)
+        steps += targets.shape[0] * cfg.substeps
+        episodes += 1
+        dist.append(float(d.qpos[0] - qpos0[0]))
+    return {
+        "env": args.c_env,
+        "tg": tg.format_tg(np.asarray(genotype)),
+        "physics_steps": steps,
+        "episodes": episodes,
+        "wall_s": wall,
+        "steps_per_s": steps / wall,
+        "episodes_per_s": episodes / wall,
+        "distance_x": dist[0],
+        "timed": "mj_step + PD torque law only (targets precomputed, resets untimed)",
+    }
+
+
+def _c_episode(m, d, targets: np.ndarray, kp: np.ndarray, kd: np.ndarray, substeps: int) -> float:
+    """Runs one episode of precomputed joint targets; returns its wall time."""
+    import mujoco
+
+    q, qd = d.qpos[NQ_BASE:], d.qvel[6:]  # views into MjData
+    t0 = time.perf_counter()
+    for q_target in targets:
+        for _ in range(substeps):
+            d.ctrl[:] = kp * (q_target - q) - kd * qd
+            mujoco.mj_step(m, d)
+    return time.perf_counter() - t0
+
+
+@jax.jit
+def _ik_targets(genotype, phases, hip_y, foot_height):
+    feet = jax.vmap(lambda p: tg.foot_targets(genotype, p, hip_y, foot_height))(phases)
+    return jax.vmap(kinematics.legs_ik)(feet)
+
+
+def _tg_joint_targets(env: A1Env, genotype, phase0, num_steps: int) -> jax.Array:
+    """(T, 12) joint targets of the open-loop TG: the env's phase advance, Eq. (1), IK."""
+    def adv(phase, _):
+        phase = tg.advance_phase(phase, jnp.zeros(4), env.config.ctrl_dt)
+        return phase, phase
+
+    _, phases = jax.lax.scan(adv, phase0, None, length=num_steps)
+    hip_y = jnp.asarray(kinematics.L_HIP)
+    return _ik_targets(genotype, phases, hip_y, env.config.foot_height)
+
+
+# ---------------------------------------------------------------- fall-through
+def surface_lower_bound(h: jax.Array, x: jax.Array, y: jax.Array) -> jax.Array:
+    """Lowest terrain height at (x, y) over both triangulations of the sample cell.
+
+    MuJoCo draws a heightfield as two triangles per sample cell; whichever diagonal it
+    uses, the surface is at or above this value, so a point below it is through the
+    terrain (no false positives from interpolation).
+    """
+    fx = jnp.clip((x - terrain.X_MIN) / terrain.DX, 0.0, terrain.NX - 1.001)
+    fy = jnp.clip((y - terrain.Y_MIN) / terrain.DY, 0.0, terrain.NY - 1.001)
+    i, j = jnp.floor(fx).astype(jnp.int32), jnp.floor(fy).astype(jnp.int32)
+    a, b = fx - i, fy - j
+    h00, h10, h01, h11 = h[i, j], h[i + 1, j], h[i, j + 1], h[i + 1, j + 1]
+    diag_a = jnp.where(a >= b, h00 + a * (h10 - h00) + b * (h11 - h10),
+                       h00 + b * (h01 - h00) + a * (h11 - h01))
+    diag_b = jnp.where(a + b <= 1.0, h00 + a * (h10 - h00) + b * (h01 - h00),
+                       h11 + (1 - a) * (h01 - h11) + (1 - b) * (h10 - h11))
+    return jnp.minimum(diag_a, diag_b)
+
+
+def _clearance(state) -> tuple[jax.Array, jax.Array]:
+    """(lowest foot-centre height above the terrain, trunk height above it)."""
+    qpos = state.data.qpos
+    h = state.hfield.reshape(terrain.NY, terrain.NX).T * terrain.Z_RANGE + terrain.Z_BASE
+    feet = qpos[:3] + kinematics.legs_fk(qpos[NQ_BASE:]) @ quat_to_mat(qpos[3:7]).T
+    ground = jax.vmap(lambda p: surface_lower_bound(h, p[0], p[1]))(feet)
+    trunk = qpos[2] - surface_lower_bound(h, qpos[0], qpos[1])
+    return jnp.min(feet[:, 2] - ground), trunk
+
+
+def make_clearance_rollout(env: A1Env, num_steps: int):
+    """Jitted open-loop episodes that also return, per world, the minimum over control
+    steps of the foot and trunk clearances, plus fell / nan flags."""
+    def episode(genotype, task, key, cell):
+        state = env.reset(genotype, task, key, cell)
+
+        def body(s, _):
+            s = env.step(s, jnp.zeros(env.action_size))
+            return s, _clearance(s)
+
+        s, (foot, trunk) = jax.lax.scan(body, state, None, length=num_steps)
+        return jnp.min(foot), jnp.min(trunk), s.done > 0, s.nan > 0
+
+    return jax.jit(jax.vmap(episode))
+
+
+def fall_through_batch(key: jax.Array, batch: int):
+    """Alternating standing / stepping worlds on stairs and uneven cells, extremes of
+    the parameter first (+max, -max, ...), with parameter noise."""
+    order = np.array([v for k in range(10) for v in (19 - k, k)])
+    cell_list = np.stack([t * terrain.NUM_VARIANTS + order for t in STAIRS_AND_UNEVEN], 1).reshape(-1)
+    i = np.arange(batch)
+    cells = jnp.asarray(cell_list[(i // 2) % cell_list.size], jnp.int32)
+    specs = np.stack([tg.parse_tg(STAND_TG), tg.parse_tg(STEP_TG)])
+    genotypes = jnp.asarray(specs[i % 2])
+    tasks, keys = R.cell_batch(cells, key, noise=True)
+    return genotypes, tasks, keys, cells
+
+
+def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
+    """Fall-through rate and steps/s at one solver iteration count."""
+    cfg = dataclasses.replace(cfg, solver_iterations=iterations)
+    env = A1Env(cfg)
+    batch = args.fall_batch or max(args.batch_sizes)
+    inputs = fall_through_batch(jax.random.key(args.seed + 1), batch)
+    timing = time_jitted(make_clearance_rollout(env, cfg.episode_steps), inputs, args.repeats)
+    foot, trunk, fell, nan = (np.asarray(a) for a in timing["out"])
+    through = (foot < -args.fall_tol) | (trunk < 0.0)
+    stand = np.arange(batch) % 2 == 0
+    types = np.asarray(inputs[1].env_type)
+    row = {"solver_iterations": iterations, "ls_iterations": cfg.ls_iterations}
+    row.update(_rates(timing, batch, cfg.episode_steps, cfg.substeps))
+    row.update({
+        "fall_through_rate": float(through.mean()),
+        "fall_through_standing": float(through[stand].mean()),
+        "fall_through_stepping": float(through[~stand].mean()) if (~stand).any() else None,
+        "fall_through_stairs": _mean_or_none(through[types == 1]),
+        "fall_through_uneven": _mean_or_none(through[types == 2]),
+        "min_foot_clearance_m": float(np.nanmin(foot)),
+        "min_trunk_clearance_m": float(np.nanmin(trunk)),
+        "fell_rate": float(fell.mean()),
+        "nan_rate": float(nan.mean()),
+    })
+    return row
+
+
+def _mean_or_none(a: np.ndarray):
+    return float(a.mean()) if a.size else None
+
+
+# --------------------------------------------------------------- largest batch
+def _is_oom(e: Exception) -> bool:
+    msg = str(e).lower()
+    return "resource_exhausted" in msg or "out of memory" in msg
+
+
+def find_max_batch(env: A1Env, start: int, args) -> dict[str, Any]:
+    """Doubles the TG-only batch from ``start`` until out of memory (or the cap)."""
+    if jax.default_backend() == "cpu":
+        return {"skipped": "CPU backend: host memory is not the limit worth measuring"}
+    largest, tried, batch = None, [], start
+    while batch <= args.max_batch_cap:
+        args_one = argparse.Namespace(**{**vars(args), "repeats": 1})
+        try:
+            row = bench_rollout(env, "tg", batch, args_one)
+        except Exception as e:  # noqa: BLE001 - only OOM is expected, the rest re-raised
+            if not _is_oom(e):
+                raise
+            tried.append({"batch": batch, "oom": True})
+            break
+        tried.append({"batch": batch, "oom": False, "steps_per_s": row["steps_per_s"],
+                      "compile_s": row["compile_s"]})
+        largest, batch = batch, batch * 2
+    return {"largest_batch": largest, "cap": args.max_batch_cap, "tried": tried}
+
+
+# ---------------------------------------------------------------------- output
+def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
+    """Plain-text table; columns are (header, key, format)."""
+    cells = [[h for h, _, _ in columns]]
+    for r in rows:
+        cells.append(["-" if r.get(k) is None else format(r[k], f) for _, k, f in columns])
+    widths = [max(len(row[i]) for row in cells) for i in range(len(columns))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+ROLLOUT_COLUMNS = [
+    ("mode", "mode", "s"), ("batch", "batch", "d"), ("compile s", "compile_s", ".1f"),
+    ("wall s", "best_s", ".3f"), ("physics steps/s", "steps_per_s", ",.0f"),
+    ("episodes/s", "episodes_per_s", ",.1f"), ("fell", "fell_rate", ".2f"),
+]
+FALL_COLUMNS = [
+    ("iterations", "solver_iterations", "d"), ("ls", "ls_iterations", "d"),
+    ("batch", "batch", "d"), ("compile s", "compile_s", ".1f"),
+    ("physics steps/s", "steps_per_s", ",.0f"), ("fall-through", "fall_through_rate", ".3f"),
+    ("standing", "fall_through_standing", ".3f"), ("stepping", "fall_through_stepping", ".3f"),
+    ("min foot gap m", "min_foot_clearance_m", "+.4f"), ("fell", "fell_rate", ".2f"),
+    ("nan", "nan_rate", ".2f"),
+]
+
+
+def environment_info() -> dict[str, Any]:
+    def version(name):
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+
+    dev = jax.devices()[0]
+    return {
+        "device_kind": dev.device_kind,
+        "platform": dev.platform,
+        "num_devices": jax.device_count(),
+        "cpu_count": os.cpu_count(),
+        "host": platform.platform(),
+        "jax": jax.__version__,
+        "mujoco": version("mujoco"),
+        "mujoco_mjx": version("mujoco-mjx"),
+        "compile_cache_dir": jax.config.jax_compilation_cache_dir,
+    }
+
+
+def report(result: dict[str, Any]) -> str:
+    """The readable summary printed by ``main``."""
+    info, cfg = result["environment"], result["config"]
+    out = [
+        f"device: {info['device_kind']} ({info['platform']}, {info['num_devices']} device(s)); "
+        f"jax {info['jax']}, mujoco {info['mujoco']}, mjx {info['mujoco_mjx']}",
+        f"episodes of {result['args']['seconds']} s = {cfg['episode_steps']} control steps x "
+        f"{cfg['substeps']} substeps; solver iterations {cfg['solver_iterations']}, "
+        f"ls {cfg['ls_iterations']}; TGs: {result['args']['tg']}; per-world terrain over the "
+        "4x20 grid with noise",
+        "",
+        _table(result["mjx"], ROLLOUT_COLUMNS),
+    ]
+    c = result.get("mujoco_c")
+    if c:
+        out += ["", f"MuJoCo C, 1 thread, {c['env']}, {c['tg']}: {c['steps_per_s']:,.0f} physics "
+                f"steps/s ({c['episodes']} episodes, {c['physics_steps']} steps; timed: {c['timed']})"]
+    if result.get("fall_through"):
+        out += ["", f"fall-through (foot centre > {result['args']['fall_tol']} m below the terrain "
+                "or trunk below it, at any control step; stairs + uneven, standing + stepping):",
+                _table(result["fall_through"], FALL_COLUMNS)]
+    if result.get("max_batch"):
+        mb = result["max_batch"]
+        out += ["", "largest batch: " + (mb.get("skipped") or f"{mb['largest_batch']} (tried {mb['tried']})")]
+    return "\n".join(out)
+
+
+# ------------------------------------------------------------------------ main
+def _int_list(s: str) -> list[int]:
+    try:
+        vals = [int(v) for v in s.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a comma-separated list of integers") from None
+    if not vals or min(vals) < 1:
+        raise argparse.ArgumentTypeError(f"{s!r}: give positive integers")
+    return vals
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="eetg_jax bench",
+        description="MJX physics steps/s and episodes/s against batch size, a MuJoCo C "
+        "reference on the same model, and a contact-solver fall-through check.",
+        epilog="Each batch size and solver setting is one compile (20-60 s on a GPU). GPU "
+        "example (4 compiles): --batch-sizes 16384 --fall-through --solver-iterations 1,2 "
+        "--fall-batch 4096 --repeats 3 --no-compile-cache --json bench_gpu.json",
+    )
+    p.add_argument("--batch-sizes", type=_int_list, default=[16, 64],
+                   help="worlds per call, comma-separated (default 16,64; on a GPU e.g. "
+                   "1024,2048,4096,8192,16384); each size is one compile")
+    p.add_argument("--policy-batch-sizes", type=_int_list, default=None,
+                   help="batch sizes of the policy rollouts (default: --batch-sizes)")
+    p.add_argument("--rollouts", default="tg,policy",
+                   help="which MJX rollouts: tg (open loop), policy (random MLP per world), "
+                   "comma-separated, or none (default tg,policy)")
+    p.add_argument("--seconds", type=float, default=1.0, help="episode length in seconds (default 1.0)")
+    p.add_argument("--repeats", type=int, default=2, help="timed calls per measurement; best and median kept (default 2)")
+    p.add_argument("--tg", default="random",
+                   help="TG of every MJX world: 'random' (uniform over the TG ranges, default) or a "
+                   "spec like swing=0.04,lift=0.04,gait=trot; the C reference uses the spec, or "
+                   f"{STEP_TG} when random")
+    p.add_argument("--policy-noise", type=float, default=0.05,
+                   help="std of the noise added to the MLP's initial weights (default 0.05)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--c-env", default="uneven:19", help="cell of the MuJoCo C reference (default uneven:19)")
+    p.add_argument("--c-min-steps", type=int, default=20000,
+                   help="MuJoCo C: repeat episodes until this many physics steps (default 20000)")
+    p.add_argument("--no-c", action="store_true", help="skip the MuJoCo C reference")
+    p.add_argument("--fall-through", action="store_true", help="run the contact-solver fall-through check")
+    p.add_argument("--solver-iterations", type=_int_list, default=[1, 2, 4],
+                   help="solver iteration counts of the fall-through check (default 1,2,4)")
+    p.add_argument("--fall-batch", type=int, default=None,
+                   help="worlds of the fall-through check (default: the largest batch size)")
+    p.add_argument("--fall-tol", type=float, default=0.015,
+                   help="a foot centre this far below the terrain counts as fallen through (m, default 0.015)")
+    p.add_argument("--find-max-batch", action="store_true",
+                   help="GPU only: double the TG-only batch from twice the largest size until out of memory")
+    p.add_argument("--max-batch-cap", type=int, default=1 << 20, help="stop --find-max-batch here (default 1048576)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="turn the persistent compile cache off, so compile times are real compiles")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="EnvConfig override, e.g. ls_iterations=5 (repeatable)")
+    p.add_argument("--json", metavar="PATH", help="write every number, the config and versions as JSON")
+    return p
+
+
+def run(args) -> dict[str, Any]:
+    """Runs the benchmark described by parsed ``args``; returns the JSON-able result."""
+    if args.no_compile_cache:
+        jax.config.update("jax_enable_compilation_cache", False)
+    cfg = apply_overrides(EnvConfig(episode_seconds=args.seconds), args.set or [])
+    env = A1Env(cfg)
+    modes = [m for m in args.rollouts.split(",") if m and m != "none"]
+    if any(m not in ("tg", "policy") for m in modes):
+        raise ValueError(f"--rollouts {args.rollouts!r}: allowed tg, policy, none")
+    sizes = {"tg": args.batch_sizes, "policy": args.policy_batch_sizes or args.batch_sizes}
+    mjx_rows = [bench_rollout(env, m, b, args) for m in modes for b in sizes[m]]
+    result = {
+        "environment": environment_info(),
+        "args": {k: v for k, v in vars(args).items() if k != "json"},
+        "config": {**to_dict(cfg), "episode_steps": cfg.episode_steps},
+        "mjx": mjx_rows,
+        "mujoco_c": None if args.no_c else c_reference(env, args),
+        "fall_through": [fall_through(cfg, n, args) for n in args.solver_iterations] if args.fall_through else None,
+    }
+    if args.find_max_batch:
+        result["max_batch"] = find_max_batch(env, 2 * max(args.batch_sizes), args)
+    return result
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """CLI entry point (``python -m eetg_jax bench``); prints a table, writes --json."""
+    args = build_parser().parse_args(argv)
+    result = run(args)
+    print(report(result))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=1)
+        print(f"wrote {args.json}")
+    return result

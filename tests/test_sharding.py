@@ -1,0 +1,118 @@
+"""Sharded rollouts on 2 (forced host) devices give the numbers of one device."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from eetg_jax import sharding
+
+SCRIPT = r"""
+import json
+import jax
+import jax.numpy as jnp
+import numpy as np
+from eetg_jax.utils import enable_compile_cache
+
+enable_compile_cache()
+from eetg_jax import rollout as R, sharding, tg
+from eetg_jax.config import EnvConfig
+from eetg_jax.env import A1Env
+
+env = A1Env(EnvConfig(episode_seconds=0.25))  # 15 control steps
+ro = R.make_rollout(env)
+cells = jnp.array([5, 27, 41, 58, 66, 79], jnp.int32)
+tasks, keys = R.cell_batch(cells, jax.random.key(3), noise=True)
+genotypes = tg.random_genotypes(jax.random.key(4), 6)
+first5 = lambda t: jax.tree.map(lambda a: a[:5], t)
+
+
+def summary(res):
+    out = {k: np.asarray(getattr(res, k)).tolist() for k in ("ret", "distance_x", "steps", "fell")}
+    out["terms"] = {k: np.asarray(v).tolist() for k, v in res.terms.items()}
+    return out
+
+
+mesh, pop = sharding.population_sharding()
+sharded = sharding.shard_rollout(ro, mesh)
+one = ro(genotypes, tasks, keys, cells)
+two = sharded(genotypes, tasks, keys, cells)
+padded = sharded(*first5((genotypes, tasks, keys, cells)))  # 5 worlds padded to 6
+
+
+@jax.jit
+def fake(genotypes, tasks, keys, cells, params):
+    w, scale = params
+    v = genotypes.sum(1) + w.sum(1) * scale + tasks.param
+    return R.RolloutResult(ret=v, distance_x=2 * v, mean_vx=v, fell=v > 0, nan=v < -1e9,
+                           steps=cells, terms={"a": v}, obs=jnp.stack([v, -v, v], 0)[..., None],
+                           obs_mask=jnp.ones((3, v.shape[0])))
+
+
+params = (jnp.arange(5 * 3.0).reshape(5, 3), jnp.float32(0.5))
+f1 = fake(*first5((genotypes, tasks, keys, cells)), params)
+f2 = sharding.shard_rollout(fake, mesh, params_axis=(0, None))(*first5((genotypes, tasks, keys, cells)), params)
+print("RESULT " + json.dumps({
+    "devices": jax.device_count(),
+    "sharded_over": len(two.ret.sharding.device_set),
+    "one": summary(one), "two": summary(two), "padded": summary(padded),
+    "fake_one": [np.asarray(f1.ret).tolist(), np.asarray(f1.obs).tolist()],
+    "fake_two": [np.asarray(f2.ret).tolist(), np.asarray(f2.obs).tolist()],
+}))
+"""
+
+
+@pytest.fixture(scope="module")
+def two_device_run():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))
+    return json.loads(line[len("RESULT "):])
+
+
+def _close(a, b, tol=1e-6):
+    """Equal to ``tol`` (absolute and relative). The SPMD-compiled program rounds a few
+    float32 ulps differently from the one-device one (measured: returns of ~1 differ by
+    <= 7e-7 after 15 steps; worlds never interact)."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _close(a[k], b[k], tol)
+        return
+    np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=tol, atol=tol)
+
+
+def test_two_devices_were_used(two_device_run):
+    assert two_device_run["devices"] == 2
+    assert two_device_run["sharded_over"] == 2
+
+
+def test_sharded_rollout_matches_one_device(two_device_run):
+    one, two = two_device_run["one"], two_device_run["two"]
+    assert one["steps"] == two["steps"] and one["fell"] == two["fell"]
+    _close(one, two)
+
+
+def test_padding_to_the_device_count_is_stripped(two_device_run):
+    one, padded = two_device_run["one"], two_device_run["padded"]
+    assert len(padded["ret"]) == 5
+    _close({k: v[:5] for k, v in one.items() if k != "terms"}, {k: v for k, v in padded.items() if k != "terms"})
+
+
+def test_per_world_params_are_sharded_and_shared_ones_replicated(two_device_run):
+    _close(two_device_run["fake_one"][0], two_device_run["fake_two"][0], 0)
+    _close(two_device_run["fake_one"][1], two_device_run["fake_two"][1], 0)
+    assert len(two_device_run["fake_two"][1][0]) == 5  # time-major obs stripped on axis 1
+
+
+def test_init_distributed_does_nothing_without_configuration(monkeypatch):
+    for name in ("EETG_COORDINATOR", "EETG_NUM_PROCESSES", "EETG_PROCESS_ID"):
+        monkeypatch.delenv(name, raising=False)
+    assert sharding.init_distributed() is False
+    monkeypatch.setenv("EETG_COORDINATOR", "localhost:1234")
+    with pytest.raises(ValueError, match="missing"):
+        sharding.init_distributed()
