@@ -41,23 +41,24 @@ def resolve_eetg_config(args) -> eetg.EETGConfig:
 
 
 def run_eetg(cfg: eetg.EETGConfig, run_dir: str, resume: bool = False, progress: bool = True,
-             stop_after: int | None = None, evaluate: bool = True) -> dict:
+             stop_after: int | None = None, evaluate: bool = True, pieces: eetg.Pieces | None = None) -> dict:
     """Trains EETG into run_dir and returns the summary (also written as summary.json)."""
     run = RunDir(run_dir, resume=resume)
     if resume and (run.path / "config.json").exists():
         saved = json.loads((run.path / "config.json").read_text())
+        saved.pop("algorithm", None)
         if saved != json.loads(json.dumps(cfgmod.to_dict(cfg))):
             raise ValueError(f"--resume with a different configuration than {run.path / 'config.json'}")
     run.write_json("config.json", {"algorithm": "eetg", **cfgmod.to_dict(cfg)})
     t0 = time.time()
-    pieces = eetg.build(cfg)
+    pieces = pieces or eetg.build(cfg)
     phases = eetg.make_phases(cfg, pieces)
     carry, rows = run_phases(run, phases, eetg.initial_carry(cfg, pieces), cfg.seed, resume, progress, stop_after)
     if stop_after is not None and len(rows) < sum(p.num_chunks for p in phases):
-        return {"stopped_after": len(rows)}
+        return {"stopped_after": len(rows), "carry": carry}
     summary = _summarise(cfg, pieces, carry, rows, time.time() - t0, run, evaluate)
     run.write_json("summary.json", summary)
-    return summary
+    return {**summary, "carry": carry}
 
 
 def _summarise(cfg, pieces, carry, rows, seconds, run, evaluate):

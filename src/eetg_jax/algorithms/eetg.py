@@ -33,7 +33,9 @@ class EETGConfig:
 
     env: EnvConfig = EnvConfig(episode_seconds=2.0)
     me: qd.MEConfig = qd.MEConfig(batch_size=64, qd_offset=-100.0)
-    ars: ars.ARSConfig = ars.ARSConfig(num_directions=16, top_directions=8, step_size=0.02, noise_std=0.03)
+    # Small steps and noise: the MLP has ~9k parameters, and noise of 0.03 per parameter
+    # already wrecks the gait (measured, docs/choices.md).
+    ars: ars.ARSConfig = ars.ARSConfig(num_directions=16, top_directions=8, step_size=0.005, noise_std=0.005)
     policy: common.PolicySpec = common.PolicySpec()
     tg_episodes: int = 1_032  # 8 random + 16 x 64 offspring
     policy_episodes: int = 1_536  # 48 iterations x 32 rollouts
@@ -68,7 +70,7 @@ def presets() -> dict[str, EETGConfig]:
     paper = EETGConfig(
         env=EnvConfig(episode_seconds=5.0),
         me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
-        ars=ars.ARSConfig(num_directions=1024, top_directions=512, step_size=0.02, noise_std=0.03),
+        ars=ars.ARSConfig(num_directions=1024, top_directions=512, step_size=0.005, noise_std=0.005),
         tg_episodes=384_000,
         policy_episodes=4_608_000,
         me_chunk=4,

@@ -1,0 +1,113 @@
+"""EETG end to end on the real simulator: the grid and the policy improve; resume is exact."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eetg_jax import qd, tg
+from eetg_jax.algorithms import eetg
+from eetg_jax.config import EnvConfig
+from eetg_jax.es import ars
+from eetg_jax.evaluation import Deployment
+from eetg_jax.train_cli import run_eetg
+
+CFG = eetg.EETGConfig(
+    env=EnvConfig(episode_seconds=1.0),
+    me=qd.MEConfig(batch_size=32, qd_offset=-100.0),
+    ars=ars.ARSConfig(num_directions=8, top_directions=4, step_size=0.005, noise_std=0.005),
+    tg_episodes=8 + 4 * 32,
+    policy_episodes=16 * 16,
+    me_chunk=2,
+    ars_chunk=4,
+    eval_replications=1,
+    eval_batch=80,
+    seed=3,
+)
+
+
+@pytest.fixture(scope="module")
+def pieces():
+    return eetg.build(CFG)
+
+
+@pytest.fixture(scope="module")
+def full_run(pieces, tmp_path_factory):
+    d = tmp_path_factory.mktemp("eetg") / "run"
+    out = run_eetg(CFG, d, progress=False, pieces=pieces, evaluate=False)
+    return d, out
+
+
+def test_run_directory_contract(full_run):
+    d, out = full_run
+    for name in ("config.json", "history.csv", "summary.json", "grid.png", "qd_score.png", "coverage.png", "ars_return.png"):
+        assert (d / name).exists(), name
+    header = (d / "history.csv").read_text().splitlines()[0].split(",")
+    for col in ("phase", "evaluations", "qd_score", "coverage", "max_fitness", "mean_return"):
+        assert col in header
+    summary = json.loads((d / "summary.json").read_text())
+    assert summary["episodes"] == {"tg_optimisation": 136, "policy_optimisation": 256, "total": 392,
+                                   "budget_tg": 136, "budget_policy": 256}
+    assert json.loads((d / "config.json").read_text())["me"]["batch_size"] == 32
+
+
+def test_map_elites_improves_the_grid(full_run):
+    rows = [r for r in _history(full_run[0]) if r["phase"] == "map_elites"]
+    qd_scores = [float(r["qd_score"]) for r in rows]
+    assert qd_scores == sorted(qd_scores) and qd_scores[-1] > qd_scores[0]
+    assert float(rows[-1]["coverage"]) > 0.5
+    rep = full_run[1]["carry"]["me"].repertoire
+    assert np.all(np.isfinite(np.asarray(rep.fitnesses)[np.asarray(rep.filled)]))
+
+
+def test_ars_improves_the_policy(pieces):
+    """ARS phase of EETG (ars_scan) on a grid whose non-beam cells hold a plain trot."""
+    trot = jnp.asarray(tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot"))
+    rep = qd.init_repertoire().replace(genotypes=jnp.tile(trot, (80, 1)), fitnesses=jnp.zeros(80),
+                                       filled=jnp.arange(80) < 60)
+    state = ars.ars_init(jax.random.key(0), pieces.env.observation_size, pieces.net.num_params, CFG.ars,
+                         init_params=pieces.net.init(jax.random.key(1)))
+    cells = jnp.arange(0, 60, 4, dtype=jnp.int32)[:8]
+    score = jax.jit(lambda p, norm: jnp.mean(pieces.evaluate_fn(jax.random.key(99), jnp.tile(p, (16, 1)), norm, cells, rep.genotypes[cells])[0]))
+    before = float(score(state.policy_params, state.normalizer))  # zero residual = the TG alone
+    for c in range(5):
+        state, metrics = pieces.ars_chunk(jax.random.key(c), state, rep)
+        assert np.isfinite(float(metrics["mean_return"]))
+    after = float(score(state.policy_params, state.normalizer))
+    assert after > before + 0.2, (before, after)
+
+
+def test_resumed_run_equals_uninterrupted_run(full_run, pieces, tmp_path):
+    d = tmp_path / "killed"
+    partial = run_eetg(CFG, d, progress=False, pieces=pieces, stop_after=3, evaluate=False)
+    assert partial["stopped_after"] == 3  # killed in the ARS phase, after 2 ME chunks + 1 ARS chunk
+    resumed = run_eetg(CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False)
+    a, b = full_run[1]["carry"], resumed["carry"]
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert _history(d) == _history(full_run[0]) or [r["qd_score"] for r in _history(d)] == [r["qd_score"] for r in _history(full_run[0])]
+
+
+def test_bad_run_dir_and_config_errors(tmp_path, full_run):
+    with pytest.raises(FileExistsError, match="already exists"):
+        run_eetg(CFG, full_run[0], progress=False)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        run_eetg(CFG, tmp_path / "nothing", resume=True, progress=False)
+    from eetg_jax.config import apply_overrides
+    with pytest.raises(KeyError, match="unknown config key 'me.batch'"):
+        apply_overrides(CFG, ["me.batch=3"])
+    other = dataclasses.replace(CFG, seed=4)
+    with pytest.raises(ValueError, match="different configuration"):
+        run_eetg(other, full_run[0], resume=True, progress=False)
+
+
+def _history(d):
+    import csv
+    with open(d / "history.csv") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r.pop("wall_seconds", None)
+    return rows
