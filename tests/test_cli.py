@@ -1,0 +1,55 @@
+"""The command line: JSON contract, reproducibility and clear errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+from eetg_jax import cli
+
+
+def _run(capsys, argv):
+    code = cli.main(argv)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_rollout_json_contract_and_reproducible(capsys):
+    argv = ["rollout", "--env", "slope:10", "--tg", "swing=0.08,turn=0,lift=0.05,y=0,gait=trot", "--seconds", "1", "--json"]
+    code, out, _ = _run(capsys, argv)
+    assert code == 0
+    a = json.loads(out)
+    for k in ("return", "distance_x", "mean_vx", "fell", "steps", "seconds"):
+        assert k in a
+    assert a["steps"] == 60 and a["seconds"] == pytest.approx(1.0) and not a["fell"]
+    _, out2, _ = _run(capsys, argv)
+    b = json.loads(out2)
+    assert (a["return"], a["distance_x"]) == (b["return"], b["distance_x"])
+
+
+def test_terrain_npz_contract(capsys, tmp_path):
+    path = tmp_path / "t.npz"
+    code, _, _ = _run(capsys, ["terrain", "--env", "slope=5.0", "--npz", str(path), "--png", str(tmp_path / "t.png")])
+    assert code == 0 and (tmp_path / "t.png").stat().st_size > 1000
+    z = np.load(path)
+    assert z["heights"].shape == (z["x"].size, z["y"].size)
+    np.testing.assert_allclose(z["start"], [0.0, 0.0])
+    far = z["x"] > 1.0
+    slope = np.polyfit(z["x"][far], z["heights"][far, z["y"].size // 2], 1)[0]
+    assert np.rad2deg(np.arctan(slope)) == pytest.approx(5.0, abs=0.05)
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["rollout", "--env", "lava:3"], "unknown environment type 'lava'; allowed: slope, stairs, uneven, beam"),
+    (["rollout", "--env", "stairs:20"], "bad cell index '20' for stairs; allowed: 0..19"),
+    (["rollout", "--tg", "swing=0.2"], "swing=0.2 out of range [0, 0.08]"),
+    (["rollout", "--tg", "gait=gallop"], "unknown gait 'gallop'"),
+    (["rollout", "--set", "reward.speed=1"], "unknown config key 'reward.speed'"),
+    (["eetg", "--config", "huge"], "unknown config 'huge'; allowed: small, paper"),
+    (["eetg", "--set", "me.batch=3"], "unknown config key 'me.batch'"),
+    (["eetg", "--resume", "--run-dir", "/nonexistent/run"], "no checkpoint to resume"),
+    (["fly"], "unknown command 'fly'"),
+])
+def test_bad_input_gets_a_clear_error(capsys, argv, msg):
+    code, _, err = _run(capsys, argv)
+    assert code == 2 and msg in err, err
