@@ -116,3 +116,17 @@ def test_cma_adapter_maximises_a_quadratic_peak():
     assert best[-1] > best[0]
     assert float(cmaes_pmtg.negated_fitness(jnp.asarray(2.0))) == -2.0
     assert float(cmaes_pmtg.negated_fitness(jnp.asarray(jnp.nan))) == np.inf
+
+
+def test_table_and_figures_from_returns(tmp_path):
+    rng = np.random.default_rng(0)
+    results = {n: {"returns": rng.normal(size=(terrain.NUM_CELLS, 2)),
+                   "episodes": {"tg_optimisation": 1, "policy_optimisation": 2, "total": 3}}
+               for n in registry.ALGORITHMS}
+    registry.write_table(results, tmp_path)
+    registry.box_plot(results, registry.MAIN, tmp_path / "fig3.png", "Fig. 3")
+    registry.box_plot(results, registry.ABLATION, tmp_path / "fig4.png", "Fig. 4")
+    rows = (tmp_path / "table1.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(registry.ALGORITHMS)
+    assert rows[1].startswith("EETG,1,2,3,")
+    assert (tmp_path / "fig3.png").stat().st_size > 0 and (tmp_path / "fig4.png").stat().st_size > 0
