@@ -70,7 +70,9 @@ def presets() -> dict[str, EETGConfig]:
     paper = EETGConfig(
         env=EnvConfig(episode_seconds=5.0),
         me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
-        ars=ars.ARSConfig(num_directions=1024, top_directions=512, step_size=0.005, noise_std=0.005),
+        # 8192 rollouts per ARS iteration: the H100 measured 1.4M physics steps/s at 2048
+        # worlds and 3.3M at 16384 (docs/benchmarks.md), so the policy phase needs the width.
+        ars=ars.ARSConfig(num_directions=4096, top_directions=2048, step_size=0.005, noise_std=0.005),
         tg_episodes=384_000,
         policy_episodes=4_608_000,
         me_chunk=4,
