@@ -39,6 +39,7 @@ class EnvConfig:
     episode_seconds: float = 5.0
     ctrl_dt: float = 1.0 / 60.0
     substeps: int = 4  # physics steps (1/240 s) per control step
+    substep_unroll: int = 1  # lax.scan unroll of the substeps (a GPU speed lever, docs/benchmarks.md)
     # PD gains of the PyBullet A1 PMTG code (a1_facts.md section 5, QD/OE active set);
     # docs/open_loop_tgs.md compares them with others.
     kp: tuple[float, float, float] = (100.0, 200.0, 200.0)  # abduction, thigh, knee

@@ -146,7 +146,7 @@ class A1Env:
             data = mjx.step(model, data.replace(ctrl=tau))
             return data, jnp.sum(jnp.square(jnp.clip(tau, -33.5, 33.5)))
 
-        data, tau_sq = jax.lax.scan(substep, state.data, None, length=cfg.substeps)
+        data, tau_sq = jax.lax.scan(substep, state.data, None, length=cfg.substeps, unroll=cfg.substep_unroll)
         new = state.replace(
             data=data, phase=phase, freq=jnp.maximum(tg.F0 + f_res, 0.0),
             feet_prev=jnp.stack([feet, state.feet_prev[0]]), step_count=state.step_count + 1,
