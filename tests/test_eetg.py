@@ -13,7 +13,7 @@ from eetg_jax.algorithms import eetg
 from eetg_jax.config import EnvConfig
 from eetg_jax.es import ars
 from eetg_jax.evaluation import Deployment
-from eetg_jax.train_cli import run_eetg
+from eetg_jax.algorithms.registry import run_algorithm
 
 CFG = eetg.EETGConfig(
     env=EnvConfig(episode_seconds=1.0),
@@ -34,6 +34,10 @@ def pieces():
     return eetg.build(CFG)
 
 
+def run_eetg(cfg, run_dir, **kw):
+    return run_algorithm("eetg", cfg, str(run_dir), **kw)
+
+
 @pytest.fixture(scope="module")
 def full_run(pieces, tmp_path_factory):
     d = tmp_path_factory.mktemp("eetg") / "run"
@@ -49,8 +53,9 @@ def test_run_directory_contract(full_run):
     for col in ("phase", "evaluations", "qd_score", "coverage", "max_fitness", "mean_return"):
         assert col in header
     summary = json.loads((d / "summary.json").read_text())
-    assert summary["episodes"] == {"tg_optimisation": 136, "policy_optimisation": 256, "total": 392,
-                                   "budget_tg": 136, "budget_policy": 256}
+    ep = summary["episodes"]
+    assert (ep["tg_optimisation"], ep["policy_optimisation"], ep["total"]) == (136, 256, 392)
+    assert (ep["budget_tg"], ep["budget_policy"]) == (136, 256)
     assert json.loads((d / "config.json").read_text())["me"]["batch_size"] == 32
 
 
@@ -100,7 +105,7 @@ def test_bad_run_dir_and_config_errors(tmp_path, full_run):
     with pytest.raises(KeyError, match="unknown config key 'me.batch'"):
         apply_overrides(CFG, ["me.batch=3"])
     other = dataclasses.replace(CFG, seed=4)
-    with pytest.raises(ValueError, match="different configuration"):
+    with pytest.raises(ValueError, match="different algorithm or configuration"):
         run_eetg(other, full_run[0], resume=True, progress=False)
 
 

@@ -56,3 +56,18 @@ def per_type_medians(returns: np.ndarray) -> dict[str, float]:
     """Median total reward per environment type over its 20 cells x R replications."""
     r = returns.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS, -1)
     return {name: float(np.median(r[i])) for i, name in enumerate(terrain.ENV_TYPES)}
+
+
+def fill_empty(genotypes: np.ndarray, fitnesses: np.ndarray) -> np.ndarray:
+    """Genotypes [80, 5] for deployment: an empty cell (no elite) takes the best elite of
+    its type, else of the whole grid."""
+    out = np.array(genotypes, copy=True)
+    ok = np.isfinite(fitnesses)
+    if not ok.any():
+        return out
+    for c in np.where(~ok)[0]:
+        t = c // terrain.NUM_VARIANTS
+        same = [i for i in range(t * terrain.NUM_VARIANTS, (t + 1) * terrain.NUM_VARIANTS) if ok[i]]
+        pool = same or list(np.where(ok)[0])
+        out[c] = genotypes[max(pool, key=lambda i: fitnesses[i])]
+    return out

@@ -21,7 +21,7 @@ import numpy as np
 from eetg_jax import qd
 from eetg_jax.algorithms import common, eetg
 from eetg_jax.es import ars
-from eetg_jax.evaluation import Deployment
+from eetg_jax.evaluation import Deployment, fill_empty
 from eetg_jax.run_io import Phase
 
 
@@ -134,11 +134,11 @@ def deploy(cfg: ItrConfig, pieces: Pieces, carry: dict, replications: int) -> np
     return deploy_grid_policy(cfg, pieces.base, carry, replications)
 
 
-def deploy_grid_policy(cfg: eetg.EETGConfig, pieces: eetg.Pieces, carry: dict, replications: int) -> np.ndarray:
-    """Each cell's elite TG (empty cells: best elite of the type) with the one policy."""
-    from eetg_jax.train_cli import fill_empty  # driver module; imported late
-
+def deploy_grid_policy(cfg: eetg.EETGConfig, pieces: eetg.Pieces, carry: dict, replications: int,
+                       with_policy: bool = True) -> np.ndarray:
+    """Each cell's elite TG (empty cells: best elite of the type) with the one policy, or
+    (with_policy=False) the elite TGs alone, on the same noise draws."""
     rep = carry["me"].repertoire
     genotypes = fill_empty(np.asarray(rep.genotypes), np.asarray(rep.fitnesses))
     dep = Deployment(pieces.env, pieces.net, replications=replications, batch_size=cfg.eval_batch)
-    return dep.evaluate(jax.random.key(cfg.seed + 10_000), genotypes, _policy(carry))
+    return dep.evaluate(jax.random.key(cfg.seed + 10_000), genotypes, _policy(carry) if with_policy else None)

@@ -103,8 +103,12 @@ def spent_episodes(rows: list[dict], phases) -> dict[str, int]:
 
 
 def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: bool = True,
-                  stop_after: int | None = None, evaluate: bool = True) -> dict:
-    """Trains one algorithm into run_dir (resumable); returns and writes summary.json."""
+                  stop_after: int | None = None, evaluate: bool = True, pieces: Any = None) -> dict:
+    """Trains one algorithm into run_dir (resumable) and writes summary.json and plots.
+
+    Returns the summary plus "carry" (the final state pytree); a run stopped early by
+    ``stop_after`` returns {"stopped_after": chunks, "carry": ...}.
+    """
     algo = ALGORITHMS[name]
     run = RunDir(run_dir, resume=resume)
     cfg_dict = json.loads(json.dumps(cfgmod.to_dict(cfg)))
@@ -115,11 +119,12 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
             raise ValueError(f"--resume with a different algorithm or configuration than {saved_path}")
     run.write_json("config.json", {"algorithm": name, **cfg_dict})
     t0 = time.time()
-    pieces = algo.build(cfg)
+    pieces = pieces or algo.build(cfg)
     phases = algo.make_phases(cfg, pieces)
     carry, rows = run_phases(run, phases, algo.initial_carry(cfg, pieces), cfg.seed, resume, progress, stop_after)
     if len(rows) < sum(p.num_chunks for p in phases):
-        return {"stopped_after": len(rows)}
+        return {"stopped_after": len(rows), "carry": carry}
+    write_plots(run.path, rows, carry)
     spent = spent_episodes(rows, phases)
     summary = {
         "algorithm": name,
@@ -127,12 +132,37 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
         "wall_seconds": round(time.time() - t0, 1),
         "episodes": {**spent, "total": sum(spent.values()), "planned": planned_episodes(phases),
                      "budget_tg": cfg.tg_episodes, "budget_policy": cfg.policy_episodes},
+        "episodes_per_second": round(sum(spent.values()) / max(time.time() - t0, 1e-9), 1),
         "final": rows[-1] if rows else {},
     }
+    if "me" in carry:
+        fitness = np.asarray(carry["me"].repertoire.fitnesses)
+        summary["elite_fitness"] = [float(f) if np.isfinite(f) else None for f in fitness]
+        summary["map_elites"] = [r for r in rows if r.get("qd_score", "") != ""][-1]
     if evaluate:
         summary["evaluation"] = evaluate_run(run.path, cfg=cfg, pieces=pieces, carry=carry)
     run.write_json("summary.json", summary)
-    return summary
+    return {**summary, "carry": carry}
+
+
+def write_plots(path: Path, rows: list[dict], carry: Any) -> None:
+    """grid.png (elite fitness) for grid algorithms; QD score, coverage and ARS return
+    against episodes from the history rows."""
+    from eetg_jax import plots
+
+    path = Path(path)
+    if "me" in carry:
+        plots.plot_grid(np.asarray(carry["me"].repertoire.fitnesses), str(path / "grid.png"))
+    me = [r for r in rows if r.get("qd_score", "") != ""]
+    if me:
+        ev = [r["evaluations"] for r in me]
+        plots.plot_curves(ev, {"QD score": [r["qd_score"] for r in me]}, "episodes", "QD score", str(path / "qd_score.png"))
+        plots.plot_curves(ev, {"coverage": [r["coverage"] for r in me]}, "episodes", "coverage", str(path / "coverage.png"))
+    pol = [r for r in rows if str(r["phase"]).startswith("ars") and r.get("mean_return", "") != ""]
+    if pol:
+        plots.plot_curves([r["evaluations"] for r in pol], {"mean return": [r["mean_return"] for r in pol],
+                          "max return": [r.get("max_return", np.nan) for r in pol]}, "episodes", "ARS return",
+                          str(path / "ars_return.png"))
 
 
 def _load(run_path: Path):
@@ -156,11 +186,16 @@ def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=Non
         carry = restored[0]
     reps = replications or cfg.eval_replications
     returns = np.asarray(algo.deploy(cfg, pieces, carry, reps))
-    np.savez(run_path / "evaluation.npz", returns=returns)
+    arrays = {"returns": returns}
+    if name in ABLATION:  # EETG variants: the elite TGs alone on the same noise draws
+        arrays["tg_only"] = np.asarray(eetg_itr.deploy_grid_policy(cfg, pieces, carry, reps, with_policy=False))
+    np.savez(run_path / "evaluation.npz", **arrays)
     out = {"algorithm": name, "replications": reps, "median_return": per_type_medians(returns),
            "mean_return_per_cell": returns.mean(axis=1).tolist()}
+    if "tg_only" in arrays:
+        out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
     (run_path / "evaluation.json").write_text(json.dumps(out, indent=2))
-    return {k: out[k] for k in ("replications", "median_return")}
+    return {k: out[k] for k in ("replications", "median_return", "median_return_tg_only") if k in out}
 
 
 # ------------------------------------------------------------------ CLI
