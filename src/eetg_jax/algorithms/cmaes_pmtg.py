@@ -55,7 +55,7 @@ class CMAESPMTGConfig:
 
     env: EnvConfig = EnvConfig(episode_seconds=2.0, env_encoding=True)
     cma: CMAConfig = CMAConfig()
-    ars: ars.ARSConfig = ars.ARSConfig(num_directions=16, top_directions=8, step_size=0.02, noise_std=0.03)
+    ars: ars.ARSConfig = common.SMALL_ARS
     policy: common.PolicySpec = common.PolicySpec()
     independent: bool = False
     tg_episodes: int = 77

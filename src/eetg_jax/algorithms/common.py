@@ -40,6 +40,20 @@ def scaled_budget(algo: str, scale: float) -> tuple[int, int]:
     return int(round(tg_eps * scale)), int(round(pol_eps * scale))
 
 
+def ars_config(num_directions: int) -> ars.ARSConfig:
+    """The ARS settings every algorithm shares (only the population size varies), so
+    Table I compares TG priors, not ARS tuning: top half of the directions, step 0.005,
+    noise 0.005 (docs/choices.md: noise 0.03 wrecks the MLP's gait)."""
+    return ars.ARSConfig(num_directions=num_directions, top_directions=max(1, num_directions // 2),
+                         step_size=0.005, noise_std=0.005)
+
+
+SMALL_ARS = ars_config(16)  # CPU presets, one policy
+PAPER_ARS = ars_config(4096)  # 8192 rollouts per iteration: the width an H100 needs
+SMALL_IND_ARS = ars_config(2)  # per cell (x 80 cells) in the Ind. baselines
+PAPER_IND_ARS = ars_config(32)
+
+
 @dataclasses.dataclass(frozen=True)
 class PolicySpec:
     """The residual policy: an MLP on normalised observations (flat parameters)."""

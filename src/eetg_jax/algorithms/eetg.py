@@ -33,9 +33,7 @@ class EETGConfig:
 
     env: EnvConfig = EnvConfig(episode_seconds=2.0)
     me: qd.MEConfig = qd.MEConfig(batch_size=64, qd_offset=-100.0)
-    # Small steps and noise: the MLP has ~9k parameters, and noise of 0.03 per parameter
-    # already wrecks the gait (measured, docs/choices.md).
-    ars: ars.ARSConfig = ars.ARSConfig(num_directions=16, top_directions=8, step_size=0.005, noise_std=0.005)
+    ars: ars.ARSConfig = common.SMALL_ARS
     policy: common.PolicySpec = common.PolicySpec()
     tg_episodes: int = 1_032  # 8 random + 16 x 64 offspring
     policy_episodes: int = 1_536  # 48 iterations x 32 rollouts
@@ -72,7 +70,7 @@ def presets() -> dict[str, EETGConfig]:
         me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
         # 8192 rollouts per ARS iteration: the H100 measured 1.4M physics steps/s at 2048
         # worlds and 3.3M at 16384 (docs/benchmarks.md), so the policy phase needs the width.
-        ars=ars.ARSConfig(num_directions=4096, top_directions=2048, step_size=0.005, noise_std=0.005),
+        ars=common.PAPER_ARS,
         tg_episodes=384_000,
         policy_episodes=4_608_000,
         me_chunk=4,

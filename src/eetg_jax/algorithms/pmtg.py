@@ -45,7 +45,7 @@ class PMTGConfig:
     """
 
     env: EnvConfig = EnvConfig(episode_seconds=2.0, env_encoding=True)
-    ars: ars.ARSConfig = ars.ARSConfig(num_directions=16, top_directions=8, step_size=0.02, noise_std=0.03)
+    ars: ars.ARSConfig = common.SMALL_ARS
     policy: common.PolicySpec = common.PolicySpec()
     tg: str = FIXED_TG
     independent: bool = False
@@ -63,10 +63,9 @@ class PMTGConfig:
         return eetg.chunk_plan(self.policy_episodes // per_iteration, self.ars_chunk)
 
 
-# Per-cell ARS for Ind.: N=2, b=1 in small (one iteration = 320 episodes over the grid).
-SMALL_IND_ARS = ars.ARSConfig(num_directions=2, top_directions=1, step_size=0.02, noise_std=0.03)
-PAPER_IND_ARS = ars.ARSConfig(num_directions=32, top_directions=16, step_size=0.02, noise_std=0.03)
-PAPER_ARS = ars.ARSConfig(num_directions=1024, top_directions=512, step_size=0.02, noise_std=0.03)
+# ARS settings shared with EETG (common.ars_config); per-cell N=2, b=1 in small Ind.
+# (one iteration = 320 episodes over the grid).
+SMALL_IND_ARS, PAPER_IND_ARS, PAPER_ARS = common.SMALL_IND_ARS, common.PAPER_IND_ARS, common.PAPER_ARS
 
 
 def presets(independent: bool) -> dict[str, PMTGConfig]:
