@@ -53,3 +53,11 @@ def test_terrain_npz_contract(capsys, tmp_path):
 def test_bad_input_gets_a_clear_error(capsys, argv, msg):
     code, _, err = _run(capsys, argv)
     assert code == 2 and msg in err, err
+
+
+@pytest.mark.parametrize("command", sorted(cli.COMMANDS))
+def test_every_command_has_help(capsys, command):
+    with pytest.raises(SystemExit) as exc:
+        cli.main([command, "--help"])
+    assert exc.value.code == 0
+    assert "usage:" in capsys.readouterr().out

@@ -157,21 +157,21 @@ def cmd_eetg(argv):
 
 @command("baselines", "run the baselines and ablations of Table I")
 def cmd_baselines(argv):
-    from eetg_jax.train_cli import baselines_main
+    from eetg_jax.algorithms.registry import baselines_main
 
     baselines_main(argv)
 
 
 @command("evaluate", "evaluate a finished run with the paper's protocol")
 def cmd_evaluate(argv):
-    from eetg_jax.train_cli import evaluate_main
+    from eetg_jax.algorithms.registry import evaluate_main
 
     evaluate_main(argv)
 
 
 @command("table", "evaluate every finished run and write results/table1.{md,csv} and figures")
 def cmd_table(argv):
-    from eetg_jax.train_cli import table_main
+    from eetg_jax.algorithms.registry import table_main
 
     table_main(argv)
 
