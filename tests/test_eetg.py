@@ -116,3 +116,16 @@ def _history(d):
     for r in rows:
         r.pop("wall_seconds", None)
     return rows
+
+
+def test_evaluation_protocol_on_the_final_grid(full_run, pieces):
+    from eetg_jax.algorithms import registry
+
+    d, out = full_run
+    ev = registry.evaluate_run(d, replications=1, cfg=CFG, pieces=pieces, carry=out["carry"])
+    assert set(ev["median_return"]) == {"slope", "stairs", "uneven", "beam"}
+    assert set(ev["median_return_tg_only"]) == set(ev["median_return"])
+    z = np.load(d / "evaluation.npz")
+    assert z["returns"].shape == z["tg_only"].shape == (80, 1)
+    assert np.all(np.isfinite(z["returns"]))
+    assert json.loads((d / "evaluation.json").read_text())["replications"] == 1

@@ -130,8 +130,8 @@ def make_phases(cfg: ItrConfig, pieces: Pieces) -> list[Phase]:
     return phases
 
 
-def deploy(cfg: ItrConfig, pieces: Pieces, carry: dict, replications: int) -> np.ndarray:
-    return deploy_grid_policy(cfg, pieces.base, carry, replications)
+def deploy(cfg: ItrConfig, pieces: Pieces, carry: dict, replications: int, with_policy: bool = True) -> np.ndarray:
+    return deploy_grid_policy(cfg, pieces.base, carry, replications, with_policy)
 
 
 def deploy_grid_policy(cfg: eetg.EETGConfig, pieces: eetg.Pieces, carry: dict, replications: int,

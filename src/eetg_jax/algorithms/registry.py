@@ -39,8 +39,8 @@ class Algorithm:
     deploy: Callable
 
 
-def _eetg_deploy(cfg, pieces, carry, replications):
-    return eetg_itr.deploy_grid_policy(cfg, pieces, carry, replications)
+def _eetg_deploy(cfg, pieces, carry, replications, with_policy=True):
+    return eetg_itr.deploy_grid_policy(cfg, pieces, carry, replications, with_policy)
 
 
 ALGORITHMS: dict[str, Algorithm] = {
@@ -188,7 +188,7 @@ def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=Non
     returns = np.asarray(algo.deploy(cfg, pieces, carry, reps))
     arrays = {"returns": returns}
     if name in ABLATION:  # EETG variants: the elite TGs alone on the same noise draws
-        arrays["tg_only"] = np.asarray(eetg_itr.deploy_grid_policy(cfg, pieces, carry, reps, with_policy=False))
+        arrays["tg_only"] = np.asarray(algo.deploy(cfg, pieces, carry, reps, with_policy=False))
     np.savez(run_path / "evaluation.npz", **arrays)
     out = {"algorithm": name, "replications": reps, "median_return": per_type_medians(returns),
            "mean_return_per_cell": returns.mean(axis=1).tolist()}
