@@ -192,7 +192,7 @@ def main(argv=None):
     enable_compile_cache()
     try:
         COMMANDS[name][0](argv[1:])
-    except (ValueError, KeyError, FileNotFoundError) as e:
+    except (ValueError, KeyError, FileNotFoundError, FileExistsError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"error: {msg}", file=sys.stderr)
         return 2
