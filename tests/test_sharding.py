@@ -116,3 +116,50 @@ def test_init_distributed_does_nothing_without_configuration(monkeypatch):
     monkeypatch.setenv("EETG_COORDINATOR", "localhost:1234")
     with pytest.raises(ValueError, match="missing"):
         sharding.init_distributed()
+
+
+EETG_SCRIPT = r"""
+import dataclasses, json
+import jax, jax.numpy as jnp, numpy as np
+from eetg_jax.utils import enable_compile_cache
+
+enable_compile_cache()
+from eetg_jax import qd
+from eetg_jax.algorithms import common, eetg
+from eetg_jax.config import EnvConfig
+
+cfg = eetg.EETGConfig(env=EnvConfig(episode_seconds=0.25), me=qd.MEConfig(batch_size=8, qd_offset=-100.0),
+                      ars=common.ars_config(2), tg_episodes=8 + 2 * 8, policy_episodes=2 * 4, me_chunk=2, ars_chunk=2)
+out = {"devices": jax.device_count()}
+for n in (1, 2):
+    c = dataclasses.replace(cfg, num_devices=n)
+    p = eetg.build(c)
+    carry = eetg.initial_carry(c, p)
+    for i, phase in enumerate(eetg.make_phases(c, p)):
+        carry = phase.start(jax.random.key(10 + i), carry)
+        carry, _ = phase.chunk(jax.random.key(20 + i), carry)
+    out[n] = {"fitness": np.nan_to_num(np.asarray(carry["me"].repertoire.fitnesses), neginf=-1e9).tolist(),
+              "genotypes": np.asarray(carry["me"].repertoire.genotypes).tolist(),
+              "params": np.asarray(carry["ars"].policy_params).tolist()}
+try:
+    eetg.build(dataclasses.replace(cfg, num_devices=2, me=qd.MEConfig(batch_size=7)))
+    out["error"] = None
+except ValueError as e:
+    out["error"] = str(e)
+print("RESULT " + json.dumps(out))
+"""
+
+
+def test_eetg_on_two_devices_equals_one_device():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-c", EETG_SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[len("RESULT "):])
+    assert out["devices"] == 2
+    # The same elites in the same cells. Returns agree to float32 rounding, except where
+    # contact dynamics amplify the SPMD program's few-ulp differences (seen: one cell of
+    # 80 off by 0.14 % after 15 steps), so fitness is compared to 1 %.
+    np.testing.assert_allclose(out["2"]["genotypes"], out["1"]["genotypes"], atol=1e-6)
+    np.testing.assert_allclose(out["2"]["fitness"], out["1"]["fitness"], rtol=1e-2, atol=1e-5)
+    np.testing.assert_allclose(out["2"]["params"], out["1"]["params"], rtol=1e-3, atol=1e-4)
+    assert "num_devices=2 must divide me.batch_size (7)" in out["error"]

@@ -83,6 +83,15 @@ def population_sharding(
     return mesh, NamedSharding(mesh, P(AXIS))
 
 
+def constrain_population(tree: Any, mesh: Mesh | None) -> Any:
+    """Inside jit: lays the leading (population) axis of every leaf over the mesh's
+    ``"pop"`` axis; a no-op without a mesh. The population must divide evenly."""
+    if mesh is None:
+        return tree
+    pop = NamedSharding(mesh, P(AXIS))
+    return jax.tree.map(lambda a: jax.lax.with_sharding_constraint(a, pop), tree)
+
+
 def _pad(a: jax.Array, n_pad: int) -> jax.Array:
     """Repeats the last row ``n_pad`` times (works for PRNG key arrays too)."""
     if n_pad == 0:

@@ -17,6 +17,7 @@ from eetg_jax import terrain
 from eetg_jax.env import A1Env
 from eetg_jax.es import ars
 from eetg_jax.networks import PolicyNetwork, make_policy_network
+from eetg_jax.sharding import constrain_population
 
 # Table I of the paper, in episodes: (TG optimisation, policy optimisation).
 PAPER_BUDGETS = {
@@ -74,18 +75,18 @@ def policy_fn(net: PolicyNetwork):
     return fn
 
 
-def make_tg_scoring_fn(env: A1Env, num_steps: int | None = None, noise: bool = False,
-                       policy: tuple[PolicyNetwork, Callable[[], tuple]] | None = None):
+def make_tg_scoring_fn(env: A1Env, num_steps: int | None = None, noise: bool = False, mesh=None):
     """MAP-Elites scoring: each genotype rolled out open loop in its target cell.
 
     Returns ``scoring_fn(key, genotypes [B, 5], cells [B]) -> (fitness [B], extras)``
-    with NaN fitness for a simulation that produced NaN (never inserted).
+    with NaN fitness for a simulation that produced NaN (never inserted). With a mesh
+    (sharding.population_sharding) the B worlds are spread over its devices.
     """
     ro = R.make_rollout(env, num_steps)
 
     def scoring_fn(key, genotypes, cells):
         tasks, keys = R.cell_batch(cells, key, noise)
-        res = ro(genotypes, tasks, keys, cells)
+        res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh))
         fitness = jnp.where(res.nan, jnp.nan, res.ret)
         return fitness, {"distance_x": res.distance_x, "fell": res.fell.astype(jnp.float32)}
 
@@ -107,20 +108,23 @@ def make_policy_scoring_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None
     return scoring_fn
 
 
-def make_ars_evaluate_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = True):
+def make_ars_evaluate_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = True,
+                         mesh=None):
     """ARS population evaluation over cells with their TGs.
 
     Returns ``evaluate(key, params_batch [2N, P], normalizer, cells [N], genotypes
     [N, 5]) -> (returns [2N], obs [T, 2N, obs], mask [T, 2N])``: direction i's + and -
     rollouts (rows i and i + N) share cell, TG, parameter noise and terrain key.
-    NaN rollouts return NaN (ARS drops the direction).
+    NaN rollouts return NaN (ARS drops the direction). With a mesh the 2N rollouts are
+    spread over its devices.
     """
     ro = R.make_rollout(env, num_steps, policy_fn(net), params_axis=(0, None), keep_obs=True)
 
     def evaluate(key, params_batch, normalizer, cells, genotypes):
         tasks, keys = R.cell_batch(cells, key, noise)
         tile = lambda a: jnp.concatenate([a, a], axis=0)  # noqa: E731
-        res = ro(tile(genotypes), jax.tree.map(tile, tasks), tile(keys), tile(cells), (params_batch, normalizer))
+        batch = constrain_population((tile(genotypes), jax.tree.map(tile, tasks), tile(keys), tile(cells), params_batch), mesh)
+        res = ro(*batch[:4], (batch[4], normalizer))
         return jnp.where(res.nan, jnp.nan, res.ret), res.obs, res.obs_mask
 
     return evaluate

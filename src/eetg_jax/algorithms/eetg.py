@@ -15,7 +15,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from eetg_jax import qd
+from eetg_jax import qd, sharding
 from eetg_jax.algorithms import common
 from eetg_jax.config import EnvConfig
 from eetg_jax.env import A1Env
@@ -41,6 +41,7 @@ class EETGConfig:
     ars_chunk: int = 4
     me_noise: bool = False  # MAP-Elites evaluates TGs at the cell's nominal parameter
     ars_noise: bool = True  # ARS adds one cell width of noise (paper Sec. III-B)
+    num_devices: int = 1  # > 1: MAP-Elites offspring and ARS rollouts spread over local devices
     eval_replications: int = 2  # paper: 20 (the paper preset)
     eval_batch: int = 160
     seed: int = 0
@@ -100,11 +101,25 @@ class Pieces:
     ars_chunk: Any
 
 
+def device_mesh(config: EETGConfig):
+    """The population mesh over ``config.num_devices`` local devices (None for one)."""
+    n = config.num_devices
+    if n == 1:
+        return None
+    sizes = {"me.batch_size": config.me.batch_size, "random init cells": config.me.num_init_cells,
+             "2 x ars.num_directions": 2 * config.ars.num_directions}
+    bad = {k: v for k, v in sizes.items() if v % n}
+    if bad:
+        raise ValueError(f"num_devices={n} must divide {', '.join(f'{k} ({v})' for k, v in bad.items())}")
+    return sharding.population_sharding(n)[0]
+
+
 def build(config: EETGConfig) -> Pieces:
     env = A1Env(config.env)
     net = config.policy.network(env)
-    scoring_fn = common.make_tg_scoring_fn(env, noise=config.me_noise)
-    evaluate_fn = common.make_ars_evaluate_fn(env, net, noise=config.ars_noise)
+    mesh = device_mesh(config)
+    scoring_fn = common.make_tg_scoring_fn(env, noise=config.me_noise, mesh=mesh)
+    evaluate_fn = common.make_ars_evaluate_fn(env, net, noise=config.ars_noise, mesh=mesh)
     me_start = jax.jit(functools.partial(qd.me_init, scoring_fn=scoring_fn, config=config.me))
     me_chunk = jax.jit(functools.partial(qd.me_scan, scoring_fn=scoring_fn, config=config.me, num_steps=config.me_plan()[1]))
     ars_chunk = jax.jit(functools.partial(ars_scan, evaluate_fn=evaluate_fn, config=config.ars, num_steps=config.ars_plan()[1]))
