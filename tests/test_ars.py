@@ -69,6 +69,13 @@ def test_ask_is_antithetic():
     np.testing.assert_allclose(batch[6:], theta - 0.05 * deltas, rtol=1e-6)
 
 
+def _ars_step_by_hand(returns, deltas, sel, step):
+    """sigma_R and the ARS V2 step from theta = 0 for the selected directions."""
+    r, n = np.asarray(returns), len(deltas)
+    sigma = np.std(np.concatenate([r[:n][sel], r[n:][sel]]))
+    return sigma, step / (len(sel) * sigma) * ((r[:n] - r[n:])[sel] @ np.asarray(deltas)[sel])
+
+
 def test_update_matches_formula():
     config = ARSConfig(num_directions=4, top_directions=2, step_size=0.1)
     deltas = jax.random.normal(jax.random.key(0), (4, 3))
@@ -76,9 +83,7 @@ def test_update_matches_formula():
     theta, m = ars_update(jnp.zeros(3), deltas, returns, config)
     # max(r+, r-) = [3, 5, 4, 9]: the top 2 are directions 3 and 1.
     sel = np.array([3, 1])
-    r = np.asarray(returns)
-    sigma = np.std(np.concatenate([r[:4][sel], r[4:][sel]]))
-    expected = 0.1 / (2 * sigma) * ((r[:4] - r[4:])[sel] @ np.asarray(deltas)[sel])
+    sigma, expected = _ars_step_by_hand(returns, deltas, sel, 0.1)
     np.testing.assert_allclose(theta, expected, rtol=1e-5)
     assert float(m["sigma_r"]) == pytest.approx(sigma)
     assert int(m["num_nan_directions"]) == 0 and int(m["num_selected"]) == 2
@@ -91,9 +96,7 @@ def test_nan_directions_are_excluded():
     theta, m = ars_update(jnp.zeros(3), deltas, returns, config)
     # Directions 1 and 3 are NaN; 2 (max 4) and 0 (max 3) are the top 2.
     sel = np.array([2, 0])
-    r = np.asarray(returns)
-    sigma = np.std(np.concatenate([r[:4][sel], r[4:][sel]]))
-    expected = 0.1 / (2 * sigma) * ((r[:4] - r[4:])[sel] @ np.asarray(deltas)[sel])
+    sigma, expected = _ars_step_by_hand(returns, deltas, sel, 0.1)
     np.testing.assert_allclose(theta, expected, rtol=1e-5)
     assert int(m["num_nan_directions"]) == 2
     all_nan, m = ars_update(jnp.ones(3), deltas, jnp.full(8, jnp.nan), config)

@@ -12,7 +12,6 @@ from eetg_jax import qd, tg
 from eetg_jax.algorithms import eetg
 from eetg_jax.config import EnvConfig
 from eetg_jax.es import ars
-from eetg_jax.evaluation import Deployment
 from eetg_jax.algorithms.registry import run_algorithm
 
 CFG = eetg.EETGConfig(
@@ -93,7 +92,7 @@ def test_resumed_run_equals_uninterrupted_run(full_run, pieces, tmp_path):
     a, b = full_run[1]["carry"], resumed["carry"]
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    assert _history(d) == _history(full_run[0]) or [r["qd_score"] for r in _history(d)] == [r["qd_score"] for r in _history(full_run[0])]
+    assert _history(d) == _history(full_run[0])
 
 
 def test_bad_run_dir_and_config_errors(tmp_path, full_run):

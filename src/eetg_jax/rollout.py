@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from eetg_jax import terrain
-from eetg_jax.env import A1Env, EnvState
+from eetg_jax.env import A1Env
 
 # policy_fn(params, obs) -> action (16,) in [-1, 1]
 PolicyFn = Callable[[Any, jax.Array], jax.Array]

@@ -7,7 +7,6 @@ per-call inputs (genotypes, cells, policy parameters, keys) are arrays.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
 
 import jax
 import jax.numpy as jnp

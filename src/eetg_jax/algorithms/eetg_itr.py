@@ -11,7 +11,6 @@ MAP-Elites belongs to the first one).
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any
 
 import jax
