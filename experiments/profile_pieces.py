@@ -106,9 +106,17 @@ def main():
         rows["reset"] = {"compile_s": round(c, 1), "wall_s": round(t, 4), "share_of_full": round(t / rows["full"]["wall_s"], 4)}
         print(f"{'reset':>12}: {t:.4f} s per batch ({100 * t / rows['full']['wall_s']:.2f} % of a full episode)", flush=True)
     record("physics", physics_only(env, ctrl_steps * cfg.substeps), states)
+    # Contacts off needs its own data: data made for the contact model keeps its contact
+    # rows in the constraint arrays, and the solver would still iterate over them.
     m_nc = load_mj_model(cfg)
     m_nc.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-    record("nocontact", physics_only(env, ctrl_steps * cfg.substeps, mjx.put_model(m_nc, impl="jax")), states)
+    mx_nc = mjx.put_model(m_nc, impl="jax")
+    d_nc = mjx.make_data(mx_nc)
+    states_nc = states.replace(data=jax.vmap(lambda d: d_nc.replace(qpos=d.qpos, qvel=d.qvel))(states.data))
+    if "nocontact" in want:
+        print(f"   nocontact: {d_nc._impl.efc_J.shape[0] if hasattr(d_nc, '_impl') else '?'} constraint rows "
+              f"(contact model: {states.data._impl.efc_J.shape[-2] if hasattr(states.data, '_impl') else '?'})", flush=True)
+    record("nocontact", physics_only(env, ctrl_steps * cfg.substeps, mx_nc), states_nc)
     env_u = A1Env(dataclasses.replace(cfg, substep_unroll=4))
     record("unroll4", R.make_rollout(env_u), x, tasks, keys, cells)
     env_i1 = A1Env(dataclasses.replace(cfg, solver_iterations=1))

@@ -76,12 +76,13 @@ def random_policy(env: A1Env, key: jax.Array, batch: int, noise: float):
 # ------------------------------------------------------------------ timing
 def time_jitted(fn: Callable, args: tuple, repeats: int) -> dict[str, Any]:
     """Compiles ``fn`` for ``args`` (timed), runs it once untimed, then ``repeats``
-    timed calls. Returns compile_s, times_s, best_s, median_s and the last output."""
+    timed calls (``repeats=0``: the first call is timed, for fit tests). Returns compile_s, times_s, best_s, median_s and the last output."""
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
-    times = []
+    times = [time.perf_counter() - t0] if repeats == 0 else []  # 0: the first call is the timing
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = jax.block_until_ready(compiled(*args))
@@ -247,16 +248,25 @@ def make_clearance_rollout(env: A1Env, num_steps: int):
     return jax.jit(jax.vmap(episode))
 
 
-def fall_through_batch(key: jax.Array, batch: int):
-    """Alternating standing / stepping worlds on stairs and uneven cells, extremes of
-    the parameter first (+max, -max, ...), with parameter noise."""
+FALL_CLASSES = ("standing", "stepping", "random")
+
+
+def fall_through_batch(key: jax.Array, batch: int, random_tgs: bool = False):
+    """Standing / stepping (/ random-TG) worlds in turn on stairs and uneven cells,
+    extremes of the parameter first (+max, -max, ...), with parameter noise. Random TGs
+    (uniform over the TG ranges, as in MAP-Elites' first generation) stamp, bound and
+    tumble: the hardest landings the solver meets in training."""
+    n_cls = 3 if random_tgs else 2
     order = np.array([v for k in range(10) for v in (19 - k, k)])
     cell_list = np.stack([t * terrain.NUM_VARIANTS + order for t in STAIRS_AND_UNEVEN], 1).reshape(-1)
     i = np.arange(batch)
-    cells = jnp.asarray(cell_list[(i // 2) % cell_list.size], jnp.int32)
-    specs = np.stack([tg.parse_tg(STAND_TG), tg.parse_tg(STEP_TG)])
-    genotypes = jnp.asarray(specs[i % 2])
-    tasks, keys = R.cell_batch(cells, key, noise=True)
+    cells = jnp.asarray(cell_list[(i // n_cls) % cell_list.size], jnp.int32)
+    k_task, k_tg = jax.random.split(key)
+    specs = jnp.asarray(np.stack([tg.parse_tg(STAND_TG), tg.parse_tg(STEP_TG)]))
+    cls = jnp.asarray(i % n_cls)
+    fixed = specs[jnp.minimum(cls, 1)]
+    genotypes = jnp.where((cls == 2)[:, None], tg.random_genotypes(k_tg, batch), fixed)
+    tasks, keys = R.cell_batch(cells, k_task, noise=True)
     return genotypes, tasks, keys, cells
 
 
@@ -265,18 +275,22 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
     cfg = dataclasses.replace(cfg, solver_iterations=iterations)
     env = A1Env(cfg)
     batch = args.fall_batch or max(args.batch_sizes)
-    inputs = fall_through_batch(jax.random.key(args.seed + 1), batch)
+    random_tgs = getattr(args, "fall_random", False)
+    inputs = fall_through_batch(jax.random.key(args.seed + 1), batch, random_tgs)
     timing = time_jitted(make_clearance_rollout(env, cfg.episode_steps), inputs, args.repeats)
     foot, trunk, fell, nan = (np.asarray(a) for a in timing["out"])
     through = (foot < -args.fall_tol) | (trunk < 0.0)
-    stand = np.arange(batch) % 2 == 0
+    cls = np.arange(batch) % (3 if random_tgs else 2)
     types = np.asarray(inputs[1].env_type)
     row = {"solver_iterations": iterations, "ls_iterations": cfg.ls_iterations}
     row.update(_rates(timing, batch, cfg.episode_steps, cfg.substeps))
     row.update({
         "fall_through_rate": float(through.mean()),
-        "fall_through_standing": float(through[stand].mean()),
-        "fall_through_stepping": float(through[~stand].mean()) if (~stand).any() else None,
+        "fall_through_standing": _mean_or_none(through[cls == 0]),
+        "fall_through_stepping": _mean_or_none(through[cls == 1]),
+        "fall_through_random": _mean_or_none(through[cls == 2]),
+        "fall_through_count": int(through.sum()),
+        "worlds": batch,
         "fall_through_stairs": _mean_or_none(through[types == 1]),
         "fall_through_uneven": _mean_or_none(through[types == 2]),
         "min_foot_clearance_m": float(np.nanmin(foot)),
@@ -303,7 +317,7 @@ def find_max_batch(env: A1Env, start: int, args) -> dict[str, Any]:
         return {"skipped": "CPU backend: host memory is not the limit worth measuring"}
     largest, tried, batch = None, [], start
     while batch <= args.max_batch_cap:
-        args_one = argparse.Namespace(**{**vars(args), "repeats": 1})
+        args_one = argparse.Namespace(**{**vars(args), "repeats": 0})  # fit test: one call
         try:
             row = bench_rollout(env, "tg", batch, args_one)
         except Exception as e:  # noqa: BLE001 - only OOM is expected, the rest re-raised
@@ -339,6 +353,7 @@ FALL_COLUMNS = [
     ("batch", "batch", "d"), ("compile s", "compile_s", ".1f"),
     ("physics steps/s", "steps_per_s", ",.0f"), ("fall-through", "fall_through_rate", ".3f"),
     ("standing", "fall_through_standing", ".3f"), ("stepping", "fall_through_stepping", ".3f"),
+    ("random", "fall_through_random", ".3f"), ("through", "fall_through_count", "d"),
     ("min foot gap m", "min_foot_clearance_m", "+.4f"), ("fell", "fell_rate", ".2f"),
     ("nan", "nan_rate", ".2f"),
 ]
@@ -384,7 +399,8 @@ def report(result: dict[str, Any]) -> str:
                 f"steps/s ({c['episodes']} episodes, {c['physics_steps']} steps; timed: {c['timed']})"]
     if result.get("fall_through"):
         out += ["", f"fall-through (foot centre > {result['args']['fall_tol']} m below the terrain "
-                "or trunk below it, at any control step; stairs + uneven, standing + stepping):",
+                "or trunk below it, at any control step; stairs + uneven, standing + stepping"
+                + (" + random TGs" if result["args"].get("fall_random") else "") + "):",
                 _table(result["fall_through"], FALL_COLUMNS)]
     if result.get("max_batch"):
         mb = result["max_batch"]
@@ -438,6 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="solver iteration counts of the fall-through check (default 1,2,4)")
     p.add_argument("--fall-batch", type=int, default=None,
                    help="worlds of the fall-through check (default: the largest batch size)")
+    p.add_argument("--fall-random", action="store_true",
+                   help="fall-through check: every third world runs a random TG (hardest landings)")
     p.add_argument("--fall-tol", type=float, default=0.015,
                    help="a foot centre this far below the terrain counts as fallen through (m, default 0.015)")
     p.add_argument("--find-max-batch", action="store_true",
