@@ -36,6 +36,9 @@ class EnvConfig:
     # Contact solver (docs/model.md: chosen by the fall-through rate first, speed second).
     solver_iterations: int = 2
     ls_iterations: int = 4
+    # MJX makes 4 contact slots per foot on a heightfield (16, 64 constraint rows); > 0 keeps
+    # only the deepest N (MJX's max_contact_points), a solver-size lever (docs/benchmarks.md).
+    max_contact_points: int = 0
     episode_seconds: float = 5.0
     ctrl_dt: float = 1.0 / 60.0
     substeps: int = 4  # physics steps (1/240 s) per control step

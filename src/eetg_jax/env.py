@@ -49,7 +49,15 @@ def load_mj_model(config: EnvConfig) -> mujoco.MjModel:
     path = MODELS_DIR / config.model_xml
     if not path.exists():
         raise FileNotFoundError(f"model file {path} not found")
-    m = mujoco.MjModel.from_xml_path(str(path))
+    n = config.max_contact_points
+    if n:
+        if not 0 < n <= 16:
+            raise ValueError(f"max_contact_points={n}: allowed 0 (all 16 slots: 4 feet x 4) or 1..16")
+        spec = mujoco.MjSpec.from_file(str(path))
+        spec.add_numeric(name="max_contact_points", data=[float(n)])
+        m = spec.compile()
+    else:
+        m = mujoco.MjModel.from_xml_path(str(path))
     m.opt.iterations = config.solver_iterations
     m.opt.ls_iterations = config.ls_iterations
     return m
