@@ -2,6 +2,8 @@
 
 import mujoco
 import numpy as np
+import pytest
+from mujoco import mjx
 
 from eetg_jax import kinematics
 from eetg_jax.config import EnvConfig
@@ -48,3 +50,14 @@ def test_only_feet_collide():
     m, _ = _model_data(kinematics.STAND_ANGLES)
     colliding = [m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]]
     assert sorted(colliding) == sorted(["floor", "FR_foot", "FL_foot", "RR_foot", "RL_foot"])
+
+
+def test_max_contact_points_caps_mjx_contact_slots():
+    def slots(n):
+        d = mjx.make_data(mjx.put_model(load_mj_model(EnvConfig(max_contact_points=n)), impl="jax"))
+        return d._impl.contact.dist.shape[0]
+
+    assert slots(0) == 16  # 4 feet x 4 heightfield contact slots
+    assert slots(8) == 8
+    with pytest.raises(ValueError, match="max_contact_points=17"):
+        load_mj_model(EnvConfig(max_contact_points=17))
