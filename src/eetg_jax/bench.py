@@ -76,7 +76,8 @@ def random_policy(env: A1Env, key: jax.Array, batch: int, noise: float):
 # ------------------------------------------------------------------ timing
 def time_jitted(fn: Callable, args: tuple, repeats: int) -> dict[str, Any]:
     """Compiles ``fn`` for ``args`` (timed), runs it once untimed, then ``repeats``
-    timed calls (``repeats=0``: the first call is timed, for fit tests). Returns compile_s, times_s, best_s, median_s and the last output."""
+    timed calls (``repeats=0``: the first call is timed, for fit tests). Returns
+    compile_s, times_s, best_s, median_s and the last output."""
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
@@ -248,9 +249,6 @@ def make_clearance_rollout(env: A1Env, num_steps: int):
     return jax.jit(jax.vmap(episode))
 
 
-FALL_CLASSES = ("standing", "stepping", "random")
-
-
 def fall_through_batch(key: jax.Array, batch: int, random_tgs: bool = False):
     """Standing / stepping (/ random-TG) worlds in turn on stairs and uneven cells,
     extremes of the parameter first (+max, -max, ...), with parameter noise. Random TGs
@@ -275,7 +273,7 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
     cfg = dataclasses.replace(cfg, solver_iterations=iterations)
     env = A1Env(cfg)
     batch = args.fall_batch or max(args.batch_sizes)
-    random_tgs = getattr(args, "fall_random", False)
+    random_tgs = args.fall_random
     inputs = fall_through_batch(jax.random.key(args.seed + 1), batch, random_tgs)
     timing = time_jitted(make_clearance_rollout(env, cfg.episode_steps), inputs, args.repeats)
     foot, trunk, fell, nan = (np.asarray(a) for a in timing["out"])
