@@ -4,11 +4,22 @@
 # iterations (random TGs included), the max_contact_points lever, the valid no-contact
 # profile, the largest batch.
 #   bash experiments/gpu_issue5.sh        # writes $OUT/*.json and $OUT/*.log
+#   END=$(( $(date +%s) + 200 )) bash experiments/gpu_issue5.sh   # steps that fit before END
 set -u
+END=${END:-0}
 O=${OUT:-.}
 P="python3 -m eetg_jax bench"
 FT="--fall-through --fall-random --fall-batch 65536"
-step() { local name=$1 lim=$2; shift 2; echo "== $name"; timeout "$lim" "$@" > "$O/$name.log" 2>&1; echo "rc=$? $name"; grep -v -i warp "$O/$name.log" | tail -n 16; }
+step() {
+  local name=$1 lim=$2; shift 2
+  if [ "$END" -gt 0 ]; then
+    local left=$(( END - $(date +%s) ))
+    [ "$left" -lt 45 ] && { echo "== $name skipped: ${left} s left"; return; }
+    [ "$left" -lt "$lim" ] && lim=$left
+  fi
+  echo "== $name (limit $lim s)"; timeout "$lim" "$@" > "$O/$name.log" 2>&1
+  echo "rc=$? $name"; grep -v -i warp "$O/$name.log" | tail -n 16
+}
 step widths 120 $P --batch-sizes 16384 --policy-batch-sizes 8192,16384 --seconds 1 --repeats 3 --json "$O/bench_widths.json"
 step fall_through 110 $P --rollouts none --no-c $FT --solver-iterations 1,2 --seconds 1 --repeats 1 --json "$O/fall_65536.json"
 step contacts8 100 $P --rollouts tg --batch-sizes 16384 --no-c $FT --solver-iterations 2 --set max_contact_points=8 --seconds 1 --repeats 2 --json "$O/contacts8.json"
