@@ -163,3 +163,87 @@ def test_eetg_on_two_devices_equals_one_device():
     np.testing.assert_allclose(out["2"]["fitness"], out["1"]["fitness"], rtol=1e-2, atol=1e-5)
     np.testing.assert_allclose(out["2"]["params"], out["1"]["params"], rtol=1e-3, atol=1e-4)
     assert "num_devices=2 must divide me.batch_size (7)" in out["error"]
+
+
+BASELINES_SCRIPT = r"""
+import dataclasses, json, sys
+import numpy as np
+from eetg_jax.utils import enable_compile_cache
+
+enable_compile_cache()
+import jax
+from eetg_jax.algorithms import registry
+
+# Tiny budgets on 15-step episodes: PMTG (Ind.) one ARS iteration of 80 cells x 2
+# rollouts; CMAES-PMTG (Enc.) 2 generations of 4 candidates x 2 cells, then 2 ARS
+# iterations of 4 rollouts. At most 80 worlds a device: above ~100 the CPU backend's
+# batched Cholesky (MJX solver) waits for its 2-thread pool, held by both devices, forever.
+TINY = {
+    "pmtg_ind": ("policy_episodes=160", "ars.num_directions=1", "ars.top_directions=1", "ars_chunk=1",
+                 "eval_replications=1", "eval_batch=80"),
+    "cmaes_pmtg_enc": ("tg_episodes=16", "policy_episodes=8", "cma.population_size=4", "cma.cells_per_candidate=2",
+                       "cma_chunk=2", "ars.num_directions=2", "ars.top_directions=1", "ars_chunk=2"),
+}
+root = sys.argv[1]
+out, cfgs = {"devices": jax.device_count()}, {}
+for name, sets in TINY.items():
+    for n in (1, 2):
+        sets_n = ("env.episode_seconds=0.25", f"num_devices={n}") + sets  # as --set on the CLI
+        cfg = cfgs[name, n] = registry.resolve_config(name, "small", overrides=sets_n)
+        carry = registry.run_algorithm(name, cfg, f"{root}/{name}-{n}", progress=False, evaluate=False)["carry"]
+        ars = carry["ars"]
+        out[f"{name}/{n}"] = {"tg": np.asarray(carry["tg"]).tolist(), "params": np.asarray(ars.policy_params).tolist(),
+                              "obs_mean": np.asarray(ars.normalizer.mean).tolist(),
+                              "sharded_over": len(ars.policy_params.sharding.device_set)}
+        if "cma" in carry:
+            out[f"{name}/{n}"]["cma_mean"] = np.asarray(carry["cma"].mean).tolist()
+# The 2-device run's checkpoint deployed as its config says (2 devices), then on one.
+run = f"{root}/pmtg_ind-2"
+registry.evaluate_run(run)
+out["eval/2"] = np.load(f"{run}/evaluation.npz")["returns"].tolist()
+registry.evaluate_run(run, cfg=dataclasses.replace(cfgs["pmtg_ind", 2], num_devices=1))
+out["eval/1"] = np.load(f"{run}/evaluation.npz")["returns"].tolist()
+errors = []
+for name, sets in (("cmaes_pmtg_ind", ("num_devices=2",)),  # 80 cells x 3 candidates split, 3 would not
+                   ("cmaes_pmtg_enc", ("num_devices=2", "cma.population_size=3", "cma.cells_per_candidate=3"))):
+    try:
+        registry.ALGORITHMS[name].build(registry.resolve_config(name, "small", overrides=sets))
+        errors.append(None)
+    except ValueError as e:
+        errors.append(str(e))
+out["errors"] = errors
+print("RESULT " + json.dumps(out))
+"""
+
+
+def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
+    """PMTG (Ind.) and CMAES-PMTG (Enc.) with num_devices=2 (the --set override) end
+    where one device ends; so does the evaluation of a run whose config says 2."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-c", BASELINES_SCRIPT, str(tmp_path)], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[len("RESULT "):])
+    assert out["devices"] == 2
+    # CMAES-PMTG (Enc.): the same CMA-ES path (discrete: identical), ARS to rounding.
+    one, two = out["cmaes_pmtg_enc/1"], out["cmaes_pmtg_enc/2"]
+    assert two["cma_mean"] == one["cma_mean"] and two["tg"] == one["tg"]
+    np.testing.assert_allclose(two["params"], one["params"], rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(two["obs_mean"], one["obs_mean"], rtol=1e-3, atol=1e-4)
+    # PMTG (Ind.) and the evaluation, per cell: in a few cells contact dynamics amplify
+    # the SPMD program's few-ulp differences into a different return (seen: 1 or 2 of
+    # 80, one return off by 0.24 of ~0.7; the rest to ~1e-6), so all but 4 must match.
+    one, two = out["pmtg_ind/1"], out["pmtg_ind/2"]
+    assert two["tg"] == one["tg"]
+    for k in ("params", "obs_mean"):
+        _close_in_most_cells(two[k], one[k], err=k)
+    _close_in_most_cells(out["eval/2"], out["eval/1"], err="evaluation")  # same checkpoint, 2 vs 1 devices
+    assert [one["sharded_over"], two["sharded_over"], out["cmaes_pmtg_enc/2"]["sharded_over"]] == [1, 2, 2]
+    assert out["errors"] == [None, "num_devices=2 must divide cma.population_size x cma.cells_per_candidate (9)"]
+
+
+def _close_in_most_cells(a, b, err, tol=1e-3, allowed=4):
+    """Rows (cells) of a and b equal to tol (relative, and absolute 1e-4), but for at most ``allowed``."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.all(np.abs(a - b) <= 1e-4 + tol * np.abs(b), axis=tuple(range(1, a.ndim)))
+    assert ok.sum() >= len(ok) - allowed, f"{err}: cells {np.where(~ok)[0].tolist()} differ"

@@ -11,9 +11,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import rollout as R
-from eetg_jax import terrain
+from eetg_jax import sharding, terrain
 from eetg_jax.algorithms import common
 from eetg_jax.env import A1Env
+
+
+def _spread(rollout_fn, mesh, params_axis=None):
+    """rollout_fn with its worlds over the mesh's devices (any batch size: shard_rollout
+    pads it), or unchanged without a mesh."""
+    return rollout_fn if mesh is None else sharding.shard_rollout(rollout_fn, mesh, params_axis)
 
 
 class Deployment:
@@ -21,15 +27,18 @@ class Deployment:
 
     ``evaluate(key, genotypes [80, 5], policy_params=None, per_cell=False)`` returns
     returns [80, R]. policy_params is ``(flat [P] or [80, P], normalizer)``; per_cell
-    selects one parameter vector per cell (Ind. baselines).
+    selects one parameter vector per cell (Ind. baselines). With ``num_devices > 1``
+    each batch is spread over that many local devices (padded to a multiple of them).
     """
 
-    def __init__(self, env: A1Env, net=None, replications: int = 20, batch_size: int = 320):
+    def __init__(self, env: A1Env, net=None, replications: int = 20, batch_size: int = 320, num_devices: int = 1):
         self.env, self.net, self.replications = env, net, replications
         self.batch_size = min(batch_size, terrain.NUM_CELLS * replications)
-        self._open_loop = R.make_rollout(env)
+        mesh = sharding.population_sharding(num_devices)[0] if num_devices > 1 else None
+        self._open_loop = _spread(R.make_rollout(env), mesh)
         if net is not None:
-            self._policy = R.make_rollout(env, policy_fn=common.policy_fn(net), params_axis=(0, None))
+            ro = R.make_rollout(env, policy_fn=common.policy_fn(net), params_axis=(0, None))
+            self._policy = _spread(ro, mesh, params_axis=(0, None))
 
     def evaluate(self, key, genotypes, policy_params: Any = None, per_cell: bool = False) -> np.ndarray:
         n = terrain.NUM_CELLS * self.replications

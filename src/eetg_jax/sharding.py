@@ -13,10 +13,17 @@ Typical use::
     mesh, _ = population_sharding()
     rollout = shard_rollout(make_rollout(env), mesh)
     res = rollout(genotypes, tasks, keys, cells)   # any batch size
+
+Inside jitted training chunks the algorithms instead constrain their batches
+(``constrain_population``) to the mesh of ``device_mesh``. The Ind. baselines vmap 80
+independent per-cell populations around those batches; that vmap maps its axis onto the
+mesh's ``"cells"`` axis (``jax.vmap(..., spmd_axis_name=CELLS)``), so the flattened
+[cells x population] batch is split even where one cell's population (CMA-ES: 3) is not.
 """
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any, Callable, Sequence
 
@@ -28,6 +35,7 @@ from jax.sharding import PartitionSpec as P
 from eetg_jax.rollout import RolloutResult
 
 AXIS = "pop"
+CELLS = "cells"  # the vmapped axis of independent per-cell populations (Ind. baselines)
 
 
 def init_distributed() -> bool:
@@ -83,9 +91,39 @@ def population_sharding(
     return mesh, NamedSharding(mesh, P(AXIS))
 
 
+def device_mesh(num_devices: int, sizes: dict[str, int], cells: int = 1) -> Mesh | None:
+    """The mesh a run's jitted chunks constrain their rollout batches to (None for one
+    device), after checking that ``num_devices`` divides every batch.
+
+    Args:
+      num_devices: local devices to use (a config's ``num_devices``).
+      sizes: name (as the config spells it) -> size of each flattened batch the run
+        rolls out, e.g. ``{"me.batch_size": 64}``.
+      cells: the length of the vmap of independent populations around the batches (80
+        in the Ind. baselines, else 1). The devices then form a (cells, pop) grid:
+        gcd(num_devices, cells) along ``"cells"`` and the rest along ``"pop"``, which
+        splits a [cells x population] batch evenly exactly when num_devices divides it.
+
+    Raises:
+      ValueError: naming the sizes that num_devices does not divide, or if fewer than
+        num_devices devices are available.
+    """
+    if num_devices == 1:
+        return None
+    devices = population_sharding(num_devices)[0].devices  # checks 1 <= num_devices <= available
+    bad = {k: v for k, v in sizes.items() if v % num_devices}
+    if bad:
+        raise ValueError(f"num_devices={num_devices} must divide {', '.join(f'{k} ({v})' for k, v in bad.items())}")
+    if cells == 1:
+        return Mesh(devices, (AXIS,))
+    along_cells = math.gcd(num_devices, cells)
+    return Mesh(devices.reshape(along_cells, num_devices // along_cells), (CELLS, AXIS))
+
+
 def constrain_population(tree: Any, mesh: Mesh | None) -> Any:
     """Inside jit: lays the leading (population) axis of every leaf over the mesh's
-    ``"pop"`` axis; a no-op without a mesh. The population must divide evenly."""
+    ``"pop"`` axis; a no-op without a mesh. The population must divide evenly. Under a
+    ``vmap(spmd_axis_name=CELLS)`` the vmapped axis goes over ``"cells"`` as well."""
     if mesh is None:
         return tree
     pop = NamedSharding(mesh, P(AXIS))

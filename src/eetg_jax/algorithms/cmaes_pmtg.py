@@ -10,6 +10,10 @@
 CMA-ES searches the normalised space u in [0, 1]^5; ``decode`` clips u and maps it onto
 the TG ranges. evosax minimises, so ``negated_fitness`` turns returns into its fitness,
 once. TG evaluations use the cells' nominal parameters, like MAP-Elites in EETG.
+
+With ``num_devices > 1`` a generation's TG rollouts (Enc.: population x cells per
+candidate; Ind.: the flattened 80 cells x population) and the ARS phase that follows
+are spread over local devices.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from evosax.algorithms import CMA_ES
 
-from eetg_jax import terrain, tg
+from eetg_jax import sharding, terrain, tg
 from eetg_jax.algorithms import common, eetg, pmtg
 from eetg_jax.config import EnvConfig
 from eetg_jax.es import ars
@@ -63,6 +67,7 @@ class CMAESPMTGConfig:
     cma_chunk: int = 4
     ars_chunk: int = 4
     ars_noise: bool = True
+    num_devices: int = 1  # > 1: TG and ARS rollouts and the evaluation spread over local devices
     eval_replications: int = 2
     eval_batch: int = 160
     seed: int = 0
@@ -166,7 +171,9 @@ def cma_scan(key, state, es, params, scoring_fn, cfg: CMAESPMTGConfig, num_steps
         if not cfg.independent:
             return cma_step(k, s, es, params, _enc_returns_fn(scoring_fn, cfg.cma))
         step = lambda kk, ss, c: cma_step(kk, ss, es, params, _cell_returns_fn(scoring_fn, c))  # noqa: E731
-        s, m = jax.vmap(step)(jax.random.split(k, NUM_CELLS), s, jnp.arange(NUM_CELLS, dtype=jnp.int32))
+        # Cells onto the mesh's "cells" axis (if scoring_fn has a mesh; else a no-op).
+        s, m = jax.vmap(step, spmd_axis_name=sharding.CELLS)(jax.random.split(k, NUM_CELLS), s,
+                                                             jnp.arange(NUM_CELLS, dtype=jnp.int32))
         return s, {"mean_return": jnp.mean(m["mean_return"]), "max_return": jnp.max(m["max_return"]),
                    "std": jnp.mean(m["std"])}
 
@@ -186,9 +193,12 @@ class Pieces:
 
 
 def build(cfg: CMAESPMTGConfig) -> Pieces:
-    policy = pmtg.build_policy(cfg)
+    generation = (f"{NUM_CELLS} cells x cma.population_size" if cfg.independent
+                  else "cma.population_size x cma.cells_per_candidate")
+    mesh = pmtg.device_mesh(cfg, {generation: cfg.generation_episodes()})  # one generation's rollouts
+    policy = pmtg.build_policy(cfg, mesh)
     es, params = make_cma(cfg.cma)
-    scoring_fn = common.make_tg_scoring_fn(policy.env, noise=False)
+    scoring_fn = common.make_tg_scoring_fn(policy.env, noise=False, mesh=mesh)
     if cfg.independent:
         start = jax.jit(lambda key: jax.vmap(lambda k: cma_init(k, es, params))(jax.random.split(key, NUM_CELLS)))
     else:

@@ -103,15 +103,9 @@ class Pieces:
 
 def device_mesh(config: EETGConfig):
     """The population mesh over ``config.num_devices`` local devices (None for one)."""
-    n = config.num_devices
-    if n == 1:
-        return None
     sizes = {"me.batch_size": config.me.batch_size, "random init cells": config.me.num_init_cells,
              "2 x ars.num_directions": 2 * config.ars.num_directions}
-    bad = {k: v for k, v in sizes.items() if v % n}
-    if bad:
-        raise ValueError(f"num_devices={n} must divide {', '.join(f'{k} ({v})' for k, v in bad.items())}")
-    return sharding.population_sharding(n)[0]
+    return sharding.device_mesh(config.num_devices, sizes)
 
 
 def build(config: EETGConfig) -> Pieces:

@@ -139,5 +139,6 @@ def deploy_grid_policy(cfg: eetg.EETGConfig, pieces: eetg.Pieces, carry: dict, r
     (with_policy=False) the elite TGs alone, on the same noise draws."""
     rep = carry["me"].repertoire
     genotypes = fill_empty(np.asarray(rep.genotypes), np.asarray(rep.fitnesses))
-    dep = Deployment(pieces.env, pieces.net, replications=replications, batch_size=cfg.eval_batch)
+    dep = Deployment(pieces.env, pieces.net, replications=replications, batch_size=cfg.eval_batch,
+                     num_devices=cfg.num_devices)
     return dep.evaluate(jax.random.key(cfg.seed + 10_000), genotypes, _policy(carry) if with_policy else None)

@@ -8,6 +8,9 @@ of one fixed, pre-defined TG (Iscen et al. 2018).
   vmapped, so one iteration rolls out 80 x 2N episodes in one call. The policy budget
   is split equally over the cells.
 
+With ``num_devices > 1`` the ARS rollouts are spread over local devices (Enc.: the 2N
+of an iteration; Ind.: the 80 x 2N, whole cells per device where the count allows).
+
 The policy stage (``build_policy``, ``policy_phase``, ``deploy_policy``) is shared with
 CMAES-PMTG, which only changes where the TG(s) come from.
 """
@@ -22,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eetg_jax import qd, terrain, tg
+from eetg_jax import qd, sharding, terrain, tg
 from eetg_jax.algorithms import common, eetg
 from eetg_jax.config import EnvConfig
 from eetg_jax.env import A1Env
@@ -53,6 +56,7 @@ class PMTGConfig:
     policy_episodes: int = 1_056
     ars_chunk: int = 4
     ars_noise: bool = True
+    num_devices: int = 1  # > 1: ARS rollouts and the evaluation spread over local devices
     eval_replications: int = 2
     eval_batch: int = 160
     seed: int = 0
@@ -114,7 +118,9 @@ def ind_ars_iteration(key, states: ars.ARSState, genotypes: jax.Array, evaluate_
         return ars.ars_step(k, state, ev, config)
 
     cells = jnp.arange(NUM_CELLS, dtype=jnp.int32)
-    states, m = jax.vmap(one)(jax.random.split(key, NUM_CELLS), states, cells, genotypes)
+    # Cells onto the mesh's "cells" axis (if evaluate_fn has a mesh; else a no-op).
+    states, m = jax.vmap(one, spmd_axis_name=sharding.CELLS)(jax.random.split(key, NUM_CELLS), states, cells,
+                                                            genotypes)
     metrics = {k: jnp.nanmean(v.astype(jnp.float32)) for k, v in m.items()}
     metrics.update(max_return=jnp.max(m["max_return"]), evaluations=jnp.sum(m["evaluations"]))
     return states, metrics
@@ -136,11 +142,24 @@ def _enc_chunk(key, state, genotype, evaluate_fn, config, num_steps):
     return eetg.ars_scan(key, state, full_repertoire(genotype), evaluate_fn, config, num_steps)
 
 
-def build_policy(cfg) -> PolicyPieces:
-    """Env, network and the jitted ARS chunk of the policy stage (Enc. or Ind.)."""
+def device_mesh(cfg, tg_sizes: dict[str, int] | None = None):
+    """The rollout mesh over ``cfg.num_devices`` devices (None for one): it must divide
+    the ARS batch and ``tg_sizes`` (the TG stage's batches, CMAES-PMTG)."""
+    rollouts = 2 * cfg.ars.num_directions
+    if cfg.independent:
+        sizes = {f"{NUM_CELLS} cells x 2 x ars.num_directions": NUM_CELLS * rollouts}
+    else:
+        sizes = {"2 x ars.num_directions": rollouts}
+    return sharding.device_mesh(cfg.num_devices, {**sizes, **(tg_sizes or {})},
+                                cells=NUM_CELLS if cfg.independent else 1)
+
+
+def build_policy(cfg, mesh=None) -> PolicyPieces:
+    """Env, network and the jitted ARS chunk of the policy stage (Enc. or Ind.), its
+    rollouts spread over ``mesh`` (device_mesh) if given."""
     env = A1Env(cfg.env)
     net = cfg.policy.network(env)
-    evaluate_fn = common.make_ars_evaluate_fn(env, net, noise=cfg.ars_noise)
+    evaluate_fn = common.make_ars_evaluate_fn(env, net, noise=cfg.ars_noise, mesh=mesh)
     scan = ind_ars_scan if cfg.independent else _enc_chunk
     chunk = jax.jit(functools.partial(scan, evaluate_fn=evaluate_fn, config=cfg.ars, num_steps=cfg.ars_plan()[1]))
     return PolicyPieces(env, net, evaluate_fn, chunk)
@@ -197,20 +216,22 @@ def deploy_policy(cfg, pieces: PolicyPieces, carry: dict, replications: int) -> 
     key = jax.random.key(cfg.seed + 10_000)
     state = carry["ars"]
     if not cfg.independent:
-        dep = Deployment(pieces.env, pieces.net, replications=replications, batch_size=cfg.eval_batch)
+        dep = Deployment(pieces.env, pieces.net, replications=replications, batch_size=cfg.eval_batch,
+                         num_devices=cfg.num_devices)
         return dep.evaluate(key, genotypes, (state.policy_params, state.normalizer))
     obs_size = pieces.env.observation_size
     net = packed_network(pieces.net, obs_size)
     flat = jnp.concatenate([state.policy_params, state.normalizer.mean, state.normalizer.std], axis=1)
     identity = jax.tree.map(lambda a: a[0], state.normalizer)
     identity = identity.replace(mean=jnp.zeros(obs_size), std=jnp.ones(obs_size))
-    dep = Deployment(pieces.env, net, replications=replications, batch_size=cfg.eval_batch)
+    dep = Deployment(pieces.env, net, replications=replications, batch_size=cfg.eval_batch,
+                     num_devices=cfg.num_devices)
     return dep.evaluate(key, genotypes, (flat, identity), per_cell=True)
 
 
 # ------------------------------------------------------------------ the algorithm
 def build(cfg: PMTGConfig) -> PolicyPieces:
-    return build_policy(cfg)
+    return build_policy(cfg, device_mesh(cfg))
 
 
 def fixed_tg(cfg: PMTGConfig) -> jax.Array:
