@@ -104,7 +104,7 @@ def test_bad_run_dir_and_config_errors(tmp_path, full_run):
     with pytest.raises(KeyError, match="unknown config key 'me.batch'"):
         apply_overrides(CFG, ["me.batch=3"])
     other = dataclasses.replace(CFG, seed=4)
-    with pytest.raises(ValueError, match="different algorithm or configuration"):
+    with pytest.raises(ValueError, match="differs from .* in: seed"):
         run_eetg(other, full_run[0], resume=True, progress=False)
 
 

@@ -115,8 +115,13 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
     saved_path = run.path / "config.json"
     if resume and saved_path.exists():
         saved = json.loads(saved_path.read_text())
-        if saved.pop("algorithm", name) != name or saved != cfg_dict:
-            raise ValueError(f"--resume with a different algorithm or configuration than {saved_path}")
+        if saved.pop("algorithm", name) != name:
+            raise ValueError(f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm")
+        # The device count may change between sessions: results agree up to SPMD rounding.
+        diff = sorted(k for k in set(saved) | set(cfg_dict)
+                      if k != "num_devices" and saved.get(k) != cfg_dict.get(k))
+        if diff:
+            raise ValueError(f"--resume with a configuration that differs from {saved_path} in: {', '.join(diff)}")
     run.write_json("config.json", {"algorithm": name, **cfg_dict})
     t0 = time.time()
     pieces = pieces or algo.build(cfg)
