@@ -16,8 +16,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# Two workers, whole files each (session fixtures stay in one process): the suite is
+# mostly single-threaded XLA compiles, so a 2-core machine runs it in about half the time.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest tests $(ARGS)
+	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile $(ARGS)
 
 eetg: $(STAMP)
 	$(BIN)/python -m eetg_jax eetg $(ARGS)

@@ -1,5 +1,8 @@
 """The A1 in MJX on the grid: stands, walks, falls off beams, reproducible, NaN-safe."""
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -70,19 +73,24 @@ def test_nan_simulation_is_flagged_with_a_very_low_return(open_loop, env):
     assert np.all(np.isfinite(r.ret)) and np.isfinite(r.distance_x).all()
 
 
-def _state_with(env, qvel=None):
+@functools.lru_cache(maxsize=None)
+def _standing_state(env):
+    """One jitted reset per env (eager MJX ops cost seconds each on CPU)."""
     cell = jnp.int32(10)
-    st = env.reset(jnp.asarray(STAND), terrain.cell_task(cell), __import__("jax").random.key(0), cell)
-    if qvel is not None:
-        st = st.replace(data=st.data.replace(qvel=jnp.asarray(qvel, jnp.float32)))
-    return st
+    return jax.jit(env.reset)(jnp.asarray(STAND), terrain.cell_task(cell), jax.random.key(0), cell)
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted_terms(env):
+    return jax.jit(env._reward_terms)
 
 
 def _terms(env, qvel, feet=None, feet_prev=None, tau_sq=0.0):
-    st = _state_with(env, qvel)
+    st = _standing_state(env)
+    st = st.replace(data=st.data.replace(qvel=jnp.asarray(qvel, jnp.float32)))
     feet = jnp.zeros((4, 3)) if feet is None else feet
     feet_prev = jnp.zeros((2, 4, 3)) if feet_prev is None else feet_prev
-    return {k: float(v) for k, v in env._reward_terms(st, feet, feet_prev, jnp.float32(tau_sq)).items()}
+    return {k: float(v) for k, v in _jitted_terms(env)(st, feet, feet_prev, jnp.float32(tau_sq)).items()}
 
 
 def test_reward_terms_sign_and_scale(env):
