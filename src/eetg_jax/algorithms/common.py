@@ -92,16 +92,18 @@ def make_tg_scoring_fn(env: A1Env, num_steps: int | None = None, noise: bool = F
     return scoring_fn
 
 
-def make_policy_scoring_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = False):
+def make_policy_scoring_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = False,
+                           mesh=None):
     """Like make_tg_scoring_fn, but the TGs run under a fixed policy (EETG Itr.+Policy).
 
-    Returns ``scoring_fn(key, genotypes, cells, policy_params=(flat, normalizer))``.
+    Returns ``scoring_fn(key, genotypes, cells, policy_params=(flat, normalizer))``; with
+    a mesh the worlds are spread over its devices (the policy is replicated).
     """
     ro = R.make_rollout(env, num_steps, policy_fn(net), params_axis=(None, None))
 
     def scoring_fn(key, genotypes, cells, policy_params):
         tasks, keys = R.cell_batch(cells, key, noise)
-        res = ro(genotypes, tasks, keys, cells, policy_params)
+        res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh), policy_params)
         return jnp.where(res.nan, jnp.nan, res.ret), {"distance_x": res.distance_x}
 
     return scoring_fn
