@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from conftest import genotype
+
 from eetg_jax import terrain
 
 STAND = genotype("swing=0,turn=0,lift=0,y=0,gait=trot")
@@ -73,14 +73,14 @@ def test_nan_simulation_is_flagged_with_a_very_low_return(open_loop, env):
     assert np.all(np.isfinite(r.ret)) and np.isfinite(r.distance_x).all()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _standing_state(env):
     """One jitted reset per env (eager MJX ops cost seconds each on CPU)."""
     cell = jnp.int32(10)
     return jax.jit(env.reset)(jnp.asarray(STAND), terrain.cell_task(cell), jax.random.key(0), cell)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _jitted_terms(env):
     return jax.jit(env._reward_terms)
 
