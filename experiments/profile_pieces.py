@@ -114,8 +114,8 @@ def main():
     d_nc = mjx.make_data(mx_nc)
     states_nc = states.replace(data=jax.vmap(lambda d: d_nc.replace(qpos=d.qpos, qvel=d.qvel))(states.data))
     if "nocontact" in want:
-        print(f"   nocontact: {d_nc._impl.efc_J.shape[0] if hasattr(d_nc, '_impl') else '?'} constraint rows "
-              f"(contact model: {states.data._impl.efc_J.shape[-2] if hasattr(states.data, '_impl') else '?'})", flush=True)
+        print(f"   nocontact: {d_nc._impl.efc_J.shape[0]} constraint rows "
+              f"(contact model: {states.data._impl.efc_J.shape[-2]})", flush=True)
     record("nocontact", physics_only(env, ctrl_steps * cfg.substeps, mx_nc), states_nc)
     env_u = A1Env(dataclasses.replace(cfg, substep_unroll=4))
     record("unroll4", R.make_rollout(env_u), x, tasks, keys, cells)

@@ -36,8 +36,9 @@ class EnvConfig:
     # Contact solver (docs/model.md: chosen by the fall-through rate first, speed second).
     solver_iterations: int = 2
     ls_iterations: int = 4
-    # MJX makes 4 contact slots per foot on a heightfield (16, 64 constraint rows); > 0 keeps
-    # only the deepest N (MJX's max_contact_points), a solver-size lever (docs/benchmarks.md).
+    # MJX makes 4 contact slots per foot on a heightfield (16 slots: 64 of the 76 constraint
+    # rows); > 0 keeps only the deepest N (MJX's max_contact_points), a solver-size lever
+    # (docs/benchmarks.md: 8 lets feet sink to the fall-through tolerance; default all).
     max_contact_points: int = 0
     episode_seconds: float = 5.0
     ctrl_dt: float = 1.0 / 60.0

@@ -176,12 +176,16 @@ def _load(run_path: Path):
     return name, cfgmod.from_dict(ALGORITHMS[name].config_cls, saved)
 
 
-def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=None, carry: Any = None) -> dict:
+def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=None, carry: Any = None,
+                 num_devices: int | None = None) -> dict:
     """Deploys a run's final TG(s)/policy(ies) (80 cells, noise, R replications);
-    writes evaluation.npz (returns [80, R]) and evaluation.json into the run."""
+    writes evaluation.npz (returns [80, R]) and evaluation.json into the run.
+    ``num_devices`` overrides the run's own (e.g. a run trained on 8 GPUs evaluated on 1)."""
     run_path = Path(run_path)
     name, saved_cfg = _load(run_path)
     cfg = cfg or saved_cfg
+    if num_devices is not None:
+        cfg = dataclasses.replace(cfg, num_devices=num_devices)
     algo = ALGORITHMS[name]
     pieces = pieces or algo.build(cfg)
     if carry is None:
@@ -243,11 +247,12 @@ def evaluate_main(argv):
     p = argparse.ArgumentParser(prog="eetg_jax evaluate", description="Evaluate a finished run (paper protocol).")
     p.add_argument("run_dir")
     p.add_argument("--replications", type=int, default=None, help="default: the run's config (small 2, paper 20)")
+    p.add_argument("--num-devices", type=int, default=None, help="local devices to spread it over (default: the run's config)")
     args = p.parse_args(argv)
-    print(json.dumps(evaluate_run(args.run_dir, args.replications), indent=2))
+    print(json.dumps(evaluate_run(args.run_dir, args.replications, num_devices=args.num_devices), indent=2))
 
 
-def collect(runs_root: Path, replications: int | None = None) -> dict[str, dict]:
+def collect(runs_root: Path, replications: int | None = None, num_devices: int | None = None) -> dict[str, dict]:
     """Per algorithm: returns [80, R x seeds] and the episodes of its (first) run;
     finished runs without an evaluation are evaluated first."""
     out: dict[str, dict] = {}
@@ -258,7 +263,7 @@ def collect(runs_root: Path, replications: int | None = None) -> dict[str, dict]
             continue
         if not (run / "evaluation.npz").exists():
             print(f"evaluating {run}")
-            evaluate_run(run, replications)
+            evaluate_run(run, replications, num_devices=num_devices)
         data = np.load(run / "evaluation.npz")
         returns = data["returns"] if "returns" in data else data["policy"]
         entry = out.setdefault(name, {"returns": [], "episodes": summary["episodes"]})
@@ -316,8 +321,9 @@ def table_main(argv):
     p.add_argument("--runs-root", default="runs")
     p.add_argument("--results", default="results")
     p.add_argument("--replications", type=int, default=None, help="default: each run's config (small 2, paper 20)")
+    p.add_argument("--num-devices", type=int, default=None, help="local devices for those evaluations (default: each run's config)")
     args = p.parse_args(argv)
-    results = collect(Path(args.runs_root), args.replications)
+    results = collect(Path(args.runs_root), args.replications, args.num_devices)
     if not results:
         raise SystemExit(f"no finished runs (summary.json) under {args.runs_root}")
     out = Path(args.results)
