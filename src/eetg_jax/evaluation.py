@@ -34,7 +34,7 @@ class Deployment:
     def __init__(self, env: A1Env, net=None, replications: int = 20, batch_size: int = 320, num_devices: int = 1):
         self.env, self.net, self.replications = env, net, replications
         self.batch_size = min(batch_size, terrain.NUM_CELLS * replications)
-        mesh = sharding.population_sharding(num_devices)[0] if num_devices > 1 else None
+        mesh = sharding.device_mesh(num_devices, {})  # None for one; any batch (padded)
         self._open_loop = _spread(R.make_rollout(env), mesh)
         if net is not None:
             ro = R.make_rollout(env, policy_fn=common.policy_fn(net), params_axis=(0, None))
