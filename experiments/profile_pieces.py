@@ -23,9 +23,8 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
-from eetg_jax import kinematics
+from eetg_jax import kinematics, terrain, tg
 from eetg_jax import rollout as R
-from eetg_jax import terrain, tg
 from eetg_jax.algorithms.common import policy_fn
 from eetg_jax.config import EnvConfig
 from eetg_jax.env import A1Env, load_mj_model

@@ -4,16 +4,16 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
 
-from eetg_jax import rollout as R  # noqa: E402
-from eetg_jax import terrain, tg  # noqa: E402
-from eetg_jax.config import EnvConfig  # noqa: E402
-from eetg_jax.env import A1Env  # noqa: E402
-from eetg_jax.utils import enable_compile_cache  # noqa: E402
+from eetg_jax import rollout as R
+from eetg_jax import terrain, tg
+from eetg_jax.config import EnvConfig
+from eetg_jax.env import A1Env
+from eetg_jax.utils import enable_compile_cache
 
 enable_compile_cache()
 

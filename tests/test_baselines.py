@@ -107,7 +107,7 @@ def test_cma_adapter_maximises_a_quadratic_peak():
     @jax.jit
     def run(key):
         state = cmaes_pmtg.cma_init(key, es, params)
-        body = lambda s, k: cmaes_pmtg.cma_step(k, s, es, params, returns_fn)  # noqa: E731
+        body = lambda s, k: cmaes_pmtg.cma_step(k, s, es, params, returns_fn)
         state, m = jax.lax.scan(body, state, jax.random.split(key, 150))
         return cmaes_pmtg.cma_genotype(state), m["max_return"]
 

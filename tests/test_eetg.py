@@ -10,9 +10,9 @@ import pytest
 
 from eetg_jax import qd, tg
 from eetg_jax.algorithms import eetg
+from eetg_jax.algorithms.registry import run_algorithm
 from eetg_jax.config import EnvConfig
 from eetg_jax.es import ars
-from eetg_jax.algorithms.registry import run_algorithm
 
 CFG = eetg.EETGConfig(
     env=EnvConfig(episode_seconds=1.0),

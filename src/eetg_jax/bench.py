@@ -33,7 +33,8 @@ import os
 import platform
 import statistics
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -318,7 +319,7 @@ def find_max_batch(env: A1Env, start: int, args) -> dict[str, Any]:
         args_one = argparse.Namespace(**{**vars(args), "repeats": 0})  # fit test: one call
         try:
             row = bench_rollout(env, "tg", batch, args_one)
-        except Exception as e:  # noqa: BLE001 - only OOM is expected, the rest re-raised
+        except Exception as e:
             if not _is_oom(e):
                 raise
             tried.append({"batch": batch, "oom": True})

@@ -5,10 +5,10 @@ from __future__ import annotations
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from eetg_jax import terrain  # noqa: E402
+from eetg_jax import terrain
 
 
 def plot_heightfield(h: np.ndarray, title: str, path: str) -> None:

@@ -7,7 +7,8 @@ parameters, so a whole MAP-Elites batch or ARS population is a single call.
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -170,7 +170,7 @@ def cma_scan(key, state, es, params, scoring_fn, cfg: CMAESPMTGConfig, num_steps
     def body(s, k):
         if not cfg.independent:
             return cma_step(k, s, es, params, _enc_returns_fn(scoring_fn, cfg.cma))
-        step = lambda kk, ss, c: cma_step(kk, ss, es, params, _cell_returns_fn(scoring_fn, c))  # noqa: E731
+        step = lambda kk, ss, c: cma_step(kk, ss, es, params, _cell_returns_fn(scoring_fn, c))
         # Cells onto the mesh's "cells" axis (if scoring_fn has a mesh; else a no-op).
         s, m = jax.vmap(step, spmd_axis_name=sharding.CELLS)(jax.random.split(k, NUM_CELLS), s,
                                                              jnp.arange(NUM_CELLS, dtype=jnp.int32))
@@ -224,7 +224,7 @@ def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
         return {**carry, "cma": state}, m
 
     n, k = cfg.cma_plan()
-    tg_of = lambda carry: cma_genotype(carry["cma"])  # noqa: E731  (vmaps over cells for free)
+    tg_of = lambda carry: cma_genotype(carry["cma"])
     return [Phase("cma_es", n, start, chunk, k * cfg.generation_episodes()),
             pmtg.policy_phase(cfg, pieces.policy, tg_of)]
 

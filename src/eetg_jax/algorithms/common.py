@@ -123,7 +123,7 @@ def make_ars_evaluate_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None =
 
     def evaluate(key, params_batch, normalizer, cells, genotypes):
         tasks, keys = R.cell_batch(cells, key, noise)
-        tile = lambda a: jnp.concatenate([a, a], axis=0)  # noqa: E731
+        tile = lambda a: jnp.concatenate([a, a], axis=0)
         batch = constrain_population((tile(genotypes), jax.tree.map(tile, tasks), tile(keys), tile(cells), params_batch), mesh)
         res = ro(*batch[:4], (batch[4], normalizer))
         return jnp.where(res.nan, jnp.nan, res.ret), res.obs, res.obs_mask

@@ -126,7 +126,7 @@ def ars_iteration(key, state: ars.ARSState, repertoire: qd.Repertoire, evaluate_
     k_cells, k_step = jax.random.split(key)
     cells = common.sample_cells(k_cells, repertoire.filled, config.num_directions)
     genotypes = repertoire.genotypes[cells]
-    ev = lambda k, p, norm: evaluate_fn(k, p, norm, cells, genotypes)  # noqa: E731
+    ev = lambda k, p, norm: evaluate_fn(k, p, norm, cells, genotypes)
     return ars.ars_step(k_step, state, ev, config)
 
 

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -114,7 +115,7 @@ def ind_ars_iteration(key, states: ars.ARSState, genotypes: jax.Array, evaluate_
     def one(k, state, cell, genotype):
         cells = jnp.full((n,), cell, jnp.int32)
         genos = jnp.broadcast_to(genotype, (n, tg.GENOTYPE_SIZE))
-        ev = lambda kk, p, norm: evaluate_fn(kk, p, norm, cells, genos)  # noqa: E731
+        ev = lambda kk, p, norm: evaluate_fn(kk, p, norm, cells, genos)
         return ars.ars_step(k, state, ev, config)
 
     cells = jnp.arange(NUM_CELLS, dtype=jnp.int32)

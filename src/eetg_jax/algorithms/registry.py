@@ -14,8 +14,9 @@ import argparse
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import numpy as np
@@ -293,8 +294,11 @@ def write_table(results: dict[str, dict], out_dir: Path) -> None:
 
 def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str) -> None:
     """Box plots of the returns per env type, one box per algorithm (Fig. 3 / Fig. 4)."""
-    from eetg_jax import plots  # noqa: F401  (selects the Agg backend)
+    # plots selects the Agg backend, so it comes before pyplot
+    # isort: off
+    from eetg_jax import plots  # noqa: F401
     import matplotlib.pyplot as plt
+    # isort: on
 
     names = [n for n in names if n in results]
     fig, axes = plt.subplots(1, terrain.NUM_TYPES, figsize=(3.2 * terrain.NUM_TYPES, 3.6), sharey=True)
