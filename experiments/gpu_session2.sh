@@ -8,5 +8,5 @@ T0=$(date +%s)
 SCALE=${SCALE:-0.004} ME_BATCH=${ME_BATCH:-128} LIMIT=${TABLE_LIMIT:-380} bash experiments/gpu_table1.sh
 echo "table rc=$? after $(( $(date +%s) - T0 )) s"
 mkdir -p "$OUT/i5"
-OUT="$OUT/i5" END=$(( T0 + ${TOTAL:-560} )) bash experiments/gpu_issue5.sh
-cd "$OUT" && tar czf issue5.tgz i5 && rm -rf i5
+OUT="$OUT/i5" TAR="$OUT/issue5.tgz" END=$(( T0 + ${TOTAL:-560} )) bash experiments/gpu_issue5.sh
+rm -rf "$OUT/i5"  # all of it is in issue5.tgz (fewer files to fetch)
