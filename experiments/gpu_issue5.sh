@@ -21,7 +21,7 @@ step() {
   echo "== $name (limit $lim s)"; timeout "$lim" "$@" > "$O/$name.log" 2>&1
   echo "rc=$? $name"; grep -v -i warp "$O/$name.log" | tail -n 16
   # TAR: a tarball of $O after every step, so a command cut short still returns what ran
-  [ -n "${TAR:-}" ] && tar czf "$TAR" -C "$(dirname "$O")" "$(basename "$O")"
+  if [ -n "${TAR:-}" ]; then tar czf "$TAR" -C "$(dirname "$O")" "$(basename "$O")"; fi
 }
 step widths 120 $P --batch-sizes 16384 --policy-batch-sizes 8192,16384 --seconds 1 --repeats 3 --json "$O/bench_widths.json"
 step fall_through 110 $P --rollouts none --no-c $FT --solver-iterations 1,2 --seconds 1 --repeats 1 --json "$O/fall_65536.json"
