@@ -319,7 +319,7 @@ def find_max_batch(env: A1Env, start: int, args) -> dict[str, Any]:
         args_one = argparse.Namespace(**{**vars(args), "repeats": 0})  # fit test: one call
         try:
             row = bench_rollout(env, "tg", batch, args_one)
-        except Exception as e:
+        except Exception as e:  # only OOM is expected; the rest is re-raised
             if not _is_oom(e):
                 raise
             tried.append({"batch": batch, "oom": True})

@@ -224,7 +224,7 @@ def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
         return {**carry, "cma": state}, m
 
     n, k = cfg.cma_plan()
-    tg_of = lambda carry: cma_genotype(carry["cma"])
+    tg_of = lambda carry: cma_genotype(carry["cma"])  # vmaps over cells for free
     return [Phase("cma_es", n, start, chunk, k * cfg.generation_episodes()),
             pmtg.policy_phase(cfg, pieces.policy, tg_of)]
 
