@@ -99,6 +99,7 @@ class Pieces:
     me_start: Any
     me_chunk: Any
     ars_chunk: Any
+    mesh: Any = None  # the population mesh (None for one device)
 
 
 def device_mesh(config: EETGConfig):
@@ -117,7 +118,7 @@ def build(config: EETGConfig) -> Pieces:
     me_start = jax.jit(functools.partial(qd.me_init, scoring_fn=scoring_fn, config=config.me))
     me_chunk = jax.jit(functools.partial(qd.me_scan, scoring_fn=scoring_fn, config=config.me, num_steps=config.me_plan()[1]))
     ars_chunk = jax.jit(functools.partial(ars_scan, evaluate_fn=evaluate_fn, config=config.ars, num_steps=config.ars_plan()[1]))
-    return Pieces(env, net, scoring_fn, evaluate_fn, me_start, me_chunk, ars_chunk)
+    return Pieces(env, net, scoring_fn, evaluate_fn, me_start, me_chunk, ars_chunk, mesh)
 
 
 def ars_iteration(key, state: ars.ARSState, repertoire: qd.Repertoire, evaluate_fn, config: ars.ARSConfig):

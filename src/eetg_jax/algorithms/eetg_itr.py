@@ -66,7 +66,7 @@ def build(cfg: ItrConfig) -> Pieces:
     base = eetg.build(cfg)
     if not cfg.with_policy:
         return Pieces(base, lambda key, pp: base.me_start(key), lambda key, s, pp: base.me_chunk(key, s))
-    score = common.make_policy_scoring_fn(base.env, base.net, mesh=eetg.device_mesh(cfg))
+    score = common.make_policy_scoring_fn(base.env, base.net, mesh=base.mesh)
 
     def me_start(key, pp):
         return qd.me_init(key, scoring_fn=lambda k, g, c: score(k, g, c, pp), config=cfg.me)
