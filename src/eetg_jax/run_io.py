@@ -129,13 +129,18 @@ class Progress:
 
 
 def run_phases(run: RunDir, phases: list[Phase], carry: Any, seed: int, resume: bool,
-               progress: bool = True, stop_after: int | None = None) -> tuple[Any, list[dict]]:
+               progress: bool = True, stop_after: int | None = None,
+               max_seconds: float | None = None) -> tuple[Any, list[dict]]:
     """Runs (or resumes) the phases, checkpointing after every chunk.
 
     Args:
       carry: the full state template (every phase's state), also the initial state.
       stop_after: stop after this many chunks in this call (tests use it to simulate
         a killed run).
+      max_seconds: stop cleanly at the last chunk boundary before this many seconds of
+        this call (the checkpoint of that chunk is already saved): the next call continues
+        with ``resume`` and ends where an uninterrupted run ends. A chunk is not started
+        when the longest chunk so far would overrun the limit.
 
     Returns:
       (final carry, history rows).
@@ -149,7 +154,7 @@ def run_phases(run: RunDir, phases: list[Phase], carry: Any, seed: int, resume: 
             pos, rows, evals = tuple(meta["position"]), meta["rows"], meta["evaluations"]
     total = sum(p.start_evaluations + p.num_chunks * p.chunk_evaluations for p in phases)
     bar = Progress(total, progress)
-    done_now = 0
+    done_now, t_call, longest = 0, time.time(), 0.0
     for p_idx, phase in enumerate(phases):
         if p_idx < pos[0]:
             continue
@@ -173,7 +178,9 @@ def run_phases(run: RunDir, phases: list[Phase], carry: Any, seed: int, resume: 
             best = row.get("max_return", "") if best == "" else best
             bar.update(phase.name, evals, chunk_evals / max(dt, 1e-9), float(best) if best != "" else float("nan"))
             done_now += 1
-            if stop_after is not None and done_now >= stop_after:
+            longest = max(longest, dt)
+            out_of_time = max_seconds is not None and time.time() - t_call + longest > max_seconds
+            if (stop_after is not None and done_now >= stop_after) or out_of_time:
                 bar.close()
                 return carry, rows
     bar.close()

@@ -23,6 +23,9 @@ def eetg_main(argv):
                    help="config override, dotted: env.episode_seconds=3, me.batch_size=32, ars.step_size=0.01")
     p.add_argument("--no-evaluate", action="store_true", help="skip the final evaluation")
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop cleanly at the last chunk boundary before this many minutes (checkpointed); "
+                        "continue with --resume")
     args = p.parse_args(argv)
     cfg = registry.resolve_config("eetg", args.config, args.seed, args.budget_scale, tuple(args.set))
     run_dir = args.run_dir or f"runs/eetg-{args.config}-s{args.seed}"
@@ -30,7 +33,11 @@ def eetg_main(argv):
     print(f"EETG ({args.config}) on {jax.devices()[0].device_kind}: MAP-Elites {me_n}x{me_k} steps of "
           f"{cfg.me.batch_size}, ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}")
     s = registry.run_algorithm("eetg", cfg, run_dir, resume=args.resume, progress=not args.no_progress,
-                               evaluate=not args.no_evaluate)
+                               evaluate=not args.no_evaluate, max_minutes=args.max_minutes)
+    if "stopped_after" in s:
+        print(json.dumps({"run_dir": run_dir, "stopped_after_chunks": s["stopped_after"],
+                          "continue_with": "--resume"}, indent=2))
+        return
     me = s.get("map_elites", {})
     print(json.dumps({"run_dir": run_dir, "wall_seconds": s["wall_seconds"], "episodes": s["episodes"],
                       "coverage": me.get("coverage"), "qd_score": me.get("qd_score"),

@@ -104,11 +104,12 @@ def spent_episodes(rows: list[dict], phases) -> dict[str, int]:
 
 
 def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: bool = True,
-                  stop_after: int | None = None, evaluate: bool = True, pieces: Any = None) -> dict:
+                  stop_after: int | None = None, evaluate: bool = True, pieces: Any = None,
+                  max_minutes: float | None = None) -> dict:
     """Trains one algorithm into run_dir (resumable) and writes summary.json and plots.
 
     Returns the summary plus "carry" (the final state pytree); a run stopped early by
-    ``stop_after`` returns {"stopped_after": chunks, "carry": ...}.
+    ``stop_after`` or ``max_minutes`` returns {"stopped_after": chunks, "carry": ...}.
     """
     algo = ALGORITHMS[name]
     run = RunDir(run_dir, resume=resume)
@@ -127,7 +128,10 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
     t0 = time.time()
     pieces = pieces or algo.build(cfg)
     phases = algo.make_phases(cfg, pieces)
-    carry, rows = run_phases(run, phases, algo.initial_carry(cfg, pieces), cfg.seed, resume, progress, stop_after)
+    if max_minutes is not None and not max_minutes > 0:
+        raise ValueError(f"--max-minutes must be > 0, got {max_minutes}")
+    carry, rows = run_phases(run, phases, algo.initial_carry(cfg, pieces), cfg.seed, resume, progress, stop_after,
+                             None if max_minutes is None else 60.0 * max_minutes)
     if len(rows) < sum(p.num_chunks for p in phases):
         return {"stopped_after": len(rows), "carry": carry}
     write_plots(run.path, rows, carry)
@@ -224,6 +228,8 @@ def baselines_main(argv):
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="dotted config override")
     p.add_argument("--no-evaluate", action="store_true", help="skip the final evaluation (table does it later)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop each run cleanly at the last chunk boundary before this many minutes; continue with --resume")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.algos.split(",") if n.strip()]
     bad = [n for n in names if n not in ALGORITHMS]
@@ -239,7 +245,10 @@ def baselines_main(argv):
         resume = args.resume and (run_dir / "checkpoints").exists()
         print(f"{name} ({args.config}, TG {cfg.tg_episodes} + policy {cfg.policy_episodes} episodes) -> {run_dir}")
         s = run_algorithm(name, cfg, str(run_dir), resume=resume, progress=not args.no_progress,
-                          evaluate=not args.no_evaluate)
+                          evaluate=not args.no_evaluate, max_minutes=args.max_minutes)
+        if "stopped_after" in s:
+            print(f"{name}: stopped after {s['stopped_after']} chunks (--max-minutes); continue with --resume")
+            continue
         print(json.dumps({"algorithm": name, "wall_seconds": s["wall_seconds"], "episodes": s["episodes"],
                           **s.get("evaluation", {})}, indent=2))
 

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Advance one long run by one device command (GPU leases are short: issue 13.5). Starts the run
+# under results/ (or continues it with --resume when its checkpoints are there), stops cleanly at
+# the last chunk boundary before MINUTES, and tars the whole run directory, checkpoints included,
+# to $OUT/<name>.tgz. Locally afterwards: tar xzf <name>.tgz -C results && git add results/<name>.
+#   RUN=results/eetg-paper-s0 MINUTES=8 bash experiments/gpu_long.sh eetg --config paper --seed 0
+set -u
+RUN=${RUN:?set RUN=results/<name>}
+MINUTES=${MINUTES:-8}
+O=${OUT:-.}
+name=$(basename "$RUN")
+resume=()
+[ -d "$RUN/checkpoints" ] && resume=(--resume)
+mkdir -p "$RUN"
+echo "== $(date -u +%FT%TZ) $* --run-dir $RUN --max-minutes $MINUTES ${resume[*]}" >> "$RUN/log.txt"
+python3 -m eetg_jax "$@" --run-dir "$RUN" --max-minutes "$MINUTES" --no-progress "${resume[@]}" 2>&1 \
+  | grep -v -i "import warp" | tee -a "$RUN/log.txt"
+rc=${PIPESTATUS[0]}
+tar czf "$O/$name.tgz" -C "$(dirname "$RUN")" "$name"
+exit "$rc"
