@@ -95,6 +95,24 @@ def test_resumed_run_equals_uninterrupted_run(full_run, pieces, tmp_path):
     assert _history(d) == _history(full_run[0])
 
 
+def test_max_minutes_stops_at_chunk_boundaries_and_resumes_exactly(full_run, pieces, tmp_path):
+    """A run advanced in short leases (--max-minutes, then --resume) ends where the
+    uninterrupted run ends; a limit shorter than one chunk still runs one chunk."""
+    d = tmp_path / "leased"
+    first = run_eetg(CFG, d, progress=False, pieces=pieces, evaluate=False, max_minutes=1e-6)
+    assert first["stopped_after"] == 1
+    second = run_eetg(CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False, max_minutes=1e-6)
+    assert second["stopped_after"] == 2
+    assert not (d / "summary.json").exists()
+    rest = run_eetg(CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False, max_minutes=60)
+    for x, y in zip(jax.tree.leaves(full_run[1]["carry"]), jax.tree.leaves(rest["carry"])):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert _history(d) == _history(full_run[0])
+    with pytest.raises(ValueError, match="max-minutes must be > 0, got 0"):
+        run_eetg(CFG, tmp_path / "never", progress=False, pieces=pieces, max_minutes=0)
+    assert not (tmp_path / "never").exists()
+
+
 def test_bad_run_dir_and_config_errors(tmp_path, full_run):
     with pytest.raises(FileExistsError, match="already exists"):
         run_eetg(CFG, full_run[0], progress=False)

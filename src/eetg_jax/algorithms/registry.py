@@ -111,6 +111,8 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
     Returns the summary plus "carry" (the final state pytree); a run stopped early by
     ``stop_after`` or ``max_minutes`` returns {"stopped_after": chunks, "carry": ...}.
     """
+    if max_minutes is not None and not max_minutes > 0:  # before anything is written
+        raise ValueError(f"--max-minutes must be > 0, got {max_minutes}")
     algo = ALGORITHMS[name]
     run = RunDir(run_dir, resume=resume)
     cfg_dict = json.loads(json.dumps(cfgmod.to_dict(cfg)))
@@ -128,8 +130,6 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
     t0 = time.time()
     pieces = pieces or algo.build(cfg)
     phases = algo.make_phases(cfg, pieces)
-    if max_minutes is not None and not max_minutes > 0:
-        raise ValueError(f"--max-minutes must be > 0, got {max_minutes}")
     carry, rows = run_phases(run, phases, algo.initial_carry(cfg, pieces), cfg.seed, resume, progress, stop_after,
                              None if max_minutes is None else 60.0 * max_minutes)
     if len(rows) < sum(p.num_chunks for p in phases):
