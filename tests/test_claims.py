@@ -1,0 +1,58 @@
+"""The Table I claims are decided by the numbers (synthetic returns with known answers)."""
+
+import numpy as np
+
+from eetg_jax import claims
+
+RNG = np.random.default_rng(0)
+
+
+def _returns(per_type, noise=0.5, reps=20):
+    """[80, reps] returns with the given median per type."""
+    means = np.repeat(np.asarray(per_type, float), 20)[:, None]
+    return means + noise * RNG.standard_normal((80, reps))
+
+
+PAPERLIKE = {  # Table I's medians, divided by 10
+    "eetg": _returns([19.4, 17.3, 16.8, 14.0]),
+    "pmtg_enc": _returns([15.7, 15.7, 15.7, 15.7]),
+    "pmtg_ind": _returns([14.5, 14.3, 15.3, 15.3]),
+    "cmaes_pmtg_enc": _returns([18.7, 16.4, 16.8, 15.9]),
+    "cmaes_pmtg_ind": _returns([18.7, 16.9, 16.8, 16.6]),
+}
+EPISODES = {"eetg": 4_992_000, "cmaes_pmtg_ind": 24_320_000}
+
+
+def _verdicts(returns, episodes=EPISODES):
+    return {c.key: c.verdict for c in claims.decide(returns, episodes)}
+
+
+def test_paper_table_agrees_with_all_four_claims():
+    assert _verdicts(PAPERLIKE) == {"a": "agrees", "b": "agrees", "c": "agrees", "d": "agrees"}
+
+
+def test_claims_fail_when_the_numbers_say_otherwise():
+    flipped = dict(PAPERLIKE, pmtg_enc=_returns([25.0, 25.0, 25.0, 25.0]),
+                   eetg=_returns([10.0, 10.0, 10.0, 12.0]))
+    v = _verdicts(flipped)
+    assert v["a"] == v["b"] == v["c"] == v["d"] == "disagrees"
+    # the same returns as CMAES-PMTG (Ind.), but five times its episodes: (c) fails on budget
+    same = dict(PAPERLIKE, eetg=PAPERLIKE["cmaes_pmtg_ind"])
+    assert _verdicts(same, {"eetg": 24_320_000, "cmaes_pmtg_ind": 24_320_000})["c"] == "disagrees"
+
+
+def test_within_noise_is_a_tie_not_a_win():
+    a, b = RNG.standard_normal(400), RNG.standard_normal(400) + 0.01
+    d, lo, hi = claims.median_difference_interval(a, b)
+    assert lo < 0 < hi
+    d, lo, hi = claims.median_difference_interval(a + 1.0, b)
+    assert lo > 0
+
+
+def test_missing_algorithms_are_untestable_and_nans_are_dropped():
+    only = {"eetg": PAPERLIKE["eetg"].copy()}
+    only["eetg"][0, 0] = np.nan
+    v = _verdicts(only, {"eetg": 1})
+    assert v == {"a": "untestable", "b": "untestable", "c": "untestable", "d": "agrees"}
+    md = claims.to_markdown(claims.decide(only, {"eetg": 49_920}), {"eetg": 49_920}, {"eetg": 2}, "cpu")
+    assert "Table I x 0.01" in md and "untestable" in md
