@@ -113,3 +113,27 @@ def test_reward_terms_sign_and_scale(env):
     jerk = jnp.zeros((4, 3)).at[0, 0].set(rc.smoothness_scale)  # one 1-unit second difference
     assert _terms(env, v, feet=jerk)["smoothness"] == pytest.approx(-rc.smoothness, rel=1e-4)
     assert _terms(env, v, tau_sq=100.0)["torque"] == pytest.approx(-100 * rc.torque, rel=1e-5)
+
+
+def test_precursor_reward_preset_and_what_standing_still_earns(env):
+    """--set reward=qd_pmtg selects QD_PMTG's Gaussian kernels and weights; standing still
+    earns ~84 % of the best step there, against 1/6 under the default tent reward."""
+    from eetg_jax.config import EnvConfig, apply_overrides
+    from eetg_jax.env import A1Env
+
+    g_env = A1Env(apply_overrides(EnvConfig(episode_seconds=5.0), ["reward=qd_pmtg"]))
+    rc = g_env.config.reward
+    assert (rc.form, rc.lin_vel, rc.yaw_rate, rc.ang_vel, rc.pitch_rate, rc.smoothness, rc.torque) == (
+        "gaussian", 0.05, 0.05, 0.005, 0.01, 0.025, 0.0002)
+    v = np.zeros(18)
+    best = sum(_terms(g_env, np.r_[rc.target_vx, v[1:]]).values())
+    assert best == pytest.approx(rc.max_step_reward(), rel=1e-4)
+    assert g_env.config.max_episode_reward() == pytest.approx(0.115 * 300)
+    still = sum(_terms(g_env, v).values()) / rc.max_step_reward()
+    assert still == pytest.approx((0.05 * (0.5 * np.exp(-15 * 0.09) + 0.5) + 0.065) / 0.115, rel=1e-4)
+    assert sum(_terms(env, v).values()) / env.config.reward.max_step_reward() == pytest.approx(1 / 6, rel=1e-4)
+    assert _terms(g_env, v, tau_sq=100.0)["torque"] == 0.0  # the L1 torque term reads tau_abs, not tau_sq
+    with pytest.raises(ValueError, match="unknown preset 'nope'; allowed: default, qd_pmtg"):
+        apply_overrides(EnvConfig(), ["reward=nope"])
+    with pytest.raises(ValueError, match="reward.form 'box' is not allowed"):
+        apply_overrides(EnvConfig(), ["reward.form=box"])

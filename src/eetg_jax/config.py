@@ -12,9 +12,18 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
+REWARD_FORMS = ("tent", "gaussian")
+
+
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
-    """Scales of the five terms of Eq. (2) plus the targets they track."""
+    """Scales of the five terms of Eq. (2) plus the targets they track.
+
+    ``form="tent"`` (default) is this project's reward; ``form="gaussian"`` is the
+    precursor code's family (QD_PMTG ``tasks/control_velocity.py``: Gaussian velocity and
+    yaw kernels, exp(-2|rate|) roll / pitch terms, L2 smoothness and L1 torque penalties),
+    selected with ``--set env.reward=qd_pmtg`` (docs/choices.md compares the two).
+    """
 
     # Tracking terms are concave in the velocity (a tent and a clipped parabola) so that
     # oscillating about the target never pays more than moving steadily at it.
@@ -26,6 +35,29 @@ class RewardConfig:
     target_vx: float = 0.3  # m/s, walking forward along +x
     yaw_rate_sigma: float = 1.0  # rad/s
     smoothness_scale: float = 0.01  # m; second differences are measured in this unit
+    form: str = "tent"  # "tent" | "gaussian"
+    pitch_rate: float = 0.0  # gaussian form only: exp(-2|pitch rate|) weight (ang_vel weighs the roll one)
+
+    def __post_init__(self):
+        if self.form not in REWARD_FORMS:
+            raise ValueError(f"reward.form {self.form!r} is not allowed; allowed: {', '.join(REWARD_FORMS)}")
+
+    @staticmethod
+    def presets() -> dict[str, dict]:
+        """Named rewards for ``--set env.reward=NAME``."""
+        return {
+            "default": {},
+            # Weights as published in QD_PMTG's control_velocity.py (0.05 r_lv + 0.05 r_av +
+            # 0.025 r_s + 0.005 r_br + 0.01 r_bp + 0.0002 r_t).
+            "qd_pmtg": {"form": "gaussian", "lin_vel": 0.05, "yaw_rate": 0.05, "ang_vel": 0.005,
+                        "pitch_rate": 0.01, "smoothness": 0.025, "torque": 0.0002},
+        }
+
+    def max_step_reward(self) -> float:
+        """The most one control step can earn (tracking at target, no rates, no penalties)."""
+        if self.form == "gaussian":
+            return self.lin_vel + self.yaw_rate + self.ang_vel + self.pitch_rate
+        return self.lin_vel + self.yaw_rate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +94,11 @@ class EnvConfig:
     def episode_steps(self) -> int:
         return int(round(self.episode_seconds / self.ctrl_dt))
 
+    def max_episode_reward(self) -> float:
+        """The maximum total reward attainable in one episode (the paper's unit for its
+        ablation differences, Sec. IV-C)."""
+        return self.reward.max_step_reward() * self.episode_steps
+
 
 def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -72,6 +109,11 @@ def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
                 f"unknown config key {where}{k!r}; allowed: {', '.join(sorted(fields))}"
             )
         default = getattr(cls(), k)
+        if dataclasses.is_dataclass(default) and isinstance(v, str) and hasattr(type(default), "presets"):
+            named = type(default).presets()
+            if v not in named:
+                raise ValueError(f"config key {where}{k}: unknown preset {v!r}; allowed: {', '.join(named)}")
+            v = named[v]
         if dataclasses.is_dataclass(default):
             if not isinstance(v, dict):
                 raise ValueError(f"config key {where}{k} must be a mapping")

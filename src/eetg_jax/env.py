@@ -151,14 +151,16 @@ class A1Env:
             q, qd = data.qpos[NQ_BASE:], data.qvel[6:]
             tau = self._kp * (q_target - q) - self._kd * qd
             data = mjx.step(model, data.replace(ctrl=tau))
-            return data, jnp.sum(jnp.square(jnp.clip(tau, -33.5, 33.5)))
+            applied = jnp.clip(tau, -33.5, 33.5)
+            return data, (jnp.sum(jnp.square(applied)), jnp.sum(jnp.abs(applied)))
 
-        data, tau_sq = jax.lax.scan(substep, state.data, None, length=cfg.substeps, unroll=cfg.substep_unroll)
+        data, (tau_sq, tau_abs) = jax.lax.scan(substep, state.data, None, length=cfg.substeps,
+                                               unroll=cfg.substep_unroll)
         new = state.replace(
             data=data, phase=phase, freq=jnp.maximum(tg.F0 + f_res, 0.0),
             feet_prev=jnp.stack([feet, state.feet_prev[0]]), step_count=state.step_count + 1,
         )
-        terms = self._reward_terms(new, feet, state.feet_prev, jnp.mean(tau_sq))
+        terms = self._reward_terms(new, feet, state.feet_prev, jnp.mean(tau_sq), jnp.mean(tau_abs))
         reward = sum(terms.values())
         nan = self._diverged(data)
         fell = self._fell(new)
@@ -207,12 +209,23 @@ class A1Env:
     def reward_terms() -> tuple[str, ...]:
         return ("lin_vel", "yaw_rate", "ang_vel", "smoothness", "torque")
 
-    def _reward_terms(self, state: EnvState, feet, feet_prev, tau_sq) -> dict:
+    def _reward_terms(self, state: EnvState, feet, feet_prev, tau_sq, tau_abs=0.0) -> dict:
         """The five terms of Eq. (2), each already multiplied by its scale."""
         rc = self.config.reward
         v_world, _, w_base = self.base_velocities(state.data)
         yaw = w_base[2] / rc.yaw_rate_sigma
         d2 = (feet - 2 * feet_prev[0] + feet_prev[1]) / rc.smoothness_scale
+        if rc.form == "gaussian":  # the precursor's kernels (config.RewardConfig)
+            feet_d2 = feet - 2 * feet_prev[0] + feet_prev[1]
+            return {
+                "lin_vel": rc.lin_vel * (0.5 * jnp.exp(-15.0 * jnp.square(v_world[0] - rc.target_vx))
+                                         + 0.5 * jnp.exp(-15.0 * jnp.square(v_world[1]))),
+                "yaw_rate": rc.yaw_rate * jnp.exp(-10.0 * jnp.square(w_base[2])),
+                "ang_vel": rc.ang_vel * jnp.exp(-2.0 * jnp.abs(w_base[0]))
+                + rc.pitch_rate * jnp.exp(-2.0 * jnp.abs(w_base[1])),
+                "smoothness": -rc.smoothness * jnp.sqrt(jnp.sum(jnp.square(feet_d2)) + 1e-12),
+                "torque": -rc.torque * tau_abs,
+            }
         return {
             "lin_vel": rc.lin_vel * (1.0 - jnp.abs(v_world[0] - rc.target_vx) / rc.target_vx),
             "yaw_rate": rc.yaw_rate * jnp.maximum(1.0 - jnp.square(yaw), -1.0),
