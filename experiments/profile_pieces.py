@@ -25,7 +25,7 @@ from mujoco import mjx
 
 from eetg_jax import kinematics, terrain, tg
 from eetg_jax import rollout as R
-from eetg_jax.algorithms.common import policy_fn
+from eetg_jax.scoring import policy_fn
 from eetg_jax.config import EnvConfig
 from eetg_jax.env import A1Env, load_mj_model
 from eetg_jax.es import ars

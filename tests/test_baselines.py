@@ -11,7 +11,9 @@ import pytest
 
 from eetg_jax import rollout as R
 from eetg_jax import terrain, tg
-from eetg_jax.algorithms import cmaes_pmtg, pmtg, registry
+from eetg_jax import driver, report
+from eetg_jax.algorithms import base, pmtg, registry, stages
+from eetg_jax.es import cma_es
 from eetg_jax.es import ars
 from eetg_jax.evaluation import Deployment
 
@@ -28,11 +30,11 @@ TINY_BUDGETS = {
 
 
 def tiny_config(name: str):
-    cfg = registry.resolve_config(name, "small", overrides=("env.episode_seconds=0.5",))
+    cfg = driver.resolve_config(name, "small", overrides=("env.episode_seconds=0.5",))
     tg_eps, pol_eps = TINY_BUDGETS[name]
     cfg = dataclasses.replace(cfg, tg_episodes=tg_eps, policy_episodes=pol_eps, ars=TINY_ARS, ars_chunk=2)
     if name.startswith("cmaes"):
-        cfg = dataclasses.replace(cfg, cma=cmaes_pmtg.CMAConfig(population_size=4 if "enc" in name else 3,
+        cfg = dataclasses.replace(cfg, cma=cma_es.CMAConfig(population_size=4 if "enc" in name else 3,
                                                                 cells_per_candidate=2), cma_chunk=2)
     if name.startswith("eetg_itr"):
         cfg = dataclasses.replace(cfg, me=dataclasses.replace(cfg.me, batch_size=8), me_chunk=1, ars_chunk=1)
@@ -42,7 +44,7 @@ def tiny_config(name: str):
 @pytest.mark.parametrize("name", list(TINY_BUDGETS))
 def test_baseline_spends_exactly_its_budget(name, tmp_path):
     cfg = tiny_config(name)
-    summary = registry.run_algorithm(name, cfg, str(tmp_path / name), progress=False, evaluate=False)
+    summary = driver.run_algorithm(name, cfg, str(tmp_path / name), progress=False, evaluate=False)
     ep = summary["episodes"]
     assert (ep["tg_optimisation"], ep["policy_optimisation"]) == TINY_BUDGETS[name]
     assert ep["total"] == sum(TINY_BUDGETS[name])
@@ -53,10 +55,10 @@ def test_baseline_spends_exactly_its_budget(name, tmp_path):
 
 
 def test_registry_names_are_table1():
-    assert set(registry.ALGORITHMS) == set(registry.common.PAPER_BUDGETS)
+    assert set(registry.ALGORITHMS) == set(base.PAPER_BUDGETS)
     for name in registry.ALGORITHMS:
-        cfg = registry.resolve_config(name, "paper", budget_scale=1.0)
-        assert (cfg.tg_episodes, cfg.policy_episodes) == registry.common.PAPER_BUDGETS[name]
+        cfg = driver.resolve_config(name, "paper", budget_scale=1.0)
+        assert (cfg.tg_episodes, cfg.policy_episodes) == base.PAPER_BUDGETS[name]
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +81,7 @@ def test_enc_one_hot_is_the_cell(enc_pieces):
 
 
 def test_deployment_of_a_fixed_policy_is_seeded(enc_pieces):
-    env, net = enc_pieces.env, enc_pieces.net
+    env, net = enc_pieces.env, enc_pieces.policy.net
     state = ars.ars_init(jax.random.key(0), env.observation_size, net.num_params, TINY_ARS,
                          init_params=net.init(jax.random.key(3)) + 0.01)
     params = (state.policy_params, state.normalizer)
@@ -102,20 +104,20 @@ def test_cma_adapter_maximises_a_quadratic_peak():
     def returns_fn(key, genotypes):
         return -jnp.sum(((genotypes - target) / span) ** 2, axis=-1)
 
-    es, params = cmaes_pmtg.make_cma(cmaes_pmtg.CMAConfig(population_size=8, std_init=0.3))
+    es, params = cma_es.make_cma(cma_es.CMAConfig(population_size=8, std_init=0.3), tg.GENOTYPE_SIZE)
 
     @jax.jit
     def run(key):
-        state = cmaes_pmtg.cma_init(key, es, params)
-        body = lambda s, k: cmaes_pmtg.cma_step(k, s, es, params, returns_fn)
+        state = cma_es.cma_init(key, es, params, tg.GENOTYPE_SIZE)
+        body = lambda s, k: cma_es.cma_step(k, s, es, params, returns_fn, stages.decode_unit)
         state, m = jax.lax.scan(body, state, jax.random.split(key, 150))
-        return cmaes_pmtg.cma_genotype(state), m["max_return"]
+        return stages.CMAStage.genotype(state), m["max_return"]
 
     genotype, best = run(jax.random.key(0))
     np.testing.assert_allclose(np.asarray((genotype - target) / span), 0.0, atol=0.02)
     assert best[-1] > best[0]
-    assert float(cmaes_pmtg.negated_fitness(jnp.asarray(2.0))) == -2.0
-    assert float(cmaes_pmtg.negated_fitness(jnp.asarray(jnp.nan))) == np.inf
+    assert float(cma_es.negated_fitness(jnp.asarray(2.0))) == -2.0
+    assert float(cma_es.negated_fitness(jnp.asarray(jnp.nan))) == np.inf
 
 
 def test_table_and_figures_from_returns(tmp_path):
@@ -123,9 +125,9 @@ def test_table_and_figures_from_returns(tmp_path):
     results = {n: {"returns": rng.normal(size=(terrain.NUM_CELLS, 2)),
                    "episodes": {"tg_optimisation": 1, "policy_optimisation": 2, "total": 3}}
                for n in registry.ALGORITHMS}
-    registry.write_table(results, tmp_path)
-    registry.box_plot(results, registry.MAIN, tmp_path / "fig3.png", "Fig. 3")
-    registry.box_plot(results, registry.ABLATION, tmp_path / "fig4.png", "Fig. 4")
+    report.write_table(results, tmp_path)
+    report.box_plot(results, registry.MAIN, tmp_path / "fig3.png", "Fig. 3")
+    report.box_plot(results, registry.ABLATION, tmp_path / "fig4.png", "Fig. 4")
     rows = (tmp_path / "table1.csv").read_text().splitlines()
     assert len(rows) == 1 + len(registry.ALGORITHMS)
     assert rows[1].startswith("EETG,1,2,3,")

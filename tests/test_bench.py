@@ -3,11 +3,12 @@
 import json
 
 from eetg_jax import bench
+from eetg_jax.cli import bench as bench_cli
 
 
 def test_bench_writes_rates_for_mjx_mujoco_c_and_fall_through(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    bench.main([
+    bench_cli.main([
         "--batch-sizes", "4", "--seconds", "0.1", "--rollouts", "policy", "--repeats", "1",
         "--fall-through", "--solver-iterations", "2", "--c-min-steps", "2000",
         "--json", str(out),

@@ -10,7 +10,7 @@ import pytest
 
 from eetg_jax import qd, tg
 from eetg_jax.algorithms import eetg
-from eetg_jax.algorithms.registry import run_algorithm
+from eetg_jax.driver import run_algorithm
 from eetg_jax.config import EnvConfig
 from eetg_jax.es import ars
 
@@ -63,7 +63,7 @@ def test_map_elites_improves_the_grid(full_run):
     qd_scores = [float(r["qd_score"]) for r in rows]
     assert qd_scores == sorted(qd_scores) and qd_scores[-1] > qd_scores[0]
     assert float(rows[-1]["coverage"]) > 0.5
-    rep = full_run[1]["carry"]["me"].repertoire
+    rep = full_run[1]["state"].me.repertoire
     assert np.all(np.isfinite(np.asarray(rep.fitnesses)[np.asarray(rep.filled)]))
 
 
@@ -72,13 +72,13 @@ def test_ars_improves_the_policy(pieces):
     trot = jnp.asarray(tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot"))
     rep = qd.init_repertoire().replace(genotypes=jnp.tile(trot, (80, 1)), fitnesses=jnp.zeros(80),
                                        filled=jnp.arange(80) < 60)
-    state = ars.ars_init(jax.random.key(0), pieces.env.observation_size, pieces.net.num_params, CFG.ars,
-                         init_params=pieces.net.init(jax.random.key(1)))
+    state = ars.ars_init(jax.random.key(0), pieces.env.observation_size, pieces.policy.net.num_params, CFG.ars,
+                         init_params=pieces.policy.net.init(jax.random.key(1)))
     cells = jnp.arange(0, 60, 4, dtype=jnp.int32)[:8]
-    score = jax.jit(lambda p, norm: jnp.mean(pieces.evaluate_fn(jax.random.key(99), jnp.tile(p, (16, 1)), norm, cells, rep.genotypes[cells])[0]))
+    score = jax.jit(lambda p, norm: jnp.mean(pieces.policy.evaluate_fn(jax.random.key(99), jnp.tile(p, (16, 1)), norm, cells, rep.genotypes[cells])[0]))
     before = float(score(state.policy_params, state.normalizer))  # zero residual = the TG alone
     for c in range(5):
-        state, metrics = pieces.ars_chunk(jax.random.key(c), state, rep)
+        state, metrics = pieces.policy.chunk(jax.random.key(c), state, rep)
         assert np.isfinite(float(metrics["mean_return"]))
     after = float(score(state.policy_params, state.normalizer))
     assert after > before + 0.2, (before, after)
@@ -89,7 +89,7 @@ def test_resumed_run_equals_uninterrupted_run(full_run, pieces, tmp_path):
     partial = run_eetg(CFG, d, progress=False, pieces=pieces, stop_after=3, evaluate=False)
     assert partial["stopped_after"] == 3  # killed in the ARS phase, after 2 ME chunks + 1 ARS chunk
     resumed = run_eetg(CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False)
-    a, b = full_run[1]["carry"], resumed["carry"]
+    a, b = full_run[1]["state"], resumed["state"]
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert _history(d) == _history(full_run[0])
@@ -118,10 +118,10 @@ def _history(d):
 
 
 def test_evaluation_protocol_on_the_final_grid(full_run, pieces):
-    from eetg_jax.algorithms import registry
+    from eetg_jax import driver
 
     d, out = full_run
-    ev = registry.evaluate_run(d, replications=1, cfg=CFG, pieces=pieces, carry=out["carry"])
+    ev = driver.evaluate_run(d, replications=1, cfg=CFG, pieces=pieces, state=out["state"])
     assert set(ev["median_return"]) == {"slope", "stairs", "uneven", "beam"}
     assert set(ev["median_return_tg_only"]) == set(ev["median_return"])
     z = np.load(d / "evaluation.npz")

@@ -125,22 +125,22 @@ from eetg_jax.utils import enable_compile_cache
 
 enable_compile_cache()
 from eetg_jax import qd
-from eetg_jax.algorithms import common, eetg
+from eetg_jax.algorithms import base, eetg
 from eetg_jax.config import EnvConfig
 
 cfg = eetg.EETGConfig(env=EnvConfig(episode_seconds=0.25), me=qd.MEConfig(batch_size=8, qd_offset=-100.0),
-                      ars=common.ars_config(2), tg_episodes=8 + 2 * 8, policy_episodes=2 * 4, me_chunk=2, ars_chunk=2)
+                      ars=base.ars_config(2), tg_episodes=8 + 2 * 8, policy_episodes=2 * 4, me_chunk=2, ars_chunk=2)
 out = {"devices": jax.device_count()}
 for n in (1, 2):
     c = dataclasses.replace(cfg, num_devices=n)
     p = eetg.build(c)
-    carry = eetg.initial_carry(c, p)
+    carry = eetg.initial_state(c, p)
     for i, phase in enumerate(eetg.make_phases(c, p)):
         carry = phase.start(jax.random.key(10 + i), carry)
         carry, _ = phase.chunk(jax.random.key(20 + i), carry)
-    out[n] = {"fitness": np.nan_to_num(np.asarray(carry["me"].repertoire.fitnesses), neginf=-1e9).tolist(),
-              "genotypes": np.asarray(carry["me"].repertoire.genotypes).tolist(),
-              "params": np.asarray(carry["ars"].policy_params).tolist()}
+    out[n] = {"fitness": np.nan_to_num(np.asarray(carry.me.repertoire.fitnesses), neginf=-1e9).tolist(),
+              "genotypes": np.asarray(carry.me.repertoire.genotypes).tolist(),
+              "params": np.asarray(carry.ars.policy_params).tolist()}
 try:
     eetg.build(dataclasses.replace(cfg, num_devices=2, me=qd.MEConfig(batch_size=7)))
     out["error"] = None
@@ -172,6 +172,7 @@ from eetg_jax.utils import enable_compile_cache
 
 enable_compile_cache()
 import jax
+from eetg_jax import driver
 from eetg_jax.algorithms import registry
 
 # Tiny budgets on 15-step episodes: PMTG (Ind.) one ARS iteration of 80 cells x 2
@@ -189,25 +190,25 @@ out, cfgs = {"devices": jax.device_count()}, {}
 for name, sets in TINY.items():
     for n in (1, 2):
         sets_n = ("env.episode_seconds=0.25", f"num_devices={n}") + sets  # as --set on the CLI
-        cfg = cfgs[name, n] = registry.resolve_config(name, "small", overrides=sets_n)
-        carry = registry.run_algorithm(name, cfg, f"{root}/{name}-{n}", progress=False, evaluate=False)["carry"]
-        ars = carry["ars"]
-        out[f"{name}/{n}"] = {"tg": np.asarray(carry["tg"]).tolist(), "params": np.asarray(ars.policy_params).tolist(),
+        cfg = cfgs[name, n] = driver.resolve_config(name, "small", overrides=sets_n)
+        carry = driver.run_algorithm(name, cfg, f"{root}/{name}-{n}", progress=False, evaluate=False)["state"]
+        ars = carry.ars
+        out[f"{name}/{n}"] = {"tg": np.asarray(carry.tg).tolist(), "params": np.asarray(ars.policy_params).tolist(),
                               "obs_mean": np.asarray(ars.normalizer.mean).tolist(),
                               "sharded_over": len(ars.policy_params.sharding.device_set)}
-        if "cma" in carry:
-            out[f"{name}/{n}"]["cma_mean"] = np.asarray(carry["cma"].mean).tolist()
+        if hasattr(carry, "cma"):
+            out[f"{name}/{n}"]["cma_mean"] = np.asarray(carry.cma.mean).tolist()
 # The 2-device run's checkpoint deployed as its config says (2 devices), then on one.
 run = f"{root}/pmtg_ind-2"
-registry.evaluate_run(run)
+driver.evaluate_run(run)
 out["eval/2"] = np.load(f"{run}/evaluation.npz")["returns"].tolist()
-registry.evaluate_run(run, cfg=dataclasses.replace(cfgs["pmtg_ind", 2], num_devices=1))
+driver.evaluate_run(run, cfg=dataclasses.replace(cfgs["pmtg_ind", 2], num_devices=1))
 out["eval/1"] = np.load(f"{run}/evaluation.npz")["returns"].tolist()
 errors = []
 for name, sets in (("cmaes_pmtg_ind", ("num_devices=2",)),  # 80 cells x 3 candidates split, 3 would not
                    ("cmaes_pmtg_enc", ("num_devices=2", "cma.population_size=3", "cma.cells_per_candidate=3"))):
     try:
-        registry.ALGORITHMS[name].build(registry.resolve_config(name, "small", overrides=sets))
+        registry.ALGORITHMS[name].build(driver.resolve_config(name, "small", overrides=sets))
         errors.append(None)
     except ValueError as e:
         errors.append(str(e))

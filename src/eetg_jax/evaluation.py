@@ -11,8 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import rollout as R
-from eetg_jax import sharding, terrain
-from eetg_jax.algorithms import common
+from eetg_jax import scoring, sharding, terrain
 from eetg_jax.env import A1Env
 
 
@@ -37,7 +36,7 @@ class Deployment:
         mesh = sharding.device_mesh(num_devices, {})  # None for one; any batch (padded)
         self._open_loop = _spread(R.make_rollout(env), mesh)
         if net is not None:
-            ro = R.make_rollout(env, policy_fn=common.policy_fn(net), params_axis=(0, None))
+            ro = R.make_rollout(env, policy_fn=scoring.policy_fn(net), params_axis=(0, None))
             self._policy = _spread(ro, mesh, params_axis=(0, None))
 
     def evaluate(self, key, genotypes, policy_params: Any = None, per_cell: bool = False) -> np.ndarray:

@@ -22,6 +22,10 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+TG_OPTIMISATION = "tg_optimisation"
+POLICY_OPTIMISATION = "policy_optimisation"
+PHASE_KINDS = (TG_OPTIMISATION, POLICY_OPTIMISATION)
+
 HISTORY_COLUMNS = ["phase", "chunk", "evaluations", "qd_score", "coverage", "max_fitness", "mean_return",
                    "max_return", "wall_seconds"]
 
@@ -31,7 +35,8 @@ class Phase:
     """One phase of a run.
 
     Attributes:
-      name: e.g. "map_elites", "ars".
+      name: e.g. "map_elites", "ars" (the history's ``phase`` column).
+      kind: TG_OPTIMISATION or POLICY_OPTIMISATION: which budget of Table I it spends.
       num_chunks: chunks to run.
       start: ``start(key, carry) -> carry`` run once before the first chunk (e.g.
         me_init, or ARS initialised from the repertoire).
@@ -42,11 +47,20 @@ class Phase:
     """
 
     name: str
+    kind: str
     num_chunks: int
     start: Callable[[jax.Array, Any], Any]
     chunk: Callable[[jax.Array, Any], tuple[Any, dict]]
     chunk_evaluations: int
     start_evaluations: int = 0
+
+    def __post_init__(self):
+        if self.kind not in PHASE_KINDS:
+            raise ValueError(f"phase kind {self.kind!r}; allowed: {', '.join(PHASE_KINDS)}")
+
+    @property
+    def planned_evaluations(self) -> int:
+        return self.start_evaluations + self.num_chunks * self.chunk_evaluations
 
 
 def _scalar(v) -> float | str:
@@ -152,7 +166,7 @@ def run_phases(run: RunDir, phases: list[Phase], carry: Any, seed: int, resume: 
         if restored is not None:
             carry, meta = restored
             pos, rows, evals = tuple(meta["position"]), meta["rows"], meta["evaluations"]
-    total = sum(p.start_evaluations + p.num_chunks * p.chunk_evaluations for p in phases)
+    total = sum(p.planned_evaluations for p in phases)
     bar = Progress(total, progress)
     done_now, t_call, longest = 0, time.time(), 0.0
     for p_idx, phase in enumerate(phases):

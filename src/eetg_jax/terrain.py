@@ -171,6 +171,19 @@ def parse_env(spec: str) -> tuple[int, float, int | None]:
     return t, p, None
 
 
+def spec_task(spec: str, key: jax.Array | None = None, noise: bool = False) -> tuple[EnvTask, int]:
+    """(EnvTask, nominal cell) of an environment spec (``parse_env``); ``noise`` adds
+    the training/evaluation noise with ``key``. A raw ``TYPE=VALUE`` parameter's nominal
+    cell (for the Enc. one-hot) is the type's first cell."""
+    env_type, param, cell = parse_env(spec)
+    if cell is not None:
+        return cell_task(jnp.int32(cell), key, noise=noise), cell
+    task = EnvTask(jnp.int32(env_type), jnp.float32(param))
+    if noise:
+        task = task._replace(param=task.param + jax.random.normal(key) * CELL_WIDTH[env_type])
+    return task, env_type * NUM_VARIANTS
+
+
 def cell_name(cell: int) -> str:
     t, v = divmod(int(cell), NUM_VARIANTS)
     return f"{ENV_TYPES[t]}:{v}"

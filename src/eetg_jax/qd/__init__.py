@@ -1,6 +1,6 @@
 """Multi-task MAP-Elites over TG genotypes (EETG, paper Sec. III-A)."""
 
-from eetg_jax.qd.emitters import iso_line_dd, select_parents, select_targets
+from eetg_jax.qd.emitters import iso_line_dd, sample_filled, select_parents, select_targets
 from eetg_jax.qd.map_elites import (
     MEConfig,
     MEState,
@@ -24,6 +24,7 @@ __all__ = [
     "me_scan",
     "me_step",
     "qd_metrics",
+    "sample_filled",
     "select_parents",
     "select_targets",
     "step_keys",

@@ -54,12 +54,17 @@ def select_parents(
     Returns:
       genotypes [n, 5] and their cells [n] int32.
     """
-    filled = repertoire.filled
-    weights = jnp.where(jnp.any(filled), filled.astype(jnp.float32), 1.0)
-    cells = jax.random.choice(
-        key, repertoire.num_cells, (n,), replace=True, p=weights / jnp.sum(weights)
-    ).astype(jnp.int32)
+    cells = sample_filled(key, repertoire.filled, n)
     return repertoire.genotypes[cells], cells
+
+
+def sample_filled(key: jax.Array, filled: jax.Array, n: int) -> jax.Array:
+    """n cells [n] int32 drawn uniformly (with replacement) among the filled ones, or
+    among all cells if none is filled (parents of MAP-Elites, ARS's cells)."""
+    weights = jnp.where(jnp.any(filled), filled.astype(jnp.float32), 1.0)
+    return jax.random.choice(
+        key, filled.shape[0], (n,), replace=True, p=weights / jnp.sum(weights)
+    ).astype(jnp.int32)
 
 
 def iso_line_dd(

@@ -1,0 +1,160 @@
+"""What every algorithm of Table I is configured with: budgets, ARS settings, the
+policy network, chunk planning, and the typed run states the stages thread.
+
+A run state is a flax struct whose field names are the checkpoint's top-level keys
+(``me``, ``cma``, ``tg``, ``ars``), the same tree runs saved before these types
+existed, so old run directories resume and evaluate unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+from flax import struct
+
+from eetg_jax import qd
+from eetg_jax.terrain import NUM_CELLS
+from eetg_jax.config import EnvConfig
+from eetg_jax.env import A1Env
+from eetg_jax.es import ars
+from eetg_jax.networks import PolicyNetwork, make_policy_network
+from eetg_jax.qd import MEState
+
+# Table I of the paper, in episodes: (TG optimisation, policy optimisation).
+PAPER_BUDGETS = {
+    "eetg": (384_000, 4_608_000),
+    "pmtg_enc": (0, 5_280_000),
+    "pmtg_ind": (0, 23_040_000),
+    "cmaes_pmtg_enc": (384_000, 4_608_000),
+    "cmaes_pmtg_ind": (1_280_000, 23_040_000),
+    "eetg_itr": (384_000, 4_608_000),
+    "eetg_itr_policy": (384_000, 4_608_000),
+}
+
+
+def scaled_budget(algo: str, scale: float) -> tuple[int, int]:
+    """Table I budgets times one factor, so ratios between algorithms stay the paper's."""
+    if algo not in PAPER_BUDGETS:
+        raise ValueError(f"unknown algorithm {algo!r}; allowed: {', '.join(PAPER_BUDGETS)}")
+    if not scale > 0:
+        raise ValueError(f"--budget-scale must be > 0, got {scale}")
+    tg_eps, pol_eps = PAPER_BUDGETS[algo]
+    return int(round(tg_eps * scale)), int(round(pol_eps * scale))
+
+
+def ars_config(num_directions: int) -> ars.ARSConfig:
+    """The ARS settings every algorithm shares (only the population size varies), so
+    Table I compares TG priors, not ARS tuning: top half of the directions, step 0.005,
+    noise 0.005 (docs/choices.md: noise 0.03 wrecks the MLP's gait)."""
+    return ars.ARSConfig(num_directions=num_directions, top_directions=max(1, num_directions // 2),
+                         step_size=0.005, noise_std=0.005)
+
+
+SMALL_ARS = ars_config(16)  # CPU presets, one policy
+PAPER_ARS = ars_config(4096)  # 8192 rollouts per iteration: the width an H100 needs
+SMALL_IND_ARS = ars_config(2)  # per cell (x 80 cells) in the Ind. baselines
+PAPER_IND_ARS = ars_config(32)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """The residual policy: an MLP on normalised observations (flat parameters)."""
+
+    hidden: tuple[int, ...] = (64, 64)
+
+    def network(self, env: A1Env) -> PolicyNetwork:
+        return make_policy_network(env.observation_size, env.action_size, self.hidden)
+
+
+def chunk_plan(steps: int, chunk: int) -> tuple[int, int]:
+    """Splits ``steps`` into whole chunks of at most ``chunk``: never over budget, and
+    the shortfall is less than one chunk."""
+    size = max(1, min(chunk, steps))
+    return steps // size, size
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    """A grid run (EETG and its ablations); saved as config.json.
+
+    Budgets are in episodes; MAP-Elites runs ``me_chunk`` steps per jitted chunk (one
+    history row) and ARS ``ars_chunk`` iterations.
+    """
+
+    env: EnvConfig = EnvConfig(episode_seconds=2.0)
+    me: qd.MEConfig = qd.MEConfig(batch_size=64, qd_offset=-100.0)
+    ars: ars.ARSConfig = SMALL_ARS
+    policy: PolicySpec = PolicySpec()
+    tg_episodes: int = 1_032  # 8 random + 16 x 64 offspring
+    policy_episodes: int = 1_536  # 48 iterations x 32 rollouts
+    me_chunk: int = 4
+    ars_chunk: int = 4
+    me_noise: bool = False  # MAP-Elites evaluates TGs at the cell's nominal parameter
+    ars_noise: bool = True  # ARS adds one cell width of noise (paper Sec. III-B)
+    num_devices: int = 1  # > 1: MAP-Elites offspring and ARS rollouts spread over local devices
+    eval_replications: int = 2  # paper: 20 (the paper preset)
+    eval_batch: int = 160
+    seed: int = 0
+
+    def me_plan(self) -> tuple[int, int]:
+        """(chunks, steps per chunk) of MAP-Elites inside the TG budget."""
+        steps = max(0, (self.tg_episodes - self.me.num_init_cells) // self.me.batch_size)
+        return chunk_plan(steps, self.me_chunk)
+
+    def ars_plan(self) -> tuple[int, int]:
+        """(chunks, iterations per chunk) of ARS inside the policy budget."""
+        return chunk_plan(self.policy_episodes // (2 * self.ars.num_directions), self.ars_chunk)
+
+
+# The paper preset of a grid run, over the small defaults.
+GRID_PAPER = dict(
+    env=EnvConfig(episode_seconds=5.0),
+    me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
+    # 8192 rollouts per ARS iteration: the H100 measured 1.4M physics steps/s at 2048
+    # worlds and 3.3M at 16384 (docs/benchmarks.md), so the policy phase needs the width.
+    ars=PAPER_ARS,
+    tg_episodes=384_000,
+    policy_episodes=4_608_000,
+    me_chunk=4,
+    ars_chunk=25,
+    eval_replications=20,
+    eval_batch=1600,
+)
+
+
+def policy_plan(policy_episodes: int, config: ars.ARSConfig, independent: bool, chunk: int) -> tuple[int, int]:
+    """(chunks, iterations per chunk) of ARS inside the policy budget; an Ind.
+    iteration costs 80 x 2N episodes (one ARS per cell)."""
+    per_iteration = 2 * config.num_directions * (NUM_CELLS if independent else 1)
+    return chunk_plan(policy_episodes // per_iteration, chunk)
+
+
+# ------------------------------------------------------------------ run states
+@struct.dataclass
+class GridPolicyState:
+    """EETG and its ablations: the MAP-Elites grid and the one shared policy."""
+
+    me: MEState
+    ars: ars.ARSState
+
+
+@struct.dataclass
+class TGPolicyState:
+    """PMTG: the TG(s) ([5], or [80, 5] Ind.) and the policy (policies, stacked [80])."""
+
+    tg: jax.Array
+    ars: ars.ARSState
+
+
+@struct.dataclass
+class CMAPolicyState:
+    """CMAES-PMTG: the CMA-ES state(s), the TG(s) they gave, the policy (policies)."""
+
+    cma: Any  # evosax CMA-ES state (stacked [80] for Ind.)
+    tg: jax.Array
+    ars: ars.ARSState
+
+
+RunState = GridPolicyState | TGPolicyState | CMAPolicyState

@@ -1,0 +1,45 @@
+"""``baselines``: train the algorithms of Table I, each into its own run directory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from eetg_jax.algorithms.registry import ALGORITHMS
+from eetg_jax.cli.common import add_training_args
+
+
+
+def main(argv):
+    from eetg_jax import driver
+
+    small = driver.SMALL_BUDGET_SCALE
+    p = argparse.ArgumentParser(prog="eetg_jax baselines", description=(
+        "Train the algorithms of Table I (each into <runs-root>/<algo>-<config>-s<seed>/), resumable. "
+        f"Small default: --budget-scale {small} (2 s episodes; PMTG/CMAES-PMTG Ind. use "
+        "per-cell ARS with N=2, b=1 and CMA-ES (Ind.) 3 candidates per cell)."))
+    p.add_argument("--algos", default=",".join(ALGORITHMS), help=f"comma list of {', '.join(ALGORITHMS)}")
+    add_training_args(p, f"Table I budgets x this factor (default {small} for small, 1 for paper)")
+    p.add_argument("--runs-root", default="runs")
+    args = p.parse_args(argv)
+    names = [n.strip() for n in args.algos.split(",") if n.strip()]
+    bad = [n for n in names if n not in ALGORITHMS]
+    if bad:
+        p.error(f"unknown algorithm(s) {', '.join(bad)}; allowed: {', '.join(ALGORITHMS)}")
+    scale = args.budget_scale if args.budget_scale is not None else (small if args.config == "small" else None)
+    for name in names:
+        cfg = driver.resolve_config(name, args.config, args.seed, scale, tuple(args.set))
+        run_dir = Path(args.runs_root) / f"{name}-{args.config}-s{args.seed}"
+        if (run_dir / "summary.json").exists():
+            print(f"{name}: finished run in {run_dir}, skipped")
+            continue
+        resume = args.resume and (run_dir / "checkpoints").exists()
+        print(f"{name} ({args.config}, TG {cfg.tg_episodes} + policy {cfg.policy_episodes} episodes) -> {run_dir}")
+        s = driver.run_algorithm(name, cfg, str(run_dir), resume=resume, progress=not args.no_progress,
+                                 evaluate=not args.no_evaluate, max_minutes=args.max_minutes)
+        if "stopped_after" in s:
+            print(f"{name}: stopped after {s['stopped_after']} chunks (--max-minutes); continue with --resume")
+            continue
+        print(json.dumps({"algorithm": name, "wall_seconds": s["wall_seconds"], "episodes": s["episodes"],
+                          **s.get("evaluation", {})}, indent=2))

@@ -1,0 +1,35 @@
+"""``eetg``: MAP-Elites over TGs, then ARS on one policy, into one run directory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from eetg_jax.cli.common import add_training_args
+
+
+
+def main(argv):
+    p = argparse.ArgumentParser(prog="eetg_jax eetg", description="EETG: MAP-Elites over TGs, then ARS on one policy.")
+    add_training_args(p, "set the budgets to Table I x this factor (ratios between algorithms stay the paper's)")
+    p.add_argument("--run-dir", default=None, help="output directory (default runs/eetg-<config>-s<seed>)")
+    args = p.parse_args(argv)
+    import jax
+
+    from eetg_jax import driver
+
+    cfg = driver.resolve_config("eetg", args.config, args.seed, args.budget_scale, tuple(args.set))
+    run_dir = args.run_dir or f"runs/eetg-{args.config}-s{args.seed}"
+    (me_n, me_k), (ars_n, ars_k) = cfg.me_plan(), cfg.ars_plan()
+    print(f"EETG ({args.config}) on {jax.devices()[0].device_kind}: MAP-Elites {me_n}x{me_k} steps of "
+          f"{cfg.me.batch_size}, ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}")
+    s = driver.run_algorithm("eetg", cfg, run_dir, resume=args.resume, progress=not args.no_progress,
+                             evaluate=not args.no_evaluate, max_minutes=args.max_minutes)
+    if "stopped_after" in s:
+        print(json.dumps({"run_dir": run_dir, "stopped_after_chunks": s["stopped_after"],
+                          "continue_with": "--resume"}, indent=2))
+        return
+    me = s.get("map_elites", {})
+    print(json.dumps({"run_dir": run_dir, "wall_seconds": s["wall_seconds"], "episodes": s["episodes"],
+                      "coverage": me.get("coverage"), "qd_score": me.get("qd_score"),
+                      "final_ars_mean_return": s["final"].get("mean_return"), **s.get("evaluation", {})}, indent=2))

@@ -1,0 +1,19 @@
+"""``evaluate``: the paper's evaluation protocol on a finished run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+
+def main(argv):
+    p = argparse.ArgumentParser(prog="eetg_jax evaluate", description="Evaluate a finished run (paper protocol).")
+    p.add_argument("run_dir")
+    p.add_argument("--replications", type=int, default=None, help="default: the run's config (small 2, paper 20)")
+    p.add_argument("--num-devices", type=int, default=None,
+                   help="local devices to spread it over (default: the run's config)")
+    args = p.parse_args(argv)
+    from eetg_jax import driver
+
+    print(json.dumps(driver.evaluate_run(args.run_dir, args.replications, num_devices=args.num_devices), indent=2))

@@ -1,0 +1,31 @@
+"""``table``: evaluate every finished run, then write Table I and Figs. 3 and 4."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+
+def main(argv):
+    p = argparse.ArgumentParser(prog="eetg_jax table", description=(
+        "Evaluate every finished run under --runs-root lacking an evaluation, then write "
+        "results/table1.{md,csv}, results/fig3.png and results/fig4.png."))
+    p.add_argument("--runs-root", default="runs")
+    p.add_argument("--results", default="results")
+    p.add_argument("--replications", type=int, default=None, help="default: each run's config (small 2, paper 20)")
+    p.add_argument("--num-devices", type=int, default=None,
+                   help="local devices for those evaluations (default: each run's config)")
+    args = p.parse_args(argv)
+    from eetg_jax import driver, report
+    from eetg_jax.algorithms.registry import ABLATION, MAIN
+
+    results = driver.collect(Path(args.runs_root), args.replications, args.num_devices)
+    if not results:
+        raise SystemExit(f"no finished runs (summary.json) under {args.runs_root}")
+    out = Path(args.results)
+    out.mkdir(parents=True, exist_ok=True)
+    report.write_table(results, out)
+    report.box_plot(results, MAIN, out / "fig3.png", "EETG and baselines (Fig. 3)")
+    report.box_plot(results, ABLATION, out / "fig4.png", "EETG ablations (Fig. 4)")
+    print((out / "table1.md").read_text())

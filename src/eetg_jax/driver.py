@@ -1,0 +1,176 @@
+"""Runs and evaluates the algorithms of the registry (all file I/O of a run is here and
+in run_io / report): config resolution, training into a run directory (resumable),
+the paper's evaluation of a run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from eetg_jax import config as cfgmod
+from eetg_jax import report
+from eetg_jax.algorithms import base
+from eetg_jax.algorithms.base import GridPolicyState
+from eetg_jax.algorithms.registry import ALGORITHMS
+from eetg_jax.evaluation import per_type_medians
+from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, run_phases
+
+SMALL_BUDGET_SCALE = 2e-4
+
+
+def resolve_config(name: str, preset: str, seed: int = 0, budget_scale: float | None = None,
+                   overrides: tuple[str, ...] = ()):
+    """Preset -> seed -> Table I budgets x scale -> dotted overrides."""
+    presets = ALGORITHMS[name].presets()
+    if preset not in presets:
+        raise ValueError(f"unknown config {preset!r}; allowed: {', '.join(presets)}")
+    cfg = dataclasses.replace(presets[preset], seed=seed)
+    if budget_scale is not None:
+        tg_eps, pol_eps = base.scaled_budget(name, budget_scale)
+        cfg = dataclasses.replace(cfg, tg_episodes=tg_eps, policy_episodes=pol_eps)
+    return cfgmod.apply_overrides(cfg, list(overrides))
+
+
+def planned_episodes(phases: list[Phase]) -> dict[str, int]:
+    """Episodes the phases will spend, by kind."""
+    out = dict.fromkeys(PHASE_KINDS, 0)
+    for p in phases:
+        out[p.kind] += p.planned_evaluations
+    return out
+
+
+def spent_episodes(rows: list[dict], phases: list[Phase]) -> dict[str, int]:
+    """Episodes actually counted by the chunks (history rows), by kind; a phase start's
+    episodes (the random ME initialisation) count with its first chunk."""
+    kind = {p.name: p.kind for p in phases}
+    out = dict.fromkeys(PHASE_KINDS, 0)
+    prev = 0
+    for r in rows:
+        out[kind[str(r["phase"])]] += int(r["evaluations"]) - prev
+        prev = int(r["evaluations"])
+    return out
+
+
+def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
+    saved_path = run.path / "config.json"
+    if not saved_path.exists():
+        return
+    saved = json.loads(saved_path.read_text())
+    if saved.pop("algorithm", name) != name:
+        raise ValueError(f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm")
+    # The device count may change between sessions: results agree up to SPMD rounding.
+    diff = sorted(k for k in set(saved) | set(cfg_dict) if k != "num_devices" and saved.get(k) != cfg_dict.get(k))
+    if diff:
+        raise ValueError(f"--resume with a configuration that differs from {saved_path} in: {', '.join(diff)}")
+
+
+def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: bool = True,
+                  stop_after: int | None = None, evaluate: bool = True, pieces: Any = None,
+                  max_minutes: float | None = None) -> dict:
+    """Trains one algorithm into run_dir (resumable) and writes summary.json and plots.
+
+    Returns the summary plus "state" (the final run state); a run stopped early by
+    ``stop_after`` or ``max_minutes`` returns {"stopped_after": chunks, "state": ...}.
+    """
+    algo = ALGORITHMS[name]
+    run = RunDir(run_dir, resume=resume)
+    cfg_dict = json.loads(json.dumps(cfgmod.to_dict(cfg)))
+    if resume:
+        _check_resume(run, name, cfg_dict)
+    run.write_json("config.json", {"algorithm": name, **cfg_dict})
+    t0 = time.time()
+    pieces = pieces or algo.build(cfg)
+    phases = algo.make_phases(cfg, pieces)
+    if max_minutes is not None and not max_minutes > 0:
+        raise ValueError(f"--max-minutes must be > 0, got {max_minutes}")
+    state, rows = run_phases(run, phases, algo.initial_state(cfg, pieces), cfg.seed, resume, progress, stop_after,
+                             None if max_minutes is None else 60.0 * max_minutes)
+    if len(rows) < sum(p.num_chunks for p in phases):
+        return {"stopped_after": len(rows), "state": state}
+    report.write_run_plots(run.path, rows, state, phases)
+    spent = spent_episodes(rows, phases)
+    summary = {
+        "algorithm": name,
+        "device": jax.devices()[0].device_kind,
+        "wall_seconds": round(time.time() - t0, 1),
+        "episodes": {**spent, "total": sum(spent.values()), "planned": planned_episodes(phases),
+                     "budget_tg": cfg.tg_episodes, "budget_policy": cfg.policy_episodes},
+        "episodes_per_second": round(sum(spent.values()) / max(time.time() - t0, 1e-9), 1),
+        "final": rows[-1] if rows else {},
+    }
+    if isinstance(state, GridPolicyState):
+        fitness = np.asarray(state.me.repertoire.fitnesses)
+        summary["elite_fitness"] = [float(f) if np.isfinite(f) else None for f in fitness]
+        summary["map_elites"] = [r for r in rows if r.get("qd_score", "") != ""][-1]
+    if evaluate:
+        summary["evaluation"] = evaluate_run(run.path, cfg=cfg, pieces=pieces, state=state)
+    run.write_json("summary.json", summary)
+    return {**summary, "state": state}
+
+
+def load_run_config(run_path: Path):
+    """(algorithm name, its config) from a run's config.json."""
+    saved = json.loads((Path(run_path) / "config.json").read_text())
+    name = saved.pop("algorithm")
+    return name, cfgmod.from_dict(ALGORITHMS[name].config_cls, saved)
+
+
+def restore_state(run_path, cfg, pieces, name: str):
+    """The latest checkpointed run state of a run directory."""
+    restored = RunDir(run_path, resume=True).restore(ALGORITHMS[name].initial_state(cfg, pieces))
+    if restored is None:
+        raise FileNotFoundError(f"no checkpoint in {Path(run_path) / 'checkpoints'}")
+    return restored[0]
+
+
+def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=None, state: Any = None,
+                 num_devices: int | None = None) -> dict:
+    """Deploys a run's final TG(s)/policy(ies) (80 cells, noise, R replications);
+    writes evaluation.npz (returns [80, R]) and evaluation.json into the run.
+    ``num_devices`` overrides the run's own (e.g. a run trained on 8 GPUs evaluated on 1)."""
+    run_path = Path(run_path)
+    name, saved_cfg = load_run_config(run_path)
+    cfg = cfg or saved_cfg
+    if num_devices is not None:
+        cfg = dataclasses.replace(cfg, num_devices=num_devices)
+    algo = ALGORITHMS[name]
+    pieces = pieces or algo.build(cfg)
+    if state is None:
+        state = restore_state(run_path, cfg, pieces, name)
+    reps = replications or cfg.eval_replications
+    arrays = {"returns": np.asarray(algo.deploy(cfg, pieces, state, reps))}
+    if algo.tg_only_evaluation:  # EETG variants: the elite TGs alone on the same noise draws
+        arrays["tg_only"] = np.asarray(algo.deploy(cfg, pieces, state, reps, with_policy=False))
+    np.savez(run_path / "evaluation.npz", **arrays)
+    out = {"algorithm": name, "replications": reps, "median_return": per_type_medians(arrays["returns"]),
+           "mean_return_per_cell": arrays["returns"].mean(axis=1).tolist()}
+    if "tg_only" in arrays:
+        out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
+    (run_path / "evaluation.json").write_text(json.dumps(out, indent=2))
+    return {k: out[k] for k in ("replications", "median_return", "median_return_tg_only") if k in out}
+
+
+def collect(runs_root: Path, replications: int | None = None, num_devices: int | None = None) -> dict[str, dict]:
+    """Per algorithm: returns [80, R x seeds] and the episodes of its (first) run;
+    finished runs without an evaluation are evaluated first."""
+    out: dict[str, dict] = {}
+    for run in sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists()):
+        summary = json.loads((run / "summary.json").read_text())
+        name = summary.get("algorithm")
+        if name not in ALGORITHMS:
+            continue
+        if not (run / "evaluation.npz").exists():
+            print(f"evaluating {run}")
+            evaluate_run(run, replications, num_devices=num_devices)
+        data = np.load(run / "evaluation.npz")
+        returns = data["returns"] if "returns" in data else data["policy"]
+        entry = out.setdefault(name, {"returns": [], "episodes": summary["episodes"]})
+        entry["returns"].append(returns)
+    return {k: {**v, "returns": np.concatenate(v["returns"], axis=1)} for k, v in out.items()}

@@ -1,0 +1,77 @@
+"""Tables and figures of runs (driver side): a run's own plots, Table I, Fig. 3 / 4."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eetg_jax import plots, terrain
+from eetg_jax.algorithms.base import GridPolicyState
+from eetg_jax.algorithms.registry import ALGORITHMS
+from eetg_jax.evaluation import per_type_medians
+from eetg_jax.run_io import POLICY_OPTIMISATION
+
+
+def write_run_plots(path: Path, rows: list[dict], state: Any, phases) -> None:
+    """grid.png (elite fitness) for grid algorithms; QD score, coverage and ARS return
+    against episodes from the history rows."""
+    path = Path(path)
+    if isinstance(state, GridPolicyState):
+        plots.plot_grid(np.asarray(state.me.repertoire.fitnesses), str(path / "grid.png"))
+    me = [r for r in rows if r.get("qd_score", "") != ""]
+    if me:
+        ev = [r["evaluations"] for r in me]
+        plots.plot_curves(ev, {"QD score": [r["qd_score"] for r in me]}, "episodes", "QD score",
+                          str(path / "qd_score.png"))
+        plots.plot_curves(ev, {"coverage": [r["coverage"] for r in me]}, "episodes", "coverage",
+                          str(path / "coverage.png"))
+    policy_phases = {p.name for p in phases if p.kind == POLICY_OPTIMISATION}
+    pol = [r for r in rows if r["phase"] in policy_phases and r.get("mean_return", "") != ""]
+    if pol:
+        plots.plot_curves([r["evaluations"] for r in pol], {"mean return": [r["mean_return"] for r in pol],
+                          "max return": [r.get("max_return", np.nan) for r in pol]}, "episodes", "ARS return",
+                          str(path / "ars_return.png"))
+
+
+def write_table(results: dict[str, dict], out_dir: Path) -> None:
+    """results/table1.md and table1.csv."""
+    types = list(terrain.ENV_TYPES)
+    header = ["algorithm", "tg_opt_episodes", "policy_opt_episodes", "total_episodes"] + [f"median_{t}" for t in types]
+    lines = [",".join(header)]
+    md = ["| Algorithm | TG Opt. | Policy Opt. | Total | " + " | ".join(types) + " |",
+          "|" + "---|" * (4 + len(types))]
+    for name, algo in ALGORITHMS.items():
+        if name not in results:
+            continue
+        ep = results[name]["episodes"]
+        med = per_type_medians(results[name]["returns"])
+        vals = [ep["tg_optimisation"], ep["policy_optimisation"], ep["total"]]
+        lines.append(",".join([algo.label] + [str(v) for v in vals] + [f"{med[t]:.2f}" for t in types]))
+        md.append(f"| {algo.label} | " + " | ".join(f"{v:,}" for v in vals) + " | "
+                  + " | ".join(f"{med[t]:.2f}" for t in types) + " |")
+    (out_dir / "table1.csv").write_text("\n".join(lines) + "\n")
+    (out_dir / "table1.md").write_text("\n".join(md) + "\n")
+
+
+def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str) -> None:
+    """Box plots of the returns per env type, one box per algorithm (Fig. 3 / Fig. 4)."""
+    import matplotlib.pyplot as plt  # plots (imported above) selected the Agg backend
+
+    names = [n for n in names if n in results]
+    fig, axes = plt.subplots(1, terrain.NUM_TYPES, figsize=(3.2 * terrain.NUM_TYPES, 3.6), sharey=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for t, ax in enumerate(axes):
+        data = [results[n]["returns"][t * terrain.NUM_VARIANTS:(t + 1) * terrain.NUM_VARIANTS].ravel() for n in names]
+        if data:
+            box = ax.boxplot(data, patch_artist=True, showfliers=False)
+            for patch, c in zip(box["boxes"], colors):
+                patch.set_facecolor(c)
+        ax.set_title(terrain.ENV_TYPES[t])
+        ax.set_xticks(range(1, len(names) + 1), [ALGORITHMS[n].label for n in names], rotation=60, fontsize=7)
+    axes[0].set_ylabel("total reward")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

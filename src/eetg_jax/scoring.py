@@ -1,0 +1,87 @@
+"""Scoring and evaluation factories every algorithm shares (below the algorithms).
+
+Each ``make_*_fn`` builds a jittable closure over a fixed env (and policy network);
+the per-call inputs (genotypes, cells, policy parameters, keys) are arrays. A failed
+simulation scores NaN: never inserted into a grid, dropped by ARS, worst for CMA-ES.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from eetg_jax import rollout as R
+from eetg_jax.env import A1Env
+from eetg_jax.es import ars
+from eetg_jax.networks import PolicyNetwork
+from eetg_jax.sharding import constrain_population
+
+
+def policy_fn(net: PolicyNetwork):
+    """policy_fn((flat_params, normalizer), obs) for rollout.make_rollout."""
+
+    def fn(params, obs):
+        flat, normalizer = params
+        return net.apply(flat, ars.normalize_obs(obs, normalizer))
+
+    return fn
+
+
+def _nan_if_failed(res: R.RolloutResult) -> jax.Array:
+    return jnp.where(res.nan, jnp.nan, res.ret)
+
+
+def make_tg_scoring_fn(env: A1Env, num_steps: int | None = None, noise: bool = False, mesh=None):
+    """MAP-Elites scoring: each genotype rolled out open loop in its target cell.
+
+    Returns ``scoring_fn(key, genotypes [B, 5], cells [B]) -> (fitness [B], extras)``
+    with NaN fitness for a simulation that produced NaN (never inserted). With a mesh
+    (sharding.device_mesh) the B worlds are spread over its devices.
+    """
+    ro = R.make_rollout(env, num_steps)
+
+    def scoring_fn(key, genotypes, cells):
+        tasks, keys = R.cell_batch(cells, key, noise)
+        res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh))
+        return _nan_if_failed(res), {"distance_x": res.distance_x, "fell": res.fell.astype(jnp.float32)}
+
+    return scoring_fn
+
+
+def make_policy_scoring_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = False,
+                           mesh=None):
+    """Like make_tg_scoring_fn, but the TGs run under a fixed policy (EETG Itr.+Policy).
+
+    Returns ``scoring_fn(key, genotypes, cells, policy_params=(flat, normalizer))``; with
+    a mesh the worlds are spread over its devices (the policy is replicated).
+    """
+    ro = R.make_rollout(env, num_steps, policy_fn(net), params_axis=(None, None))
+
+    def scoring_fn(key, genotypes, cells, policy_params):
+        tasks, keys = R.cell_batch(cells, key, noise)
+        res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh), policy_params)
+        return _nan_if_failed(res), {"distance_x": res.distance_x}
+
+    return scoring_fn
+
+
+def make_ars_evaluate_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = True,
+                         mesh=None):
+    """ARS population evaluation over cells with their TGs.
+
+    Returns ``evaluate(key, params_batch [2N, P], normalizer, cells [N], genotypes
+    [N, 5]) -> (returns [2N], obs [T, 2N, obs], mask [T, 2N])``: direction i's + and -
+    rollouts (rows i and i + N) share cell, TG, parameter noise and terrain key.
+    NaN rollouts return NaN (ARS drops the direction). With a mesh the 2N rollouts are
+    spread over its devices.
+    """
+    ro = R.make_rollout(env, num_steps, policy_fn(net), params_axis=(0, None), keep_obs=True)
+
+    def evaluate(key, params_batch, normalizer, cells, genotypes):
+        tasks, keys = R.cell_batch(cells, key, noise)
+        tile = lambda a: jnp.concatenate([a, a], axis=0)
+        batch = constrain_population((tile(genotypes), jax.tree.map(tile, tasks), tile(keys), tile(cells), params_batch), mesh)
+        res = ro(*batch[:4], (batch[4], normalizer))
+        return _nan_if_failed(res), res.obs, res.obs_mask
+
+    return evaluate
