@@ -20,7 +20,7 @@ from mujoco import mjx
 from eetg_jax import kinematics, terrain, tg
 from eetg_jax.config import EnvConfig
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models" / "a1"
+MODELS_DIR = Path(__file__).resolve().parent / "models" / "a1"  # package data: works installed too
 ACTION_SIZE = 16
 NQ_BASE = 7  # free joint: position (3) + quaternion (4)
 

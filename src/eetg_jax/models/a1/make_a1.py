@@ -1,4 +1,4 @@
-"""Writes a1.xml from the numbers in a1_facts.md (PB family). Run: python models/a1/make_a1.py
+"""Writes a1.xml from the numbers in a1_facts.md (PB family). Run: python src/eetg_jax/models/a1/make_a1.py
 
 Kept beside the XML so that every number has one visible origin; the XML is committed.
 """
