@@ -76,7 +76,7 @@ def test_cell_params_and_noise():
 def test_hfield_layout_round_trip():
     h = _h(0, 8.0)
     data = np.asarray(terrain.to_hfield_data(jnp.asarray(h)))
-    back = data.reshape(terrain.NY, terrain.NX).T * terrain.Z_RANGE + terrain.Z_BASE
+    back = terrain.from_hfield_data(data)
     np.testing.assert_allclose(back, h, atol=1e-5)
     assert float(terrain.height_at(jnp.asarray(h), 2.0, 0.3)) == pytest.approx(
         (2.0 - terrain.START_PAD) * np.tan(np.deg2rad(8.0)), abs=1e-4)

@@ -224,7 +224,7 @@ def surface_lower_bound(h: jax.Array, x: jax.Array, y: jax.Array) -> jax.Array:
 def _clearance(state) -> tuple[jax.Array, jax.Array]:
     """(lowest foot-centre height above the terrain, trunk height above it)."""
     qpos = state.data.qpos
-    h = state.hfield.reshape(terrain.NY, terrain.NX).T * terrain.Z_RANGE + terrain.Z_BASE
+    h = terrain.from_hfield_data(state.hfield)
     feet = qpos[:3] + kinematics.legs_fk(qpos[NQ_BASE:]) @ quat_to_mat(qpos[3:7]).T
     ground = jax.vmap(lambda p: surface_lower_bound(h, p[0], p[1]))(feet)
     trunk = qpos[2] - surface_lower_bound(h, qpos[0], qpos[1])

@@ -192,7 +192,7 @@ class A1Env:
         up_z = quat_to_mat(qpos[3:7])[2, 2]  # world z of the trunk's z axis
         rpy = quat_to_rpy(qpos[3:7])
         tilted = (jnp.abs(rpy[0]) > self.config.max_tilt) | (jnp.abs(rpy[1]) > self.config.max_tilt) | (up_z < 0)
-        h = state.hfield.reshape(terrain.NY, terrain.NX).T * terrain.Z_RANGE + terrain.Z_BASE
+        h = terrain.from_hfield_data(state.hfield)
         ground = jnp.maximum(terrain.height_at(h, qpos[0], qpos[1]), terrain.support_top(state.task))
         low = qpos[2] - ground < self.config.min_trunk_height
         return (tilted | low).astype(jnp.float32)

@@ -123,6 +123,12 @@ def to_hfield_data(h: jax.Array) -> jax.Array:
     return jnp.clip((h - Z_BASE) / Z_RANGE, 0.0, 1.0).T.reshape(-1)
 
 
+def from_hfield_data(data: jax.Array) -> jax.Array:
+    """Heights [NX, NY] (m) back from a world's flat ``hfield_data`` (to_hfield_data's
+    inverse, up to its clipping)."""
+    return data.reshape(NY, NX).T * Z_RANGE + Z_BASE
+
+
 def height_at(h: jax.Array, x: jax.Array, y: jax.Array) -> jax.Array:
     """Bilinear terrain height at world (x, y) from heights (NX, NY)."""
     fx = jnp.clip((x - X_MIN) / DX, 0.0, NX - 1.001)

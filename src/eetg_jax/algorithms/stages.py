@@ -176,20 +176,20 @@ def generation_episodes(config: cma_es.CMAConfig, independent: bool) -> int:
 def cma_scan(key, state, es, params, scoring_fn, config: cma_es.CMAConfig, independent: bool, num_steps: int):
     """num_steps generations (of 80 vmapped CMA-ES for Ind.) in one lax.scan."""
 
-    def body(s, k):
+    evaluations = jnp.int32(generation_episodes(config, independent))
+
+    def generation(k, s):
         if not independent:
-            return cma_es.cma_step(k, s, es, params, _enc_returns_fn(scoring_fn, config), decode_unit)
+            s, m = cma_es.cma_step(k, s, es, params, _enc_returns_fn(scoring_fn, config), decode_unit)
+            return s, {**m, "evaluations": evaluations}
         step = lambda kk, ss, c: cma_es.cma_step(kk, ss, es, params, _cell_returns_fn(scoring_fn, c), decode_unit)
         # Cells onto the mesh's "cells" axis (if scoring_fn has a mesh; else a no-op).
         s, m = jax.vmap(step, spmd_axis_name=sharding.CELLS)(jax.random.split(k, NUM_CELLS), s,
                                                              jnp.arange(NUM_CELLS, dtype=jnp.int32))
         return s, {"mean_return": jnp.mean(m["mean_return"]), "max_return": jnp.max(m["max_return"]),
-                   "std": jnp.mean(m["std"])}
+                   "std": jnp.mean(m["std"]), "evaluations": evaluations}
 
-    state, metrics = jax.lax.scan(body, state, jax.random.split(key, num_steps))
-    last = jax.tree.map(lambda a: a[-1], metrics)
-    last["evaluations"] = jnp.int32(num_steps * generation_episodes(config, independent))
-    return state, last
+    return scan_last(generation, key, state, num_steps)
 
 
 @dataclasses.dataclass(frozen=True)
