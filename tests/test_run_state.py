@@ -1,0 +1,49 @@
+"""Typed run states keep the checkpoint layout of the dict carries they replaced, so
+run directories saved before them still resume and evaluate."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eetg_jax import qd
+from eetg_jax.algorithms.base import CMAPolicyState, GridPolicyState, TGPolicyState
+from eetg_jax.es import ars
+from eetg_jax.run_io import RunDir
+
+
+def _ars(seed: float) -> ars.ARSState:
+    state = ars.ars_init(jax.random.key(0), 3, 4, ars.ARSConfig(num_directions=2, top_directions=1))
+    return state.replace(policy_params=jnp.full(4, seed, jnp.float32), iteration=jnp.int32(7))
+
+
+def _me(seed: float) -> qd.MEState:
+    rep = qd.init_repertoire()
+    rep = rep.replace(fitnesses=rep.fitnesses.at[3].set(seed), filled=rep.filled.at[3].set(True))
+    return qd.MEState(rep, jnp.int32(2), jnp.int32(40))
+
+
+def _same(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_grid_state_restores_a_dict_checkpoint(tmp_path):
+    old = {"me": _me(1.5), "ars": _ars(0.25)}  # the carry of runs saved before typed states
+    run = RunDir(tmp_path / "run")
+    run.save(1, old, {"position": [1, 0]})
+    template = GridPolicyState(me=_me(0.0), ars=_ars(0.0))
+    state, meta = RunDir(tmp_path / "run", resume=True).restore(template)
+    assert isinstance(state, GridPolicyState) and meta["position"] == [1, 0]
+    _same(state, GridPolicyState(**old))
+
+
+def test_states_flatten_to_the_old_dict_key_paths():
+    def paths(tree):
+        return sorted(jax.tree_util.keystr(p).replace("['", ".").replace("']", "")
+                      for p, _ in jax.tree_util.tree_flatten_with_path(tree)[0])
+
+    tg = jnp.zeros(5)
+    assert paths(GridPolicyState(me=_me(0), ars=_ars(0))) == paths({"me": _me(0), "ars": _ars(0)})
+    assert paths(TGPolicyState(tg=tg, ars=_ars(0))) == paths({"tg": tg, "ars": _ars(0)})
+    cma = {"mean": jnp.zeros(5)}
+    assert paths(CMAPolicyState(cma=cma, tg=tg, ars=_ars(0))) == paths({"cma": cma, "tg": tg, "ars": _ars(0)})
