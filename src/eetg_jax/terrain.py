@@ -123,6 +123,12 @@ def to_hfield_data(h: jax.Array) -> jax.Array:
     return jnp.clip((h - Z_BASE) / Z_RANGE, 0.0, 1.0).T.reshape(-1)
 
 
+def from_hfield_data(data: jax.Array) -> jax.Array:
+    """Heights [NX, NY] (m) back from a world's flat ``hfield_data`` (to_hfield_data's
+    inverse, up to its clipping)."""
+    return data.reshape(NY, NX).T * Z_RANGE + Z_BASE
+
+
 def height_at(h: jax.Array, x: jax.Array, y: jax.Array) -> jax.Array:
     """Bilinear terrain height at world (x, y) from heights (NX, NY)."""
     fx = jnp.clip((x - X_MIN) / DX, 0.0, NX - 1.001)
@@ -169,6 +175,19 @@ def parse_env(spec: str) -> tuple[int, float, int | None]:
             f"{name}={p} out of range [{PARAM_LOW[t]:g}, {PARAM_HIGH[t]:g}] {PARAM_UNITS[t]}"
         )
     return t, p, None
+
+
+def spec_task(spec: str, key: jax.Array | None = None, noise: bool = False) -> tuple[EnvTask, int]:
+    """(EnvTask, nominal cell) of an environment spec (``parse_env``); ``noise`` adds
+    the training/evaluation noise with ``key``. A raw ``TYPE=VALUE`` parameter's nominal
+    cell (for the Enc. one-hot) is the type's first cell."""
+    env_type, param, cell = parse_env(spec)
+    if cell is not None:
+        return cell_task(jnp.int32(cell), key, noise=noise), cell
+    task = EnvTask(jnp.int32(env_type), jnp.float32(param))
+    if noise:
+        task = task._replace(param=task.param + jax.random.normal(key) * CELL_WIDTH[env_type])
+    return task, env_type * NUM_VARIANTS
 
 
 def cell_name(cell: int) -> str:
