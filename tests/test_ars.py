@@ -16,6 +16,7 @@ from eetg_jax.es import (
     ars_update,
     normalize_obs,
 )
+from eetg_jax.es import ars as ars_mod
 from eetg_jax.networks import make_policy_network
 
 OBS_SIZE, HORIZON, DT = 2, 50, 0.1
@@ -211,3 +212,42 @@ def test_ask_and_evaluate_keys_differ():
     same_key_deltas, _ = ars_ask(seen["key"], state, config)
     assert not np.allclose(deltas, same_key_deltas)
     np.testing.assert_allclose(seen["batch"][4:], -seen["batch"][:4])
+
+
+def test_spread_ranking_sees_the_perturbation_not_the_cell():
+    """Direction 0 ran in an easy cell (both returns high, no difference); direction 1 in
+    a hard cell with a real gain. max(r+, r-) picks the easy cell; spread picks the gain."""
+    r_plus, r_minus = jnp.array([10.0, 2.0]), jnp.array([10.0, 0.0])
+    assert ars_mod._select_top(r_plus, r_minus, 1, "max").tolist() == [True, False]
+    assert ars_mod._select_top(r_plus, r_minus, 1, "spread").tolist() == [False, True]
+    # sigma_R over the pair-centred returns: adding a cell offset to a pair changes nothing
+    cfg = ARSConfig(num_directions=2, top_directions=2, step_size=0.1, noise_std=0.1, rank_by="spread")
+    deltas = jnp.eye(2)
+    a, _ = ars_update(jnp.zeros(2), deltas, jnp.array([1.0, 3.0, 0.0, 1.0]), cfg)
+    b, _ = ars_update(jnp.zeros(2), deltas, jnp.array([101.0, 3.0, 100.0, 1.0]), cfg)
+    np.testing.assert_allclose(a, b, rtol=1e-6)
+    with pytest.raises(ValueError, match="ars.rank_by 'min' is not allowed; allowed: max, spread"):
+        ARSConfig(rank_by="min")
+    with pytest.raises(ValueError, match="ars.cell_sampling 'episode' is not allowed"):
+        ARSConfig(cell_sampling="episode")
+
+
+def test_grid_iteration_samples_one_cell_or_one_per_direction():
+    from eetg_jax import qd
+    from eetg_jax.algorithms import stages
+
+    rep = qd.init_repertoire()
+    rep = rep.replace(filled=jnp.ones_like(rep.filled))
+    seen = {}
+
+    def evaluate_fn(key, params, norm, cells, genotypes):
+        seen["cells"] = cells
+        n = params.shape[0]
+        return jnp.zeros(n), jnp.zeros((n, 1, 3)), jnp.zeros((n, 1), bool)
+
+    state = ars_init(jax.random.key(0), 3, 4, ARSConfig(num_directions=16, top_directions=4))
+    for mode, distinct in (("iteration", 1), ("direction", 5)):
+        cfg = ARSConfig(num_directions=16, top_directions=4, cell_sampling=mode)
+        stages.grid_ars_iteration(jax.random.key(1), state, rep, evaluate_fn, cfg)
+        n = len(set(np.asarray(seen["cells"]).tolist()))
+        assert (n == 1) if distinct == 1 else (n >= distinct), (mode, n)

@@ -65,6 +65,8 @@ def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
     saved = json.loads(saved_path.read_text())
     if saved.pop("algorithm", name) != name:
         raise ValueError(f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm")
+    # Keys added since the run was made take their defaults (the run was made with them).
+    saved = json.loads(json.dumps(cfgmod.to_dict(cfgmod.from_dict(ALGORITHMS[name].config_cls, saved))))
     # The device count may change between sessions: results agree up to SPMD rounding.
     diff = sorted(k for k in set(saved) | set(cfg_dict) if k != "num_devices" and saved.get(k) != cfg_dict.get(k))
     if diff:

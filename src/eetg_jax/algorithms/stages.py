@@ -258,10 +258,14 @@ def full_repertoire(genotype: jax.Array) -> qd.Repertoire:
 
 
 def grid_ars_iteration(key, state: ars.ARSState, repertoire: qd.Repertoire, evaluate_fn, config: ars.ARSConfig):
-    """One ARS iteration over the grid: each direction in a uniformly drawn filled cell
-    with that cell's elite TG (and parameter noise inside evaluate_fn)."""
+    """One ARS iteration over the grid: each direction (``config.cell_sampling ==
+    "direction"``) or the whole iteration (``"iteration"``) in a uniformly drawn filled
+    cell with that cell's elite TG (and parameter noise inside evaluate_fn)."""
     k_cells, k_step = jax.random.split(key)
-    cells = qd.sample_filled(k_cells, repertoire.filled, config.num_directions)
+    if config.cell_sampling == "iteration":
+        cells = jnp.broadcast_to(qd.sample_filled(k_cells, repertoire.filled, 1), (config.num_directions,))
+    else:
+        cells = qd.sample_filled(k_cells, repertoire.filled, config.num_directions)
     genotypes = repertoire.genotypes[cells]
     ev = lambda k, p, norm: evaluate_fn(k, p, norm, cells, genotypes)
     return ars.ars_step(k_step, state, ev, config)

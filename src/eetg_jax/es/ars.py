@@ -9,6 +9,14 @@ the b best directions, ranked by max(r+, r-), enter the update
 
 with sigma_R the std of the 2b selected returns. Directions with a NaN (or
 infinite) return are dropped before ranking.
+
+When the directions of one iteration run in different environments (EETG's grid, one
+cell per direction), max(r+, r-) ranks the environment as much as the perturbation: top-b
+then prefers directions that landed in easy cells. ``rank_by="spread"`` ranks by
+max(r+, r-) - (r+ + r-)/2 = |r+ - r-| / 2 instead, the pair's mean standing for the
+unperturbed policy's return in that cell and key (antithetic pairs share both), and takes
+sigma_R over the pair-centred returns, so neither the ranking nor the step size sees the
+cell's difficulty (docs/choices.md, "ARS environment sampling").
 """
 
 from __future__ import annotations
@@ -42,6 +50,10 @@ class ARSConfig:
     top_directions: int = 4
     step_size: float = 0.02
     noise_std: float = 0.03
+    # Grid stages (EETG): "direction" draws a cell per direction (Fig. 2: "at each training
+    # episode"), "iteration" one cell for the whole iteration (Sec. III-B).
+    cell_sampling: str = "direction"
+    rank_by: str = "max"  # "max": V2-t's max(r+, r-); "spread": |r+ - r-| / 2 (see above)
 
     def __post_init__(self):
         if not 0 < self.top_directions <= self.num_directions:
@@ -49,6 +61,15 @@ class ARSConfig:
                 f"top_directions={self.top_directions} must be in "
                 f"1..num_directions={self.num_directions}"
             )
+        if self.cell_sampling not in CELL_SAMPLING:
+            raise ValueError(f"ars.cell_sampling {self.cell_sampling!r} is not allowed; allowed: "
+                             f"{', '.join(CELL_SAMPLING)}")
+        if self.rank_by not in RANK_BY:
+            raise ValueError(f"ars.rank_by {self.rank_by!r} is not allowed; allowed: {', '.join(RANK_BY)}")
+
+
+CELL_SAMPLING = ("direction", "iteration")
+RANK_BY = ("max", "spread")
 
 
 @struct.dataclass
@@ -129,10 +150,13 @@ def _update_normalizer(
     )
 
 
-def _select_top(r_plus: jax.Array, r_minus: jax.Array, top: int) -> jax.Array:
-    """[N] bool: the top valid directions by max(r+, r-)."""
+def _select_top(r_plus: jax.Array, r_minus: jax.Array, top: int, rank_by: str = "max") -> jax.Array:
+    """[N] bool: the top valid directions by max(r+, r-) (or by |r+ - r-| / 2)."""
     valid = jnp.isfinite(r_plus) & jnp.isfinite(r_minus)
-    score = jnp.where(valid, jnp.maximum(r_plus, r_minus), -jnp.inf)
+    score = jnp.maximum(r_plus, r_minus)
+    if rank_by == "spread":
+        score = score - 0.5 * (r_plus + r_minus)
+    score = jnp.where(valid, score, -jnp.inf)
     _, index = jax.lax.top_k(score, top)
     return jnp.zeros_like(valid).at[index].set(valid[index])
 
@@ -143,10 +167,14 @@ def ars_update(
     """The V2-t parameter step (Alg. 2, lines 6-7). Returns (theta, metrics)."""
     n = config.num_directions
     r_plus, r_minus = returns[:n], returns[n:]
-    selected = _select_top(r_plus, r_minus, config.top_directions)
+    selected = _select_top(r_plus, r_minus, config.top_directions, config.rank_by)
     both = jnp.concatenate([selected, selected])
     b = jnp.sum(selected)
-    sigma_r = jnp.std(jnp.where(both, returns, 0.0), where=both)
+    spread_of = returns
+    if config.rank_by == "spread":  # sigma_R within pairs, not across cells
+        mid = 0.5 * (r_plus + r_minus)
+        spread_of = returns - jnp.concatenate([mid, mid])
+    sigma_r = jnp.std(jnp.where(both, spread_of, 0.0), where=both)
     sigma_r = jnp.where((b > 0) & (sigma_r > 0), sigma_r, 1.0)
     diff = jnp.where(selected, r_plus - r_minus, 0.0)
     step = config.step_size / (jnp.maximum(b, 1) * sigma_r) * (diff @ deltas)
