@@ -1,5 +1,6 @@
 """The command line: JSON contract, reproducibility and clear errors."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -61,3 +62,17 @@ def test_every_command_has_help(capsys, command):
         cli.main([command, "--help"])
     assert exc.value.code == 0
     assert "usage:" in capsys.readouterr().out
+
+
+def test_a_tg_budget_without_one_generation_is_an_error(tmp_path):
+    from eetg_jax import driver
+
+    with pytest.raises(ValueError, match=r"tg_episodes=1536 holds no MAP-Elites generation: it needs at least "
+                                         r"8 initial cells \+ me.batch_size=4096"):
+        driver.resolve_config("eetg", "paper", budget_scale=0.004)
+    cfg = driver.resolve_config("eetg", "paper", budget_scale=0.004, overrides=("me.batch_size=128",))
+    assert cfg.me_plan() == (2, 4)  # 11 generations fit; whole chunks of 4 never go over budget
+    bad = dataclasses.replace(cfg, tg_episodes=100)
+    with pytest.raises(ValueError, match="tg_episodes=100 holds no MAP-Elites generation"):
+        driver.run_algorithm("eetg", bad, str(tmp_path / "run"), progress=False)
+    assert not (tmp_path / "run").exists()

@@ -35,7 +35,10 @@ def resolve_config(name: str, preset: str, seed: int = 0, budget_scale: float | 
     if budget_scale is not None:
         tg_eps, pol_eps = base.scaled_budget(name, budget_scale)
         cfg = dataclasses.replace(cfg, tg_episodes=tg_eps, policy_episodes=pol_eps)
-    return cfgmod.apply_overrides(cfg, list(overrides))
+    cfg = cfgmod.apply_overrides(cfg, list(overrides))
+    if hasattr(cfg, "validate"):
+        cfg.validate()
+    return cfg
 
 
 def planned_episodes(phases: list[Phase]) -> dict[str, int]:
@@ -83,6 +86,8 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
     """
     if max_minutes is not None and not max_minutes > 0:  # before anything is written
         raise ValueError(f"--max-minutes must be > 0, got {max_minutes}")
+    if hasattr(cfg, "validate"):
+        cfg.validate()
     algo = ALGORITHMS[name]
     run = RunDir(run_dir, resume=resume)
     cfg_dict = json.loads(json.dumps(cfgmod.to_dict(cfg)))
@@ -110,7 +115,8 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
     if isinstance(state, GridPolicyState):
         fitness = np.asarray(state.me.repertoire.fitnesses)
         summary["elite_fitness"] = [float(f) if np.isfinite(f) else None for f in fitness]
-        summary["map_elites"] = [r for r in rows if r.get("qd_score", "") != ""][-1]
+        summary["map_elites"] = {**[r for r in rows if r.get("qd_score", "") != ""][-1],
+                                 "generations": int(state.me.generation)}
     if evaluate:
         summary["evaluation"] = evaluate_run(run.path, cfg=cfg, pieces=pieces, state=state)
     run.write_json("summary.json", summary)

@@ -98,6 +98,17 @@ class GridConfig:
     eval_batch: int = 160
     seed: int = 0
 
+    def validate(self) -> None:
+        """Raises ValueError for a budget that holds no MAP-Elites generation (Alg. 1's
+        dynamics are in its generations: a silent run without one is a mistake). Checked
+        on the final config (after --budget-scale and --set), before anything is written."""
+        if self.me_plan()[0] == 0:
+            raise ValueError(
+                f"tg_episodes={self.tg_episodes} holds no MAP-Elites generation: it needs at least "
+                f"{self.me.num_init_cells} initial cells + me.batch_size={self.me.batch_size}"
+                + (f" per iteration x {self.iterations}" if hasattr(self, "iterations") else "")
+                + "; raise tg_episodes (or --budget-scale) or lower me.batch_size")
+
     def me_plan(self) -> tuple[int, int]:
         """(chunks, steps per chunk) of MAP-Elites inside the TG budget."""
         steps = max(0, (self.tg_episodes - self.me.num_init_cells) // self.me.batch_size)
