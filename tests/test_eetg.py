@@ -146,3 +146,19 @@ def test_evaluation_protocol_on_the_final_grid(full_run, pieces):
     assert z["returns"].shape == z["tg_only"].shape == (80, 1)
     assert np.all(np.isfinite(z["returns"]))
     assert json.loads((d / "evaluation.json").read_text())["replications"] == 1
+
+
+def test_cell_controller_is_what_the_run_deploys(full_run):
+    """render --run uses the cell's elite TG (empty cells: the type's best) and the policy."""
+    from eetg_jax import driver
+    from eetg_jax.evaluation import fill_empty
+
+    d, out = full_run
+    rep, ars_state = out["state"].me.repertoire, out["state"].ars
+    expected = fill_empty(np.asarray(rep.genotypes), np.asarray(rep.fitnesses))
+    for cell in (0, 35, 79):
+        cfg, genotype, (flat, norm), net = driver.cell_controller(d, cell)
+        np.testing.assert_array_equal(np.asarray(genotype), expected[cell])
+        np.testing.assert_array_equal(np.asarray(flat), np.asarray(ars_state.policy_params))
+        np.testing.assert_array_equal(np.asarray(norm.mean), np.asarray(ars_state.normalizer.mean))
+        assert net.num_params == flat.shape[0] and cfg == CFG

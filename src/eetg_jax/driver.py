@@ -182,3 +182,29 @@ def collect(runs_root: Path, replications: int | None = None, num_devices: int |
         entry = out.setdefault(name, {"returns": [], "episodes": summary["episodes"]})
         entry["returns"].append(returns)
     return {k: {**v, "returns": np.concatenate(v["returns"], axis=1)} for k, v in out.items()}
+
+
+def cell_controller(run_path, cell: int):
+    """What a finished (or checkpointed) run deploys in one cell: (config, genotype [5],
+    policy params ``(flat, normaliser)``, policy network). Grid runs: the cell's elite
+    (empty cells: the type's best, as in the evaluation); one-TG runs: their TG; Ind.
+    runs: the cell's own TG and policy."""
+    import jax.numpy as jnp
+
+    from eetg_jax.evaluation import fill_empty
+
+    run_path = Path(run_path)
+    name, cfg = load_run_config(run_path)
+    pieces = ALGORITHMS[name].build(cfg)
+    state = restore_state(run_path, cfg, pieces, name)
+    if isinstance(state, GridPolicyState):
+        rep = state.me.repertoire
+        genotype = fill_empty(np.asarray(rep.genotypes), np.asarray(rep.fitnesses))[cell]
+    else:
+        tgs = np.asarray(state.tg)
+        genotype = tgs[cell] if tgs.ndim == 2 else tgs
+    ars_state = state.ars
+    if np.ndim(ars_state.policy_params) == 2:  # per-cell policies (Ind.)
+        ars_state = jax.tree.map(lambda a: a[cell], ars_state)
+    net = cfg.policy.network(pieces.env)
+    return cfg, jnp.asarray(genotype), (ars_state.policy_params, ars_state.normalizer), net
