@@ -56,3 +56,17 @@ def test_missing_algorithms_are_untestable_and_nans_are_dropped():
     assert v == {"a": "untestable", "b": "untestable", "c": "untestable", "d": "agrees"}
     md = claims.to_markdown(claims.decide(only, {"eetg": 49_920}), {"eetg": 49_920}, {"eetg": 2}, "cpu")
     assert "Table I x 0.01" in md and "untestable" in md
+
+
+def test_table_writes_the_claims_with_budget_seeds_and_card(tmp_path):
+    import json
+
+    from eetg_jax import report
+
+    results = {n: {"returns": r, "episodes": {"total": EPISODES.get(n, 1) // 100}, "seeds": 2,
+                   "devices": ["NVIDIA H100 80GB HBM3"]} for n, r in PAPERLIKE.items()}
+    md = report.write_claims(results, tmp_path)
+    assert "Table I x 0.01" in md and "NVIDIA H100 80GB HBM3" in md and "eetg 2" in md
+    saved = json.loads((tmp_path / "claims.json").read_text())
+    assert [c["verdict"] for c in saved["claims"]] == ["agrees"] * 4
+    assert saved["budget_scale"] == 0.01

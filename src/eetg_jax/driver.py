@@ -179,8 +179,11 @@ def collect(runs_root: Path, replications: int | None = None, num_devices: int |
             evaluate_run(run, replications, num_devices=num_devices)
         data = np.load(run / "evaluation.npz")
         returns = data["returns"] if "returns" in data else data["policy"]
-        entry = out.setdefault(name, {"returns": [], "episodes": summary["episodes"]})
+        entry = out.setdefault(name, {"returns": [], "episodes": summary["episodes"], "seeds": 0, "devices": []})
         entry["returns"].append(returns)
+        entry["seeds"] += 1
+        if summary.get("device") and summary["device"] not in entry["devices"]:
+            entry["devices"].append(summary["device"])
     return {k: {**v, "returns": np.concatenate(v["returns"], axis=1)} for k, v in out.items()}
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -75,3 +76,23 @@ def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def write_claims(results: dict[str, dict], out_dir: Path) -> str:
+    """results/claims.{md,json}: the paper's four Table I claims decided from these runs
+    (claims.py), with the budget scale and card they hold at. Returns the markdown."""
+    import json
+
+    from eetg_jax import claims
+
+    returns = {n: r["returns"] for n, r in results.items()}
+    episodes = {n: int(r["episodes"]["total"]) for n, r in results.items()}
+    seeds = {n: int(r.get("seeds", 1)) for n, r in results.items()}
+    devices = sorted({d for r in results.values() for d in r.get("devices", [])})
+    decided = claims.decide(returns, episodes)
+    md = claims.to_markdown(decided, episodes, seeds, ", ".join(devices) or None)
+    (out_dir / "claims.md").write_text(md)
+    (out_dir / "claims.json").write_text(json.dumps({
+        "budget_scale": claims.budget_scale(episodes), "devices": devices, "seeds": seeds, "episodes": episodes,
+        "claims": [dataclasses.asdict(c) for c in decided]}, indent=2))
+    return md
