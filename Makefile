@@ -22,8 +22,13 @@ TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile $(ARGS)
 
+# The run goes to EETG_RUN; its adaptation summary (transfer map + trial and error,
+# issue 15) is printed at the end. ADAPT_ARGS are passed to `adapt`.
+EETG_RUN ?= runs/eetg-small-s0
+ADAPT_ARGS ?=
 eetg: $(STAMP)
-	$(BIN)/python -m eetg_jax eetg $(ARGS)
+	$(BIN)/python -m eetg_jax eetg --run-dir $(EETG_RUN) $(ARGS)
+	$(BIN)/python -m eetg_jax adapt $(EETG_RUN) $(ADAPT_ARGS)
 
 baselines: $(STAMP)
 	$(BIN)/python -m eetg_jax baselines $(ARGS)

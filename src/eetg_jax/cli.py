@@ -176,6 +176,14 @@ def cmd_table(argv):
     table_main(argv)
 
 
+# Issue 15 (adapt/): trial and error over a finished run's repertoire.
+@command("adapt", "transfer map + Intelligent Trial and Error of a finished EETG run (adaptation.{md,csv,png})")
+def cmd_adapt(argv):
+    from eetg_jax.adapt.driver import adapt_main
+
+    adapt_main(argv)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):

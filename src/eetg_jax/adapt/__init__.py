@@ -1,0 +1,20 @@
+"""Deployment without being told the environment: the transfer map of a repertoire and
+Intelligent Trial and Error over it (issue 15; the paper's Sec. V limitation)."""
+
+from eetg_jax.adapt.ite import (
+    ITEConfig,
+    ITEParams,
+    ITEState,
+    ite_init,
+    ite_run,
+    ite_select,
+    ite_step,
+    ite_tell,
+    make_params,
+    posterior,
+    random_run,
+    tg_features,
+)
+
+__all__ = ["ITEConfig", "ITEParams", "ITEState", "ite_init", "ite_run", "ite_select", "ite_step", "ite_tell",
+           "make_params", "posterior", "random_run", "tg_features"]

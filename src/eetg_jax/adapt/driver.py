@@ -1,0 +1,116 @@
+"""Driver of ``adapt RUN_DIR``: transfer map (reused when its replications match), trial
+and error on unseen environments with the baselines, adaptation.{md,csv,png}."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eetg_jax import terrain
+from eetg_jax.adapt import compare, ite, report, transfer
+from eetg_jax.adapt.source import load_repertoire
+
+
+def positive_int(name):
+    def parse(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {v}")
+        return v
+
+    return parse
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="eetg_jax adapt", description=(
+        "Intelligent Trial and Error over a finished EETG run's repertoire: the 80 x 80 transfer map "
+        "(RUN_DIR/transfer.npz, transfer.png), then GP-UCB trial and error on unseen noisy environments "
+        "against the cell oracle, type oracle, best-on-average and random elites "
+        "(RUN_DIR/adaptation.{md,csv,png})."))
+    p.add_argument("run_dir")
+    p.add_argument("--trials", type=positive_int("--trials"), default=10, help="trial budget N per environment")
+    p.add_argument("--replications", type=positive_int("--replications"), default=1,
+                   help="replications R of the transfer map (reused from transfer.npz when equal)")
+    p.add_argument("--envs-per-cell", type=positive_int("--envs-per-cell"), default=1,
+                   help="unseen environments drawn per cell (80 x this in all)")
+    p.add_argument("--prior", choices=transfer.PRIORS, default="own",
+                   help="own: own-cell return (M-BOA); type: mean over the elite's type")
+    p.add_argument("--kappa", type=float, default=ite.ITEConfig.kappa, help="UCB exploration weight")
+    p.add_argument("--alpha", type=float, default=ite.ITEConfig.alpha,
+                   help="stop when the best return reaches this fraction of the highest UCB (above the floor)")
+    p.add_argument("--lengthscale", type=float, default=ite.ITEConfig.lengthscale, help="Matern-5/2 length scale")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--recompute", action="store_true", help="recompute transfer.npz even if it matches")
+    return p
+
+
+def load_or_make_maps(rep, player, run: Path, replications: int, recompute: bool) -> dict[str, np.ndarray]:
+    path = run / "transfer.npz"
+    if path.exists() and not recompute:
+        saved = dict(np.load(path))
+        if saved["policy"].shape[-1] == replications:
+            return saved
+    key = jax.random.key(rep.seed + 20_000)  # the same worlds with and without the policy
+    maps = {"policy": transfer.transfer_map(player, key, rep.genotypes, replications, rep.policy_params,
+                                            batch_size=rep.eval_batch),
+            "open_loop": transfer.transfer_map(player, key, rep.genotypes, replications, batch_size=rep.eval_batch)}
+    maps.update(genotypes=rep.genotypes, fitness=rep.fitness, prior_own=transfer.prior_mean(maps["policy"], "own"),
+                prior_type=transfer.prior_mean(maps["policy"], "type"))
+    np.savez(path, **maps)
+    report.plot_transfer({"with the run's policy": maps["policy"], "TG alone (open loop)": maps["open_loop"]},
+                         run / "transfer.png")
+    return maps
+
+
+def adapt(run_dir, trials: int = 10, replications: int = 1, envs_per_cell: int = 1, prior: str = "own",
+          kappa: float = ite.ITEConfig.kappa, alpha: float = ite.ITEConfig.alpha,
+          lengthscale: float = ite.ITEConfig.lengthscale, seed: int = 0, recompute: bool = False) -> dict:
+    """Runs the whole study on a finished run and writes its files; returns the summary."""
+    if trials <= 0 or replications <= 0 or envs_per_cell <= 0:
+        raise ValueError(f"trials, replications and envs-per-cell must be > 0 (got {trials}, {replications}, "
+                         f"{envs_per_cell})")
+    if prior not in transfer.PRIORS:
+        raise ValueError(f"unknown prior {prior!r}; allowed: {', '.join(transfer.PRIORS)}")
+    run = Path(run_dir)
+    rep = load_repertoire(run)
+    player = transfer.Player(rep.env, rep.policy_fn)
+    maps = load_or_make_maps(rep, player, run, replications, recompute)
+    cfg = ite.ITEConfig(max_trials=trials, kappa=kappa, alpha=alpha, lengthscale=lengthscale)
+    pmean = maps[f"prior_{prior}"]
+    valid = rep.filled & np.isfinite(pmean)
+    amp, noise, floor = transfer.gp_scales(maps["policy"], np.nan_to_num(pmean), valid)
+    params = ite.make_params(rep.genotypes, np.where(valid, pmean, floor), valid, amp, noise, floor, cfg)
+    cells, envs = compare.unseen_envs(jax.random.key(seed + 30_000), envs_per_cell)  # never the map's worlds
+    choices = compare.fixed_choices(maps["policy"], valid, np.asarray(cells))
+    fn = compare.make_adaptation(compare.make_trial_fn(player, rep.genotypes, rep.policy_params), cfg)
+    out = fn(jax.random.key(seed + 40_000), params, envs, jnp.asarray(np.stack([choices[k] for k in compare.FIXED])))
+    results = {k: np.asarray(v) for k, v in out.items()}
+    types = np.asarray(cells) // terrain.NUM_VARIANTS
+    pct = compare.percent_of_oracle(types, results)
+    info = {"run": str(run), "envs": int(cells.shape[0]), "prior": prior, "replications": int(maps["policy"].shape[-1]),
+            "device": jax.devices()[0].device_kind, "mean_trials": float(results["ite_tried"].sum(axis=1).mean())}
+    report.write_csv(pct, run / "adaptation.csv")
+    (run / "adaptation.md").write_text(report.markdown(pct, info))
+    report.plot_adaptation(pct, run / "adaptation.png")
+    np.savez(run / "adaptation.npz", cells=np.asarray(cells), **results)
+    summary = {"gp": {"amplitude": amp, "noise": noise, "floor": floor, "kappa": kappa, "alpha": alpha,
+                      "lengthscale": lengthscale}, **info,
+               "pct_of_oracle": {t: {m: np.round(np.atleast_1d(v), 1).tolist() for m, v in r.items()}
+                                 for t, r in pct.items()}}
+    (run / "adaptation.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def adapt_main(argv):
+    args = parser().parse_args(argv)
+    adapt(args.run_dir, args.trials, args.replications, args.envs_per_cell, args.prior, args.kappa, args.alpha,
+          args.lengthscale, args.seed, args.recompute)
+    print((Path(args.run_dir) / "adaptation.md").read_text())
