@@ -1,0 +1,196 @@
+"""Intelligent Trial and Error over a repertoire (issue 15): the GP search on simulated
+returns (fast), then the transfer map and the adapt command on one tiny run (MJX)."""
+
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eetg_jax import terrain, tg
+from eetg_jax.adapt import compare, ite, transfer
+
+K = terrain.NUM_CELLS
+CFG = ite.ITEConfig(max_trials=10)
+
+
+def _params(prior, valid=None, amplitude=1.0, noise=0.05, floor=-5.0, seed=0):
+    g = tg.random_genotypes(jax.random.key(seed), K)
+    valid = np.ones(K, bool) if valid is None else valid
+    return g, ite.make_params(g, prior, valid, amplitude, noise, floor, CFG)
+
+
+def _smooth_returns(g, key, n_envs):
+    """Returns that vary smoothly with the TG parameters (what the kernel assumes):
+    each environment prefers a random point of the normalised TG space."""
+    f = ite.tg_features(g)
+    targets = jax.random.uniform(key, (n_envs, f.shape[1]))
+    d = jnp.linalg.norm(f[None] - targets[:, None], axis=-1)
+    return 5.0 * jnp.exp(-(d**2) / 0.5)  # [envs, K]
+
+
+def test_posterior_moves_toward_observation():
+    _, p = _params(jnp.zeros(K))
+    s = ite.ite_init(p, CFG)
+    s2 = ite.ite_tell(s, jnp.int32(7), jnp.float32(3.0), p, CFG)
+    assert abs(float(s2.mean[7]) - 3.0) < 0.1 and float(s2.std[7]) < 0.2 * float(s.std[7])
+    # a neighbour in TG space moves the same way, but less
+    others = np.delete(np.arange(K), 7)
+    assert 0.0 < float(jnp.max(s2.mean[others])) < 3.0
+
+
+def test_perfect_prior_picks_the_oracle_first():
+    g = tg.random_genotypes(jax.random.key(0), K)
+    true = _smooth_returns(g, jax.random.key(1), 1)[0]
+    _, p = _params(true)
+    state, m = ite.ite_run(jax.random.key(2), p, lambda k, c: true[c], CFG)
+    assert int(m["candidate"][0]) == int(jnp.argmax(true))
+    assert float(m["best_return"][0]) == pytest.approx(float(true.max()))
+
+
+def test_nan_trial_is_the_floor_and_gp_stays_finite():
+    _, p = _params(jnp.linspace(0.0, 1.0, K), floor=-7.0)
+    s = ite.ite_tell(ite.ite_init(p, CFG), jnp.int32(K - 1), jnp.float32(jnp.nan), p, CFG)
+    assert float(s.observed[0]) == -7.0 and float(s.best_return) == -7.0
+    assert np.all(np.isfinite(np.asarray(s.mean))) and np.all(np.isfinite(np.asarray(s.std)))
+    assert float(s.mean[K - 1]) < 0.0 and not bool(s.stopped)  # the failed elite is now expected to fail
+    rets, _ = ite.random_run(jax.random.key(0), p, lambda k, c: jnp.float32(jnp.nan), 3)
+    assert np.all(np.asarray(rets) == -7.0)
+
+
+def test_invalid_candidates_are_never_tried_and_stopped_search_is_frozen():
+    valid = np.zeros(K, bool)
+    valid[:5] = True
+    _, p = _params(jnp.arange(K, dtype=jnp.float32), valid=valid)  # invalid ones have the best prior
+    state, m = ite.ite_run(jax.random.key(0), p, lambda k, c: jnp.float32(1.0) * c, CFG)
+    assert np.all(np.asarray(m["candidate"]) < 5)
+    _, order = ite.random_run(jax.random.key(0), p, lambda k, c: jnp.float32(0.0), 5)
+    assert sorted(np.asarray(order).tolist()) == [0, 1, 2, 3, 4]
+    frozen = ite.ite_tell(state.replace(stopped=jnp.bool_(True)), jnp.int32(0), jnp.float32(99.0), p, CFG)
+    assert int(frozen.num_trials) == int(state.num_trials)
+
+
+def test_ite_beats_random_on_simulated_returns():
+    """Prior = the true returns of an environment's own cell blurred by noise; vmapped
+    over 64 environments, ITE is nearer the best elite than random search after k trials."""
+    n = 64
+    g = tg.random_genotypes(jax.random.key(0), K)
+    true = _smooth_returns(g, jax.random.key(1), n)  # [n, K]
+    prior = true.mean(axis=0)  # the prior knows the average environment, not this one
+    _, p = _params(prior, amplitude=float(jnp.std(true - prior)), noise=0.05, floor=0.0)
+    cfg = ite.ITEConfig(max_trials=10, alpha=1.0)  # never stop early: compare full curves
+    keys = jax.random.split(jax.random.key(2), n)
+    run = jax.jit(jax.vmap(lambda k, t: ite.ite_run(k, p, lambda kk, c: t[c], cfg)[1]["best_return"]))
+    rand = jax.jit(jax.vmap(lambda k, t: ite.random_run(k, p, lambda kk, c: t[c], 10)[0]))
+    oracle = true.max(axis=1, keepdims=True)
+    gap_ite = np.asarray(jnp.mean(oracle - run(keys, true), axis=0))
+    gap_rand = np.asarray(jnp.mean(oracle - rand(keys, true), axis=0))
+    assert np.all(np.diff(gap_ite) <= 1e-6)  # best-so-far never gets worse
+    assert gap_ite[2] < gap_rand[2] and gap_ite[4] < gap_rand[4]
+
+
+def test_priors_and_fixed_choices_from_a_map():
+    t = np.zeros((K, K, 2), np.float32)
+    t[np.arange(K), np.arange(K)] = 10.0  # every elite best in its own cell
+    t[3, :terrain.NUM_VARIANTS] = 5.0  # elite 3 is good on all slopes
+    t[3, 3] = 10.0
+    t[41, 0, 0] = np.nan
+    assert transfer.prior_mean(t, "own")[3] == 10.0
+    assert transfer.prior_mean(t, "type")[3] == pytest.approx((19 * 5 + 10) / 20)
+    cells = np.array([0, 25, 79])
+    ch = compare.fixed_choices(t, np.ones(K, bool), cells)
+    assert ch["oracle"].tolist() == [0, 25, 79] and ch["type_oracle"][0] == 3
+    assert ch["best_average"][0] == 3
+    with pytest.raises(ValueError, match="unknown prior"):
+        transfer.prior_mean(t, "nearest")
+
+
+# ------------------------------------------------------------------ MJX, one tiny run
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    from eetg_jax.algorithms import registry
+
+    cfg = registry.resolve_config("eetg", "small", 0, None, (
+        "env.episode_seconds=1", "tg_episodes=24", "me.batch_size=16", "me_chunk=1", "policy_episodes=16",
+        "ars.num_directions=4", "ars.top_directions=2", "ars_chunk=2", "eval_batch=40"))
+    path = tmp_path_factory.mktemp("adapt") / "run"
+    registry.run_algorithm("eetg", cfg, str(path), progress=False, evaluate=False)
+    return path
+
+
+@pytest.fixture(scope="session")
+def tiny_rep(tiny_run):
+    from eetg_jax.adapt.source import load_repertoire
+
+    rep = load_repertoire(tiny_run)
+    return rep, transfer.Player(rep.env, rep.policy_fn)
+
+
+def test_transfer_map_pairs_worlds_and_matches_direct_rollouts(tiny_rep):
+    rep, player = tiny_rep
+    g = np.stack([rep.genotypes[0], rep.genotypes[0], rep.genotypes[79]])
+    cells = np.array([0, 79], np.int32)
+    key = jax.random.key(5)
+    t = transfer.transfer_map(player, key, g, 2, rep.policy_params, cells=cells, batch_size=5)
+    assert t.shape == (3, 2, 2)
+    np.testing.assert_allclose(t[0], t[1], rtol=1e-5)  # same elite, same worlds
+    from eetg_jax import rollout as R
+
+    tasks, keys = R.cell_batch(jnp.tile(jnp.asarray(cells), 2), key, noise=True)  # world r * C + j
+    direct = player.play(jnp.asarray(g[[2, 2, 2, 2]]), tasks, keys, jnp.tile(jnp.asarray(cells), 2), rep.policy_params)
+    np.testing.assert_allclose(t[2].T.reshape(-1), np.asarray(direct), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="replications"):
+        transfer.transfer_map(player, key, g, 0)
+
+
+def _fake_map(rep, path):
+    """A transfer map written by hand (the 80 x 80 map costs minutes of CPU): the adapt
+    command then reuses it, and only the trial-and-error episodes run."""
+    rng = np.random.default_rng(0)
+    f = np.nan_to_num(rep.fitness, nan=0.0)
+    t = (f[:, None] + rng.normal(0, 0.3, (K, K)))[..., None].astype(np.float32)
+    np.savez(path / "transfer.npz", policy=t, open_loop=t, genotypes=rep.genotypes, fitness=rep.fitness,
+             prior_own=transfer.prior_mean(t, "own"), prior_type=transfer.prior_mean(t, "type"))
+
+
+def test_adapt_writes_its_files(tiny_run, tiny_rep):
+    from eetg_jax.adapt.driver import adapt
+
+    _fake_map(tiny_rep[0], tiny_run)
+    s = adapt(tiny_run, trials=3, replications=1)
+    for name in ("adaptation.md", "adaptation.csv", "adaptation.png", "adaptation.json"):
+        assert (tiny_run / name).exists()
+    assert set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
+    res = np.load(tiny_run / "adaptation.npz")
+    assert res["ite"].shape == (K, 3) and np.all(np.isfinite(res["ite"]))
+    assert np.all(np.diff(res["ite"], axis=1) >= 0)
+    # the first trial is the candidate with the highest prior upper bound, the same everywhere
+    assert len(set(res["ite_candidate"][:, 0].tolist())) == 1
+    assert "% of the cell oracle" in (tiny_run / "adaptation.md").read_text()
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "eetg_jax", "adapt", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--trials", "0"], "--trials must be > 0"),
+    (["--replications", "-1"], "--replications must be > 0"),
+    (["--prior", "nearest"], "invalid choice"),
+    (["--bogus"], "unrecognized arguments"),
+])
+def test_adapt_bad_options(tmp_path, args, message):
+    r = _cli(str(tmp_path), *args)
+    assert r.returncode == 2 and message in r.stderr
+
+
+def test_adapt_needs_a_finished_repertoire(tmp_path):
+    r = _cli(str(tmp_path))
+    assert r.returncode == 2 and "not a run directory" in r.stderr
+    (tmp_path / "config.json").write_text(json.dumps({"algorithm": "eetg"}))
+    r = _cli(str(tmp_path))
+    assert r.returncode == 2 and "no finished repertoire" in r.stderr.strip().splitlines()[-1]
