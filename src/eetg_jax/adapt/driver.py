@@ -49,30 +49,35 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--lengthscale", type=float, default=ite.ITEConfig.lengthscale, help="Matern-5/2 length scale")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--recompute", action="store_true", help="recompute transfer.npz even if it matches")
+    p.add_argument("--no-open-loop", action="store_true",
+                   help="skip the open-loop half of the transfer map (halves its cost; trial and error uses the policy)")
     return p
 
 
-def load_or_make_maps(rep, player, run: Path, replications: int, recompute: bool) -> dict[str, np.ndarray]:
+def load_or_make_maps(rep, player, run: Path, replications: int, recompute: bool,
+                      open_loop: bool = True) -> dict[str, np.ndarray]:
     path = run / "transfer.npz"
     if path.exists() and not recompute:
         saved = dict(np.load(path))
-        if saved["policy"].shape[-1] == replications:
+        if saved["policy"].shape[-1] == replications and ("open_loop" in saved or not open_loop):
             return saved
     key = jax.random.key(rep.seed + 20_000)  # the same worlds with and without the policy
     maps = {"policy": transfer.transfer_map(player, key, rep.genotypes, replications, rep.policy_params,
-                                            batch_size=rep.eval_batch),
-            "open_loop": transfer.transfer_map(player, key, rep.genotypes, replications, batch_size=rep.eval_batch)}
+                                            batch_size=rep.eval_batch)}
+    if open_loop:
+        maps["open_loop"] = transfer.transfer_map(player, key, rep.genotypes, replications, batch_size=rep.eval_batch)
     maps.update(genotypes=rep.genotypes, fitness=rep.fitness, prior_own=transfer.prior_mean(maps["policy"], "own"),
                 prior_type=transfer.prior_mean(maps["policy"], "type"))
     np.savez(path, **maps)
-    report.plot_transfer({"with the run's policy": maps["policy"], "TG alone (open loop)": maps["open_loop"]},
-                         run / "transfer.png")
+    titles = {"policy": "with the run's policy", "open_loop": "TG alone (open loop)"}
+    report.plot_transfer({titles[k]: maps[k] for k in titles if k in maps}, run / "transfer.png")
     return maps
 
 
 def adapt(run_dir, trials: int = 10, replications: int = 1, envs_per_cell: int = 1, prior: str = "own",
           kappa: float = ite.ITEConfig.kappa, alpha: float = ite.ITEConfig.alpha,
-          lengthscale: float = ite.ITEConfig.lengthscale, seed: int = 0, recompute: bool = False) -> dict:
+          lengthscale: float = ite.ITEConfig.lengthscale, seed: int = 0, recompute: bool = False,
+          open_loop: bool = True) -> dict:
     """Runs the whole study on a finished run and writes its files; returns the summary."""
     if trials <= 0 or replications <= 0 or envs_per_cell <= 0:
         raise ValueError(f"trials, replications and envs-per-cell must be > 0 (got {trials}, {replications}, "
@@ -82,7 +87,7 @@ def adapt(run_dir, trials: int = 10, replications: int = 1, envs_per_cell: int =
     run = Path(run_dir)
     rep = load_repertoire(run)
     player = transfer.Player(rep.env, rep.policy_fn)
-    maps = load_or_make_maps(rep, player, run, replications, recompute)
+    maps = load_or_make_maps(rep, player, run, replications, recompute, open_loop)
     cfg = ite.ITEConfig(max_trials=trials, kappa=kappa, alpha=alpha, lengthscale=lengthscale)
     pmean = maps[f"prior_{prior}"]
     valid = rep.filled & np.isfinite(pmean)
@@ -112,5 +117,5 @@ def adapt(run_dir, trials: int = 10, replications: int = 1, envs_per_cell: int =
 def adapt_main(argv):
     args = parser().parse_args(argv)
     adapt(args.run_dir, args.trials, args.replications, args.envs_per_cell, args.prior, args.kappa, args.alpha,
-          args.lengthscale, args.seed, args.recompute)
+          args.lengthscale, args.seed, args.recompute, not args.no_open_loop)
     print((Path(args.run_dir) / "adaptation.md").read_text())
