@@ -10,7 +10,7 @@ import importlib
 import sys
 
 # command -> module of eetg_jax.cli (imported when the command runs: jax loads lazily)
-_MODULES = ("rollout", "terrain", "render", "bench", "eetg", "baselines", "evaluate", "table")
+_MODULES = ("rollout", "terrain", "render", "bench", "eetg", "baselines", "evaluate", "table", "adapt")
 _HELP = {
     "rollout": "run one TG (optionally with a policy checkpoint) in one environment",
     "terrain": "draw a cell's heightfield to PNG and/or save it as .npz",
@@ -20,6 +20,7 @@ _HELP = {
     "baselines": "run the baselines and ablations of Table I",
     "evaluate": "evaluate a finished run with the paper's protocol",
     "table": "evaluate every finished run and write results/table1.{md,csv} and figures",
+    "adapt": "transfer map + Intelligent Trial and Error of a finished EETG run (adaptation.{md,csv,png})",
 }
 COMMANDS = {name: _HELP[name] for name in _MODULES}
 
