@@ -47,3 +47,29 @@ def test_states_flatten_to_the_old_dict_key_paths():
     assert paths(TGPolicyState(tg=tg, ars=_ars(0))) == paths({"tg": tg, "ars": _ars(0)})
     cma = {"mean": jnp.zeros(5)}
     assert paths(CMAPolicyState(cma=cma, tg=tg, ars=_ars(0))) == paths({"cma": cma, "tg": tg, "ars": _ars(0)})
+
+
+def test_resume_accepts_a_config_saved_before_keys_were_added(tmp_path):
+    """A run's config.json written before a config key existed (env.reward.form and
+    pitch_rate came after the first runs) resumes: the missing key takes its default.
+    A value that really differs is still refused."""
+    import json
+
+    import pytest
+
+    from eetg_jax import config as cfgmod
+    from eetg_jax import driver
+
+    cfg = driver.resolve_config("pmtg_enc", "small", 0)
+    saved = json.loads(json.dumps(cfgmod.to_dict(cfg)))
+    del saved["env"]["reward"]["form"], saved["env"]["reward"]["pitch_rate"]
+    run = RunDir(tmp_path / "run")
+    run.write_json("config.json", {"algorithm": "pmtg_enc", **saved})
+    current = json.loads(json.dumps(cfgmod.to_dict(cfg)))
+    driver._check_resume(run, "pmtg_enc", current)
+    current["seed"] = 3
+    with pytest.raises(ValueError, match="differs from .* in: seed"):
+        driver._check_resume(run, "pmtg_enc", current)
+    run.write_json("config.json", {"algorithm": "pmtg_enc", **saved, "gone": 1})
+    with pytest.raises(ValueError, match="not a configuration of 'pmtg_enc'"):
+        driver._check_resume(run, "pmtg_enc", current)

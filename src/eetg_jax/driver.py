@@ -65,6 +65,12 @@ def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
     saved = json.loads(saved_path.read_text())
     if saved.pop("algorithm", name) != name:
         raise ValueError(f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm")
+    # A key added to a config since the run started (e.g. env.reward.form) takes its
+    # default, the value the run was trained with: the saved config, completed.
+    try:
+        saved = json.loads(json.dumps(cfgmod.to_dict(cfgmod.from_dict(ALGORITHMS[name].config_cls, saved))))
+    except (KeyError, ValueError, TypeError) as e:
+        raise ValueError(f"--resume: {saved_path} is not a configuration of {name!r}: {e}") from None
     # The device count may change between sessions: results agree up to SPMD rounding.
     diff = sorted(k for k in set(saved) | set(cfg_dict) if k != "num_devices" and saved.get(k) != cfg_dict.get(k))
     if diff:
