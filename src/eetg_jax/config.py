@@ -28,11 +28,19 @@ class RewardConfig:
     smoothness_scale: float = 0.01  # m; second differences are measured in this unit
 
 
+BACKENDS = ("auto", "mjx", "c")
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """The A1 in PMTG: TG at 60 Hz, IK + PD at 240 Hz."""
 
     model_xml: str = "scene.xml"
+    # Physics backend (docs/benchmarks.md, "MuJoCo C backend"): "mjx" (batched, jitted; the
+    # GPU path), "c" (MuJoCo C through mujoco.rollout, CPU threads) or "auto" (c when JAX
+    # runs on the CPU, mjx otherwise). c_threads: C threads, 0 = the machine's cores.
+    backend: str = "mjx"
+    c_threads: int = 0
     # Contact solver (docs/model.md: chosen by the fall-through rate first, speed second).
     solver_iterations: int = 2
     ls_iterations: int = 4
@@ -57,6 +65,12 @@ class EnvConfig:
     env_encoding: bool = False  # add one-hot (type, variant) to the observation (Enc.)
     nan_return: float = -1000.0  # return reported for a simulation that produced NaN
     reward: RewardConfig = RewardConfig()
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown env.backend {self.backend!r}; allowed: {', '.join(BACKENDS)}")
+        if self.c_threads < 0:
+            raise ValueError(f"env.c_threads must be >= 0 (0 = the machine's cores), got {self.c_threads}")
 
     @property
     def episode_steps(self) -> int:

@@ -114,6 +114,14 @@ class A1Env:
     # ----------------------------------------------------------------- reset
     def reset(self, genotype: jax.Array, task: terrain.EnvTask, key: jax.Array, cell: jax.Array) -> EnvState:
         """Spawns the robot standing in its TG's initial pose on the start pad."""
+        hfield, phase, feet, qpos = self.spawn(genotype, task, key)
+        data = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
+        data = mjx.forward(self._model(hfield), data)
+        return self.initial_state(data, hfield, genotype, task, cell, phase, feet)
+
+    def spawn(self, genotype: jax.Array, task: terrain.EnvTask, key: jax.Array):
+        """(hfield_data, TG phases (4,), foot targets (4, 3), qpos) of a new episode: the
+        TG's initial pose, its lowest foot just above the start pad (shared by backends)."""
         h = terrain.heights(task, key)
         hfield = terrain.to_hfield_data(h)
         phase = tg.phase_offsets(genotype)
@@ -123,15 +131,16 @@ class A1Env:
         ground = terrain.height_at(h, terrain.START[0], terrain.START[1])
         z0 = ground - jnp.min(feet_base[:, 2]) + 0.02 + self.config.spawn_clearance
         qpos = jnp.concatenate([jnp.array([terrain.START[0], terrain.START[1]]), z0[None], jnp.array([1.0, 0, 0, 0]), q])
-        data = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
-        data = mjx.forward(self._model(hfield), data)
-        freq = jnp.full((4,), tg.F0)
+        return hfield, phase, feet, qpos
+
+    def initial_state(self, data, hfield, genotype, task, cell, phase, feet) -> EnvState:
+        """The EnvState of a spawned world; ``data`` needs only ``qpos`` / ``qvel``."""
         zero = jnp.float32(0.0)
         metrics = {k: zero for k in self.reward_terms()}
         state = EnvState(
             data=data, obs=jnp.zeros(self.observation_size), reward=zero, done=zero, nan=zero,
             hfield=hfield, genotype=genotype, task=task, cell=jnp.asarray(cell, jnp.int32),
-            phase=phase, freq=freq, feet_prev=jnp.stack([feet, feet]), metrics=metrics,
+            phase=phase, freq=jnp.full((4,), tg.F0), feet_prev=jnp.stack([feet, feet]), metrics=metrics,
             step_count=jnp.int32(0),
         )
         return state.replace(obs=self._obs(state))
@@ -140,11 +149,7 @@ class A1Env:
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One 60 Hz control step. A finished world is frozen (its reward is 0)."""
         cfg = self.config
-        action = jnp.clip(action, -1.0, 1.0)
-        f_res = action[12:] * cfg.freq_scale
-        phase = tg.advance_phase(state.phase, f_res, cfg.ctrl_dt)
-        feet = self._feet_targets(state.genotype, phase, action[:12].reshape(4, 3) * self._res_scale)
-        q_target = kinematics.legs_ik(feet)
+        phase, f_res, feet, q_target = self.control(state.genotype, state.phase, action)
         model = self._model(state.hfield)
 
         def substep(data, _):
@@ -154,11 +159,26 @@ class A1Env:
             return data, jnp.sum(jnp.square(jnp.clip(tau, -33.5, 33.5)))
 
         data, tau_sq = jax.lax.scan(substep, state.data, None, length=cfg.substeps, unroll=cfg.substep_unroll)
+        return self.finish_step(state, data, phase, f_res, feet, jnp.mean(tau_sq))
+
+    def control(self, genotype: jax.Array, phase: jax.Array, action: jax.Array):
+        """(phases, f_i, foot targets (4, 3), joint targets (12,)) of one control step:
+        the TG advanced with the policy's frequency offsets, plus its residuals, then IK."""
+        action = jnp.clip(action, -1.0, 1.0)
+        f_res = action[12:] * self.config.freq_scale
+        phase = tg.advance_phase(phase, f_res, self.config.ctrl_dt)
+        feet = self._feet_targets(genotype, phase, action[:12].reshape(4, 3) * self._res_scale)
+        return phase, f_res, feet, kinematics.legs_ik(feet)
+
+    def finish_step(self, state: EnvState, data, phase, f_res, feet, tau_sq) -> EnvState:
+        """Rewards, termination, NaN flag and observation once the physics of a control
+        step has run (``data``: any pytree with ``qpos`` / ``qvel``; ``tau_sq``: mean
+        over substeps of the summed squared applied torques). Shared by both backends."""
         new = state.replace(
             data=data, phase=phase, freq=jnp.maximum(tg.F0 + f_res, 0.0),
             feet_prev=jnp.stack([feet, state.feet_prev[0]]), step_count=state.step_count + 1,
         )
-        terms = self._reward_terms(new, feet, state.feet_prev, jnp.mean(tau_sq))
+        terms = self._reward_terms(new, feet, state.feet_prev, tau_sq)
         reward = sum(terms.values())
         nan = self._diverged(data)
         fell = self._fell(new)

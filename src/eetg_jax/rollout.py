@@ -58,11 +58,17 @@ def _episode(
         return (s, ret + s.reward), (out, s.data.qpos[0], alive)
 
     (s, ret), (out, xs, alive) = jax.lax.scan(body, (state, jnp.float32(0.0)), None, length=num_steps)
+    return summarize(env, s, ret, xs, alive, x0, out, keep_obs)
+
+
+def summarize(env: A1Env, s, ret, xs, alive, x0, out, keep_obs: bool) -> RolloutResult:
+    """RolloutResult of one world from its last state, return, trunk x per step (T,),
+    live mask (T,), initial x and (obs, mask) per step; shared by both backends."""
     steps = jnp.sum(alive).astype(jnp.int32)
     # Distance until the last live step (a fallen world's frozen position is kept anyway).
     dist = jnp.where(s.nan > 0, 0.0, xs[-1] - x0)
     nan = s.nan > 0
-    result = RolloutResult(
+    return RolloutResult(
         ret=jnp.where(nan, env.config.nan_return, ret),
         distance_x=dist,
         mean_vx=dist / jnp.maximum(steps * env.config.ctrl_dt, 1e-6),
@@ -73,7 +79,6 @@ def _episode(
         obs=out[0] if keep_obs else None,
         obs_mask=out[1] if keep_obs else None,
     )
-    return result
 
 
 def make_rollout(
@@ -99,6 +104,10 @@ def make_rollout(
     RolloutResult whose observation axis is time-major.
     """
     num_steps = num_steps or env.config.episode_steps
+    if resolve_backend(env.config) == "c":
+        from eetg_jax import rollout_c  # the MuJoCo C backend (CPU threads)
+
+        return rollout_c.make_rollout(env, num_steps, policy_fn, params_axis, keep_obs)
     ep = functools.partial(_episode, env, num_steps, policy_fn, keep_obs)
     batched = jax.vmap(ep, in_axes=(0, 0, 0, 0, params_axis))
 
@@ -109,6 +118,14 @@ def make_rollout(
         return res
 
     return jax.jit(rollout)
+
+
+def resolve_backend(config) -> str:
+    """"mjx" or "c" for ``config.backend`` (validated by EnvConfig); "auto" is c when JAX
+    runs on the CPU (the faster one there, docs/benchmarks.md) and mjx on an accelerator."""
+    if config.backend == "auto":
+        return "c" if jax.default_backend() == "cpu" else "mjx"
+    return config.backend
 
 
 def cell_batch(cells: jax.Array, key: jax.Array, noise: bool):

@@ -1,0 +1,296 @@
+"""The MuJoCo C backend: the same episodes as ``rollout.make_rollout``, physics in C.
+
+``EnvConfig.backend = "c"`` (or "auto" on a CPU) sends every rollout here. One MjModel
+per world carries that world's heightfield; ``mujoco.rollout`` steps them on a pool of
+C threads (``EnvConfig.c_threads``, 0 = the machine's cores). Everything that is not
+physics is the MJX path's own JAX code: ``A1Env.spawn`` (terrain, TG pose, spawn
+height), ``A1Env.control`` (TG + residuals + IK), ``A1Env.finish_step`` (the five reward
+terms, termination, NaN flag, observation) and ``rollout.summarize``.
+
+The PD law: the MJX path computes tau = kp (q* - q) - kd qd at every 240 Hz substep and
+applies it through motors clipped to +-33.5 N m. Here each motor becomes a MuJoCo
+position actuator with gain kp, bias (0, -kp, -kd) and force range +-33.5, whose
+control is the joint target q*: the same force, computed inside mj_step, so a whole
+control step (or, for the open-loop TG, a whole episode) is one open-loop control
+sequence (``tests/test_backend_c.py`` checks the two give the same step). The applied
+torques come back through ``actuatorfrc`` sensors for the torque term.
+
+Jit: the physics is one ``jax.pure_callback`` (per episode for the open-loop TG, per
+control step under a policy, inside a ``lax.scan``), so the returned rollout is jittable
+and runs inside MAP-Elites / CMA-ES / ARS scans and under ``vmap`` (batch dimensions are
+flattened into worlds). The float64 C state crosses the callback as float32 (hi, lo)
+pairs, so it is carried at full precision. A MuJoCo warning (contact-buffer overflow,
+bad accelerations: mujoco.rollout stops that world) sets the world's state to NaN from
+that step on, so it is flagged exactly like an MJX NaN.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import os
+import threading
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from eetg_jax import rollout as R
+from eetg_jax.config import EnvConfig
+from eetg_jax.env import MODELS_DIR, NQ_BASE, A1Env
+
+TORQUE_LIMIT = 33.5  # N m, the motors' ctrlrange in models/a1/a1.xml
+
+
+class QData(NamedTuple):
+    """The part of mjx.Data the env's reward / termination / observation read."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+
+
+def load_c_model(config: EnvConfig) -> mujoco.MjModel:
+    """The env's model with the PD law as position actuators (see the module docstring)
+    and one actuatorfrc sensor per joint; solver settings from the config."""
+    spec = mujoco.MjSpec.from_file(str(MODELS_DIR / config.model_xml))
+    kp, kd = np.tile(config.kp, 4), np.tile(config.kd, 4)
+    for i, act in enumerate(spec.actuators):
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.gainprm = [kp[i]] + [0.0] * 9
+        act.biasprm = [0.0, -kp[i], -kd[i]] + [0.0] * 7
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-TORQUE_LIMIT, TORQUE_LIMIT]
+        spec.add_sensor(type=mujoco.mjtSensor.mjSENS_ACTUATORFRC, objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,
+                        objname=act.name)
+    m = spec.compile()
+    m.opt.iterations = config.solver_iterations
+    m.opt.ls_iterations = config.ls_iterations
+    return m
+
+
+def default_threads(config: EnvConfig) -> int:
+    return config.c_threads or len(os.sched_getaffinity(0))
+
+
+class CPhysics:
+    """A pool of per-world MjModels and C threads; ``simulate`` runs control steps.
+
+    Not jittable itself (numpy in, numpy out); ``make_rollout`` calls it through
+    ``jax.pure_callback``. Thread-safe (one simulate at a time).
+    """
+
+    def __init__(self, config: EnvConfig):
+        self.config = config
+        self.base = load_c_model(config)
+        self.nthread = default_threads(config)
+        self.models: list[mujoco.MjModel] = []
+        self.fingerprints = np.zeros((0,), np.float64)
+        self.datas = [mujoco.MjData(self.base) for _ in range(max(1, self.nthread))]
+        self.pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self.lock = threading.Lock()
+        template = mujoco.MjData(self.base)
+        self.nstate = mujoco.mj_stateSize(self.base, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self.state_template = np.empty(self.nstate)
+        mujoco.mj_getState(self.base, template, self.state_template, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+
+    def _load_terrain(self, hfields: np.ndarray, fingerprints: np.ndarray):
+        """Grows the model pool to the batch and copies each changed heightfield."""
+        n = hfields.shape[0]
+        while len(self.models) < n:
+            self.models.append(copy.deepcopy(self.base))
+        if self.fingerprints.shape[0] < n:
+            self.fingerprints = np.concatenate([self.fingerprints, np.full(n - self.fingerprints.shape[0], np.nan)])
+        for i in np.nonzero(self.fingerprints[:n] != fingerprints)[0]:
+            self.models[i].hfield_data[:] = hfields[i]
+            self.fingerprints[i] = fingerprints[i]
+
+    def simulate(self, qpos, qvel, warm, targets, hfields, fingerprints, live):
+        """Runs ``targets.shape[1]`` control steps of ``substeps`` physics steps each.
+
+        Args: qpos [B, nq], qvel [B, nv], warm [B, nv] (qacc_warmstart) float64;
+        targets [B, S, 12] joint targets; hfields [B, nhfield]; fingerprints [B] (a world
+        whose fingerprint is unchanged keeps its loaded heightfield); live [B] bool
+        (others are returned unchanged). Returns float64 qpos [B, S, nq], qvel [B, S, nv]
+        (NaN from a step with a MuJoCo warning on), tau_sq [B, S] (mean over substeps of
+        the summed squared applied torques) and the final warmstart [B, nv].
+        """
+        b, s = targets.shape[:2]
+        k = self.config.substeps
+        nq, nv = self.base.nq, self.base.nv
+        out_q = np.repeat(qpos[:, None], s, 1)
+        out_v = np.repeat(qvel[:, None], s, 1)
+        tau_sq = np.zeros((b, s))
+        warm_out = np.array(warm, np.float64)
+        idx = np.nonzero(live)[0]
+        if idx.size == 0:
+            return out_q, out_v, tau_sq, warm_out
+        state0 = np.tile(self.state_template, (idx.size, 1))
+        state0[:, 0] = 0.0  # time: a warning shows as a step that does not advance it
+        state0[:, 1:1 + nq] = qpos[idx]
+        state0[:, 1 + nq:1 + nq + nv] = qvel[idx]
+        ctrl = np.ascontiguousarray(np.repeat(targets[idx], k, axis=1), np.float64)
+        with self.lock:
+            self._load_terrain(hfields, fingerprints)
+            models = [self.models[i] for i in idx]
+            states, sens = self.pool.rollout(models, self.datas, state0, ctrl,
+                                             initial_warmstart=np.ascontiguousarray(warm[idx], np.float64))
+        dt = self.base.opt.timestep
+        ok = np.abs(states[:, :, 0] - dt * np.arange(1, s * k + 1)) < 0.25 * dt
+        ok = np.logical_and.accumulate(ok, axis=1)[:, k - 1::k]  # [n, S]
+        q = states[:, k - 1::k, 1:1 + nq]
+        v = states[:, k - 1::k, 1 + nq:1 + nq + nv]
+        out_q[idx] = np.where(ok[..., None], q, np.nan)
+        out_v[idx] = np.where(ok[..., None], v, np.nan)
+        tau_sq[idx] = np.mean(np.sum(np.square(sens), -1).reshape(idx.size, s, k), -1)
+        # Euler (eulerdamp off): qvel' = qvel + dt qacc, and mj_step keeps qacc as warmstart.
+        prev = states[:, -2, 1 + nq:1 + nq + nv] if s * k > 1 else qvel[idx]
+        warm_out[idx] = (states[:, -1, 1 + nq:1 + nq + nv] - prev) / dt
+        return out_q, out_v, tau_sq, warm_out
+
+
+@functools.lru_cache(maxsize=8)
+def physics_for(config: EnvConfig) -> CPhysics:
+    """One CPhysics (models + threads) per env config, shared by its rollouts."""
+    return CPhysics(config)
+
+
+# --------------------------------------------------------------- the callback
+def _split(x: np.ndarray):
+    hi = x.astype(np.float32)
+    return hi, (x - hi).astype(np.float32)
+
+
+def _join(hi, lo) -> np.ndarray:
+    return np.asarray(hi, np.float64) + np.asarray(lo, np.float64)
+
+
+def _physics_call(phys: CPhysics, state, targets, hfields, fingerprints, live):
+    """jax side of CPhysics.simulate: state = (qpos, qvel, warm) as (hi, lo) pairs of
+    float32 [..., n]; any leading dims (vmap) are worlds. Returns (new state, qpos
+    [..., S, nq], qvel [..., S, nv], tau_sq [..., S]) in float32."""
+    nq, nv = phys.base.nq, phys.base.nv
+    lead, s = targets.shape[:-2], targets.shape[-2]
+    f32 = jnp.float32
+    out_shapes = (
+        ((jax.ShapeDtypeStruct(lead + (nq,), f32),) * 2, (jax.ShapeDtypeStruct(lead + (nv,), f32),) * 2,
+         (jax.ShapeDtypeStruct(lead + (nv,), f32),) * 2),
+        jax.ShapeDtypeStruct(lead + (s, nq), f32), jax.ShapeDtypeStruct(lead + (s, nv), f32),
+        jax.ShapeDtypeStruct(lead + (s,), f32),
+    )
+
+    def host(state, targets, hfields, fingerprints, live):
+        lead = np.shape(targets)[:-2]
+        flat = lambda a: np.asarray(a).reshape((-1,) + np.shape(a)[len(lead):])
+        q, v, w = (flat(_join(h, l)) for h, l in state)
+        q_s, v_s, tau, w_end = phys.simulate(q, v, w, flat(targets).astype(np.float64), flat(hfields),
+                                             flat(fingerprints).astype(np.float64), flat(live))
+        last = lambda a: a[:, -1]
+        new = (_split(last(q_s)), _split(last(v_s)), _split(w_end))
+        new = jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), new)
+        unflat = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])
+        return new, unflat(q_s), unflat(v_s), unflat(tau)
+
+    return jax.pure_callback(host, out_shapes, state, targets, hfields, fingerprints, live,
+                             vmap_method="broadcast_all")
+
+
+def _fingerprint(hfield: jax.Array) -> jax.Array:
+    """A scalar that changes with the heightfield (a fixed random projection)."""
+    w = jax.random.uniform(jax.random.key(12), hfield.shape, jnp.float32, 0.5, 1.5)
+    return jnp.sum(hfield * w) + 1e3 * jnp.sum(hfield)
+
+
+def _initial(env: A1Env, genotypes, tasks, keys, cells):
+    """Spawned EnvStates (C data), their hfields, fingerprints and the C state."""
+    hfield, phase, feet, qpos = jax.vmap(env.spawn)(genotypes, tasks, keys)
+    qvel = jnp.zeros((qpos.shape[0], env.mj_model.nv), jnp.float32)
+    s = jax.vmap(env.initial_state)(QData(qpos, qvel), hfield, genotypes, tasks, cells, phase, feet)
+    zeros = jnp.zeros_like(qvel)
+    phys = ((qpos, jnp.zeros_like(qpos)), (qvel, zeros), (zeros, zeros))
+    return s, hfield, jax.vmap(_fingerprint)(hfield), phys
+
+
+# --------------------------------------------------------------- episodes
+def _open_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, genotypes, tasks, keys, cells):
+    """Open-loop TG episodes: targets for the whole episode in one vectorised call, then
+    one C call for the whole episode, then the env's reward / termination per step."""
+    s0, hfield, fp, state = _initial(env, genotypes, tasks, keys, cells)
+    zero_action = jnp.zeros((genotypes.shape[0], env.action_size))
+
+    def plan(phase, _):
+        phase, f_res, feet, q_t = jax.vmap(env.control)(genotypes, phase, zero_action)
+        return phase, (phase, f_res, feet, q_t)
+
+    _, (phases, f_res, feet, q_t) = jax.lax.scan(plan, s0.phase, None, length=num_steps)
+    live = jnp.ones(genotypes.shape[0], bool)
+    _, qpos, qvel, tau_sq = _physics_call(phys, state, jnp.swapaxes(q_t, 0, 1), hfield, fp, live)
+    per_step = (jnp.swapaxes(qpos, 0, 1), jnp.swapaxes(qvel, 0, 1), jnp.swapaxes(tau_sq, 0, 1),
+                phases, f_res, feet)
+
+    def body(carry, xs):
+        s, ret = carry
+        q, v, tau, phase, fr, ft = xs
+        obs, alive = s.obs, 1.0 - s.done
+        s = jax.vmap(env.finish_step)(s, QData(q, v), phase, fr, ft, tau)
+        return (s, ret + s.reward), ((obs, alive) if keep_obs else None, s.data.qpos[:, 0], alive)
+
+    init = (s0, jnp.zeros(genotypes.shape[0]))
+    (s, ret), (out, xs, alive) = jax.lax.scan(body, init, per_step)
+    return s0, s, ret, out, xs, alive
+
+
+def _closed_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, policy_fn, params_axis,
+                 genotypes, tasks, keys, cells, policy_params):
+    """Policy episodes: every control step, the batched policy (jitted) then one C call
+    that steps all live worlds by one control step."""
+    s0, hfield, fp, state = _initial(env, genotypes, tasks, keys, cells)
+    policy = jax.vmap(policy_fn, in_axes=(params_axis, 0))
+
+    def body(carry, _):
+        s, c_state, ret = carry
+        obs, alive = s.obs, 1.0 - s.done
+        phase, f_res, feet, q_t = jax.vmap(env.control)(s.genotype, s.phase, policy(policy_params, obs))
+        c_state, q, v, tau = _physics_call(phys, c_state, q_t[:, None], hfield, fp, s.done == 0)
+        s = jax.vmap(env.finish_step)(s, QData(q[:, 0], v[:, 0]), phase, f_res, feet, tau[:, 0])
+        return (s, c_state, ret + s.reward), ((obs, alive) if keep_obs else None, s.data.qpos[:, 0], alive)
+
+    init = (s0, state, jnp.zeros(genotypes.shape[0]))
+    (s, _, ret), (out, xs, alive) = jax.lax.scan(body, init, None, length=num_steps)
+    return s0, s, ret, out, xs, alive
+
+
+def make_rollout(
+    env: A1Env,
+    num_steps: int | None = None,
+    policy_fn: Callable[[Any, jax.Array], jax.Array] | None = None,
+    params_axis: Any = None,
+    keep_obs: bool = False,
+) -> Callable[..., R.RolloutResult]:
+    """``rollout.make_rollout``'s contract on the MuJoCo C backend (same arguments, same
+    jitted ``rollout(genotypes, tasks, keys, cells, policy_params=None)``, same
+    RolloutResult with time-major observations)."""
+    num_steps = num_steps or env.config.episode_steps
+    phys = physics_for(env.config)
+
+    def rollout(genotypes, tasks, keys, cells, policy_params=None):
+        if policy_fn is None:
+            s0, s, ret, out, xs, alive = _open_loop(env, phys, num_steps, keep_obs, genotypes, tasks, keys, cells)
+        else:
+            s0, s, ret, out, xs, alive = _closed_loop(env, phys, num_steps, keep_obs, policy_fn, params_axis,
+                                                      genotypes, tasks, keys, cells, policy_params)
+        x0 = s0.data.qpos[:, 0]
+        # Per world: time-major (T, B) scan outputs to (B, T) for summarize's vmap.
+        out_b = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), out) if keep_obs else None
+        res = jax.vmap(functools.partial(R.summarize, env, keep_obs=keep_obs))(
+            s, ret, jnp.swapaxes(xs, 0, 1), jnp.swapaxes(alive, 0, 1), x0, out_b)
+        if keep_obs:
+            res = res._replace(obs=out[0], obs_mask=out[1])
+        return res
+
+    return jax.jit(rollout)
