@@ -2,7 +2,8 @@
 
 ``python -m eetg_jax bench --help``. Four measurements, all on the same A1 model:
 
-1. **MJX rollouts** (``rollout.make_rollout``) for each batch size: TG-only worlds and
+1. **Rollouts** (``rollout.make_rollout``) for each backend (``--backends``: MJX, and the
+   MuJoCo C backend of ``rollout_c.py`` on ``env.c_threads`` threads) and batch size: TG-only worlds and
    worlds under the residual MLP (one random parameter vector per world). Every world
    has its own cell drawn over the whole 4 x 20 grid with parameter noise, so every
    world carries its own heightfield. Timed after an explicit compile (reported
@@ -40,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eetg_jax import kinematics, networks, terrain, tg
+from eetg_jax import kinematics, networks, rollout_c, terrain, tg
 from eetg_jax import rollout as R
 from eetg_jax.config import EnvConfig, apply_overrides, to_dict
 from eetg_jax.env import NQ_BASE, A1Env, quat_to_mat
@@ -128,7 +129,10 @@ def bench_rollout(env: A1Env, mode: str, batch: int, args) -> dict[str, Any]:
         call = (*inputs, params)
     timing = time_jitted(fn, call, args.repeats)
     res = timing["out"]
-    row = {"mode": mode, **_rates(timing, batch, num_steps, env.config.substeps)}
+    backend = R.resolve_backend(env.config)
+    threads = rollout_c.default_threads(env.config) if backend == "c" else None
+    row = {"mode": mode, "backend": backend, "threads": threads,
+           **_rates(timing, batch, num_steps, env.config.substeps)}
     row["fell_rate"] = float(np.mean(np.asarray(res.fell)))
     row["nan_rate"] = float(np.mean(np.asarray(res.nan)))
     return row
@@ -300,6 +304,13 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
     return row
 
 
+def _speedups(mjx_rows: list[dict], c_rows: list[dict]) -> dict[str, float]:
+    """Per mode: best C backend steps/s over its batches / best MJX steps/s over its."""
+    best = lambda rows, m: max((r["steps_per_s"] for r in rows if r["mode"] == m), default=None)
+    modes = {r["mode"] for r in mjx_rows} & {r["mode"] for r in c_rows}
+    return {m: best(c_rows, m) / best(mjx_rows, m) for m in sorted(modes)}
+
+
 def _mean_or_none(a: np.ndarray):
     return float(a.mean()) if a.size else None
 
@@ -343,7 +354,7 @@ def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
 
 
 ROLLOUT_COLUMNS = [
-    ("mode", "mode", "s"), ("batch", "batch", "d"), ("compile s", "compile_s", ".1f"),
+    ("backend", "backend", "s"), ("threads", "threads", "d"), ("mode", "mode", "s"), ("batch", "batch", "d"), ("compile s", "compile_s", ".1f"),
     ("wall s", "best_s", ".3f"), ("physics steps/s", "steps_per_s", ",.0f"),
     ("episodes/s", "episodes_per_s", ",.1f"), ("fell", "fell_rate", ".2f"),
 ]
@@ -390,8 +401,10 @@ def report(result: dict[str, Any]) -> str:
         f"ls {cfg['ls_iterations']}; TGs: {result['args']['tg']}; per-world terrain over the "
         "4x20 grid with noise",
         "",
-        _table(result["mjx"], ROLLOUT_COLUMNS),
+        _table(result["mjx"] + (result.get("c_backend") or []), ROLLOUT_COLUMNS),
     ]
+    for mode, x in (result.get("c_speedup") or {}).items():
+        out.append(f"C backend / MJX, {mode} rollouts, best batch of each: {x:.2f}x physics steps/s")
     c = result.get("mujoco_c")
     if c:
         out += ["", f"MuJoCo C, 1 thread, {c['env']}, {c['tg']}: {c['steps_per_s']:,.0f} physics "
@@ -435,6 +448,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rollouts", default="tg,policy",
                    help="which MJX rollouts: tg (open loop), policy (random MLP per world), "
                    "comma-separated, or none (default tg,policy)")
+    p.add_argument("--backends", default="mjx,c",
+                   help="which rollout backends to time, comma-separated: mjx, c (default mjx,c)")
+    p.add_argument("--c-batch-sizes", type=_int_list, default=None,
+                   help="batch sizes of the C backend's rollouts (default: --batch-sizes)")
     p.add_argument("--seconds", type=float, default=1.0, help="episode length in seconds (default 1.0)")
     p.add_argument("--repeats", type=int, default=2, help="timed calls per measurement; best and median kept (default 2)")
     p.add_argument("--tg", default="random",
@@ -473,17 +490,25 @@ def run(args) -> dict[str, Any]:
     if args.no_compile_cache:
         jax.config.update("jax_enable_compilation_cache", False)
     cfg = apply_overrides(EnvConfig(episode_seconds=args.seconds), args.set or [])
-    env = A1Env(cfg)
+    env = A1Env(dataclasses.replace(cfg, backend="mjx"))
+    backends = [b for b in args.backends.split(",") if b]
+    if any(b not in ("mjx", "c") for b in backends):
+        raise ValueError(f"--backends {args.backends!r}: allowed mjx, c")
     modes = [m for m in args.rollouts.split(",") if m and m != "none"]
     if any(m not in ("tg", "policy") for m in modes):
         raise ValueError(f"--rollouts {args.rollouts!r}: allowed tg, policy, none")
     sizes = {"tg": args.batch_sizes, "policy": args.policy_batch_sizes or args.batch_sizes}
-    mjx_rows = [bench_rollout(env, m, b, args) for m in modes for b in sizes[m]]
+    mjx_rows = [bench_rollout(env, m, b, args) for m in modes for b in sizes[m]] if "mjx" in backends else []
+    c_env = A1Env(dataclasses.replace(cfg, backend="c"))
+    c_sizes = args.c_batch_sizes or args.batch_sizes
+    c_rows = [bench_rollout(c_env, m, b, args) for m in modes for b in c_sizes] if "c" in backends else []
     result = {
         "environment": environment_info(),
         "args": {k: v for k, v in vars(args).items() if k != "json"},
         "config": {**to_dict(cfg), "episode_steps": cfg.episode_steps},
         "mjx": mjx_rows,
+        "c_backend": c_rows,
+        "c_speedup": _speedups(mjx_rows, c_rows),
         "mujoco_c": None if args.no_c else c_reference(env, args),
         "fall_through": [fall_through(cfg, n, args) for n in args.solver_iterations] if args.fall_through else None,
     }

@@ -44,6 +44,7 @@ from eetg_jax.config import EnvConfig
 from eetg_jax.env import MODELS_DIR, NQ_BASE, A1Env
 
 TORQUE_LIMIT = 33.5  # N m, the motors' ctrlrange in models/a1/a1.xml
+T0 = 1.0  # s, the clock every simulate call starts from (nothing in the model reads time)
 
 
 class QData(NamedTuple):
@@ -131,7 +132,7 @@ class CPhysics:
         if idx.size == 0:
             return out_q, out_v, tau_sq, warm_out
         state0 = np.tile(self.state_template, (idx.size, 1))
-        state0[:, 0] = 0.0  # time: a warning shows as a step that does not advance it
+        state0[:, 0] = T0  # time: a warning stops it, or resets it to 0 (MuJoCo's autoreset)
         state0[:, 1:1 + nq] = qpos[idx]
         state0[:, 1 + nq:1 + nq + nv] = qvel[idx]
         ctrl = np.ascontiguousarray(np.repeat(targets[idx], k, axis=1), np.float64)
@@ -141,7 +142,7 @@ class CPhysics:
             states, sens = self.pool.rollout(models, self.datas, state0, ctrl,
                                              initial_warmstart=np.ascontiguousarray(warm[idx], np.float64))
         dt = self.base.opt.timestep
-        ok = np.abs(states[:, :, 0] - dt * np.arange(1, s * k + 1)) < 0.25 * dt
+        ok = np.abs(states[:, :, 0] - T0 - dt * np.arange(1, s * k + 1)) < 0.25 * dt
         ok = np.logical_and.accumulate(ok, axis=1)[:, k - 1::k]  # [n, S]
         q = states[:, k - 1::k, 1:1 + nq]
         v = states[:, k - 1::k, 1 + nq:1 + nq + nv]

@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from eetg_jax import config as cfgmod
-from eetg_jax import terrain
+from eetg_jax import sim_to_sim, terrain
 from eetg_jax.algorithms import cmaes_pmtg, common, eetg, eetg_itr, pmtg
 from eetg_jax.evaluation import per_type_medians
 from eetg_jax.run_io import RunDir, run_phases
@@ -119,6 +119,8 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
         saved = json.loads(saved_path.read_text())
         if saved.pop("algorithm", name) != name:
             raise ValueError(f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm")
+        # Keys added since the run started (e.g. env.backend) take their defaults.
+        saved = json.loads(json.dumps(cfgmod.to_dict(cfgmod.from_dict(algo.config_cls, saved))))
         # The device count may change between sessions: results agree up to SPMD rounding.
         diff = sorted(k for k in set(saved) | set(cfg_dict)
                       if k != "num_devices" and saved.get(k) != cfg_dict.get(k))
@@ -182,10 +184,11 @@ def _load(run_path: Path):
 
 
 def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=None, carry: Any = None,
-                 num_devices: int | None = None) -> dict:
+                 num_devices: int | None = None, tag: str = "") -> dict:
     """Deploys a run's final TG(s)/policy(ies) (80 cells, noise, R replications);
-    writes evaluation.npz (returns [80, R]) and evaluation.json into the run.
-    ``num_devices`` overrides the run's own (e.g. a run trained on 8 GPUs evaluated on 1)."""
+    writes evaluation{tag}.npz (returns [80, R]) and evaluation{tag}.json into the run.
+    ``num_devices`` overrides the run's own (e.g. a run trained on 8 GPUs evaluated on 1);
+    a ``cfg`` with other env settings re-scores it (sim_to_sim.py, with a tag)."""
     run_path = Path(run_path)
     name, saved_cfg = _load(run_path)
     cfg = cfg or saved_cfg
@@ -203,12 +206,12 @@ def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=Non
     arrays = {"returns": returns}
     if name in ABLATION:  # EETG variants: the elite TGs alone on the same noise draws
         arrays["tg_only"] = np.asarray(algo.deploy(cfg, pieces, carry, reps, with_policy=False))
-    np.savez(run_path / "evaluation.npz", **arrays)
+    np.savez(run_path / f"evaluation{tag}.npz", **arrays)
     out = {"algorithm": name, "replications": reps, "median_return": per_type_medians(returns),
            "mean_return_per_cell": returns.mean(axis=1).tolist()}
     if "tg_only" in arrays:
         out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
-    (run_path / "evaluation.json").write_text(json.dumps(out, indent=2))
+    (run_path / f"evaluation{tag}.json").write_text(json.dumps(out, indent=2))
     return {k: out[k] for k in ("replications", "median_return", "median_return_tg_only") if k in out}
 
 
@@ -258,8 +261,20 @@ def evaluate_main(argv):
     p.add_argument("run_dir")
     p.add_argument("--replications", type=int, default=None, help="default: the run's config (small 2, paper 20)")
     p.add_argument("--num-devices", type=int, default=None, help="local devices to spread it over (default: the run's config)")
+    _add_sim_to_sim_args(p)
     args = p.parse_args(argv)
+    if args.backend or args.set:
+        print(json.dumps(sim_to_sim.reevaluate(args.run_dir, args.backend, args.set, args.replications), indent=2))
+        return
     print(json.dumps(evaluate_run(args.run_dir, args.replications, num_devices=args.num_devices), indent=2))
+
+
+def _add_sim_to_sim_args(p):
+    p.add_argument("--backend", choices=("mjx", "c"), default=None,
+                   help="re-score under this physics backend (sim-to-sim; with --set, e.g. "
+                   "--backend c --set env.solver_iterations=50), beside the run's own evaluation")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="run-config override for the re-scoring, e.g. env.solver_iterations=50 (repeatable)")
 
 
 def collect(runs_root: Path, replications: int | None = None, num_devices: int | None = None) -> dict[str, dict]:
@@ -281,22 +296,29 @@ def collect(runs_root: Path, replications: int | None = None, num_devices: int |
     return {k: {**v, "returns": np.concatenate(v["returns"], axis=1)} for k, v in out.items()}
 
 
-def write_table(results: dict[str, dict], out_dir: Path) -> None:
-    """results/table1.md and table1.csv."""
+def write_table(results: dict[str, dict], out_dir: Path, reeval: dict[str, dict] | None = None) -> None:
+    """results/table1.md and table1.csv; with ``reeval`` (name -> sim_to_sim.reevaluate
+    output) also each type's re-scored median and its gap, side by side."""
     types = list(terrain.ENV_TYPES)
     header = ["algorithm", "tg_opt_episodes", "policy_opt_episodes", "total_episodes"] + [f"median_{t}" for t in types]
-    lines = [",".join(header)]
-    md = ["| Algorithm | TG Opt. | Policy Opt. | Total | " + " | ".join(types) + " |",
-          "|" + "---|" * (4 + len(types))]
+    extra = [f"{k}_{t}" for k in ("reevaluated", "gap") for t in types] if reeval else []
+    lines = [",".join(header + extra)]
+    md = ["| Algorithm | TG Opt. | Policy Opt. | Total | " + " | ".join(types + extra) + " |",
+          "|" + "---|" * (4 + len(types) + len(extra))]
     for name, algo in ALGORITHMS.items():
         if name not in results:
             continue
         ep = results[name]["episodes"]
         med = per_type_medians(results[name]["returns"])
         vals = [ep["tg_optimisation"], ep["policy_optimisation"], ep["total"]]
-        lines.append(",".join([algo.label] + [str(v) for v in vals] + [f"{med[t]:.2f}" for t in types]))
+        cols = [med[t] for t in types]
+        if reeval:
+            r = reeval.get(name, {})
+            cols += [r.get("median_return_reevaluated", {}).get(t, np.nan) for t in types]
+            cols += [r.get("gap", {}).get(t, np.nan) for t in types]
+        lines.append(",".join([algo.label] + [str(v) for v in vals] + [f"{c:.2f}" for c in cols]))
         md.append(f"| {algo.label} | " + " | ".join(f"{v:,}" for v in vals) + " | "
-                  + " | ".join(f"{med[t]:.2f}" for t in types) + " |")
+                  + " | ".join(f"{c:.2f}" for c in cols) + " |")
     (out_dir / "table1.csv").write_text("\n".join(lines) + "\n")
     (out_dir / "table1.md").write_text("\n".join(md) + "\n")
 
@@ -335,13 +357,21 @@ def table_main(argv):
     p.add_argument("--results", default="results")
     p.add_argument("--replications", type=int, default=None, help="default: each run's config (small 2, paper 20)")
     p.add_argument("--num-devices", type=int, default=None, help="local devices for those evaluations (default: each run's config)")
+    _add_sim_to_sim_args(p)
     args = p.parse_args(argv)
     results = collect(Path(args.runs_root), args.replications, args.num_devices)
     if not results:
         raise SystemExit(f"no finished runs (summary.json) under {args.runs_root}")
     out = Path(args.results)
     out.mkdir(parents=True, exist_ok=True)
-    write_table(results, out)
+    reeval = None
+    if args.backend or args.set:  # the first finished run of each algorithm, re-scored
+        reeval = {}
+        for run in sorted(p for p in Path(args.runs_root).glob("*") if (p / "summary.json").exists()):
+            name = json.loads((run / "summary.json").read_text()).get("algorithm")
+            if name in ALGORITHMS and name not in reeval:
+                reeval[name] = sim_to_sim.reevaluate(run, args.backend, args.set, args.replications)
+    write_table(results, out, reeval)
     box_plot(results, MAIN, out / "fig3.png", "EETG and baselines (Fig. 3)")
     box_plot(results, ABLATION, out / "fig4.png", "EETG ablations (Fig. 4)")
     print((out / "table1.md").read_text())

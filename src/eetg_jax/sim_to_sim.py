@@ -1,0 +1,68 @@
+"""Sim-to-sim re-evaluation: a finished run's final TG(s) / policy(ies) re-scored under
+other physics (e.g. MuJoCo C with a converged solver), beside the run's own evaluation.
+
+``python -m eetg_jax evaluate RUN_DIR --backend c --set env.solver_iterations=50`` (and
+the same flags on ``table``). The re-evaluation uses the run's deployment protocol and
+key (so the same cells, noise draws and replications as its own evaluation); it writes
+``evaluation-<tag>.{npz,json}`` and a ``sim_to_sim`` entry in summary.json with both
+per-type medians and the gap (re-evaluated - original) per type.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from eetg_jax import config as cfgmod
+from eetg_jax import terrain
+from eetg_jax.evaluation import per_type_medians
+
+
+def tag_of(backend: str | None, overrides: list[str]) -> str:
+    """A file-name-safe tag naming the re-evaluation's settings, e.g. c-solver_iterations50."""
+    parts = ([backend] if backend else []) + [o.removeprefix("env.") for o in overrides]
+    return re.sub(r"[^A-Za-z0-9_.]+", "", "-".join(p.replace("=", "") for p in parts)) or "default"
+
+
+def settings(backend: str | None, overrides: list[str]) -> list[str]:
+    """The dotted overrides of the run config: backend first, then ``--set`` items."""
+    return ([f"env.backend={backend}"] if backend else []) + list(overrides)
+
+
+def gaps(original: dict[str, float], other: dict[str, float]) -> dict[str, float]:
+    return {t: other[t] - original[t] for t in terrain.ENV_TYPES}
+
+
+def reevaluate(run_path, backend: str | None, overrides: list[str], replications: int | None = None) -> dict:
+    """Re-scores a run under ``backend`` / ``overrides``; returns (and stores in
+    summary.json under "sim_to_sim"[tag]) both per-type medians and their gap."""
+    from eetg_jax.algorithms import registry  # the drivers live there
+
+    run_path = Path(run_path)
+    name, saved = registry._load(run_path)
+    sets = settings(backend, overrides)
+    cfg = cfgmod.apply_overrides(saved, sets)
+    if not (run_path / "evaluation.npz").exists():
+        registry.evaluate_run(run_path, replications)
+    base = np.load(run_path / "evaluation.npz")
+    reps = replications or int(base["returns"].shape[1])
+    tag = tag_of(backend, overrides)
+    registry.evaluate_run(run_path, reps, cfg=cfg, tag=f"-{tag}")
+    new = np.load(run_path / f"evaluation-{tag}.npz")
+    out = {"settings": sets, "replications": reps,
+           "median_return": per_type_medians(base["returns"]),
+           "median_return_reevaluated": per_type_medians(new["returns"])}
+    out["gap"] = gaps(out["median_return"], out["median_return_reevaluated"])
+    if "tg_only" in base and "tg_only" in new:
+        out["median_return_tg_only"] = per_type_medians(base["tg_only"])
+        out["median_return_tg_only_reevaluated"] = per_type_medians(new["tg_only"])
+        out["gap_tg_only"] = gaps(out["median_return_tg_only"], out["median_return_tg_only_reevaluated"])
+    summary_path = run_path / "summary.json"
+    if summary_path.exists():
+        summary = json.loads(summary_path.read_text())
+        summary.setdefault("sim_to_sim", {})[tag] = out
+        summary_path.write_text(json.dumps(summary, indent=2))
+    return {"tag": tag, **out}

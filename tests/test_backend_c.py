@@ -1,0 +1,161 @@
+"""The MuJoCo C backend (rollout_c.py) against the MJX path: same PD law, same states over
+the first control steps, same returns over many worlds (tolerances: docs/benchmarks.md)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import genotype
+from eetg_jax import rollout as R
+from eetg_jax import rollout_c as RC
+from eetg_jax import terrain
+from eetg_jax.config import EnvConfig, apply_overrides
+from eetg_jax.env import A1Env, load_mj_model
+
+STAND = "swing=0,turn=0,lift=0,y=0,gait=trot"
+STEP = "swing=0.04,turn=0,lift=0.04,y=0,gait=trot"
+# Per-step parity over the first PARITY_STEPS control steps (1/6 s): MJX (float32, its own
+# sphere-heightfield contacts) and MuJoCo C (float64) agree to about 1 mm / 0.01 rad there.
+PARITY_STEPS = 10
+TRUNK_POS_TOL = 0.005  # m
+TRUNK_QUAT_TOL = 0.01
+JOINT_TOL = 0.03  # rad
+# Median return over the worlds that fell in neither backend (5 s episodes, 80 cells).
+MEDIAN_RETURN_TOL = 0.25  # relative to |MJX median| (measured gaps: docs/benchmarks.md)
+
+
+@pytest.fixture(scope="session")
+def c_env(env):
+    return A1Env(dataclasses.replace(env.config, backend="c"))
+
+
+def _worlds(specs, variants=(19,)):
+    """(genotypes, tasks, keys, cells): each spec on each type's variants, no noise."""
+    cells = np.array([t * terrain.NUM_VARIANTS + v for t in range(terrain.NUM_TYPES) for v in variants], np.int32)
+    g = np.concatenate([np.tile(genotype(s), (cells.size, 1)) for s in specs])
+    cells = jnp.asarray(np.tile(cells, len(specs)))
+    tasks, keys = R.cell_batch(cells, jax.random.key(3), noise=False)
+    return jnp.asarray(g, jnp.float32), tasks, keys, cells
+
+
+def test_position_actuators_apply_the_mjx_pd_law():
+    """One control step: C position actuators (gain kp, bias -kp q - kd qd, force range
+    +-33.5) give the motor + tau = clip(kp (q* - q) - kd qd) step of the MJX path."""
+    cfg = EnvConfig()
+    motor, pos = load_mj_model(cfg), RC.load_c_model(cfg)
+    kp, kd = np.tile(cfg.kp, 4), np.tile(cfg.kd, 4)
+    dm, dp = mujoco.MjData(motor), mujoco.MjData(pos)
+    rng = np.random.default_rng(0)
+    for d in (dm, dp):
+        d.qpos[:] = motor.qpos0
+        d.qpos[2] = 0.4
+    target = motor.qpos0[7:] + rng.uniform(-0.5, 0.5, 12)  # large errors: torques saturate
+    for _ in range(4):
+        tau = kp * (target - dm.qpos[7:]) - kd * dm.qvel[6:]
+        dm.ctrl[:] = tau
+        dp.ctrl[:] = target
+        mujoco.mj_step(motor, dm)
+        mujoco.mj_step(pos, dp)
+        np.testing.assert_allclose(dp.sensordata, np.clip(tau, -33.5, 33.5), atol=1e-9)
+    assert np.abs(np.clip(tau, -33.5, 33.5)).max() == 33.5
+    np.testing.assert_allclose(dp.qpos, dm.qpos, atol=1e-12)
+    np.testing.assert_allclose(dp.qvel, dm.qvel, atol=1e-9)
+
+
+def test_per_step_states_match_mjx_over_the_first_control_steps(env, c_env):
+    genotypes, tasks, keys, cells = _worlds((STAND, STEP), variants=(0, 19))
+    s = jax.jit(jax.vmap(env.reset))(genotypes, tasks, keys, cells)
+    step = jax.jit(jax.vmap(env.step))
+    zero = jnp.zeros((genotypes.shape[0], env.action_size))
+    mjx_q = []
+    for _ in range(PARITY_STEPS):
+        s = step(s, zero)
+        mjx_q.append(np.asarray(s.data.qpos))
+    mjx_q = np.stack(mjx_q, 1)  # [B, T, nq]
+    c_q = _c_states(c_env, genotypes, tasks, keys, cells)
+    np.testing.assert_array_equal(np.isfinite(c_q), True)
+    assert np.abs(c_q[..., :3] - mjx_q[..., :3]).max() < TRUNK_POS_TOL
+    assert np.abs(c_q[..., 3:7] - mjx_q[..., 3:7]).max() < TRUNK_QUAT_TOL
+    assert np.abs(c_q[..., 7:] - mjx_q[..., 7:]).max() < JOINT_TOL
+
+
+def _c_states(c_env, genotypes, tasks, keys, cells):
+    """C qpos [B, T, nq] of the open-loop TG: the backend's own planning and physics."""
+    s0, hfield, fp, _ = RC._initial(c_env, genotypes, tasks, keys, cells)
+    zero = jnp.zeros((genotypes.shape[0], c_env.action_size))
+
+    def plan(phase, _):
+        phase, _, _, q_t = jax.vmap(c_env.control)(genotypes, phase, zero)
+        return phase, q_t
+
+    _, q_t = jax.lax.scan(plan, s0.phase, None, length=PARITY_STEPS)
+    phys = RC.physics_for(c_env.config)
+    b, nv = genotypes.shape[0], c_env.mj_model.nv
+    q, _, _, _ = phys.simulate(np.asarray(s0.data.qpos, np.float64), np.zeros((b, nv)), np.zeros((b, nv)),
+                               np.swapaxes(np.asarray(q_t, np.float64), 0, 1), np.asarray(hfield),
+                               np.asarray(fp, np.float64), np.ones(b, bool))
+    return q
+
+
+@pytest.fixture(scope="session")
+def c_open_loop(c_env):
+    ro = R.make_rollout(c_env)
+
+    def run(g, cells, seed=0, noise=False):
+        g = jnp.broadcast_to(jnp.asarray(g, jnp.float32), (80, 5))
+        cells = jnp.broadcast_to(jnp.asarray(cells, jnp.int32), (80,))
+        tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise)
+        return jax.tree.map(np.asarray, ro(g, tasks, keys, cells))
+
+    return run
+
+
+@pytest.mark.parametrize("spec", [STAND, STEP])
+def test_median_return_matches_mjx_over_all_cells(spec, open_loop, c_open_loop, all_cells):
+    mjx_res = open_loop(genotype(spec), all_cells, seed=1, noise=True)
+    c_res = c_open_loop(genotype(spec), all_cells, seed=1, noise=True)
+    assert not c_res.nan.any() and not mjx_res.nan.any()
+    ok = ~mjx_res.fell & ~c_res.fell
+    assert ok.mean() > 0.7  # TGs that do not fall
+    m_mjx, m_c = np.median(mjx_res.ret[ok]), np.median(c_res.ret[ok])
+    assert abs(m_c - m_mjx) <= MEDIAN_RETURN_TOL * abs(m_mjx), (m_c, m_mjx)
+
+
+def test_policy_path_equals_open_loop_under_a_zero_policy_and_keeps_obs(c_env):
+    genotypes, tasks, keys, cells = _worlds((STEP,))
+    short = A1Env(dataclasses.replace(c_env.config, episode_seconds=0.2))
+    a = R.make_rollout(short)(genotypes, tasks, keys, cells)
+    zero = R.make_rollout(short, policy_fn=lambda p, o: p * jnp.zeros(16), params_axis=None, keep_obs=True)
+    b = zero(genotypes, tasks, keys, cells, jnp.float32(1.0))
+    np.testing.assert_allclose(np.asarray(b.ret), np.asarray(a.ret), atol=1e-6)
+    assert b.obs.shape == (short.config.episode_steps, 4, short.observation_size)
+    assert b.obs_mask.shape == (short.config.episode_steps, 4)
+
+
+def test_a_mujoco_warning_is_flagged_like_a_nan(c_env):
+    """A world whose physics raises a MuJoCo warning (here: a velocity over mjMAXVAL,
+    which MuJoCo answers by resetting the world) is NaN from then on; others run on."""
+    genotypes, tasks, keys, cells = _worlds((STAND,))
+    s0, hfield, fp, _ = RC._initial(c_env, genotypes, tasks, keys, cells)
+    b, nv = genotypes.shape[0], c_env.mj_model.nv
+    qpos = np.asarray(s0.data.qpos, np.float64)
+    qvel = np.zeros((b, nv))
+    qvel[0, 0] = 1e11
+    targets = np.tile(qpos[:, None, 7:], (1, 3, 1))
+    q, v, _, _ = RC.physics_for(c_env.config).simulate(qpos, qvel, np.zeros((b, nv)), targets, np.asarray(hfield),
+                                                        np.asarray(fp, np.float64), np.ones(b, bool))
+    assert np.isnan(q[0]).all() and np.isnan(v[0]).all()
+    assert np.isfinite(q[1:]).all()
+    state = jax.tree.map(lambda a: a[0], s0)
+    s1 = c_env.finish_step(state, RC.QData(jnp.asarray(q[0, 0], jnp.float32), jnp.asarray(v[0, 0], jnp.float32)),
+                           state.phase, jnp.zeros(4), state.feet_prev[0], jnp.float32(0.0))
+    assert float(s1.nan) == 1.0 and float(s1.reward) == 0.0
+
+
+def test_unknown_backend_is_an_error_naming_the_allowed_ones():
+    with pytest.raises(ValueError, match="auto, mjx, c"):
+        apply_overrides(EnvConfig(), ["backend=warp"])
