@@ -15,8 +15,9 @@ control step (or, for the open-loop TG, a whole episode) is one open-loop contro
 sequence (``tests/test_backend_c.py`` checks the two give the same step). The applied
 torques come back through ``actuatorfrc`` sensors for the torque term.
 
-Jit: the physics is one ``jax.pure_callback`` (per episode for the open-loop TG, per
-control step under a policy, inside a ``lax.scan``), so the returned rollout is jittable
+Jit: the physics is a ``jax.pure_callback`` inside a ``lax.scan`` (one call per
+``segment_length`` control steps for the open-loop TG, per control step under a policy;
+worlds that fell are not simulated further), so the returned rollout is jittable
 and runs inside MAP-Elites / CMA-ES / ARS scans and under ``vmap`` (batch dimensions are
 flattened into worlds). The float64 C state crosses the callback as float32 (hi, lo)
 pairs, so it is carried at full precision. A MuJoCo warning (contact-buffer overflow,
@@ -218,9 +219,16 @@ def _initial(env: A1Env, genotypes, tasks, keys, cells):
 
 
 # --------------------------------------------------------------- episodes
+def segment_length(num_steps: int, longest: int = 15) -> int:
+    """Control steps per C call of an open-loop episode: the largest divisor of
+    num_steps up to ``longest`` (0.25 s), so worlds that fell stop being simulated."""
+    return max(d for d in range(1, min(longest, num_steps) + 1) if num_steps % d == 0)
+
+
 def _open_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, genotypes, tasks, keys, cells):
-    """Open-loop TG episodes: targets for the whole episode in one vectorised call, then
-    one C call for the whole episode, then the env's reward / termination per step."""
+    """Open-loop TG episodes: joint targets for the whole episode in one vectorised call,
+    then C calls of ``segment_length`` control steps (live worlds only), each followed by
+    the env's reward / termination for those steps."""
     s0, hfield, fp, state = _initial(env, genotypes, tasks, keys, cells)
     zero_action = jnp.zeros((genotypes.shape[0], env.action_size))
 
@@ -228,22 +236,29 @@ def _open_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, genot
         phase, f_res, feet, q_t = jax.vmap(env.control)(genotypes, phase, zero_action)
         return phase, (phase, f_res, feet, q_t)
 
-    _, (phases, f_res, feet, q_t) = jax.lax.scan(plan, s0.phase, None, length=num_steps)
-    live = jnp.ones(genotypes.shape[0], bool)
-    _, qpos, qvel, tau_sq = _physics_call(phys, state, jnp.swapaxes(q_t, 0, 1), hfield, fp, live)
-    per_step = (jnp.swapaxes(qpos, 0, 1), jnp.swapaxes(qvel, 0, 1), jnp.swapaxes(tau_sq, 0, 1),
-                phases, f_res, feet)
+    _, planned = jax.lax.scan(plan, s0.phase, None, length=num_steps)
+    seg = segment_length(num_steps)
+    planned = jax.tree.map(lambda a: a.reshape((num_steps // seg, seg) + a.shape[1:]), planned)
 
-    def body(carry, xs):
+    def step(carry, xs):
         s, ret = carry
         q, v, tau, phase, fr, ft = xs
         obs, alive = s.obs, 1.0 - s.done
         s = jax.vmap(env.finish_step)(s, QData(q, v), phase, fr, ft, tau)
         return (s, ret + s.reward), ((obs, alive) if keep_obs else None, s.data.qpos[:, 0], alive)
 
-    init = (s0, jnp.zeros(genotypes.shape[0]))
-    (s, ret), (out, xs, alive) = jax.lax.scan(body, init, per_step)
-    return s0, s, ret, out, xs, alive
+    def segment(carry, xs):
+        s, c_state, ret = carry
+        phases, f_res, feet, q_t = xs
+        c_state, qpos, qvel, tau_sq = _physics_call(phys, c_state, jnp.swapaxes(q_t, 0, 1), hfield, fp, s.done == 0)
+        per_step = (*(jnp.swapaxes(a, 0, 1) for a in (qpos, qvel, tau_sq)), phases, f_res, feet)
+        (s, ret), out = jax.lax.scan(step, (s, ret), per_step)
+        return (s, c_state, ret), out
+
+    init = (s0, state, jnp.zeros(genotypes.shape[0]))
+    (s, _, ret), out = jax.lax.scan(segment, init, planned)
+    out = jax.tree.map(lambda a: a.reshape((num_steps,) + a.shape[2:]), out)
+    return (s0, s, ret, *out)
 
 
 def _closed_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, policy_fn, params_axis,
