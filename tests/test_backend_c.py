@@ -19,7 +19,8 @@ from eetg_jax.env import A1Env, load_mj_model
 STAND = "swing=0,turn=0,lift=0,y=0,gait=trot"
 STEP = "swing=0.04,turn=0,lift=0.04,y=0,gait=trot"
 # Per-step parity over the first PARITY_STEPS control steps (1/6 s): MJX (float32, its own
-# sphere-heightfield contacts) and MuJoCo C (float64) agree to about 1 mm / 0.01 rad there.
+# sphere-heightfield contacts) and MuJoCo C (float64) agree to 0.9 mm (trunk) and 0.005
+# rad (joints) there when measured (stepping TG; standing 0.2 mm / 0.001 rad).
 PARITY_STEPS = 10
 TRUNK_POS_TOL = 0.005  # m
 TRUNK_QUAT_TOL = 0.01
@@ -34,8 +35,12 @@ def c_env(env):
 
 
 def _worlds(specs, variants=(19,)):
-    """(genotypes, tasks, keys, cells): each spec on each type's variants, no noise."""
-    cells = np.array([t * terrain.NUM_VARIANTS + v for t in range(terrain.NUM_TYPES) for v in variants], np.int32)
+    """(genotypes, tasks, keys, cells): each spec on each type's variants, no noise. The
+    beam's variants 0-2 are left out: there the feet stand on the beam's edge, a cliff
+    between two heightfield samples, where the two engines' contacts differ (a slip of
+    centimetres within 10 steps; the median-return test covers those cells)."""
+    cells = np.array([t * terrain.NUM_VARIANTS + (max(v, 10) if t == 3 else v)
+                      for t in range(terrain.NUM_TYPES) for v in variants], np.int32)
     g = np.concatenate([np.tile(genotype(s), (cells.size, 1)) for s in specs])
     cells = jnp.asarray(np.tile(cells, len(specs)))
     tasks, keys = R.cell_batch(cells, jax.random.key(3), noise=False)
@@ -159,3 +164,19 @@ def test_a_mujoco_warning_is_flagged_like_a_nan(c_env):
 def test_unknown_backend_is_an_error_naming_the_allowed_ones():
     with pytest.raises(ValueError, match="auto, mjx, c"):
         apply_overrides(EnvConfig(), ["backend=warp"])
+
+
+def test_table1_carries_the_reevaluation_and_its_gap_side_by_side(tmp_path):
+    from eetg_jax import sim_to_sim
+    from eetg_jax.algorithms import registry
+
+    assert sim_to_sim.tag_of("c", ["env.solver_iterations=50"]) == "c-solver_iterations50"
+    returns = np.ones((terrain.NUM_CELLS, 2))
+    results = {"eetg": {"returns": returns, "episodes": {"tg_optimisation": 1, "policy_optimisation": 2, "total": 3}}}
+    med = {t: 1.0 for t in terrain.ENV_TYPES}
+    reeval = {"eetg": {"median_return_reevaluated": {t: 0.5 for t in terrain.ENV_TYPES},
+                       "gap": sim_to_sim.gaps(med, {t: 0.5 for t in terrain.ENV_TYPES})}}
+    registry.write_table(results, tmp_path, reeval)
+    header, row = (tmp_path / "table1.csv").read_text().splitlines()
+    assert header.endswith("gap_uneven,gap_beam") and "reevaluated_slope" in header
+    assert row.split(",")[-1] == "-0.50" and row.split(",")[-5] == "0.50"

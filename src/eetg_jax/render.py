@@ -10,11 +10,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax.env import A1Env
+from eetg_jax.rollout import resolve_backend
 
 
 def trajectory(env: A1Env, genotype, task, key, cell, policy_fn=None, policy_params=None, num_steps=None):
     """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's hfield data."""
     num_steps = num_steps or env.config.episode_steps
+    if resolve_backend(env.config) != "mjx":
+        raise ValueError("render draws the MJX physics only; env.backend=c is not supported here "
+                         "(use --set env.backend=mjx, or rollout --set env.backend=c for C numbers)")
 
     @jax.jit
     def run(genotype, task, key, cell, policy_params):

@@ -24,7 +24,7 @@ from eetg_jax.evaluation import per_type_medians
 def tag_of(backend: str | None, overrides: list[str]) -> str:
     """A file-name-safe tag naming the re-evaluation's settings, e.g. c-solver_iterations50."""
     parts = ([backend] if backend else []) + [o.removeprefix("env.") for o in overrides]
-    return re.sub(r"[^A-Za-z0-9_.]+", "", "-".join(p.replace("=", "") for p in parts)) or "default"
+    return re.sub(r"[^A-Za-z0-9_.-]+", "", "-".join(p.replace("=", "") for p in parts)) or "default"
 
 
 def settings(backend: str | None, overrides: list[str]) -> list[str]:
