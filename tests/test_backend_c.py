@@ -180,3 +180,20 @@ def test_table1_carries_the_reevaluation_and_its_gap_side_by_side(tmp_path):
     header, row = (tmp_path / "table1.csv").read_text().splitlines()
     assert header.endswith("gap_uneven,gap_beam") and "reevaluated_slope" in header
     assert row.split(",")[-1] == "-0.50" and row.split(",")[-5] == "0.50"
+
+
+@pytest.mark.parametrize("name", ["eetg_itr_policy", "cmaes_pmtg_ind"])
+def test_algorithms_run_end_to_end_on_the_c_backend(name, tmp_path):
+    """--set env.backend=c reaches MAP-Elites / CMA-ES (vmapped over cells) / ARS scans
+    and the evaluation; a C rollout inside them is a pure_callback."""
+    from test_baselines import TINY_BUDGETS, tiny_config
+
+    from eetg_jax.algorithms import registry
+
+    cfg = tiny_config(name)
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend="c", episode_seconds=0.25),
+                              eval_replications=1)
+    summary = registry.run_algorithm(name, cfg, str(tmp_path / name), progress=False)
+    assert (summary["episodes"]["tg_optimisation"], summary["episodes"]["policy_optimisation"]) == TINY_BUDGETS[name]
+    assert np.isfinite(summary["final"]["mean_return"])
+    assert all(np.isfinite(v) for v in summary["evaluation"]["median_return"].values())
