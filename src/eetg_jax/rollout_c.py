@@ -42,9 +42,10 @@ import numpy as np
 
 from eetg_jax import rollout as R
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import MODELS_DIR, NQ_BASE, A1Env
+from eetg_jax.env import MODELS_DIR, A1Env
 
 TORQUE_LIMIT = 33.5  # N m, the motors' ctrlrange in models/a1/a1.xml
+C_CALL_STEPS = 4  # physics steps per mujoco.rollout call (one control step)
 T0 = 1.0  # s, the clock every simulate call starts from (nothing in the model reads time)
 
 
@@ -112,6 +113,25 @@ class CPhysics:
             self.models[i].hfield_data[:] = hfields[i]
             self.fingerprints[i] = fingerprints[i]
 
+    def _rollout(self, models, state0, ctrl, warm0):
+        """mujoco.rollout in calls of ``C_CALL_STEPS`` physics steps, the state and warm
+        start carried between them (measured: long calls did not use the second thread
+        here, calls of one control step did; docs/benchmarks.md)."""
+        n, total = ctrl.shape[:2]
+        nq, nv = self.base.nq, self.base.nv
+        states, sens = [], []
+        state, warm, dt = state0, warm0, self.base.opt.timestep
+        for a in range(0, total, C_CALL_STEPS):
+            st, se = self.pool.rollout(models, self.datas, state, np.ascontiguousarray(ctrl[:, a:a + C_CALL_STEPS]),
+                                       initial_warmstart=warm)
+            states.append(st)
+            sens.append(se)
+            state = np.ascontiguousarray(st[:, -1])
+            prev = st[:, -2, 1 + nq:1 + nq + nv] if st.shape[1] > 1 else state0[:, 1 + nq:1 + nq + nv]
+            # Euler (eulerdamp off): qvel' = qvel + dt qacc, and qacc is the next warm start.
+            warm = np.ascontiguousarray((state[:, 1 + nq:1 + nq + nv] - prev) / dt)
+        return np.concatenate(states, 1), np.concatenate(sens, 1)
+
     def simulate(self, qpos, qvel, warm, targets, hfields, fingerprints, live):
         """Runs ``targets.shape[1]`` control steps of ``substeps`` physics steps each.
 
@@ -137,11 +157,11 @@ class CPhysics:
         state0[:, 1:1 + nq] = qpos[idx]
         state0[:, 1 + nq:1 + nq + nv] = qvel[idx]
         ctrl = np.ascontiguousarray(np.repeat(targets[idx], k, axis=1), np.float64)
+        warm0 = np.ascontiguousarray(warm[idx], np.float64)
         with self.lock:
             self._load_terrain(hfields, fingerprints)
             models = [self.models[i] for i in idx]
-            states, sens = self.pool.rollout(models, self.datas, state0, ctrl,
-                                             initial_warmstart=np.ascontiguousarray(warm[idx], np.float64))
+            states, sens = self._rollout(models, state0, ctrl, warm0)
         dt = self.base.opt.timestep
         ok = np.abs(states[:, :, 0] - T0 - dt * np.arange(1, s * k + 1)) < 0.25 * dt
         ok = np.logical_and.accumulate(ok, axis=1)[:, k - 1::k]  # [n, S]
