@@ -143,10 +143,11 @@ def restore_state(run_path, cfg, pieces, name: str):
 
 
 def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=None, state: Any = None,
-                 num_devices: int | None = None) -> dict:
+                 num_devices: int | None = None, tag: str = "") -> dict:
     """Deploys a run's final TG(s)/policy(ies) (80 cells, noise, R replications);
-    writes evaluation.npz (returns [80, R]) and evaluation.json into the run.
-    ``num_devices`` overrides the run's own (e.g. a run trained on 8 GPUs evaluated on 1)."""
+    writes evaluation{tag}.npz (returns [80, R]) and evaluation{tag}.json into the run.
+    ``num_devices`` overrides the run's own (e.g. a run trained on 8 GPUs evaluated on 1);
+    a ``cfg`` with other env settings re-scores it (sim_to_sim.py, with a tag)."""
     run_path = Path(run_path)
     name, saved_cfg = load_run_config(run_path)
     cfg = cfg or saved_cfg
@@ -160,12 +161,12 @@ def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=Non
     arrays = {"returns": np.asarray(algo.deploy(cfg, pieces, state, reps))}
     if algo.tg_only_evaluation:  # EETG variants: the elite TGs alone on the same noise draws
         arrays["tg_only"] = np.asarray(algo.deploy(cfg, pieces, state, reps, with_policy=False))
-    np.savez(run_path / "evaluation.npz", **arrays)
+    np.savez(run_path / f"evaluation{tag}.npz", **arrays)
     out = {"algorithm": name, "replications": reps, "median_return": per_type_medians(arrays["returns"]),
            "mean_return_per_cell": arrays["returns"].mean(axis=1).tolist()}
     if "tg_only" in arrays:
         out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
-    (run_path / "evaluation.json").write_text(json.dumps(out, indent=2))
+    (run_path / f"evaluation{tag}.json").write_text(json.dumps(out, indent=2))
     return {k: out[k] for k in ("replications", "median_return", "median_return_tg_only") if k in out}
 
 

@@ -36,22 +36,29 @@ def write_run_plots(path: Path, rows: list[dict], state: Any, phases) -> None:
                           str(path / "ars_return.png"))
 
 
-def write_table(results: dict[str, dict], out_dir: Path) -> None:
-    """results/table1.md and table1.csv."""
+def write_table(results: dict[str, dict], out_dir: Path, reeval: dict[str, dict] | None = None) -> None:
+    """results/table1.md and table1.csv; with ``reeval`` (name -> sim_to_sim.reevaluate
+    output) also each type's re-scored median and its gap, side by side."""
     types = list(terrain.ENV_TYPES)
     header = ["algorithm", "tg_opt_episodes", "policy_opt_episodes", "total_episodes"] + [f"median_{t}" for t in types]
-    lines = [",".join(header)]
-    md = ["| Algorithm | TG Opt. | Policy Opt. | Total | " + " | ".join(types) + " |",
-          "|" + "---|" * (4 + len(types))]
+    extra = [f"{k}_{t}" for k in ("reevaluated", "gap") for t in types] if reeval else []
+    lines = [",".join(header + extra)]
+    md = ["| Algorithm | TG Opt. | Policy Opt. | Total | " + " | ".join(types + extra) + " |",
+          "|" + "---|" * (4 + len(types) + len(extra))]
     for name, algo in ALGORITHMS.items():
         if name not in results:
             continue
         ep = results[name]["episodes"]
         med = per_type_medians(results[name]["returns"])
         vals = [ep["tg_optimisation"], ep["policy_optimisation"], ep["total"]]
-        lines.append(",".join([algo.label] + [str(v) for v in vals] + [f"{med[t]:.2f}" for t in types]))
+        cols = [med[t] for t in types]
+        if reeval:
+            r = reeval.get(name, {})
+            cols += [r.get("median_return_reevaluated", {}).get(t, np.nan) for t in types]
+            cols += [r.get("gap", {}).get(t, np.nan) for t in types]
+        lines.append(",".join([algo.label] + [str(v) for v in vals] + [f"{c:.2f}" for c in cols]))
         md.append(f"| {algo.label} | " + " | ".join(f"{v:,}" for v in vals) + " | "
-                  + " | ".join(f"{med[t]:.2f}" for t in types) + " |")
+                  + " | ".join(f"{c:.2f}" for c in cols) + " |")
     (out_dir / "table1.csv").write_text("\n".join(lines) + "\n")
     (out_dir / "table1.md").write_text("\n".join(md) + "\n")
 

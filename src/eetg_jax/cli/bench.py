@@ -39,6 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rollouts", default="tg,policy",
                    help="which MJX rollouts: tg (open loop), policy (random MLP per world), "
                    "comma-separated, or none (default tg,policy)")
+    p.add_argument("--backends", default="mjx,c",
+                   help="which rollout backends to time, comma-separated: mjx, c (default mjx,c)")
+    p.add_argument("--c-batch-sizes", type=_int_list, default=None,
+                   help="batch sizes of the C backend's rollouts (default: --batch-sizes)")
     p.add_argument("--seconds", type=float, default=1.0, help="episode length in seconds (default 1.0)")
     p.add_argument("--repeats", type=int, default=2, help="timed calls per measurement; best and median kept (default 2)")
     p.add_argument("--tg", default="random",

@@ -58,3 +58,11 @@ def add_training_args(p: argparse.ArgumentParser, budget_help: str) -> None:
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop cleanly at the last chunk boundary before this many minutes (checkpointed); "
                         "continue with --resume")
+
+
+def add_sim_to_sim_args(p: argparse.ArgumentParser) -> None:
+    """--backend / --set of evaluate and table: re-score runs under other physics."""
+    p.add_argument("--backend", choices=("mjx", "c"), default=None,
+                   help="re-score under this physics backend (sim-to-sim; with --set, e.g. "
+                   "--backend c --set env.solver_iterations=50), beside the run's own evaluation")
+    add_set(p, "run-config override for the re-scoring, e.g. env.solver_iterations=50")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from eetg_jax.cli.common import add_sim_to_sim_args
+
 
 
 def main(argv):
@@ -13,7 +15,14 @@ def main(argv):
     p.add_argument("--replications", type=int, default=None, help="default: the run's config (small 2, paper 20)")
     p.add_argument("--num-devices", type=int, default=None,
                    help="local devices to spread it over (default: the run's config)")
+    add_sim_to_sim_args(p)
     args = p.parse_args(argv)
     from eetg_jax import driver
+
+    if args.backend or args.set:
+        from eetg_jax import sim_to_sim
+
+        print(json.dumps(sim_to_sim.reevaluate(args.run_dir, args.backend, args.set, args.replications), indent=2))
+        return
 
     print(json.dumps(driver.evaluate_run(args.run_dir, args.replications, num_devices=args.num_devices), indent=2))

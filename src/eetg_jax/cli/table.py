@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from eetg_jax.cli.common import add_sim_to_sim_args
+
 
 
 def main(argv):
@@ -17,6 +19,7 @@ def main(argv):
     p.add_argument("--replications", type=int, default=None, help="default: each run's config (small 2, paper 20)")
     p.add_argument("--num-devices", type=int, default=None,
                    help="local devices for those evaluations (default: each run's config)")
+    add_sim_to_sim_args(p)
     args = p.parse_args(argv)
     from eetg_jax import driver, report
     from eetg_jax.algorithms.registry import ABLATION, MAIN
@@ -26,7 +29,19 @@ def main(argv):
         raise SystemExit(f"no finished runs (summary.json) under {args.runs_root}")
     out = Path(args.results)
     out.mkdir(parents=True, exist_ok=True)
-    report.write_table(results, out)
+    reeval = None
+    if args.backend or args.set:  # the first finished run of each algorithm, re-scored
+        import json
+
+        from eetg_jax import sim_to_sim
+        from eetg_jax.algorithms.registry import ALGORITHMS
+
+        reeval = {}
+        for run in sorted(q for q in Path(args.runs_root).glob("*") if (q / "summary.json").exists()):
+            name = json.loads((run / "summary.json").read_text()).get("algorithm")
+            if name in ALGORITHMS and name not in reeval:
+                reeval[name] = sim_to_sim.reevaluate(run, args.backend, args.set, args.replications)
+    report.write_table(results, out, reeval)
     report.box_plot(results, MAIN, out / "fig3.png", "EETG and baselines (Fig. 3)")
     report.box_plot(results, ABLATION, out / "fig4.png", "EETG ablations (Fig. 4)")
     print((out / "table1.md").read_text())
