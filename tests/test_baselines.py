@@ -123,6 +123,8 @@ def test_cma_adapter_maximises_a_quadratic_peak():
 def test_table_and_figures_from_returns(tmp_path):
     rng = np.random.default_rng(0)
     results = {n: {"returns": rng.normal(size=(terrain.NUM_CELLS, 2)),
+                   "distance_x": rng.uniform(0, 1, size=(terrain.NUM_CELLS, 2)),
+                   "fell": rng.integers(0, 2, size=(terrain.NUM_CELLS, 2)).astype(float),
                    "episodes": {"tg_optimisation": 1, "policy_optimisation": 2, "total": 3}}
                for n in registry.ALGORITHMS}
     report.write_table(results, tmp_path)
@@ -132,3 +134,5 @@ def test_table_and_figures_from_returns(tmp_path):
     assert len(rows) == 1 + len(registry.ALGORITHMS)
     assert rows[1].startswith("EETG,1,2,3,")
     assert (tmp_path / "fig3.png").stat().st_size > 0 and (tmp_path / "fig4.png").stat().st_size > 0
+    report.walk_figure(results, tmp_path / "fig_walk.png")
+    assert (tmp_path / "fig_walk.png").stat().st_size > 10_000

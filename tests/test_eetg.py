@@ -143,8 +143,10 @@ def test_evaluation_protocol_on_the_final_grid(full_run, pieces):
     assert set(ev["median_return"]) == {"slope", "stairs", "uneven", "beam"}
     assert set(ev["median_return_tg_only"]) == set(ev["median_return"])
     z = np.load(d / "evaluation.npz")
-    assert z["returns"].shape == z["tg_only"].shape == (80, 1)
+    assert z["returns"].shape == z["tg_only"].shape == z["distance_x"].shape == z["fell"].shape == (80, 1)
     assert np.all(np.isfinite(z["returns"]))
+    assert set(np.unique(z["fell"])) <= {0.0, 1.0} and np.all(np.abs(z["distance_x"]) < 2.0)  # 1 s episodes
+    assert 0.0 <= ev["fall_rate"]["beam"] <= 1.0 and set(ev["median_distance_x"]) == set(ev["median_return"])
     assert json.loads((d / "evaluation.json").read_text())["replications"] == 1
 
 

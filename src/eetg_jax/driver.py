@@ -19,7 +19,7 @@ from eetg_jax import report
 from eetg_jax.algorithms import base
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
-from eetg_jax.evaluation import per_type_medians
+from eetg_jax.evaluation import per_type_means, per_type_medians
 from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, run_phases
 
 SMALL_BUDGET_SCALE = 2e-4
@@ -158,16 +158,22 @@ def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=Non
     if state is None:
         state = restore_state(run_path, cfg, pieces, name)
     reps = replications or cfg.eval_replications
-    arrays = {"returns": np.asarray(algo.deploy(cfg, pieces, state, reps))}
+    deployed = algo.deploy(cfg, pieces, state, reps, extras=True)
+    arrays = {"returns": deployed["returns"], "distance_x": deployed["distance_x"], "fell": deployed["fell"]}
     if algo.tg_only_evaluation:  # EETG variants: the elite TGs alone on the same noise draws
-        arrays["tg_only"] = np.asarray(algo.deploy(cfg, pieces, state, reps, with_policy=False))
+        alone = algo.deploy(cfg, pieces, state, reps, with_policy=False, extras=True)
+        arrays.update(tg_only=alone["returns"], tg_only_distance_x=alone["distance_x"], tg_only_fell=alone["fell"])
     np.savez(run_path / f"evaluation{tag}.npz", **arrays)
     out = {"algorithm": name, "replications": reps, "median_return": per_type_medians(arrays["returns"]),
            "mean_return_per_cell": arrays["returns"].mean(axis=1).tolist()}
+    out["median_distance_x"] = per_type_medians(arrays["distance_x"])
+    out["fall_rate"] = per_type_means(arrays["fell"])
     if "tg_only" in arrays:
         out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
+        out["fall_rate_tg_only"] = per_type_means(arrays["tg_only_fell"])
     (run_path / f"evaluation{tag}.json").write_text(json.dumps(out, indent=2))
-    return {k: out[k] for k in ("replications", "median_return", "median_return_tg_only") if k in out}
+    return {k: out[k] for k in ("replications", "median_return", "median_return_tg_only", "median_distance_x",
+                                "fall_rate") if k in out}
 
 
 def collect(runs_root: Path, replications: int | None = None, num_devices: int | None = None) -> dict[str, dict]:
@@ -184,12 +190,16 @@ def collect(runs_root: Path, replications: int | None = None, num_devices: int |
             evaluate_run(run, replications, num_devices=num_devices)
         data = np.load(run / "evaluation.npz")
         returns = data["returns"] if "returns" in data else data["policy"]
-        entry = out.setdefault(name, {"returns": [], "episodes": summary["episodes"], "seeds": 0, "devices": []})
+        entry = out.setdefault(name, {"returns": [], "episodes": summary["episodes"], "seeds": 0, "devices": [],
+                                      "distance_x": [], "fell": []})
         entry["returns"].append(returns)
+        for k in ("distance_x", "fell"):  # evaluations written before these were kept lack them
+            entry[k].append(data[k] if k in data else np.full_like(returns, np.nan))
         entry["seeds"] += 1
         if summary.get("device") and summary["device"] not in entry["devices"]:
             entry["devices"].append(summary["device"])
-    return {k: {**v, "returns": np.concatenate(v["returns"], axis=1)} for k, v in out.items()}
+    return {k: {**v, **{a: np.concatenate(v[a], axis=1) for a in ("returns", "distance_x", "fell")}}
+            for k, v in out.items()}
 
 
 def cell_controller(run_path, cell: int):

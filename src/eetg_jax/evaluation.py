@@ -25,7 +25,8 @@ class Deployment:
     """Compiled evaluation of one env / policy architecture over fixed-size batches.
 
     ``evaluate(key, genotypes [80, 5], policy_params=None, per_cell=False)`` returns
-    returns [80, R]. policy_params is ``(flat [P] or [80, P], normalizer)``; per_cell
+    returns [80, R]; with ``extras=True`` a dict of returns, distance_x (m walked along
+    +x) and fell (0/1), each [80, R]. policy_params is ``(flat [P] or [80, P], normalizer)``; per_cell
     selects one parameter vector per cell (Ind. baselines). With ``num_devices > 1``
     each batch is spread over that many local devices (padded to a multiple of them).
     """
@@ -39,12 +40,12 @@ class Deployment:
             ro = R.make_rollout(env, policy_fn=scoring.policy_fn(net), params_axis=(0, None))
             self._policy = _spread(ro, mesh, params_axis=(0, None))
 
-    def evaluate(self, key, genotypes, policy_params: Any = None, per_cell: bool = False) -> np.ndarray:
+    def evaluate(self, key, genotypes, policy_params: Any = None, per_cell: bool = False, extras: bool = False):
         n = terrain.NUM_CELLS * self.replications
         cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), self.replications)
         tasks, keys = R.cell_batch(cells, key, noise=True)
         genotypes = jnp.asarray(genotypes)
-        out = []
+        out = {"returns": [], "distance_x": [], "fell": []}
         for start in range(0, n, self.batch_size):
             idx = jnp.arange(start, start + self.batch_size) % n  # pad the last batch by wrapping
             c = cells[idx]
@@ -55,15 +56,22 @@ class Deployment:
                 flat, norm = policy_params
                 flat = flat[c] if per_cell else jnp.broadcast_to(flat, (self.batch_size,) + flat.shape)
                 res = self._policy(*args, (flat, norm))
-            out.append(np.asarray(res.ret))
-        ret = np.concatenate(out)[:n]
-        return ret.reshape(self.replications, terrain.NUM_CELLS).T
+            for k, v in (("returns", res.ret), ("distance_x", res.distance_x), ("fell", res.fell)):
+                out[k].append(np.asarray(v, np.float32))
+        arrays = {k: np.concatenate(v)[:n].reshape(self.replications, terrain.NUM_CELLS).T for k, v in out.items()}
+        return arrays if extras else arrays["returns"]
 
 
 def per_type_medians(returns: np.ndarray) -> dict[str, float]:
     """Median total reward per environment type over its 20 cells x R replications."""
     r = returns.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS, -1)
     return {name: float(np.median(r[i])) for i, name in enumerate(terrain.ENV_TYPES)}
+
+
+def per_type_means(values: np.ndarray) -> dict[str, float]:
+    """Mean per environment type (e.g. the fall rate from 0/1 flags)."""
+    v = values.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS, -1)
+    return {name: float(np.mean(v[i])) for i, name in enumerate(terrain.ENV_TYPES)}
 
 
 def fill_empty(genotypes: np.ndarray, fitnesses: np.ndarray) -> np.ndarray:

@@ -103,3 +103,25 @@ def write_claims(results: dict[str, dict], out_dir: Path) -> str:
         "budget_scale": claims.budget_scale(episodes), "devices": devices, "seeds": seeds, "episodes": episodes,
         "claims": [dataclasses.asdict(c) for c in decided]}, indent=2))
     return md
+
+
+def walk_figure(results: dict[str, dict], path: Path) -> None:
+    """results/fig_walk.png: per algorithm, the 4 x 20 grid of the median distance walked
+    (m along +x, over replications and seeds) and of the fall rate under evaluation."""
+    import matplotlib.pyplot as plt
+
+    names = [n for n in ALGORITHMS if n in results]
+    fig, axes = plt.subplots(len(names), 2, figsize=(11, 1.5 * len(names) + 0.6), squeeze=False)
+    for row, name in zip(axes, names):
+        dist = np.median(results[name]["distance_x"], axis=1).reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)
+        fall = np.mean(results[name]["fell"], axis=1).reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)
+        for ax, data, cmap, vmin, vmax, label in ((row[0], dist, "viridis", 0.0, 1.5, "distance (m)"),
+                                                  (row[1], fall, "Reds", 0.0, 1.0, "fall rate")):
+            im = ax.imshow(data, cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
+            ax.set_yticks(range(terrain.NUM_TYPES), terrain.ENV_TYPES, fontsize=7)
+            ax.set_xticks([0, 9, 19], ["0", "9", "19"], fontsize=7)
+            ax.set_title(f"{ALGORITHMS[name].label}: {label}", fontsize=8)
+            fig.colorbar(im, ax=ax, fraction=0.03)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -117,7 +117,7 @@ def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
             pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)]
 
 
-def deploy(cfg: CMAESPMTGConfig, pieces: Pieces, state: CMAPolicyState, replications: int) -> np.ndarray:
+def deploy(cfg: CMAESPMTGConfig, pieces: Pieces, state: CMAPolicyState, replications: int, extras: bool = False):
     """The paper's protocol on the learnt TG(s) and policy(ies): returns [80, R]."""
     return stages.deploy_tgs(pieces.env, pieces.policy.net, state, cfg.independent, replications,
-                             cfg.eval_batch, cfg.num_devices, cfg.seed)
+                             cfg.eval_batch, cfg.num_devices, cfg.seed, extras)

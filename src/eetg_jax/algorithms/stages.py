@@ -385,19 +385,19 @@ def policy_of(state) -> Policy:
 
 # ------------------------------------------------------------------ deployment
 def deploy_shared(env: A1Env, net: PolicyNetwork, genotypes, policy: Policy | None, replications: int,
-                  batch_size: int, num_devices: int, seed: int) -> np.ndarray:
+                  batch_size: int, num_devices: int, seed: int, extras: bool = False):
     """Each cell's TG (genotypes [80, 5]) with the one policy, or (policy None) the TGs
-    alone: returns [80, R]."""
+    alone: returns [80, R] (``extras``: Deployment.evaluate's dict)."""
     dep = Deployment(env, net, replications=replications, batch_size=batch_size, num_devices=num_devices)
-    return dep.evaluate(jax.random.key(seed + DEPLOY_SEED_OFFSET), genotypes, policy)
+    return dep.evaluate(jax.random.key(seed + DEPLOY_SEED_OFFSET), genotypes, policy, extras=extras)
 
 
 def deploy_grid(env, net, repertoire: qd.Repertoire, policy: Policy | None, replications, batch_size, num_devices,
-                seed) -> np.ndarray:
+                seed, extras: bool = False):
     """Each cell's elite TG (empty cells: best elite of the type) with the policy, or
     the elite TGs alone."""
     genotypes = fill_empty(np.asarray(repertoire.genotypes), np.asarray(repertoire.fitnesses))
-    return deploy_shared(env, net, genotypes, policy, replications, batch_size, num_devices, seed)
+    return deploy_shared(env, net, genotypes, policy, replications, batch_size, num_devices, seed, extras)
 
 
 def packed_network(net: PolicyNetwork, obs_size: int) -> PolicyNetwork:
@@ -414,7 +414,7 @@ def packed_network(net: PolicyNetwork, obs_size: int) -> PolicyNetwork:
 
 
 def deploy_per_cell(env: A1Env, net: PolicyNetwork, genotypes, states: ars.ARSState, replications: int,
-                    batch_size: int, num_devices: int, seed: int) -> np.ndarray:
+                    batch_size: int, num_devices: int, seed: int, extras: bool = False):
     """Cell c's TG with cell c's policy and normaliser (states stacked [80]): [80, R]."""
     obs_size = env.observation_size
     flat = jnp.concatenate([states.policy_params, states.normalizer.mean, states.normalizer.std], axis=1)
@@ -422,15 +422,16 @@ def deploy_per_cell(env: A1Env, net: PolicyNetwork, genotypes, states: ars.ARSSt
     identity = identity.replace(mean=jnp.zeros(obs_size), std=jnp.ones(obs_size))
     dep = Deployment(env, packed_network(net, obs_size), replications=replications, batch_size=batch_size,
                      num_devices=num_devices)
-    return dep.evaluate(jax.random.key(seed + DEPLOY_SEED_OFFSET), genotypes, (flat, identity), per_cell=True)
+    return dep.evaluate(jax.random.key(seed + DEPLOY_SEED_OFFSET), genotypes, (flat, identity), per_cell=True,
+                        extras=extras)
 
 
 def deploy_tgs(env: A1Env, net: PolicyNetwork, state, independent: bool, replications: int, batch_size: int,
-               num_devices: int, seed: int) -> np.ndarray:
+               num_devices: int, seed: int, extras: bool = False):
     """The TG(s) of ``state.tg`` ([5], or [80, 5] Ind.) with the policy (policies) of
     ``state.ars``: returns [80, R]."""
     genotypes = jnp.broadcast_to(state.tg, (NUM_CELLS, tg.GENOTYPE_SIZE))
-    args = (replications, batch_size, num_devices, seed)
+    args = (replications, batch_size, num_devices, seed, extras)
     if independent:
         return deploy_per_cell(env, net, genotypes, state.ars, *args)
     return deploy_shared(env, net, genotypes, policy_of(state), *args)
@@ -476,9 +477,9 @@ def repertoire_of(state: GridPolicyState) -> qd.Repertoire:
 
 
 def deploy_grid_run(config: GridConfig, pieces: GridPieces, state: GridPolicyState, replications: int,
-                    with_policy: bool = True) -> np.ndarray:
+                    with_policy: bool = True, extras: bool = False):
     """Each cell's elite TG with the one policy (or, with_policy=False, the elite TGs
     alone, on the same noise draws): returns [80, R]."""
     return deploy_grid(pieces.env, pieces.policy.net, state.me.repertoire,
                        policy_of(state) if with_policy else None, replications, config.eval_batch,
-                       config.num_devices, config.seed)
+                       config.num_devices, config.seed, extras)

@@ -13,7 +13,8 @@ def main(argv):
     p = argparse.ArgumentParser(prog="eetg_jax table", description=(
         "Evaluate every finished run under --runs-root lacking an evaluation, then write "
         "results/table1.{md,csv}, results/claims.{md,json} (the paper's four claims decided from "
-        "the numbers), results/fig3.png and results/fig4.png."))
+        "the numbers), results/fig3.png, results/fig4.png and results/fig_walk.png (distance walked and fall "
+        "rate per cell under evaluation, per algorithm)."))
     p.add_argument("--runs-root", default="runs")
     p.add_argument("--results", default="results")
     p.add_argument("--replications", type=int, default=None, help="default: each run's config (small 2, paper 20)")
@@ -44,5 +45,6 @@ def main(argv):
     report.write_table(results, out, reeval)
     report.box_plot(results, MAIN, out / "fig3.png", "EETG and baselines (Fig. 3)")
     report.box_plot(results, ABLATION, out / "fig4.png", "EETG ablations (Fig. 4)")
+    report.walk_figure(results, out / "fig_walk.png")
     print((out / "table1.md").read_text())
     print(report.write_claims(results, out))
