@@ -15,9 +15,12 @@ import jax
 import jax.numpy as jnp
 import mujoco
 from flax import struct
-from mujoco import mjx
 
 from eetg_jax import kinematics, terrain, tg
+from eetg_jax._setup import quiet_optional_backends
+
+with quiet_optional_backends():
+    from mujoco import mjx
 from eetg_jax.config import EnvConfig
 
 MODELS_DIR = Path(__file__).resolve().parent / "models" / "a1"  # package data: works installed too

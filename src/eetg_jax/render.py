@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import os
+from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from eetg_jax._setup import require_gl
 from eetg_jax.env import A1Env
 from eetg_jax.rollout import resolve_backend
 
@@ -35,19 +36,39 @@ def trajectory(env: A1Env, genotype, task, key, cell, policy_fn=None, policy_par
     return jax.tree.map(np.asarray, run(genotype, task, key, cell, policy_params))
 
 
+VIDEO_FORMATS = (".mp4", ".gif")
+MAX_SIDE = 4096  # pixels; mujoco's offscreen buffer is grown to the frame size
+
+
+def check_output(out: str, fps: int, width: int, height: int) -> None:
+    """ValueError for an output render_rollout cannot write (before any compile)."""
+    if Path(out).suffix.lower() not in VIDEO_FORMATS:
+        raise ValueError(f"--out {out!r}: unknown video format; allowed: {', '.join(VIDEO_FORMATS)}")
+    if Path(out).is_dir():
+        raise ValueError(f"--out {out!r} is a directory; give a file name ending in .mp4 or .gif")
+    if not Path(out).resolve().parent.is_dir():
+        raise ValueError(f"--out {out!r}: directory {str(Path(out).resolve().parent)!r} does not exist")
+    for name, v, lo, hi in (("--fps", fps, 1, 240), ("--width", width, 16, MAX_SIDE), ("--height", height, 16, MAX_SIDE)):
+        if not (isinstance(v, int) and lo <= v <= hi):
+            raise ValueError(f"{name} {v!r} out of range; allowed: integers {lo}..{hi}")
+
+
 def render_rollout(env: A1Env, genotype, tasks, key, cell, out: str, fps: int = 30,
-                   width: int = 480, height: int = 360, policy_fn=None, policy_params: Any = None) -> dict:
-    """Writes an MP4 or GIF following the robot; returns a small summary."""
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
-    if os.environ["MUJOCO_GL"] == "osmesa":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+                   width: int = 480, height: int = 360, policy_fn=None, policy_params: Any = None,
+                   num_steps: int | None = None) -> dict:
+    """Writes an MP4 or GIF following the robot (``num_steps`` control steps, default the
+    whole episode); returns a small summary."""
+    check_output(out, fps, width, height)
+    require_gl()  # MUJOCO_GL itself was chosen when eetg_jax was imported (_setup.py)
     import imageio.v2 as imageio
     import mujoco
 
     task = jax.tree.map(lambda a: a[0], tasks)
-    qpos, done, hfield = trajectory(env, genotype, task, key, cell, policy_fn, policy_params)
+    qpos, done, hfield = trajectory(env, genotype, task, key, cell, policy_fn, policy_params, num_steps)
     m = env.mj_model
     m.hfield_data[:] = hfield
+    m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
+    m.vis.global_.offheight = max(m.vis.global_.offheight, height)
     d = mujoco.MjData(m)
     stride = max(1, round(1.0 / (fps * env.config.ctrl_dt)))
     cam = mujoco.MjvCamera()
@@ -60,8 +81,8 @@ def render_rollout(env: A1Env, genotype, tasks, key, cell, out: str, fps: int = 
             cam.lookat[:] = d.qpos[:3]
             r.update_scene(d, camera=cam)
             frames.append(r.render())
-    if out.endswith(".gif"):
-        imageio.mimsave(out, frames, duration=1.0 / fps, loop=0)
+    if out.lower().endswith(".gif"):
+        imageio.mimsave(out, frames, duration=1000.0 / fps, loop=0)  # ms per frame (pillow)
     else:
         imageio.mimsave(out, frames, fps=fps)
     end = int(np.argmax(done)) if done.any() else len(done)
