@@ -7,9 +7,56 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from typing import Any, TypeVar
+import math
+from typing import Any, NamedTuple, TypeVar
 
 T = TypeVar("T")
+
+
+class Range(NamedTuple):
+    """Allowed values of one numeric config field: lo..hi (None: unbounded), lo excluded
+    when ``lo_open``. Integer fields must hold ints, float fields finite numbers."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+
+    def describe(self) -> str:
+        f = lambda x: str(int(x)) if float(x).is_integer() else f"{x:g}"
+        low = None if self.lo is None else f"{'>' if self.lo_open else '>='} {f(self.lo)}"
+        if self.hi is None:
+            return low or "any finite number"
+        if low is None:
+            return f"<= {f(self.hi)}"
+        return f"{low} and <= {f(self.hi)}" if self.lo_open else f"{f(self.lo)}..{f(self.hi)}"
+
+    def holds(self, v: float) -> bool:
+        if not math.isfinite(v):
+            return False
+        if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
+            return False
+        return self.hi is None or v <= self.hi
+
+
+POSITIVE = Range(0.0, None, lo_open=True)
+NON_NEGATIVE = Range(0.0)
+FRACTION = Range(0.0, 1.0)
+COUNT = Range(1)  # a positive integer
+
+
+def check_ranges(cfg: Any, prefix: str, ranges: dict[str, Range]) -> None:
+    """ValueError naming ``prefix + field``, the value and the allowed range for the first
+    field of ``cfg`` outside its Range (elements of tuple fields are checked one by one).
+    Called from the ``__post_init__`` of the frozen configs, so API users get it too."""
+    types = {f.name: f.type for f in dataclasses.fields(cfg)}
+    for name, rng in ranges.items():
+        value = getattr(cfg, name)
+        integer = "int" in str(types[name]) and "float" not in str(types[name])
+        for v in (value if isinstance(value, tuple) else (value,)):
+            ok = (isinstance(v, int) if integer else isinstance(v, (int, float))) and not isinstance(v, bool)
+            if not ok or not rng.holds(float(v)):
+                kind = "integers" if integer else "numbers"
+                raise ValueError(f"config key {prefix}{name}={value!r} out of range; allowed: {kind} {rng.describe()}")
 
 
 REWARD_FORMS = ("tent", "gaussian")
@@ -41,6 +88,9 @@ class RewardConfig:
     def __post_init__(self):
         if self.form not in REWARD_FORMS:
             raise ValueError(f"reward.form {self.form!r} is not allowed; allowed: {', '.join(REWARD_FORMS)}")
+        check_ranges(self, "env.reward.", {
+            **dict.fromkeys(("lin_vel", "yaw_rate", "ang_vel", "smoothness", "torque", "pitch_rate"), Range()),
+            "target_vx": POSITIVE, "yaw_rate_sigma": POSITIVE, "smoothness_scale": POSITIVE})
 
     @staticmethod
     def presets() -> dict[str, dict]:
@@ -61,6 +111,7 @@ class RewardConfig:
 
 
 BACKENDS = ("auto", "mjx", "c")
+MAX_EPISODE_SECONDS = 600.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,8 +152,18 @@ class EnvConfig:
     def __post_init__(self):
         if self.backend not in BACKENDS:
             raise ValueError(f"unknown env.backend {self.backend!r}; allowed: {', '.join(BACKENDS)}")
-        if self.c_threads < 0:
-            raise ValueError(f"env.c_threads must be >= 0 (0 = the machine's cores), got {self.c_threads}")
+        check_ranges(self, "env.", {
+            "c_threads": Range(0, 4096), "solver_iterations": Range(1, 1000), "ls_iterations": Range(1, 1000),
+            "max_contact_points": Range(0, 16), "ctrl_dt": Range(0.0, 1.0, lo_open=True),
+            "substeps": Range(1, 100), "substep_unroll": Range(1, 100), "kp": NON_NEGATIVE, "kd": NON_NEGATIVE,
+            "foot_height": Range(-0.4, 0.0), "residual_scale": NON_NEGATIVE, "freq_scale": NON_NEGATIVE,
+            "min_trunk_height": Range(0.0, 1.0), "max_tilt": Range(0.0, math.pi, lo_open=True),
+            "spawn_clearance": Range(0.0, 0.1), "nan_return": Range()})
+        if not (isinstance(self.episode_seconds, (int, float)) and not isinstance(self.episode_seconds, bool)
+                and self.ctrl_dt <= self.episode_seconds <= MAX_EPISODE_SECONDS):
+            raise ValueError(f"episode length {self.episode_seconds!r} s (env.episode_seconds, --seconds) out of "
+                             f"range; allowed: {self.ctrl_dt:.4g}..{MAX_EPISODE_SECONDS:g} s (one control step "
+                             f"to {MAX_EPISODE_SECONDS / 60:g} minutes)")
 
     @property
     def episode_steps(self) -> int:
@@ -133,14 +194,39 @@ def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
                 raise ValueError(f"config key {where}{k} must be a mapping")
             v = _build(type(default), v, f"{where}{k}.")
         elif isinstance(default, tuple):
-            v = tuple(type(default[0])(e) for e in v)
-        elif isinstance(default, bool):
-            if not isinstance(v, bool):
-                raise ValueError(f"config key {where}{k} must be true/false, got {v!r}")
-        elif default is not None and not isinstance(v, type(default)):
-            v = type(default)(v)
+            if not isinstance(v, (list, tuple)):
+                raise ValueError(f"config key {where}{k}={v!r} must be a list like {list(default)}")
+            v = tuple(_leaf(default[0], e, f"{where}{k}") for e in v) if default else tuple(v)
+        elif default is not None:
+            v = _leaf(default, v, f"{where}{k}")
         kwargs[k] = v
     return cls(**kwargs)
+
+
+def _leaf(default: Any, v: Any, key: str) -> Any:
+    """``v`` as the type of ``default`` (bool, int, float or str), or a ValueError naming
+    the key, the value and the type: no silent truncation (2.5 is not an int)."""
+    if isinstance(default, bool):
+        if not isinstance(v, bool):
+            raise ValueError(f"config key {key} must be true/false, got {v!r}")
+        return v
+    kind = type(default)
+    if kind in (int, float):
+        if isinstance(v, str):
+            try:
+                v = float(v) if kind is float else int(v)
+            except ValueError:
+                raise ValueError(f"config key {key}={v!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"config key {key}={v!r} is not {'an integer' if kind is int else 'a number'}")
+        if kind is int:
+            if isinstance(v, float) and not v.is_integer():
+                raise ValueError(f"config key {key}={v!r} is not an integer")
+            return int(v)
+        return float(v)
+    if not isinstance(v, kind):
+        raise ValueError(f"config key {key}={v!r} must be a {kind.__name__}")
+    return v
 
 
 def from_dict(cls: type[T], values: dict[str, Any]) -> T:

@@ -65,7 +65,7 @@ def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
     saved_path = run.path / "config.json"
     if not saved_path.exists():
         return
-    saved = json.loads(saved_path.read_text())
+    saved = read_config_json(saved_path)
     if saved.pop("algorithm", name) != name:
         raise ValueError(f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm")
     # A key added to a config since the run started (e.g. env.reward.form) takes its
@@ -127,18 +127,42 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
     return {**summary, "state": state}
 
 
+def read_config_json(path: Path) -> dict:
+    """A run's config.json as a dict, or ValueError naming the file and what to do."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: {path.parent} is not a run directory (written by eetg or baselines)")
+    try:
+        saved = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} is damaged (not JSON: {e}); restore it from a copy, or train the run again "
+                         "in a new --run-dir") from None
+    if not isinstance(saved, dict):
+        raise ValueError(f"{path} is damaged (not a JSON object); restore it, or train the run again")
+    return saved
+
+
 def load_run_config(run_path: Path):
     """(algorithm name, its config) from a run's config.json."""
-    saved = json.loads((Path(run_path) / "config.json").read_text())
-    name = saved.pop("algorithm")
-    return name, cfgmod.from_dict(ALGORITHMS[name].config_cls, saved)
+    path = Path(run_path) / "config.json"
+    saved = read_config_json(path)
+    name = saved.pop("algorithm", None)
+    if name not in ALGORITHMS:
+        raise ValueError(f"{path}: algorithm {name!r} is not one of {', '.join(ALGORITHMS)}; the file is damaged "
+                         "or from another program")
+    try:
+        return name, cfgmod.from_dict(ALGORITHMS[name].config_cls, saved)
+    except (KeyError, ValueError, TypeError) as e:
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
+        raise ValueError(f"{path} is not a valid {name} configuration: {msg}") from None
 
 
 def restore_state(run_path, cfg, pieces, name: str):
     """The latest checkpointed run state of a run directory."""
     restored = RunDir(run_path, resume=True).restore(ALGORITHMS[name].initial_state(cfg, pieces))
     if restored is None:
-        raise FileNotFoundError(f"no checkpoint in {Path(run_path) / 'checkpoints'}")
+        raise FileNotFoundError(f"no checkpoint in {Path(run_path) / 'checkpoints'}: the run never finished a chunk; "
+                                "train it again (eetg / baselines --resume)")
     return restored[0]
 
 

@@ -76,6 +76,8 @@ class RunDir:
 
     def __init__(self, path: str | os.PathLike, resume: bool = False):
         self.path = Path(path).resolve()
+        if self.path.exists() and not self.path.is_dir():
+            raise ValueError(f"run directory {self.path} is an existing file, not a directory; give a new one")
         if self.path.exists() and any(self.path.iterdir()) and not resume:
             raise FileExistsError(
                 f"run directory {self.path} already exists; use --resume to continue it or --run-dir for a new one"
@@ -106,12 +108,39 @@ class RunDir:
         self.ckpt.wait_until_finished()
 
     def restore(self, template: Any) -> tuple[Any, dict] | None:
-        step = self.ckpt.latest_step()
-        if step is None:
+        """(state, meta) of the newest checkpoint that restores, or None when there is
+        none. A checkpoint that fails (a run killed while saving it, damaged files) is
+        moved to ``unusable_checkpoints/`` with a message on stderr, and the one before
+        it is used (the manager keeps two); ValueError when none restores."""
+        steps = sorted(self.ckpt.all_steps(), reverse=True)
+        if not steps:
             return None
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
-        out = self.ckpt.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
-        return out["state"], out["meta"]
+        args = ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore())
+        for step in steps:
+            try:
+                out = self.ckpt.restore(step, args=args)
+                meta = out["meta"]
+                if not isinstance(meta, dict) or not {"position", "rows", "evaluations"} <= set(meta):
+                    raise ValueError("its metadata lacks position/rows/evaluations")
+                return out["state"], meta
+            except Exception as e:  # orbax raises many types for damaged files
+                reason = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+                self._set_aside(step)
+                sys.stderr.write(f"warning: checkpoint {step} in {self.path / 'checkpoints'} is unusable ({reason}); "
+                                 f"moved to unusable_checkpoints/, "
+                                 + ("resuming from the one before\n" if step != steps[-1] else "none left\n"))
+        raise ValueError(f"no usable checkpoint in {self.path / 'checkpoints'} (the damaged ones are in "
+                         f"{self.path / 'unusable_checkpoints'}); start the run again without --resume "
+                         "in a new --run-dir")
+
+    def _set_aside(self, step: int) -> None:
+        aside = self.path / "unusable_checkpoints"
+        aside.mkdir(exist_ok=True)
+        src = self.path / "checkpoints" / str(step)
+        if src.exists():
+            src.replace(aside / f"{step}-{time.strftime('%Y%m%d-%H%M%S')}")
+        self.ckpt.reload()
 
 
 def _json_default(o):

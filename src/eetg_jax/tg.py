@@ -107,12 +107,18 @@ def parse_tg(spec: str) -> np.ndarray:
     value and the allowed range.
     """
     values = {"swing": 0.0, "turn": 0.0, "lift": 0.0, "y": 0.0, "gait": 1.0}
+    if not isinstance(spec, str):
+        raise ValueError(f"TG spec {spec!r} is not a string like swing=0.05,gait=trot")
+    seen = set()
     for part in filter(None, (p.strip() for p in spec.split(","))):
         if "=" not in part:
             raise ValueError(f"TG spec item {part!r} is not KEY=VALUE (keys: {', '.join(PARAM_NAMES)})")
         k, v = (s.strip() for s in part.split("=", 1))
         if k not in values:
             raise ValueError(f"unknown TG parameter {k!r}; allowed: {', '.join(PARAM_NAMES)}")
+        if k in seen:
+            raise ValueError(f"TG spec {spec!r} names {k} twice; give each parameter once")
+        seen.add(k)
         if k == "gait":
             if v in GAIT_NAMES:
                 values[k] = float(GAIT_NAMES.index(v))

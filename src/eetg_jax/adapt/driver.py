@@ -14,28 +14,20 @@ import numpy as np
 from eetg_jax import terrain
 from eetg_jax.adapt import compare, ite, report, transfer
 from eetg_jax.adapt.source import load_repertoire
+from eetg_jax.cli.common import SEED, Parser, float_in, int_in, run_dir_arg
 
 
 def positive_int(name):
-    def parse(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {v}")
-        return v
-
-    return parse
+    return int_in(name, 1, 100_000)
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="eetg_jax adapt", description=(
+    p = Parser(prog="eetg_jax adapt", description=(
         "Intelligent Trial and Error over a finished EETG run's repertoire: the 80 x 80 transfer map "
         "(RUN_DIR/transfer.npz, transfer.png), then GP-UCB trial and error on unseen noisy environments "
         "against the cell oracle, type oracle, best-on-average and random elites "
         "(RUN_DIR/adaptation.{md,csv,png})."))
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", type=run_dir_arg)
     p.add_argument("--trials", type=positive_int("--trials"), default=10, help="trial budget N per environment")
     p.add_argument("--replications", type=positive_int("--replications"), default=1,
                    help="replications R of the transfer map (reused from transfer.npz when equal)")
@@ -43,11 +35,11 @@ def parser() -> argparse.ArgumentParser:
                    help="unseen environments drawn per cell (80 x this in all)")
     p.add_argument("--prior", choices=transfer.PRIORS, default="own",
                    help="own: own-cell return (M-BOA); type: mean over the elite's type")
-    p.add_argument("--kappa", type=float, default=ite.ITEConfig.kappa, help="UCB exploration weight")
-    p.add_argument("--alpha", type=float, default=ite.ITEConfig.alpha,
+    p.add_argument("--kappa", type=float_in("--kappa", 0.0, 100.0), default=ite.ITEConfig.kappa, help="UCB exploration weight")
+    p.add_argument("--alpha", type=float_in("--alpha", 0.0, 1.0), default=ite.ITEConfig.alpha,
                    help="stop when the best return reaches this fraction of the highest UCB (above the floor)")
-    p.add_argument("--lengthscale", type=float, default=ite.ITEConfig.lengthscale, help="Matern-5/2 length scale")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--lengthscale", type=float_in("--lengthscale", 0.0, 100.0, lo_open=True), default=ite.ITEConfig.lengthscale, help="Matern-5/2 length scale")
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--recompute", action="store_true", help="recompute transfer.npz even if it matches")
     p.add_argument("--no-open-loop", action="store_true",
                    help="skip the open-loop half of the transfer map (halves its cost; trial and error uses the policy)")

@@ -16,7 +16,7 @@ from flax import struct
 
 from eetg_jax import qd
 from eetg_jax.terrain import NUM_CELLS
-from eetg_jax.config import EnvConfig
+from eetg_jax.config import EnvConfig, Range, check_ranges
 from eetg_jax.env import A1Env
 from eetg_jax.es import ars
 from eetg_jax.networks import PolicyNetwork, make_policy_network
@@ -64,8 +64,26 @@ class PolicySpec:
 
     hidden: tuple[int, ...] = (64, 64)
 
+    def __post_init__(self):
+        check_ranges(self, "policy.", {"hidden": Range(1, 65536)})
+        if len(self.hidden) > 16:
+            raise ValueError(f"config key policy.hidden={self.hidden!r}: at most 16 hidden layers")
+
     def network(self, env: A1Env) -> PolicyNetwork:
         return make_policy_network(env.observation_size, env.action_size, self.hidden)
+
+
+# Ranges of the run-level fields every algorithm's config shares (those it has).
+RUN_RANGES = {"tg_episodes": Range(0, 1e12), "policy_episodes": Range(0, 1e12), "me_chunk": Range(1, 100_000),
+              "ars_chunk": Range(1, 100_000), "cma_chunk": Range(1, 100_000), "num_devices": Range(1, 4096),
+              "eval_replications": Range(1, 100_000), "eval_batch": Range(1, 1 << 24), "seed": Range(0, 2**31 - 1),
+              "iterations": Range(1, 10_000)}
+
+
+def check_run(cfg: Any) -> None:
+    """check_ranges over the RUN_RANGES fields that ``cfg`` has (ValueError naming the key)."""
+    names = {f.name for f in dataclasses.fields(cfg)}
+    check_ranges(cfg, "", {k: r for k, r in RUN_RANGES.items() if k in names})
 
 
 def chunk_plan(steps: int, chunk: int) -> tuple[int, int]:
@@ -97,6 +115,9 @@ class GridConfig:
     eval_replications: int = 2  # paper: 20 (the paper preset)
     eval_batch: int = 160
     seed: int = 0
+
+    def __post_init__(self):
+        check_run(self)
 
     def validate(self) -> None:
         """Raises ValueError for a budget that holds no MAP-Elites generation (Alg. 1's

@@ -53,6 +53,9 @@ class CMAESPMTGConfig:
     eval_batch: int = 160
     seed: int = 0
 
+    def __post_init__(self):
+        base.check_run(self)
+
     def generation_episodes(self) -> int:
         return stages.generation_episodes(self.cma, self.independent)
 

@@ -20,6 +20,7 @@ import dataclasses
 
 import numpy as np
 
+from eetg_jax import tg
 from eetg_jax.algorithms import base, stages
 from eetg_jax.algorithms.base import TGPolicyState
 from eetg_jax.config import EnvConfig
@@ -52,6 +53,10 @@ class PMTGConfig:
     eval_replications: int = 2
     eval_batch: int = 160
     seed: int = 0
+
+    def __post_init__(self):
+        base.check_run(self)
+        tg.parse_tg(self.tg)  # ValueError naming the bad TG parameter
 
     def ars_plan(self) -> tuple[int, int]:
         """(chunks, iterations per chunk) of ARS inside the policy budget."""

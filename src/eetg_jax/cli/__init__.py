@@ -40,12 +40,13 @@ def main(argv=None):
     if name not in COMMANDS:
         print(f"error: unknown command {name!r}; choose from: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
+    from eetg_jax._setup import GLUnavailableError
     from eetg_jax.utils import enable_compile_cache
 
     enable_compile_cache()
     try:
         command_main(name)(argv[1:])
-    except (ValueError, KeyError, FileNotFoundError, FileExistsError) as e:
+    except (ValueError, KeyError, FileNotFoundError, FileExistsError, NotADirectoryError, GLUnavailableError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"error: {msg}", file=sys.stderr)
         return 2

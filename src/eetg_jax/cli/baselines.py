@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 from eetg_jax.algorithms.registry import ALGORITHMS
-from eetg_jax.cli.common import add_training_args
+from eetg_jax.cli.common import Parser, add_training_args, check_run_dir
 
 
 
@@ -15,7 +14,7 @@ def main(argv):
     from eetg_jax import driver
 
     small = driver.SMALL_BUDGET_SCALE
-    p = argparse.ArgumentParser(prog="eetg_jax baselines", description=(
+    p = Parser(prog="eetg_jax baselines", description=(
         "Train the algorithms of Table I (each into <runs-root>/<algo>-<config>-s<seed>/), resumable. "
         f"Small default: --budget-scale {small} (2 s episodes; PMTG/CMAES-PMTG Ind. use "
         "per-cell ARS with N=2, b=1 and CMA-ES (Ind.) 3 candidates per cell)."))
@@ -27,9 +26,16 @@ def main(argv):
     bad = [n for n in names if n not in ALGORITHMS]
     if bad:
         p.error(f"unknown algorithm(s) {', '.join(bad)}; allowed: {', '.join(ALGORITHMS)}")
+    if not names:
+        p.error(f"--algos {args.algos!r} names no algorithm; allowed: {', '.join(ALGORITHMS)}")
+    if len(set(names)) != len(names):
+        p.error(f"--algos {args.algos!r} names an algorithm twice")
+    if Path(args.runs_root).exists() and not Path(args.runs_root).is_dir():
+        p.error(f"--runs-root {args.runs_root!r} is a file, not a directory")
     scale = args.budget_scale if args.budget_scale is not None else (small if args.config == "small" else None)
-    for name in names:
-        cfg = driver.resolve_config(name, args.config, args.seed, scale, tuple(args.set))
+    configs = {n: driver.resolve_config(n, args.config, args.seed, scale, tuple(args.set)) for n in names}
+    for name in names:  # every config checked before the first run starts
+        cfg = configs[name]
         run_dir = Path(args.runs_root) / f"{name}-{args.config}-s{args.seed}"
         if (run_dir / "summary.json").exists():
             print(f"{name}: finished run in {run_dir}, skipped")

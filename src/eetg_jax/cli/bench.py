@@ -8,7 +8,7 @@ import json
 from typing import Any
 
 from eetg_jax import bench
-from eetg_jax.cli.common import add_set
+from eetg_jax.cli.common import SEED, Parser, add_set, float_in, int_in, out_file
 
 
 
@@ -23,7 +23,7 @@ def _int_list(s: str) -> list[int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="eetg_jax bench",
         description="MJX physics steps/s and episodes/s against batch size, a MuJoCo C "
         "reference on the same model, and a contact-solver fall-through check.",
@@ -43,42 +43,64 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which rollout backends to time, comma-separated: mjx, c (default mjx,c)")
     p.add_argument("--c-batch-sizes", type=_int_list, default=None,
                    help="batch sizes of the C backend's rollouts (default: --batch-sizes)")
-    p.add_argument("--seconds", type=float, default=1.0, help="episode length in seconds (default 1.0)")
-    p.add_argument("--repeats", type=int, default=2, help="timed calls per measurement; best and median kept (default 2)")
+    p.add_argument("--seconds", type=float_in("--seconds", 0.0, 600.0, lo_open=True), default=1.0, help="episode length in seconds (default 1.0)")
+    p.add_argument("--repeats", type=int_in("--repeats", 1, 1000), default=2, help="timed calls per measurement; best and median kept (default 2)")
     p.add_argument("--tg", default="random",
                    help="TG of every MJX world: 'random' (uniform over the TG ranges, default) or a "
                    "spec like swing=0.04,lift=0.04,gait=trot; the C reference uses the spec, or "
                    f"{bench.STEP_TG} when random")
-    p.add_argument("--policy-noise", type=float, default=0.05,
+    p.add_argument("--policy-noise", type=float_in("--policy-noise", 0.0, 10.0), default=0.05,
                    help="std of the noise added to the MLP's initial weights (default 0.05)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--c-env", default="uneven:19", help="cell of the MuJoCo C reference (default uneven:19)")
-    p.add_argument("--c-min-steps", type=int, default=20000,
+    p.add_argument("--c-min-steps", type=int_in("--c-min-steps", 1, 10**9), default=20000,
                    help="MuJoCo C: repeat episodes until this many physics steps (default 20000)")
     p.add_argument("--no-c", action="store_true", help="skip the MuJoCo C reference")
     p.add_argument("--fall-through", action="store_true", help="run the contact-solver fall-through check")
     p.add_argument("--solver-iterations", type=_int_list, default=[1, 2, 4],
                    help="solver iteration counts of the fall-through check (default 1,2,4)")
-    p.add_argument("--fall-batch", type=int, default=None,
+    p.add_argument("--fall-batch", type=int_in("--fall-batch", 1, 1 << 24), default=None,
                    help="worlds of the fall-through check (default: the largest batch size)")
     p.add_argument("--fall-random", action="store_true",
                    help="fall-through check: every third world runs a random TG (hardest landings)")
-    p.add_argument("--fall-tol", type=float, default=0.015,
+    p.add_argument("--fall-tol", type=float_in("--fall-tol", 0.0, 1.0), default=0.015,
                    help="a foot centre this far below the terrain counts as fallen through (m, default 0.015)")
     p.add_argument("--find-max-batch", action="store_true",
                    help="GPU only: double the TG-only batch from twice the largest size until out of memory")
-    p.add_argument("--max-batch-cap", type=int, default=1 << 20, help="stop --find-max-batch here (default 1048576)")
+    p.add_argument("--max-batch-cap", type=int_in("--max-batch-cap", 1, 1 << 30), default=1 << 20, help="stop --find-max-batch here (default 1048576)")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="turn the persistent compile cache off, so compile times are real compiles")
     add_set(p, "EnvConfig override, e.g. ls_iterations=5")
-    p.add_argument("--json", metavar="PATH", help="write every number, the config and versions as JSON")
+    p.add_argument("--json", metavar="PATH", type=out_file("--json", (".json",)), help="write every number, the config and versions as JSON")
     return p
 
+
+
+def _names(option: str, value: str, allowed: tuple[str, ...]) -> None:
+    names = [n for n in value.split(",") if n]
+    bad = [n for n in names if n not in allowed]
+    if not names or bad:
+        raise ValueError(f"{option} {value!r}: give a comma list of {', '.join(allowed)}")
+
+
+def check_args(args) -> None:
+    """ValueError for a bad --tg, --c-env, --backends, --rollouts or --set (before any compile)."""
+    from eetg_jax import terrain, tg
+    from eetg_jax.config import EnvConfig, apply_overrides
+
+    if args.tg != "random":
+        tg.parse_tg(args.tg)
+    terrain.parse_env(args.c_env)
+    _names("--backends", args.backends, ("mjx", "c"))
+    if args.rollouts != "none":
+        _names("--rollouts", args.rollouts, ("tg", "policy", "none"))
+    apply_overrides(EnvConfig(episode_seconds=args.seconds), args.set or [])
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point (``python -m eetg_jax bench``); prints a table, writes --json."""
     args = build_parser().parse_args(argv)
+    check_args(args)
     result = bench.run(args)
     print(bench.report(result))
     if args.json:

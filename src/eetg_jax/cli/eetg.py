@@ -2,24 +2,24 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
-from eetg_jax.cli.common import add_training_args
+from eetg_jax.cli.common import Parser, add_training_args, check_run_dir
 
 
 
 def main(argv):
-    p = argparse.ArgumentParser(prog="eetg_jax eetg", description="EETG: MAP-Elites over TGs, then ARS on one policy.")
+    p = Parser(prog="eetg_jax eetg", description="EETG: MAP-Elites over TGs, then ARS on one policy.")
     add_training_args(p, "set the budgets to Table I x this factor (ratios between algorithms stay the paper's)")
     p.add_argument("--run-dir", default=None, help="output directory (default runs/eetg-<config>-s<seed>)")
     args = p.parse_args(argv)
-    import jax
-
     from eetg_jax import driver
 
     cfg = driver.resolve_config("eetg", args.config, args.seed, args.budget_scale, tuple(args.set))
     run_dir = args.run_dir or f"runs/eetg-{args.config}-s{args.seed}"
+    check_run_dir(run_dir, args.resume, "--run-dir")
+    import jax
+
     (me_n, me_k), (ars_n, ars_k) = cfg.me_plan(), cfg.ars_plan()
     print(f"EETG ({args.config}) on {jax.devices()[0].device_kind}: MAP-Elites {me_n}x{me_k} steps of "
           f"{cfg.me.batch_size}, ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}")

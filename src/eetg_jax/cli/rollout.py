@@ -2,21 +2,21 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
 
-from eetg_jax.cli.common import add_world_args, env_from_args, single_world
+from eetg_jax.cli.common import Parser, add_world_args, check_world_args, env_from_args, single_world
 
 
 
 def main(argv):
-    p = argparse.ArgumentParser(prog="eetg_jax rollout", description="Run one open-loop TG episode.")
+    p = Parser(prog="eetg_jax rollout", description="Run one open-loop TG episode.")
     add_world_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
+    check_world_args(args)
     import jax
 
     from eetg_jax import rollout as R

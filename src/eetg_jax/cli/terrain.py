@@ -2,22 +2,21 @@
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
-from eetg_jax.cli.common import add_world_args, single_world
+from eetg_jax.cli.common import Parser, add_world_args, check_world_args, out_file, single_world
 
 
 
 def main(argv):
-    p = argparse.ArgumentParser(prog="eetg_jax terrain", description="Draw or save the terrain of one environment.")
+    p = Parser(prog="eetg_jax terrain", description="Draw or save the terrain of one environment.")
     add_world_args(p)
-    p.add_argument("--png", help="output PNG path")
-    p.add_argument("--npz", help="output .npz path (heights [nx, ny] m, x, y, start)")
+    p.add_argument("--png", type=out_file("--png", (".png", ".pdf", ".svg", ".jpg")), help="output PNG path")
+    p.add_argument("--npz", type=out_file("--npz", (".npz",)), help="output .npz path (heights [nx, ny] m, x, y, start)")
     args = p.parse_args(argv)
     if not args.png and not args.npz:
         p.error("give --png and/or --npz")
+    check_world_args(args)
     import jax
 
     from eetg_jax import terrain

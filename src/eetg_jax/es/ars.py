@@ -29,6 +29,8 @@ import jax.numpy as jnp
 from brax.training.acme import running_statistics, specs
 from flax import struct
 
+from eetg_jax.config import COUNT, POSITIVE, Range, check_ranges
+
 NormalizerState = running_statistics.RunningStatisticsState
 EvaluateFn = Callable[
     [jax.Array, jax.Array, NormalizerState], tuple[jax.Array, jax.Array, jax.Array]
@@ -56,6 +58,8 @@ class ARSConfig:
     rank_by: str = "max"  # "max": V2-t's max(r+, r-); "spread": |r+ - r-| / 2 (see above)
 
     def __post_init__(self):
+        check_ranges(self, "ars.", {"num_directions": Range(1, 1 << 24), "top_directions": COUNT,
+                                    "step_size": POSITIVE, "noise_std": POSITIVE})
         if not 0 < self.top_directions <= self.num_directions:
             raise ValueError(
                 f"top_directions={self.top_directions} must be in "

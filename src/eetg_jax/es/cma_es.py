@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 from evosax.algorithms import CMA_ES
 
+from eetg_jax.config import POSITIVE, Range, check_ranges
+
 
 @dataclasses.dataclass(frozen=True)
 class CMAConfig:
@@ -29,6 +31,10 @@ class CMAConfig:
     population_size: int = 4
     cells_per_candidate: int = 4
     std_init: float = 0.3
+
+    def __post_init__(self):
+        check_ranges(self, "cma.", {"population_size": Range(2, 1 << 20), "cells_per_candidate": Range(1, 80),
+                                    "std_init": POSITIVE})
 
 
 def negated_fitness(returns: jax.Array) -> jax.Array:

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from eetg_jax import terrain, tg
+from eetg_jax.config import FRACTION, NON_NEGATIVE, Range, check_ranges
 from eetg_jax.qd import emitters
 from eetg_jax.qd.repertoire import Repertoire, add, init_repertoire, qd_metrics
 
@@ -52,6 +53,11 @@ class MEConfig:
     p_same_type: float = 0.7
     init_fraction: float = 0.1
     qd_offset: float = -1000.0
+
+    def __post_init__(self):
+        check_ranges(self, "me.", {"batch_size": Range(1, 1 << 24), "iso_sigma": NON_NEGATIVE,
+                                   "line_sigma": NON_NEGATIVE, "p_same_type": FRACTION,
+                                   "init_fraction": Range(0.0, 1.0, lo_open=True), "qd_offset": Range()})
 
     @property
     def num_init_cells(self) -> int:
