@@ -69,11 +69,11 @@ def out_file(name: str, suffixes: tuple[str, ...]):
     def parse(s: str) -> str:
         p = Path(s)
         if p.suffix.lower() not in suffixes:
-            raise argparse.ArgumentTypeError(f"{name} {s!r}: unknown file type; allowed: {', '.join(suffixes)}")
+            raise argparse.ArgumentTypeError(f"{s!r}: unknown file type; allowed: {', '.join(suffixes)}")
         if p.is_dir():
-            raise argparse.ArgumentTypeError(f"{name} {s!r} is a directory")
+            raise argparse.ArgumentTypeError(f"{s!r} is a directory")
         if not p.resolve().parent.is_dir():
-            raise argparse.ArgumentTypeError(f"{name} {s!r}: directory {str(p.resolve().parent)!r} does not exist")
+            raise argparse.ArgumentTypeError(f"{s!r}: directory {str(p.resolve().parent)!r} does not exist")
         return s
 
     return parse

@@ -34,7 +34,7 @@ def main(argv):
 
     results = driver.collect(Path(args.runs_root), args.replications, args.num_devices)
     if not results:
-        raise SystemExit(f"no finished runs (summary.json) under {args.runs_root}")
+        raise ValueError(f"no finished runs (summary.json) under {args.runs_root}")
     out = Path(args.results)
     out.mkdir(parents=True, exist_ok=True)
     reeval = None
