@@ -120,10 +120,9 @@ class RunDir:
         for step in steps:
             try:
                 out = self.ckpt.restore(step, args=args)
-                meta = out["meta"]
-                if not isinstance(meta, dict) or not {"position", "rows", "evaluations"} <= set(meta):
-                    raise ValueError("its metadata lacks position/rows/evaluations")
-                return out["state"], meta
+                if not isinstance(out["meta"], dict):
+                    raise ValueError("its metadata is not a JSON object")
+                return out["state"], out["meta"]
             except Exception as e:  # orbax raises many types for damaged files
                 reason = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
                 self._set_aside(step)
