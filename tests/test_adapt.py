@@ -178,12 +178,13 @@ def _cli(*args):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--trials", "0"], "--trials must be > 0"),
-    (["--replications", "-1"], "--replications must be > 0"),
+    (["--trials", "0"], "argument --trials: 0 out of range; allowed: 1.."),
+    (["--replications", "-1"], "argument --replications: -1 out of range; allowed: 1.."),
     (["--prior", "nearest"], "invalid choice"),
     (["--bogus"], "unrecognized arguments"),
 ])
 def test_adapt_bad_options(tmp_path, args, message):
+    (tmp_path / "config.json").write_text(json.dumps({"algorithm": "eetg"}))  # the option is what is wrong
     r = _cli(str(tmp_path), *args)
     assert r.returncode == 2 and message in r.stderr
 
