@@ -194,3 +194,19 @@ def test_adapt_needs_a_finished_repertoire(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"algorithm": "eetg"}))
     r = _cli(str(tmp_path))
     assert r.returncode == 2 and "no finished repertoire" in r.stderr.strip().splitlines()[-1]
+
+
+def test_cheap_study_over_a_subset_of_cells(tiny_run, tiny_rep):
+    """--cells-per-type 1: a map over 4 cells plus each elite in its own cell, 4 unseen
+    worlds; the priors and choices come from the subset."""
+    from eetg_jax.adapt.driver import adapt
+
+    cells = transfer.map_cells(jax.random.key(0), 1)
+    assert cells.shape == (4,) and np.array_equal(cells // terrain.NUM_VARIANTS, np.arange(4))
+    assert np.array_equal(transfer.map_cells(jax.random.key(0), 20), np.arange(K))
+    s = adapt(tiny_run, trials=2, replications=1, cells_per_type=1, open_loop=False, recompute=True)
+    saved = np.load(tiny_run / "transfer.npz")
+    assert saved["policy"].shape == (K, 4, 1) and saved["own_policy"].shape == (K, 1)
+    np.testing.assert_allclose(saved["prior_own"], saved["own_policy"][:, 0], rtol=1e-6)
+    assert s["envs"] == 4 and s["map_cells"] == 4 and set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
+    assert "in 4 random cells" in (tiny_run / "adaptation.md").read_text()

@@ -19,7 +19,7 @@ from eetg_jax import report
 from eetg_jax.algorithms import base
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
-from eetg_jax.evaluation import per_type_medians
+from eetg_jax.evaluation import elite_walk_check, per_type_medians, policy_beats_tg
 from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, run_phases
 
 SMALL_BUDGET_SCALE = 2e-4
@@ -123,6 +123,11 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
                                  "generations": int(state.me.generation)}
     if evaluate:
         summary["evaluation"] = evaluate_run(run.path, cfg=cfg, pieces=pieces, state=state)
+        if isinstance(state, GridPolicyState):
+            summary["elite_walk"] = elite_walk_check(pieces.env, state.me.repertoire.genotypes,
+                                                     state.me.repertoire.fitnesses, seed=cfg.seed)
+            ev = summary["evaluation"]
+            summary["policy_beats_tg"] = policy_beats_tg(ev["median_return"], ev["median_return_tg_only"])
     run.write_json("summary.json", summary)
     return {**summary, "state": state}
 

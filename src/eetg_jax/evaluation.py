@@ -79,3 +79,37 @@ def fill_empty(genotypes: np.ndarray, fitnesses: np.ndarray) -> np.ndarray:
         pool = same or list(np.where(ok)[0])
         out[c] = genotypes[max(pool, key=lambda i: fitnesses[i])]
     return out
+
+
+WALK_SECONDS = 5.0
+WALK_DISTANCE = 0.3  # m in WALK_SECONDS: a gait that walks, not a pronk in place
+
+
+def elite_walk_check(env: A1Env, genotypes, fitnesses, seconds: float = WALK_SECONDS,
+                     min_distance: float = WALK_DISTANCE, seed: int = 0) -> dict:
+    """Each cell's elite TG (empty cells: the type's best, as deployed) rolled out open
+    loop for ``seconds`` in its own cell at the nominal parameter (issue 13, item 7).
+
+    Returns the cells of the 60 non-beam cells whose elite walks ``min_distance`` or
+    more, the beams (of 20) it stays on (does not fall), the median distance per type,
+    and the per-cell distances and falls [80].
+    """
+    genotypes = fill_empty(np.asarray(genotypes), np.asarray(fitnesses))
+    steps = int(round(seconds / env.config.ctrl_dt))
+    cells = jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32)
+    tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise=False)
+    res = R.make_rollout(env, num_steps=steps)(jnp.asarray(genotypes), tasks, keys, cells)
+    dist, fell = np.asarray(res.distance_x), np.asarray(res.fell | res.nan)
+    beam = np.arange(terrain.NUM_CELLS) // terrain.NUM_VARIANTS == terrain.NUM_TYPES - 1
+    d = dist.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)
+    return {"seconds": seconds, "min_distance": min_distance,
+            "walking_non_beam": int(np.sum((dist >= min_distance) & ~beam)), "non_beam": int(np.sum(~beam)),
+            "beams_stayed_on": int(np.sum(~fell & beam)), "beams": int(np.sum(beam)),
+            "median_distance": {n: round(float(np.median(d[i])), 3) for i, n in enumerate(terrain.ENV_TYPES)},
+            "distance": np.round(dist, 3).tolist(), "fell": fell.tolist()}
+
+
+def policy_beats_tg(median_policy: dict[str, float], median_tg: dict[str, float]) -> dict:
+    """Types on which the policy's evaluation median beats the elite TGs' alone."""
+    beats = {t: bool(median_policy[t] > median_tg[t]) for t in median_policy}
+    return {"types_beaten": int(sum(beats.values())), "types": len(beats), "beats": beats}

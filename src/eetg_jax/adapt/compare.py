@@ -27,9 +27,11 @@ FIXED = ("oracle", "type_oracle", "best_average")
 SEARCHES = ("ite", "random")
 
 
-def unseen_envs(key, envs_per_cell: int):
-    """(cells [M], (tasks, terrain keys)) for M = 80 x envs_per_cell noisy worlds."""
-    cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), envs_per_cell)
+def unseen_envs(key, envs_per_cell: int, cells=None):
+    """(cells [M], (tasks, terrain keys)) for M = len(cells) x envs_per_cell noisy worlds
+    (cells: default all 80)."""
+    cells = jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32) if cells is None else jnp.asarray(cells, jnp.int32)
+    cells = jnp.tile(cells, envs_per_cell)
     tasks, keys = R.cell_batch(cells, key, noise=True)
     return cells, (tasks, keys)
 
@@ -52,12 +54,14 @@ def make_trial_fn(player: Player, genotypes, policy_params: Any = None):
     return trial
 
 
-def fixed_choices(t: np.ndarray, valid: np.ndarray, cells: np.ndarray) -> dict[str, np.ndarray]:
-    """Elite index per environment [M] of each fixed baseline, from the map T [80, 80, R]."""
+def fixed_choices(t: np.ndarray, valid: np.ndarray, cells: np.ndarray, map_cells=None) -> dict[str, np.ndarray]:
+    """Elite index per environment [M] of each fixed baseline, from the map T [80, C, R]
+    over ``map_cells`` (default: the full 80 x 80 map)."""
     m = np.where(valid[:, None], mean_map(t), -np.inf)
     m = np.where(np.isfinite(m), m, -np.inf)
     v = terrain.NUM_VARIANTS
-    by_type = np.stack([m[:, k * v:(k + 1) * v].mean(axis=1) for k in range(terrain.NUM_TYPES)], axis=1)
+    col_type = (np.arange(terrain.NUM_CELLS) if map_cells is None else np.asarray(map_cells)) // v
+    by_type = np.stack([m[:, col_type == k].mean(axis=1) for k in range(terrain.NUM_TYPES)], axis=1)
     types = cells // v
     return {"oracle": cells.astype(np.int32), "type_oracle": np.argmax(by_type, axis=0)[types].astype(np.int32),
             "best_average": np.full(cells.shape, np.argmax(m.mean(axis=1)), np.int32)}

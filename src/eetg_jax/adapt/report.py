@@ -30,14 +30,21 @@ def write_csv(pct: dict, path: Path) -> None:
                 w.writerow([name, method, 1, f"{float(row[method]):.2f}", f"{row['oracle_median']:.4f}"])
 
 
+def _worlds(info: dict) -> str:
+    if info.get("map_cells", terrain.NUM_CELLS) == terrain.NUM_CELLS:
+        return f"{info['envs'] // terrain.NUM_CELLS} per cell"
+    return f"in {info['env_cells']} random cells, {info['env_cells'] // terrain.NUM_TYPES} per type"
+
+
 def markdown(pct: dict, info: dict, ks=(1, 2, 3, 5, 10)) -> str:
     """The summary table: % of the oracle's median return per type, and trials to 90 %."""
     n = len(next(iter(pct.values()))["ite"])
     ks = [k for k in ks if k <= n]
     lines = [f"# Trial and error on unseen environments ({info['run']})", "",
-             f"{info['envs']} unseen worlds ({info['envs'] // terrain.NUM_CELLS} per cell, noisy parameter, fresh "
-             f"terrain), up to {n} trials (one episode each); prior `{info['prior']}`, transfer map with "
-             f"{info['replications']} replication(s); {info['device']}.", "",
+             f"{info['envs']} unseen worlds ({_worlds(info)}, noisy parameter, fresh "
+             f"terrain), up to {n} trials (one episode each); prior `{info['prior']}`, transfer map over "
+             f"{info.get('map_cells', terrain.NUM_CELLS)} cells with {info['replications']} replication(s); "
+             f"{info['device']}.", "",
              "% of the cell oracle's median return, per type (ITE and random: best after k trials).", "",
              "| type | oracle median | " + " | ".join(f"ITE k={k}" for k in ks) + " | ITE trials to 90 % | "
              + " | ".join(f"random k={k}" for k in (1, 5) if k <= n) + " | type oracle | best on average |",

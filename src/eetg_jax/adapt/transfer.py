@@ -44,6 +44,20 @@ class Player:
         return jnp.where(res.nan, jnp.nan, res.ret)
 
 
+def _play_pairs(player: Player, genotypes, elites, world_cells, tasks, keys, policy_params, batch: int) -> np.ndarray:
+    """Returns [n] of elite ``elites[i]`` in world i, in batches of ``batch`` (the last
+    one padded by wrapping, so one compile per batch size)."""
+    n = elites.shape[0]
+    out = []
+    for start in range(0, n, batch):
+        idx = jnp.arange(start, start + batch) % n
+        world = jnp.asarray(idx)
+        task = jax.tree.map(lambda a: a[world], tasks)
+        out.append(np.asarray(player.play(genotypes[elites[world]], task, keys[world], world_cells[world],
+                                          policy_params)))
+    return np.concatenate(out)[:n]
+
+
 def transfer_map(player: Player, key, genotypes, replications: int, policy_params: Any = None,
                  cells=None, batch_size: int = 320) -> np.ndarray:
     """Returns T [E, C, R] for genotypes [E, 5] in cells [C] (default all 80).
@@ -58,15 +72,34 @@ def transfer_map(player: Player, key, genotypes, replications: int, policy_param
     world_cells = jnp.tile(cells, replications)  # world w = r * C + j
     tasks, keys = R.cell_batch(world_cells, key, noise=True)
     n = e * c * replications
-    batch = min(batch_size, n)
-    out = []
-    for start in range(0, n, batch):
-        idx = jnp.arange(start, start + batch) % n
-        elite, world = idx // (c * replications), idx % (c * replications)
-        task = jax.tree.map(lambda a: a[world], tasks)
-        out.append(np.asarray(player.play(genotypes[elite], task, keys[world], world_cells[world], policy_params)))
-    flat = np.concatenate(out)[:n].reshape(e, replications, c)
-    return np.transpose(flat, (0, 2, 1))
+    idx = jnp.arange(n)
+    elite, world = idx // (c * replications), idx % (c * replications)
+    ret = _play_pairs(player, genotypes, elite, world_cells[world], jax.tree.map(lambda a: a[world], tasks),
+                      keys[world], policy_params, min(batch_size, n))
+    return np.transpose(ret.reshape(e, replications, c), (0, 2, 1))
+
+
+def own_cell_returns(player: Player, key, genotypes, replications: int, policy_params: Any = None,
+                     batch_size: int = 320) -> np.ndarray:
+    """[80, R]: elite i in its own cell i (noisy worlds): the diagonal of the full map,
+    for a map over a subset of cells (``map_cells``)."""
+    genotypes = jnp.asarray(genotypes, jnp.float32)
+    world_cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), replications)  # r * 80 + i
+    tasks, keys = R.cell_batch(world_cells, key, noise=True)
+    n = world_cells.shape[0]
+    ret = _play_pairs(player, genotypes, world_cells, world_cells, tasks, keys, policy_params, min(batch_size, n))
+    return ret.reshape(replications, terrain.NUM_CELLS).T
+
+
+def map_cells(key, per_type: int) -> np.ndarray:
+    """[4 x per_type] cells, sorted: per_type distinct random variants of each type (all
+    80 for per_type >= 20)."""
+    v = terrain.NUM_VARIANTS
+    if per_type >= v:
+        return np.arange(terrain.NUM_CELLS, dtype=np.int32)
+    keys = jax.random.split(key, terrain.NUM_TYPES)
+    picks = [t * v + np.sort(np.asarray(jax.random.permutation(keys[t], v))[:per_type]) for t in range(terrain.NUM_TYPES)]
+    return np.concatenate(picks).astype(np.int32)
 
 
 def mean_map(t: np.ndarray) -> np.ndarray:
@@ -77,20 +110,23 @@ def mean_map(t: np.ndarray) -> np.ndarray:
     return np.where(n > 0, s / np.maximum(n, 1), np.nan)
 
 
-def prior_mean(t: np.ndarray, kind: str = "own") -> np.ndarray:
-    """Prior expected return [80] of each elite from a full 80 x 80 map.
+def prior_mean(t: np.ndarray, kind: str = "own", cells=None, own=None) -> np.ndarray:
+    """Prior expected return [80] of each elite from a map T [80, C, R] over ``cells``
+    (default: the full 80 x 80 map).
 
     ``own``: its own-cell return (M-BOA's prior: the repertoire's fitness, here under
-    the deployed policy). ``type``: its mean over the 20 cells of its own type."""
+    the deployed policy): the map's diagonal, or ``own`` [80, R] (own_cell_returns) for a
+    map over a subset. ``type``: its mean over the map's cells of its own type."""
     if kind not in PRIORS:
         raise ValueError(f"unknown prior {kind!r}; allowed: {', '.join(PRIORS)}")
     m = mean_map(t)
     if kind == "own":
-        return np.diag(m).copy()
+        return mean_map(np.asarray(own)) if own is not None else np.diag(m).copy()
     v = terrain.NUM_VARIANTS
-    typ = np.arange(terrain.NUM_CELLS) // v
+    col_type = (np.arange(terrain.NUM_CELLS) if cells is None else np.asarray(cells)) // v
+    typ = np.arange(m.shape[0]) // v
     with np.errstate(invalid="ignore"):
-        return np.array([np.nanmean(m[i, typ[i] * v:(typ[i] + 1) * v]) for i in range(m.shape[0])])
+        return np.array([np.nanmean(m[i, col_type == typ[i]]) for i in range(m.shape[0])])
 
 
 def gp_scales(t: np.ndarray, prior: np.ndarray, valid: np.ndarray) -> tuple[float, float, float]:

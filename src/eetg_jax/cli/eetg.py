@@ -33,3 +33,9 @@ def main(argv):
     print(json.dumps({"run_dir": run_dir, "wall_seconds": s["wall_seconds"], "episodes": s["episodes"],
                       "coverage": me.get("coverage"), "qd_score": me.get("qd_score"),
                       "final_ars_mean_return": s["final"].get("mean_return"), **s.get("evaluation", {})}, indent=2))
+    if "elite_walk" in s:
+        w, b = s["elite_walk"], s["policy_beats_tg"]
+        print(f"Elites rolled out {w['seconds']:g} s in their own cells: {w['walking_non_beam']}/{w['non_beam']} "
+              f"non-beam cells walk >= {w['min_distance']} m (target 40), {w['beams_stayed_on']}/{w['beams']} beams "
+              f"stayed on (target 10); the policy's median beats the elite TG alone on {b['types_beaten']}/"
+              f"{b['types']} types" + "".join(f", not on {t}" for t, v in b["beats"].items() if not v) + ".")
