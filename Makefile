@@ -25,7 +25,9 @@ test: $(STAMP)
 # The run goes to EETG_RUN; its adaptation summary (transfer map + trial and error,
 # issue 15) is printed at the end. ADAPT_ARGS are passed to `adapt`.
 EETG_RUN ?= runs/eetg-small-s0
-ADAPT_ARGS ?=
+# The small default: the map over 1 random cell per type (+ each elite in its own cell), policy
+# only, 4 unseen worlds, 5 trials (about 2-3 min on 2 CPU cores); `adapt` alone runs the full 80 x 80 study.
+ADAPT_ARGS ?= --cells-per-type 1 --no-open-loop --trials 5
 eetg: $(STAMP)
 	$(BIN)/python -m eetg_jax eetg --run-dir $(EETG_RUN) $(ARGS)
 	$(BIN)/python -m eetg_jax adapt $(EETG_RUN) $(ADAPT_ARGS)

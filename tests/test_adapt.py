@@ -114,7 +114,7 @@ def tiny_run(tmp_path_factory):
     from eetg_jax import driver
 
     cfg = driver.resolve_config("eetg", "small", 0, None, (
-        "env.episode_seconds=1", "tg_episodes=24", "me.batch_size=16", "me_chunk=1", "policy_episodes=16",
+        "env.episode_seconds=1", "tg_episodes=24", "me.batch_size=16", "me.init_fraction=0.1", "me_chunk=1", "policy_episodes=16",
         "ars.num_directions=4", "ars.top_directions=2", "ars_chunk=2", "eval_batch=40"))
     path = tmp_path_factory.mktemp("adapt") / "run"
     driver.run_algorithm("eetg", cfg, str(path), progress=False, evaluate=False)

@@ -162,3 +162,16 @@ def test_cell_controller_is_what_the_run_deploys(full_run):
         np.testing.assert_array_equal(np.asarray(flat), np.asarray(ars_state.policy_params))
         np.testing.assert_array_equal(np.asarray(norm.mean), np.asarray(ars_state.normalizer.mean))
         assert net.num_params == flat.shape[0] and cfg == CFG
+
+
+def test_elite_walk_check_figures(full_run, pieces):
+    """The item-7 figures of a grid: walking non-beam cells, beams stayed on (0.5 s here)."""
+    from eetg_jax.evaluation import elite_walk_check, policy_beats_tg
+
+    rep = full_run[1]["state"].me.repertoire
+    w = elite_walk_check(pieces.env, rep.genotypes, rep.fitnesses, seconds=0.5)
+    assert (w["non_beam"], w["beams"], len(w["distance"]), len(w["fell"])) == (60, 20, 80, 80)
+    assert 0 <= w["walking_non_beam"] <= 60 and 0 <= w["beams_stayed_on"] <= 20
+    assert set(w["median_distance"]) == {"slope", "stairs", "uneven", "beam"}
+    b = policy_beats_tg({"slope": 2.0, "beam": 1.0}, {"slope": 1.0, "beam": 1.0})
+    assert (b["types_beaten"], b["types"], b["beats"]["beam"]) == (1, 2, False)

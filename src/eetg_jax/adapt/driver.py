@@ -79,8 +79,9 @@ def load_or_make_maps(rep, player, run: Path, replications: int, recompute: bool
                                                            rep.policy_params, cells=cells, batch_size=rep.eval_batch)}
     own = None
     if not full:  # the diagonal, in worlds of its own (key + 1)
+        batch = min(rep.eval_batch, terrain.NUM_CELLS * cells.shape[0] * replications)  # the map's: one compile
         own = transfer.own_cell_returns(player, jax.random.fold_in(key, 1), rep.genotypes, replications,
-                                        rep.policy_params, batch_size=rep.eval_batch)
+                                        rep.policy_params, batch_size=batch)
         maps["own_policy"] = own
     if open_loop:
         maps["open_loop"] = transfer.transfer_map(player, key, rep.genotypes, replications, cells=cells,

@@ -86,8 +86,8 @@ def own_cell_returns(player: Player, key, genotypes, replications: int, policy_p
     genotypes = jnp.asarray(genotypes, jnp.float32)
     world_cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), replications)  # r * 80 + i
     tasks, keys = R.cell_batch(world_cells, key, noise=True)
-    n = world_cells.shape[0]
-    ret = _play_pairs(player, genotypes, world_cells, world_cells, tasks, keys, policy_params, min(batch_size, n))
+    # batch_size as given (padded by wrapping): pass the map's batch to share its compile
+    ret = _play_pairs(player, genotypes, world_cells, world_cells, tasks, keys, policy_params, batch_size)
     return ret.reshape(replications, terrain.NUM_CELLS).T
 
 

@@ -119,6 +119,18 @@ class GridConfig:
         return chunk_plan(self.policy_episodes // (2 * self.ars.num_directions), self.ars_chunk)
 
 
+# EETG's small preset (CPU, `make eetg`), over the grid defaults (issue 13, item 7;
+# docs/choices.md, "The small preset"): 5 s episodes (2 s barely pay walking over
+# standing), half the cells seeded at random (stepping stones of every type at once),
+# 32 generations of 32 with a 5x wider Iso noise, and an equal policy budget.
+GRID_SMALL = dict(
+    env=EnvConfig(episode_seconds=5.0),
+    me=qd.MEConfig(batch_size=32, iso_sigma=0.05, line_sigma=0.1, init_fraction=0.5, qd_offset=-100.0),
+    tg_episodes=1_064,  # 40 random + 32 x 32 offspring
+    policy_episodes=1_024,  # 32 iterations x 32 rollouts
+    eval_replications=2,
+)
+
 # The paper preset of a grid run, over the small defaults.
 GRID_PAPER = dict(
     env=EnvConfig(episode_seconds=5.0),

@@ -27,7 +27,7 @@ class EETGConfig(base.GridConfig):
 
 def presets() -> dict[str, EETGConfig]:
     """Named configurations: ``small`` (CPU, minutes) and ``paper`` (Table I budgets)."""
-    return {"small": EETGConfig(), "paper": EETGConfig(**base.GRID_PAPER)}
+    return {"small": EETGConfig(**base.GRID_SMALL), "paper": EETGConfig(**base.GRID_PAPER)}
 
 
 def make_phases(config: EETGConfig, pieces: Pieces) -> list[Phase]:
