@@ -31,6 +31,7 @@ ADAPT_ARGS ?= --cells-per-type 1 --no-open-loop --trials 5
 eetg: $(STAMP)
 	$(BIN)/python -m eetg_jax eetg --run-dir $(EETG_RUN) $(ARGS)
 	$(BIN)/python -m eetg_jax adapt $(EETG_RUN) $(ADAPT_ARGS)
+	@$(BIN)/python -c "from eetg_jax.cli.eetg import print_figures; print_figures('$(EETG_RUN)')"
 
 baselines: $(STAMP)
 	$(BIN)/python -m eetg_jax baselines $(ARGS)

@@ -73,7 +73,7 @@ def load_or_make_maps(rep, player, run: Path, replications: int, recompute: bool
         saved = dict(np.load(path))
         if (saved["policy"].shape[-1] == replications and ("open_loop" in saved or not open_loop)
                 and _same_cells(saved, cells)):
-            return saved
+            return {"cells": cells, **saved}  # maps saved before subsets were offered: all 80
     key = jax.random.key(rep.seed + 20_000)  # the same worlds with and without the policy
     maps = {"cells": cells, "policy": transfer.transfer_map(player, key, rep.genotypes, replications,
                                                            rep.policy_params, cells=cells, batch_size=rep.eval_batch)}

@@ -34,8 +34,22 @@ def main(argv):
                       "coverage": me.get("coverage"), "qd_score": me.get("qd_score"),
                       "final_ars_mean_return": s["final"].get("mean_return"), **s.get("evaluation", {})}, indent=2))
     if "elite_walk" in s:
-        w, b = s["elite_walk"], s["policy_beats_tg"]
-        print(f"Elites rolled out {w['seconds']:g} s in their own cells: {w['walking_non_beam']}/{w['non_beam']} "
-              f"non-beam cells walk >= {w['min_distance']} m (target 40), {w['beams_stayed_on']}/{w['beams']} beams "
-              f"stayed on (target 10); the policy's median beats the elite TG alone on {b['types_beaten']}/"
-              f"{b['types']} types" + "".join(f", not on {t}" for t, v in b["beats"].items() if not v) + ".")
+        print(figures_line(s))
+
+
+def figures_line(s: dict) -> str:
+    """Issue 13 item 7's three figures from a grid run's summary."""
+    w, b = s["elite_walk"], s["policy_beats_tg"]
+    return (f"Elites rolled out {w['seconds']:g} s in their own cells: {w['walking_non_beam']}/{w['non_beam']} "
+            f"non-beam cells walk >= {w['min_distance']} m (target 40), {w['beams_stayed_on']}/{w['beams']} beams "
+            f"stayed on (target 10); the policy's median beats the elite TG alone on {b['types_beaten']}/"
+            f"{b['types']} types" + "".join(f", not on {t}" for t, v in b["beats"].items() if not v) + ".")
+
+
+def print_figures(run_dir) -> None:
+    """Prints figures_line of a finished run (the last line of `make eetg`)."""
+    from pathlib import Path
+
+    s = json.loads((Path(run_dir) / "summary.json").read_text())
+    if "elite_walk" in s:
+        print(figures_line(s))
