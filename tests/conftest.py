@@ -23,9 +23,9 @@ def env():
     return A1Env(EnvConfig(episode_seconds=5.0))
 
 
-@pytest.fixture(scope="session")
-def open_loop(env):
-    """Runs open-loop TGs over a batch of exactly 80 worlds (one compile)."""
+def open_loop_runner(env):
+    """Runs open-loop TGs of ``env`` (either backend) over a batch of exactly 80 worlds
+    (one compile)."""
     ro = R.make_rollout(env)
 
     def run(genotypes, cells, seed=0, noise=False):
@@ -35,6 +35,11 @@ def open_loop(env):
         return jax.tree.map(np.asarray, ro(genotypes, tasks, keys, cells))
 
     return run
+
+
+@pytest.fixture(scope="session")
+def open_loop(env):
+    return open_loop_runner(env)
 
 
 @pytest.fixture(scope="session")

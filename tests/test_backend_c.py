@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from conftest import genotype
+from conftest import genotype, open_loop_runner
 from eetg_jax import rollout as R
 from eetg_jax import rollout_c as RC
 from eetg_jax import terrain
@@ -108,15 +108,7 @@ def _c_states(c_env, genotypes, tasks, keys, cells):
 
 @pytest.fixture(scope="session")
 def c_open_loop(c_env):
-    ro = R.make_rollout(c_env)
-
-    def run(g, cells, seed=0, noise=False):
-        g = jnp.broadcast_to(jnp.asarray(g, jnp.float32), (80, 5))
-        cells = jnp.broadcast_to(jnp.asarray(cells, jnp.int32), (80,))
-        tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise)
-        return jax.tree.map(np.asarray, ro(g, tasks, keys, cells))
-
-    return run
+    return open_loop_runner(c_env)
 
 
 @pytest.mark.parametrize("spec", [STAND, STEP])
