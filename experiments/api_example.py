@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import qd, terrain, tg
-from eetg_jax.scoring import make_tg_scoring_fn
 from eetg_jax.config import EnvConfig
 from eetg_jax.env import A1Env
+from eetg_jax.scoring import make_tg_scoring_fn
 from eetg_jax.utils import enable_compile_cache
 
 
@@ -29,11 +29,15 @@ def main():
         return (f1 + f2) / 2, e1  # NaN in either draw stays NaN: never inserted
 
     config = qd.MEConfig(batch_size=32, qd_offset=-100.0)
-    state, _ = jax.jit(functools.partial(qd.me_init, scoring_fn=robust, config=config))(jax.random.key(0))
+    state, _ = jax.jit(functools.partial(qd.me_init, scoring_fn=robust, config=config))(
+        jax.random.key(0)
+    )
     scan = jax.jit(functools.partial(qd.me_scan, scoring_fn=robust, config=config, num_steps=4))
     for i in range(3):
         state, metrics = scan(jax.random.key(i + 1), state)
-        print(f"chunk {i}: coverage {float(metrics['coverage'][-1]):.3f}  max fitness {float(metrics['max_fitness'][-1]):.3f}")
+        print(
+            f"chunk {i}: coverage {float(metrics['coverage'][-1]):.3f}  max fitness {float(metrics['max_fitness'][-1]):.3f}"
+        )
     rep = state.repertoire
     best = int(jnp.argmax(rep.fitnesses))
     print("best cell", terrain.cell_name(best), "TG", tg.format_tg(np.asarray(rep.genotypes[best])))

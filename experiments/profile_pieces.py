@@ -25,11 +25,11 @@ from mujoco import mjx
 
 from eetg_jax import kinematics, terrain, tg
 from eetg_jax import rollout as R
-from eetg_jax.scoring import policy_fn
 from eetg_jax.config import EnvConfig
 from eetg_jax.env import A1Env, load_mj_model
 from eetg_jax.es import ars
 from eetg_jax.networks import make_policy_network
+from eetg_jax.scoring import policy_fn
 
 
 def timed(fn, *args, repeats=3):
@@ -89,21 +89,45 @@ def main():
         if name not in want:
             return
         c, t = timed(fn, *args)
-        rows[name] = {"compile_s": round(c, 1), "wall_s": round(t, 4), "physics_steps_per_s": round(steps / t)}
-        print(f"{name:>12}: {steps / t:>12,.0f} physics steps/s  ({t:.3f} s, compile {c:.1f} s)", flush=True)
+        rows[name] = {
+            "compile_s": round(c, 1),
+            "wall_s": round(t, 4),
+            "physics_steps_per_s": round(steps / t),
+        }
+        print(
+            f"{name:>12}: {steps / t:>12,.0f} physics steps/s  ({t:.3f} s, compile {c:.1f} s)",
+            flush=True,
+        )
 
     env = A1Env(cfg)
     record("full", R.make_rollout(env), x, tasks, keys, cells)
     net = make_policy_network(env.observation_size, env.action_size)
     params = jax.vmap(net.init)(jax.random.split(jax.random.key(2), B)) * 1.0
-    norm = ars.ars_init(jax.random.key(0), env.observation_size, net.num_params, ars.ARSConfig()).normalizer
-    record("policy", R.make_rollout(env, policy_fn=policy_fn(net), params_axis=(0, None)), x, tasks, keys, cells, (params, norm))
+    norm = ars.ars_init(
+        jax.random.key(0), env.observation_size, net.num_params, ars.ARSConfig()
+    ).normalizer
+    record(
+        "policy",
+        R.make_rollout(env, policy_fn=policy_fn(net), params_axis=(0, None)),
+        x,
+        tasks,
+        keys,
+        cells,
+        (params, norm),
+    )
     reset = jax.jit(jax.vmap(env.reset))
     states = reset(x, tasks, keys, cells)
     if "reset" in want:
         c, t = timed(reset, x, tasks, keys, cells)
-        rows["reset"] = {"compile_s": round(c, 1), "wall_s": round(t, 4), "share_of_full": round(t / rows["full"]["wall_s"], 4)}
-        print(f"{'reset':>12}: {t:.4f} s per batch ({100 * t / rows['full']['wall_s']:.2f} % of a full episode)", flush=True)
+        rows["reset"] = {
+            "compile_s": round(c, 1),
+            "wall_s": round(t, 4),
+            "share_of_full": round(t / rows["full"]["wall_s"], 4),
+        }
+        print(
+            f"{'reset':>12}: {t:.4f} s per batch ({100 * t / rows['full']['wall_s']:.2f} % of a full episode)",
+            flush=True,
+        )
     record("physics", physics_only(env, ctrl_steps * cfg.substeps), states)
     # Contacts off needs its own data: data made for the contact model keeps its contact
     # rows in the constraint arrays, and the solver would still iterate over them.
@@ -111,17 +135,28 @@ def main():
     m_nc.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     mx_nc = mjx.put_model(m_nc, impl="jax")
     d_nc = mjx.make_data(mx_nc)
-    states_nc = states.replace(data=jax.vmap(lambda d: d_nc.replace(qpos=d.qpos, qvel=d.qvel))(states.data))
+    states_nc = states.replace(
+        data=jax.vmap(lambda d: d_nc.replace(qpos=d.qpos, qvel=d.qvel))(states.data)
+    )
     if "nocontact" in want:
-        print(f"   nocontact: {d_nc._impl.efc_J.shape[0]} constraint rows "
-              f"(contact model: {states.data._impl.efc_J.shape[-2]})", flush=True)
+        print(
+            f"   nocontact: {d_nc._impl.efc_J.shape[0]} constraint rows "
+            f"(contact model: {states.data._impl.efc_J.shape[-2]})",
+            flush=True,
+        )
     record("nocontact", physics_only(env, ctrl_steps * cfg.substeps, mx_nc), states_nc)
     env_u = A1Env(dataclasses.replace(cfg, substep_unroll=4))
     record("unroll4", R.make_rollout(env_u), x, tasks, keys, cells)
     env_i1 = A1Env(dataclasses.replace(cfg, solver_iterations=1))
     record("solver_it1", R.make_rollout(env_i1), x, tasks, keys, cells)
-    out = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "batch": B, "seconds": a.seconds,
-           "xla_flags": os.environ.get("XLA_FLAGS", ""), "rows": rows}
+    out = {
+        "device": jax.devices()[0].device_kind,
+        "jax": jax.__version__,
+        "batch": B,
+        "seconds": a.seconds,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "rows": rows,
+    }
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=2)

@@ -11,15 +11,22 @@ TYPES = ("slope", "stairs", "uneven", "beam")
 def table(run: Path) -> str:
     s = json.loads((run / "summary.json").read_text())
     ep = s["episodes"]
-    lines = [f"`{run}` ({s['algorithm']}, {ep['total']:,} episodes on {s['device']}, "
-             f"{json.loads((run / 'config.json').read_text())['env']['episode_seconds']:g} s episodes):", "",
-             "| re-scored under | deployed | " + " | ".join(TYPES) + " |", "|---|---|" + "---:|" * len(TYPES)]
+    lines = [
+        f"`{run}` ({s['algorithm']}, {ep['total']:,} episodes on {s['device']}, "
+        f"{json.loads((run / 'config.json').read_text())['env']['episode_seconds']:g} s episodes):",
+        "",
+        "| re-scored under | deployed | " + " | ".join(TYPES) + " |",
+        "|---|---|" + "---:|" * len(TYPES),
+    ]
     for tag, r in s.get("sim_to_sim", {}).items():
         for what, suffix in (("TG + policy", ""), ("TG alone", "_tg_only")):
             if f"median_return{suffix}" not in r:
                 continue
-            cells = [f"{r[f'median_return{suffix}'][t]:.2f} -> {r[f'median_return{suffix}_reevaluated'][t]:.2f} "
-                     f"({r[f'gap{suffix}'][t]:+.2f})" for t in TYPES]
+            cells = [
+                f"{r[f'median_return{suffix}'][t]:.2f} -> {r[f'median_return{suffix}_reevaluated'][t]:.2f} "
+                f"({r[f'gap{suffix}'][t]:+.2f})"
+                for t in TYPES
+            ]
             lines.append(f"| `{' '.join(r['settings'])}` | {what} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -18,9 +18,13 @@ from eetg_jax.env import A1Env
 
 SETTINGS = {
     "kp100 kd(1,2,2) h-0.25": dict(kp=(100.0, 100.0, 100.0), kd=(1.0, 2.0, 2.0), foot_height=-0.25),
-    "kp(100,200,200) kd1 h-0.25": dict(kp=(100.0, 200.0, 200.0), kd=(1.0, 1.0, 1.0), foot_height=-0.25),
+    "kp(100,200,200) kd1 h-0.25": dict(
+        kp=(100.0, 200.0, 200.0), kd=(1.0, 1.0, 1.0), foot_height=-0.25
+    ),
     "kp100 kd(1,2,2) h-0.22": dict(kp=(100.0, 100.0, 100.0), kd=(1.0, 2.0, 2.0), foot_height=-0.22),
-    "kp(100,200,200) kd(1,2,2) h-0.27": dict(kp=(100.0, 200.0, 200.0), kd=(1.0, 2.0, 2.0), foot_height=-0.27),
+    "kp(100,200,200) kd(1,2,2) h-0.27": dict(
+        kp=(100.0, 200.0, 200.0), kd=(1.0, 2.0, 2.0), foot_height=-0.27
+    ),
 }
 
 
@@ -45,7 +49,10 @@ def main():
     print("| gait | swing | lift | " + " | ".join(names) + " |")
     print("|---|---|---|" + "---|" * len(names))
     for i, (g, s, l) in enumerate(grid):
-        vals = [f"{cols[n][0][i]:.2f}{' F' if cols[n][1][i] else ''} / {cols[n][2][i]:.1f}" for n in names]
+        vals = [
+            f"{cols[n][0][i]:.2f}{' F' if cols[n][1][i] else ''} / {cols[n][2][i]:.1f}"
+            for n in names
+        ]
         print(f"| {tg.GAIT_NAMES[g]} | {s} | {l} | " + " | ".join(vals) + " |")
 
 

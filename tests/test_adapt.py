@@ -56,7 +56,9 @@ def test_nan_trial_is_the_floor_and_gp_stays_finite():
     s = ite.ite_tell(ite.ite_init(p, CFG), jnp.int32(K - 1), jnp.float32(jnp.nan), p, CFG)
     assert float(s.observed[0]) == -7.0 and float(s.best_return) == -7.0
     assert np.all(np.isfinite(np.asarray(s.mean))) and np.all(np.isfinite(np.asarray(s.std)))
-    assert float(s.mean[K - 1]) < 0.0 and not bool(s.stopped)  # the failed elite is now expected to fail
+    assert float(s.mean[K - 1]) < 0.0 and not bool(
+        s.stopped
+    )  # the failed elite is now expected to fail
     rets, _ = ite.random_run(jax.random.key(0), p, lambda k, c: jnp.float32(jnp.nan), 3)
     assert np.all(np.asarray(rets) == -7.0)
 
@@ -64,12 +66,16 @@ def test_nan_trial_is_the_floor_and_gp_stays_finite():
 def test_invalid_candidates_are_never_tried_and_stopped_search_is_frozen():
     valid = np.zeros(K, bool)
     valid[:5] = True
-    _, p = _params(jnp.arange(K, dtype=jnp.float32), valid=valid)  # invalid ones have the best prior
+    _, p = _params(
+        jnp.arange(K, dtype=jnp.float32), valid=valid
+    )  # invalid ones have the best prior
     state, m = ite.ite_run(jax.random.key(0), p, lambda k, c: jnp.float32(1.0) * c, CFG)
     assert np.all(np.asarray(m["candidate"]) < 5)
     _, order = ite.random_run(jax.random.key(0), p, lambda k, c: jnp.float32(0.0), 5)
     assert sorted(np.asarray(order).tolist()) == [0, 1, 2, 3, 4]
-    frozen = ite.ite_tell(state.replace(stopped=jnp.bool_(True)), jnp.int32(0), jnp.float32(99.0), p, CFG)
+    frozen = ite.ite_tell(
+        state.replace(stopped=jnp.bool_(True)), jnp.int32(0), jnp.float32(99.0), p, CFG
+    )
     assert int(frozen.num_trials) == int(state.num_trials)
 
 
@@ -83,7 +89,9 @@ def test_ite_beats_random_on_simulated_returns():
     _, p = _params(prior, amplitude=float(jnp.std(true - prior)), noise=0.05, floor=0.0)
     cfg = ite.ITEConfig(max_trials=10, alpha=1.0)  # never stop early: compare full curves
     keys = jax.random.split(jax.random.key(2), n)
-    run = jax.jit(jax.vmap(lambda k, t: ite.ite_run(k, p, lambda kk, c: t[c], cfg)[1]["best_return"]))
+    run = jax.jit(
+        jax.vmap(lambda k, t: ite.ite_run(k, p, lambda kk, c: t[c], cfg)[1]["best_return"])
+    )
     rand = jax.jit(jax.vmap(lambda k, t: ite.random_run(k, p, lambda kk, c: t[c], 10)[0]))
     oracle = true.max(axis=1, keepdims=True)
     gap_ite = np.asarray(jnp.mean(oracle - run(keys, true), axis=0))
@@ -95,7 +103,7 @@ def test_ite_beats_random_on_simulated_returns():
 def test_priors_and_fixed_choices_from_a_map():
     t = np.zeros((K, K, 2), np.float32)
     t[np.arange(K), np.arange(K)] = 10.0  # every elite best in its own cell
-    t[3, :terrain.NUM_VARIANTS] = 5.0  # elite 3 is good on all slopes
+    t[3, : terrain.NUM_VARIANTS] = 5.0  # elite 3 is good on all slopes
     t[3, 3] = 10.0
     t[41, 0, 0] = np.nan
     assert transfer.prior_mean(t, "own")[3] == 10.0
@@ -113,9 +121,24 @@ def test_priors_and_fixed_choices_from_a_map():
 def tiny_run(tmp_path_factory):
     from eetg_jax import driver
 
-    cfg = driver.resolve_config("eetg", "small", 0, None, (
-        "env.episode_seconds=1", "tg_episodes=24", "me.batch_size=16", "me.init_fraction=0.1", "me_chunk=1", "policy_episodes=16",
-        "ars.num_directions=4", "ars.top_directions=2", "ars_chunk=2", "eval_batch=40"))
+    cfg = driver.resolve_config(
+        "eetg",
+        "small",
+        0,
+        None,
+        (
+            "env.episode_seconds=1",
+            "tg_episodes=24",
+            "me.batch_size=16",
+            "me.init_fraction=0.1",
+            "me_chunk=1",
+            "policy_episodes=16",
+            "ars.num_directions=4",
+            "ars.top_directions=2",
+            "ars_chunk=2",
+            "eval_batch=40",
+        ),
+    )
     path = tmp_path_factory.mktemp("adapt") / "run"
     driver.run_algorithm("eetg", cfg, str(path), progress=False, evaluate=False)
     return path
@@ -140,7 +163,13 @@ def test_transfer_map_pairs_worlds_and_matches_direct_rollouts(tiny_rep):
     from eetg_jax import rollout as R
 
     tasks, keys = R.cell_batch(jnp.tile(jnp.asarray(cells), 2), key, noise=True)  # world r * C + j
-    direct = player.play(jnp.asarray(g[[2, 2, 2, 2]]), tasks, keys, jnp.tile(jnp.asarray(cells), 2), rep.policy_params)
+    direct = player.play(
+        jnp.asarray(g[[2, 2, 2, 2]]),
+        tasks,
+        keys,
+        jnp.tile(jnp.asarray(cells), 2),
+        rep.policy_params,
+    )
     np.testing.assert_allclose(t[2].T.reshape(-1), np.asarray(direct), rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="replications"):
         transfer.transfer_map(player, key, g, 0)
@@ -152,8 +181,15 @@ def _fake_map(rep, path):
     rng = np.random.default_rng(0)
     f = np.nan_to_num(rep.fitness, nan=0.0)
     t = (f[:, None] + rng.normal(0, 0.3, (K, K)))[..., None].astype(np.float32)
-    np.savez(path / "transfer.npz", policy=t, open_loop=t, genotypes=rep.genotypes, fitness=rep.fitness,
-             prior_own=transfer.prior_mean(t, "own"), prior_type=transfer.prior_mean(t, "type"))
+    np.savez(
+        path / "transfer.npz",
+        policy=t,
+        open_loop=t,
+        genotypes=rep.genotypes,
+        fitness=rep.fitness,
+        prior_own=transfer.prior_mean(t, "own"),
+        prior_type=transfer.prior_mean(t, "type"),
+    )
 
 
 def test_adapt_writes_its_files(tiny_run, tiny_rep):
@@ -173,18 +209,27 @@ def test_adapt_writes_its_files(tiny_run, tiny_rep):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "eetg_jax", "adapt", *args], capture_output=True, text=True,
-                          timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "eetg_jax", "adapt", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--trials", "0"], "argument --trials: 0 out of range; allowed: 1.."),
-    (["--replications", "-1"], "argument --replications: -1 out of range; allowed: 1.."),
-    (["--prior", "nearest"], "invalid choice"),
-    (["--bogus"], "unrecognized arguments"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--trials", "0"], "argument --trials: 0 out of range; allowed: 1.."),
+        (["--replications", "-1"], "argument --replications: -1 out of range; allowed: 1.."),
+        (["--prior", "nearest"], "invalid choice"),
+        (["--bogus"], "unrecognized arguments"),
+    ],
+)
 def test_adapt_bad_options(tmp_path, args, message):
-    (tmp_path / "config.json").write_text(json.dumps({"algorithm": "eetg"}))  # the option is what is wrong
+    (tmp_path / "config.json").write_text(
+        json.dumps({"algorithm": "eetg"})
+    )  # the option is what is wrong
     r = _cli(str(tmp_path), *args)
     assert r.returncode == 2 and message in r.stderr
 
@@ -209,5 +254,7 @@ def test_cheap_study_over_a_subset_of_cells(tiny_run, tiny_rep):
     saved = np.load(tiny_run / "transfer.npz")
     assert saved["policy"].shape == (K, 4, 1) and saved["own_policy"].shape == (K, 1)
     np.testing.assert_allclose(saved["prior_own"], saved["own_policy"][:, 0], rtol=1e-6)
-    assert s["envs"] == 4 and s["map_cells"] == 4 and set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
+    assert (
+        s["envs"] == 4 and s["map_cells"] == 4 and set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
+    )
     assert "in 4 random cells" in (tiny_run / "adaptation.md").read_text()

@@ -41,9 +41,7 @@ def evaluate_fn(key, params_batch, normalizer):
     n = params_batch.shape[0] // 2
     starts = jax.random.uniform(key, (n, OBS_SIZE), minval=-1.0, maxval=1.0)
     starts = jnp.concatenate([starts, starts])
-    returns, obs = jax.vmap(rollout, in_axes=(0, None, 0))(
-        params_batch, normalizer, starts
-    )
+    returns, obs = jax.vmap(rollout, in_axes=(0, None, 0))(params_batch, normalizer, starts)
     obs = jnp.swapaxes(obs, 0, 1)  # [T, 2N, obs]
     return returns, obs, jnp.ones(obs.shape[:-1], bool)
 
@@ -151,9 +149,7 @@ def train(evaluate, iterations, config):
 
 
 def mean_return(state, num_starts=256):
-    starts = jax.random.uniform(
-        jax.random.key(99), (num_starts, OBS_SIZE), minval=-1, maxval=1
-    )
+    starts = jax.random.uniform(jax.random.key(99), (num_starts, OBS_SIZE), minval=-1, maxval=1)
     returns, _ = jax.vmap(rollout, in_axes=(None, None, 0))(
         state.policy_params, state.normalizer, starts
     )
@@ -221,7 +217,9 @@ def test_spread_ranking_sees_the_perturbation_not_the_cell():
     assert ars_mod._select_top(r_plus, r_minus, 1, "max").tolist() == [True, False]
     assert ars_mod._select_top(r_plus, r_minus, 1, "spread").tolist() == [False, True]
     # sigma_R over the pair-centred returns: adding a cell offset to a pair changes nothing
-    cfg = ARSConfig(num_directions=2, top_directions=2, step_size=0.1, noise_std=0.1, rank_by="spread")
+    cfg = ARSConfig(
+        num_directions=2, top_directions=2, step_size=0.1, noise_std=0.1, rank_by="spread"
+    )
     deltas = jnp.eye(2)
     a, _ = ars_update(jnp.zeros(2), deltas, jnp.array([1.0, 3.0, 0.0, 1.0]), cfg)
     b, _ = ars_update(jnp.zeros(2), deltas, jnp.array([101.0, 3.0, 100.0, 1.0]), cfg)

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import genotype, open_loop_runner
+
 from eetg_jax import rollout as R
 from eetg_jax import rollout_c as RC
 from eetg_jax import terrain
@@ -39,8 +39,14 @@ def _worlds(specs, variants=(19,)):
     beam's variants 0-2 are left out: there the feet stand on the beam's edge, a cliff
     between two heightfield samples, where the two engines' contacts differ (a slip of
     centimetres within 10 steps; the median-return test covers those cells)."""
-    cells = np.array([t * terrain.NUM_VARIANTS + (max(v, 10) if t == 3 else v)
-                      for t in range(terrain.NUM_TYPES) for v in variants], np.int32)
+    cells = np.array(
+        [
+            t * terrain.NUM_VARIANTS + (max(v, 10) if t == 3 else v)
+            for t in range(terrain.NUM_TYPES)
+            for v in variants
+        ],
+        np.int32,
+    )
     g = np.concatenate([np.tile(genotype(s), (cells.size, 1)) for s in specs])
     cells = jnp.asarray(np.tile(cells, len(specs)))
     tasks, keys = R.cell_batch(cells, jax.random.key(3), noise=False)
@@ -100,9 +106,15 @@ def _c_states(c_env, genotypes, tasks, keys, cells):
     _, q_t = jax.lax.scan(plan, s0.phase, None, length=PARITY_STEPS)
     phys = RC.physics_for(c_env.config)
     b, nv = genotypes.shape[0], c_env.mj_model.nv
-    q, _, _, _ = phys.simulate(np.asarray(s0.data.qpos, np.float64), np.zeros((b, nv)), np.zeros((b, nv)),
-                               np.swapaxes(np.asarray(q_t, np.float64), 0, 1), np.asarray(hfield),
-                               np.asarray(fp, np.float64), np.ones(b, bool))
+    q, _, _, _ = phys.simulate(
+        np.asarray(s0.data.qpos, np.float64),
+        np.zeros((b, nv)),
+        np.zeros((b, nv)),
+        np.swapaxes(np.asarray(q_t, np.float64), 0, 1),
+        np.asarray(hfield),
+        np.asarray(fp, np.float64),
+        np.ones(b, bool),
+    )
     return q
 
 
@@ -126,7 +138,9 @@ def test_policy_path_equals_open_loop_under_a_zero_policy_and_keeps_obs(c_env):
     genotypes, tasks, keys, cells = _worlds((STEP,))
     short = A1Env(dataclasses.replace(c_env.config, episode_seconds=0.2))
     a = R.make_rollout(short)(genotypes, tasks, keys, cells)
-    zero = R.make_rollout(short, policy_fn=lambda p, o: p * jnp.zeros(16), params_axis=None, keep_obs=True)
+    zero = R.make_rollout(
+        short, policy_fn=lambda p, o: p * jnp.zeros(16), params_axis=None, keep_obs=True
+    )
     b = zero(genotypes, tasks, keys, cells, jnp.float32(1.0))
     np.testing.assert_allclose(np.asarray(b.ret), np.asarray(a.ret), atol=1e-6)
     assert b.obs.shape == (short.config.episode_steps, 4, short.observation_size)
@@ -143,13 +157,26 @@ def test_a_mujoco_warning_is_flagged_like_a_nan(c_env):
     qvel = np.zeros((b, nv))
     qvel[0, 0] = 1e11
     targets = np.tile(qpos[:, None, 7:], (1, 3, 1))
-    q, v, _, _ = RC.physics_for(c_env.config).simulate(qpos, qvel, np.zeros((b, nv)), targets, np.asarray(hfield),
-                                                        np.asarray(fp, np.float64), np.ones(b, bool))
+    q, v, _, _ = RC.physics_for(c_env.config).simulate(
+        qpos,
+        qvel,
+        np.zeros((b, nv)),
+        targets,
+        np.asarray(hfield),
+        np.asarray(fp, np.float64),
+        np.ones(b, bool),
+    )
     assert np.isnan(q[0]).all() and np.isnan(v[0]).all()
     assert np.isfinite(q[1:]).all()
     state = jax.tree.map(lambda a: a[0], s0)
-    s1 = c_env.finish_step(state, RC.QData(jnp.asarray(q[0, 0], jnp.float32), jnp.asarray(v[0, 0], jnp.float32)),
-                           state.phase, jnp.zeros(4), state.feet_prev[0], jnp.float32(0.0))
+    s1 = c_env.finish_step(
+        state,
+        RC.QData(jnp.asarray(q[0, 0], jnp.float32), jnp.asarray(v[0, 0], jnp.float32)),
+        state.phase,
+        jnp.zeros(4),
+        state.feet_prev[0],
+        jnp.float32(0.0),
+    )
     assert float(s1.nan) == 1.0 and float(s1.reward) == 0.0
 
 
@@ -163,10 +190,19 @@ def test_table1_carries_the_reevaluation_and_its_gap_side_by_side(tmp_path):
 
     assert sim_to_sim.tag_of("c", ["env.solver_iterations=50"]) == "c-solver_iterations50"
     returns = np.ones((terrain.NUM_CELLS, 2))
-    results = {"eetg": {"returns": returns, "episodes": {"tg_optimisation": 1, "policy_optimisation": 2, "total": 3}}}
+    results = {
+        "eetg": {
+            "returns": returns,
+            "episodes": {"tg_optimisation": 1, "policy_optimisation": 2, "total": 3},
+        }
+    }
     med = {t: 1.0 for t in terrain.ENV_TYPES}
-    reeval = {"eetg": {"median_return_reevaluated": {t: 0.5 for t in terrain.ENV_TYPES},
-                       "gap": sim_to_sim.gaps(med, {t: 0.5 for t in terrain.ENV_TYPES})}}
+    reeval = {
+        "eetg": {
+            "median_return_reevaluated": {t: 0.5 for t in terrain.ENV_TYPES},
+            "gap": sim_to_sim.gaps(med, {t: 0.5 for t in terrain.ENV_TYPES}),
+        }
+    }
     report.write_table(results, tmp_path, reeval)
     header, row = (tmp_path / "table1.csv").read_text().splitlines()
     assert header.endswith("gap_uneven,gap_beam") and "reevaluated_slope" in header
@@ -182,9 +218,15 @@ def test_algorithms_run_end_to_end_on_the_c_backend(name, tmp_path):
     from eetg_jax import driver
 
     cfg = tiny_config(name)
-    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend="c", episode_seconds=0.25),
-                              eval_replications=1)
+    cfg = dataclasses.replace(
+        cfg,
+        env=dataclasses.replace(cfg.env, backend="c", episode_seconds=0.25),
+        eval_replications=1,
+    )
     summary = driver.run_algorithm(name, cfg, str(tmp_path / name), progress=False)
-    assert (summary["episodes"]["tg_optimisation"], summary["episodes"]["policy_optimisation"]) == TINY_BUDGETS[name]
+    assert (
+        summary["episodes"]["tg_optimisation"],
+        summary["episodes"]["policy_optimisation"],
+    ) == TINY_BUDGETS[name]
     assert np.isfinite(summary["final"]["mean_return"])
     assert all(np.isfinite(v) for v in summary["evaluation"]["median_return"].values())

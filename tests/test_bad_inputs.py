@@ -14,10 +14,14 @@ import pytest
 from eetg_jax import cli
 from eetg_jax.config import EnvConfig, to_dict
 
+
 def _eetg_config() -> dict:
     from eetg_jax import driver
 
-    return {"algorithm": "eetg", **json.loads(json.dumps(to_dict(driver.resolve_config("eetg", "small"))))}
+    return {
+        "algorithm": "eetg",
+        **json.loads(json.dumps(to_dict(driver.resolve_config("eetg", "small")))),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -26,9 +30,13 @@ def scratch(tmp_path_factory):
     root = tmp_path_factory.mktemp("bad_inputs")
     (root / "afile").write_text("x")
     (root / "empty").mkdir()
-    for name, text in {"corrupt": "{not json", "notobject": "[1, 2]", "wrongalg": '{"algorithm": "nope"}',
-                       "badvalue": json.dumps({"algorithm": "eetg", "me": {"batch_size": -4}}),
-                       "nockpt": json.dumps(_eetg_config())}.items():
+    for name, text in {
+        "corrupt": "{not json",
+        "notobject": "[1, 2]",
+        "wrongalg": '{"algorithm": "nope"}',
+        "badvalue": json.dumps({"algorithm": "eetg", "me": {"batch_size": -4}}),
+        "nockpt": json.dumps(_eetg_config()),
+    }.items():
         (root / name).mkdir()
         (root / name / "config.json").write_text(text)
     return root
@@ -138,7 +146,10 @@ CASES = [
     (["baselines", "--algos", "eetg,eetg"], "names an algorithm twice"),
     (["baselines", "--runs-root", f"{T}/afile"], "is a file, not a directory"),
     (["baselines", "--algos", "pmtg_enc", "--set", "tg=swing=9"], "swing=9.0 out of range"),
-    (["baselines", "--algos", "cmaes_pmtg_enc", "--set", "cma.population_size=1"], "cma.population_size=1 out of range"),
+    (
+        ["baselines", "--algos", "cmaes_pmtg_enc", "--set", "cma.population_size=1"],
+        "cma.population_size=1 out of range",
+    ),
     (["baselines", "--algos", "eetg_itr", "--set", "iterations=0"], "iterations=0 out of range"),
     # evaluate
     (["evaluate", f"{T}/missing"], "does not exist or is not a directory"),
@@ -147,16 +158,25 @@ CASES = [
     (["evaluate", f"{T}/corrupt"], "corrupt/config.json is damaged (not JSON"),
     (["evaluate", f"{T}/notobject"], "notobject/config.json is damaged (not a JSON object)"),
     (["evaluate", f"{T}/wrongalg"], "algorithm 'nope' is not one of"),
-    (["evaluate", f"{T}/badvalue"], "is not a valid eetg configuration: config key me.batch_size=-4"),
+    (
+        ["evaluate", f"{T}/badvalue"],
+        "is not a valid eetg configuration: config key me.batch_size=-4",
+    ),
     (["evaluate", f"{T}/nockpt", "--replications", "0"], "--replications: 0 out of range"),
     (["evaluate", f"{T}/nockpt", "--num-devices", "-1"], "--num-devices: -1 out of range"),
     (["evaluate", f"{T}/nockpt", "--backend", "gpu"], "invalid choice: 'gpu'"),
     # table
     (["table", "--runs-root", f"{T}/missing"], "is not a directory"),
     (["table", "--runs-root", f"{T}/empty"], "no finished runs"),
-    (["table", "--results", f"{T}/afile", "--runs-root", f"{T}/empty"], "is a file, not a directory"),
+    (
+        ["table", "--results", f"{T}/afile", "--runs-root", f"{T}/empty"],
+        "is a file, not a directory",
+    ),
     (["table", "--replications", "-2"], "--replications: -2 out of range"),
-    (["table", "--runs-root", f"{T}/empty", "--set", "env.solver_iterations=0"], "env.solver_iterations=0"),
+    (
+        ["table", "--runs-root", f"{T}/empty", "--set", "env.solver_iterations=0"],
+        "env.solver_iterations=0",
+    ),
     # adapt
     (["adapt", f"{T}/missing"], "does not exist or is not a directory"),
     (["adapt", f"{T}/empty"], "is not a run directory"),
@@ -177,7 +197,10 @@ def test_at_least_50_distinct_bad_inputs_over_every_command():
 @pytest.mark.parametrize("argv,msg", CASES, ids=[" ".join(a)[:60] for a, _ in CASES])
 def test_bad_input_is_one_clear_line_and_writes_nothing(scratch, monkeypatch, argv, msg):
     monkeypatch.chdir(scratch)  # default outputs (rollout.mp4, runs/, results/) would land here
-    monkeypatch.setenv("EETG_COMPILE_CACHE_DIR", str(jax.config.jax_compilation_cache_dir or scratch.parent / "cache"))
+    monkeypatch.setenv(
+        "EETG_COMPILE_CACHE_DIR",
+        str(jax.config.jax_compilation_cache_dir or scratch.parent / "cache"),
+    )
     argv = [a.replace(T, str(scratch)) for a in argv]
     before = _tree(scratch)
     err, out = io.StringIO(), io.StringIO()
@@ -199,8 +222,12 @@ def test_configs_check_ranges_for_api_users_too():
     from eetg_jax.es.ars import ARSConfig
     from eetg_jax.qd import MEConfig
 
-    for make in (lambda: EnvConfig(episode_seconds=0.0), lambda: EnvConfig(solver_iterations=0),
-                 lambda: MEConfig(batch_size=-4), lambda: ARSConfig(noise_std=float("nan")),
-                 lambda: dataclasses.replace(EnvConfig(), kd=(1.0, -1.0, 1.0))):
+    for make in (
+        lambda: EnvConfig(episode_seconds=0.0),
+        lambda: EnvConfig(solver_iterations=0),
+        lambda: MEConfig(batch_size=-4),
+        lambda: ARSConfig(noise_std=float("nan")),
+        lambda: dataclasses.replace(EnvConfig(), kd=(1.0, -1.0, 1.0)),
+    ):
         with pytest.raises(ValueError, match="out of range|episode length"):
             make()

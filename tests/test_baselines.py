@@ -9,12 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from eetg_jax import driver, report, terrain, tg
 from eetg_jax import rollout as R
-from eetg_jax import terrain, tg
-from eetg_jax import driver, report
 from eetg_jax.algorithms import base, pmtg, registry, stages
-from eetg_jax.es import cma_es
-from eetg_jax.es import ars
+from eetg_jax.es import ars, cma_es
 from eetg_jax.evaluation import Deployment
 
 TINY_ARS = ars.ARSConfig(num_directions=2, top_directions=1)
@@ -32,12 +30,19 @@ TINY_BUDGETS = {
 def tiny_config(name: str):
     cfg = driver.resolve_config(name, "small", overrides=("env.episode_seconds=0.5",))
     tg_eps, pol_eps = TINY_BUDGETS[name]
-    cfg = dataclasses.replace(cfg, tg_episodes=tg_eps, policy_episodes=pol_eps, ars=TINY_ARS, ars_chunk=2)
+    cfg = dataclasses.replace(
+        cfg, tg_episodes=tg_eps, policy_episodes=pol_eps, ars=TINY_ARS, ars_chunk=2
+    )
     if name.startswith("cmaes"):
-        cfg = dataclasses.replace(cfg, cma=cma_es.CMAConfig(population_size=4 if "enc" in name else 3,
-                                                                cells_per_candidate=2), cma_chunk=2)
+        cfg = dataclasses.replace(
+            cfg,
+            cma=cma_es.CMAConfig(population_size=4 if "enc" in name else 3, cells_per_candidate=2),
+            cma_chunk=2,
+        )
     if name.startswith("eetg_itr"):
-        cfg = dataclasses.replace(cfg, me=dataclasses.replace(cfg.me, batch_size=8), me_chunk=1, ars_chunk=1)
+        cfg = dataclasses.replace(
+            cfg, me=dataclasses.replace(cfg.me, batch_size=8), me_chunk=1, ars_chunk=1
+        )
     return cfg
 
 
@@ -48,7 +53,10 @@ def test_baseline_spends_exactly_its_budget(name, tmp_path):
     ep = summary["episodes"]
     assert (ep["tg_optimisation"], ep["policy_optimisation"]) == TINY_BUDGETS[name]
     assert ep["total"] == sum(TINY_BUDGETS[name])
-    assert ep["planned"] == {"tg_optimisation": ep["tg_optimisation"], "policy_optimisation": ep["policy_optimisation"]}
+    assert ep["planned"] == {
+        "tg_optimisation": ep["tg_optimisation"],
+        "policy_optimisation": ep["policy_optimisation"],
+    }
     on_disk = json.loads((tmp_path / name / "summary.json").read_text())
     assert on_disk["episodes"]["total"] == ep["total"]
     assert np.isfinite(summary["final"]["mean_return"])
@@ -72,7 +80,7 @@ def test_enc_one_hot_is_the_cell(enc_pieces):
     tasks, keys = R.cell_batch(cells, jax.random.key(0), noise=False)
     genotypes = jnp.broadcast_to(jnp.asarray(tg.parse_tg(pmtg.FIXED_TG)), (terrain.NUM_CELLS, 5))
     obs = np.asarray(jax.jit(jax.vmap(env.reset))(genotypes, tasks, keys, cells).obs)
-    one_hot = obs[:, -(terrain.NUM_TYPES + terrain.NUM_VARIANTS):]
+    one_hot = obs[:, -(terrain.NUM_TYPES + terrain.NUM_VARIANTS) :]
     expected = np.zeros_like(one_hot)
     c = np.arange(terrain.NUM_CELLS)
     expected[c, c // terrain.NUM_VARIANTS] = 1.0
@@ -82,8 +90,13 @@ def test_enc_one_hot_is_the_cell(enc_pieces):
 
 def test_deployment_of_a_fixed_policy_is_seeded(enc_pieces):
     env, net = enc_pieces.env, enc_pieces.policy.net
-    state = ars.ars_init(jax.random.key(0), env.observation_size, net.num_params, TINY_ARS,
-                         init_params=net.init(jax.random.key(3)) + 0.01)
+    state = ars.ars_init(
+        jax.random.key(0),
+        env.observation_size,
+        net.num_params,
+        TINY_ARS,
+        init_params=net.init(jax.random.key(3)) + 0.01,
+    )
     params = (state.policy_params, state.normalizer)
     genotypes = np.broadcast_to(tg.parse_tg(pmtg.FIXED_TG), (terrain.NUM_CELLS, 5))
     dep = Deployment(env, net, replications=1, batch_size=80)
@@ -104,7 +117,9 @@ def test_cma_adapter_maximises_a_quadratic_peak():
     def returns_fn(key, genotypes):
         return -jnp.sum(((genotypes - target) / span) ** 2, axis=-1)
 
-    es, params = cma_es.make_cma(cma_es.CMAConfig(population_size=8, std_init=0.3), tg.GENOTYPE_SIZE)
+    es, params = cma_es.make_cma(
+        cma_es.CMAConfig(population_size=8, std_init=0.3), tg.GENOTYPE_SIZE
+    )
 
     @jax.jit
     def run(key):
@@ -122,11 +137,15 @@ def test_cma_adapter_maximises_a_quadratic_peak():
 
 def test_table_and_figures_from_returns(tmp_path):
     rng = np.random.default_rng(0)
-    results = {n: {"returns": rng.normal(size=(terrain.NUM_CELLS, 2)),
-                   "distance_x": rng.uniform(0, 1, size=(terrain.NUM_CELLS, 2)),
-                   "fell": rng.integers(0, 2, size=(terrain.NUM_CELLS, 2)).astype(float),
-                   "episodes": {"tg_optimisation": 1, "policy_optimisation": 2, "total": 3}}
-               for n in registry.ALGORITHMS}
+    results = {
+        n: {
+            "returns": rng.normal(size=(terrain.NUM_CELLS, 2)),
+            "distance_x": rng.uniform(0, 1, size=(terrain.NUM_CELLS, 2)),
+            "fell": rng.integers(0, 2, size=(terrain.NUM_CELLS, 2)).astype(float),
+            "episodes": {"tg_optimisation": 1, "policy_optimisation": 2, "total": 3},
+        }
+        for n in registry.ALGORITHMS
+    }
     report.write_table(results, tmp_path)
     report.box_plot(results, registry.MAIN, tmp_path / "fig3.png", "Fig. 3")
     report.box_plot(results, registry.ABLATION, tmp_path / "fig4.png", "Fig. 4")

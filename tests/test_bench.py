@@ -8,11 +8,25 @@ from eetg_jax.cli import bench as bench_cli
 
 def test_bench_writes_rates_for_mjx_mujoco_c_and_fall_through(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    bench_cli.main([
-        "--batch-sizes", "4", "--seconds", "0.1", "--rollouts", "policy", "--repeats", "1",
-        "--fall-through", "--solver-iterations", "2", "--c-min-steps", "2000",
-        "--json", str(out),
-    ])
+    bench_cli.main(
+        [
+            "--batch-sizes",
+            "4",
+            "--seconds",
+            "0.1",
+            "--rollouts",
+            "policy",
+            "--repeats",
+            "1",
+            "--fall-through",
+            "--solver-iterations",
+            "2",
+            "--c-min-steps",
+            "2000",
+            "--json",
+            str(out),
+        ]
+    )
     result = json.loads(out.read_text())
     assert result["environment"]["device_kind"]
     assert result["config"]["episode_steps"] == 6
@@ -35,7 +49,9 @@ def test_surface_lower_bound_is_exact_on_planes_and_below_both_triangulations():
     X, Y = np.meshgrid(terrain.XS, terrain.YS, indexing="ij")
     plane = jnp.asarray(0.1 * X - 0.05 * Y)
     x, y = jnp.float32(0.51), jnp.float32(0.013)
-    np.testing.assert_allclose(bench.surface_lower_bound(plane, x, y), 0.1 * x - 0.05 * y, atol=1e-6)
+    np.testing.assert_allclose(
+        bench.surface_lower_bound(plane, x, y), 0.1 * x - 0.05 * y, atol=1e-6
+    )
     bump = jnp.zeros_like(plane).at[40, 40].set(0.1)  # one raised sample
     xc, yc = terrain.XS[40] + terrain.DX / 2, terrain.YS[40] + terrain.DY / 2
     assert float(bench.surface_lower_bound(bump, xc, yc)) == 0.0  # one diagonal misses it
@@ -53,8 +69,12 @@ def test_clearance_sees_a_foot_through_flat_ground():
     hfield = terrain.to_hfield_data(jnp.zeros((terrain.NX, terrain.NY)))  # z = 0 everywhere
 
     def gaps(trunk_z):
-        qpos = jnp.concatenate([jnp.array([0.0, 0.0, trunk_z, 1.0, 0.0, 0.0, 0.0]), kinematics.STAND_ANGLES])
-        foot, trunk = bench._clearance(SimpleNamespace(data=SimpleNamespace(qpos=qpos), hfield=hfield))
+        qpos = jnp.concatenate(
+            [jnp.array([0.0, 0.0, trunk_z, 1.0, 0.0, 0.0, 0.0]), kinematics.STAND_ANGLES]
+        )
+        foot, trunk = bench._clearance(
+            SimpleNamespace(data=SimpleNamespace(qpos=qpos), hfield=hfield)
+        )
         return float(foot), float(trunk)
 
     foot, trunk = gaps(0.2486 + 0.02)  # feet resting on the ground

@@ -43,7 +43,9 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_one_before(tmp_path, caps
     assert int(state["n"]) == 2 and meta["evaluations"] == 20
     err = capsys.readouterr().err
     assert "checkpoint 3" in err and "unusable" in err and "resuming from the one before" in err
-    assert list((tmp_path / "run" / "unusable_checkpoints").iterdir())  # kept for a look, not deleted
+    assert list(
+        (tmp_path / "run" / "unusable_checkpoints").iterdir()
+    )  # kept for a look, not deleted
     run2 = RunDir(tmp_path / "run", resume=True)
     run2.save(3, _state(3), _meta(3))  # the resumed run saves its next step where the bad one was
     assert int(run2.restore(TEMPLATE)[0]["n"]) == 3
@@ -63,7 +65,7 @@ def test_sigkill_during_saves_leaves_a_restorable_run(tmp_path):
     script = textwrap.dedent(f"""
         import jax.numpy as jnp
         from eetg_jax.run_io import RunDir
-        run = RunDir({str(tmp_path / 'run')!r})
+        run = RunDir({str(tmp_path / "run")!r})
         i = 0
         while True:
             i += 1
@@ -71,8 +73,12 @@ def test_sigkill_during_saves_leaves_a_restorable_run(tmp_path):
                      {{"position": [0, i - 1], "rows": [], "evaluations": i}})
             print(i, flush=True)
     """)
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
-                            env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     try:
         for _ in range(3):  # a few saves done, then killed at an arbitrary moment of the next
             proc.stdout.readline()

@@ -32,8 +32,11 @@ def test_paper_table_agrees_with_all_four_claims():
 
 
 def test_claims_fail_when_the_numbers_say_otherwise():
-    flipped = dict(PAPERLIKE, pmtg_enc=_returns([25.0, 25.0, 25.0, 25.0]),
-                   eetg=_returns([10.0, 10.0, 10.0, 12.0]))
+    flipped = dict(
+        PAPERLIKE,
+        pmtg_enc=_returns([25.0, 25.0, 25.0, 25.0]),
+        eetg=_returns([10.0, 10.0, 10.0, 12.0]),
+    )
     v = _verdicts(flipped)
     assert v["a"] == v["b"] == v["c"] == v["d"] == "disagrees"
     # the same returns as CMAES-PMTG (Ind.), but five times its episodes: (c) fails on budget
@@ -54,7 +57,9 @@ def test_missing_algorithms_are_untestable_and_nans_are_dropped():
     only["eetg"][0, 0] = np.nan
     v = _verdicts(only, {"eetg": 1})
     assert v == {"a": "untestable", "b": "untestable", "c": "untestable", "d": "agrees"}
-    md = claims.to_markdown(claims.decide(only, {"eetg": 49_920}), {"eetg": 49_920}, {"eetg": 2}, "cpu")
+    md = claims.to_markdown(
+        claims.decide(only, {"eetg": 49_920}), {"eetg": 49_920}, {"eetg": 2}, "cpu"
+    )
     assert "Table I x 0.01" in md and "untestable" in md
 
 
@@ -63,8 +68,15 @@ def test_table_writes_the_claims_with_budget_seeds_and_card(tmp_path):
 
     from eetg_jax import report
 
-    results = {n: {"returns": r, "episodes": {"total": EPISODES.get(n, 1) // 100}, "seeds": 2,
-                   "devices": ["NVIDIA H100 80GB HBM3"]} for n, r in PAPERLIKE.items()}
+    results = {
+        n: {
+            "returns": r,
+            "episodes": {"total": EPISODES.get(n, 1) // 100},
+            "seeds": 2,
+            "devices": ["NVIDIA H100 80GB HBM3"],
+        }
+        for n, r in PAPERLIKE.items()
+    }
     md = report.write_claims(results, tmp_path)
     assert "Table I x 0.01" in md and "NVIDIA H100 80GB HBM3" in md and "eetg 2" in md
     saved = json.loads((tmp_path / "claims.json").read_text())

@@ -16,7 +16,16 @@ def _run(capsys, argv):
 
 
 def test_rollout_json_contract_and_reproducible(capsys):
-    argv = ["rollout", "--env", "slope:10", "--tg", "swing=0.08,turn=0,lift=0.05,y=0,gait=trot", "--seconds", "1", "--json"]
+    argv = [
+        "rollout",
+        "--env",
+        "slope:10",
+        "--tg",
+        "swing=0.08,turn=0,lift=0.05,y=0,gait=trot",
+        "--seconds",
+        "1",
+        "--json",
+    ]
     code, out, _ = _run(capsys, argv)
     assert code == 0
     a = json.loads(out)
@@ -30,7 +39,10 @@ def test_rollout_json_contract_and_reproducible(capsys):
 
 def test_terrain_npz_contract(capsys, tmp_path):
     path = tmp_path / "t.npz"
-    code, _, _ = _run(capsys, ["terrain", "--env", "slope=5.0", "--npz", str(path), "--png", str(tmp_path / "t.png")])
+    code, _, _ = _run(
+        capsys,
+        ["terrain", "--env", "slope=5.0", "--npz", str(path), "--png", str(tmp_path / "t.png")],
+    )
     assert code == 0 and (tmp_path / "t.png").stat().st_size > 1000
     z = np.load(path)
     assert z["heights"].shape == (z["x"].size, z["y"].size)
@@ -40,17 +52,23 @@ def test_terrain_npz_contract(capsys, tmp_path):
     assert np.rad2deg(np.arctan(slope)) == pytest.approx(5.0, abs=0.05)
 
 
-@pytest.mark.parametrize("argv,msg", [
-    (["rollout", "--env", "lava:3"], "unknown environment type 'lava'; allowed: slope, stairs, uneven, beam"),
-    (["rollout", "--env", "stairs:20"], "bad cell index '20' for stairs; allowed: 0..19"),
-    (["rollout", "--tg", "swing=0.2"], "swing=0.2 out of range [0, 0.08]"),
-    (["rollout", "--tg", "gait=gallop"], "unknown gait 'gallop'"),
-    (["rollout", "--set", "reward.speed=1"], "unknown config key 'reward.speed'"),
-    (["eetg", "--config", "huge"], "unknown config 'huge'; allowed: small, paper"),
-    (["eetg", "--set", "me.batch=3"], "unknown config key 'me.batch'"),
-    (["eetg", "--resume", "--run-dir", "/nonexistent/run"], "no checkpoint to resume"),
-    (["fly"], "unknown command 'fly'"),
-])
+@pytest.mark.parametrize(
+    "argv,msg",
+    [
+        (
+            ["rollout", "--env", "lava:3"],
+            "unknown environment type 'lava'; allowed: slope, stairs, uneven, beam",
+        ),
+        (["rollout", "--env", "stairs:20"], "bad cell index '20' for stairs; allowed: 0..19"),
+        (["rollout", "--tg", "swing=0.2"], "swing=0.2 out of range [0, 0.08]"),
+        (["rollout", "--tg", "gait=gallop"], "unknown gait 'gallop'"),
+        (["rollout", "--set", "reward.speed=1"], "unknown config key 'reward.speed'"),
+        (["eetg", "--config", "huge"], "unknown config 'huge'; allowed: small, paper"),
+        (["eetg", "--set", "me.batch=3"], "unknown config key 'me.batch'"),
+        (["eetg", "--resume", "--run-dir", "/nonexistent/run"], "no checkpoint to resume"),
+        (["fly"], "unknown command 'fly'"),
+    ],
+)
 def test_bad_input_gets_a_clear_error(capsys, argv, msg):
     code, _, err = _run(capsys, argv)
     assert code == 2 and msg in err, err
@@ -67,10 +85,15 @@ def test_every_command_has_help(capsys, command):
 def test_a_tg_budget_without_one_generation_is_an_error(tmp_path):
     from eetg_jax import driver
 
-    with pytest.raises(ValueError, match=r"tg_episodes=1536 holds no MAP-Elites generation: it needs at least "
-                                         r"8 initial cells \+ me.batch_size=4096"):
+    with pytest.raises(
+        ValueError,
+        match=r"tg_episodes=1536 holds no MAP-Elites generation: it needs at least "
+        r"8 initial cells \+ me.batch_size=4096",
+    ):
         driver.resolve_config("eetg", "paper", budget_scale=0.004)
-    cfg = driver.resolve_config("eetg", "paper", budget_scale=0.004, overrides=("me.batch_size=128",))
+    cfg = driver.resolve_config(
+        "eetg", "paper", budget_scale=0.004, overrides=("me.batch_size=128",)
+    )
     assert cfg.me_plan() == (2, 4)  # 11 generations fit; whole chunks of 4 never go over budget
     bad = dataclasses.replace(cfg, tg_episodes=100)
     with pytest.raises(ValueError, match="tg_episodes=100 holds no MAP-Elites generation"):

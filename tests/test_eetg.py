@@ -10,8 +10,8 @@ import pytest
 
 from eetg_jax import qd, tg
 from eetg_jax.algorithms import eetg
-from eetg_jax.driver import run_algorithm
 from eetg_jax.config import EnvConfig
+from eetg_jax.driver import run_algorithm
 from eetg_jax.es import ars
 
 CFG = eetg.EETGConfig(
@@ -46,7 +46,15 @@ def full_run(pieces, tmp_path_factory):
 
 def test_run_directory_contract(full_run):
     d, out = full_run
-    for name in ("config.json", "history.csv", "summary.json", "grid.png", "qd_score.png", "coverage.png", "ars_return.png"):
+    for name in (
+        "config.json",
+        "history.csv",
+        "summary.json",
+        "grid.png",
+        "qd_score.png",
+        "coverage.png",
+        "ars_return.png",
+    ):
         assert (d / name).exists(), name
     header = (d / "history.csv").read_text().splitlines()[0].split(",")
     for col in ("phase", "evaluations", "qd_score", "coverage", "max_fitness", "mean_return"):
@@ -70,12 +78,24 @@ def test_map_elites_improves_the_grid(full_run):
 def test_ars_improves_the_policy(pieces):
     """ARS phase of EETG (ars_scan) on a grid whose non-beam cells hold a plain trot."""
     trot = jnp.asarray(tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot"))
-    rep = qd.init_repertoire().replace(genotypes=jnp.tile(trot, (80, 1)), fitnesses=jnp.zeros(80),
-                                       filled=jnp.arange(80) < 60)
-    state = ars.ars_init(jax.random.key(0), pieces.env.observation_size, pieces.policy.net.num_params, CFG.ars,
-                         init_params=pieces.policy.net.init(jax.random.key(1)))
+    rep = qd.init_repertoire().replace(
+        genotypes=jnp.tile(trot, (80, 1)), fitnesses=jnp.zeros(80), filled=jnp.arange(80) < 60
+    )
+    state = ars.ars_init(
+        jax.random.key(0),
+        pieces.env.observation_size,
+        pieces.policy.net.num_params,
+        CFG.ars,
+        init_params=pieces.policy.net.init(jax.random.key(1)),
+    )
     cells = jnp.arange(0, 60, 4, dtype=jnp.int32)[:8]
-    score = jax.jit(lambda p, norm: jnp.mean(pieces.policy.evaluate_fn(jax.random.key(99), jnp.tile(p, (16, 1)), norm, cells, rep.genotypes[cells])[0]))
+    score = jax.jit(
+        lambda p, norm: jnp.mean(
+            pieces.policy.evaluate_fn(
+                jax.random.key(99), jnp.tile(p, (16, 1)), norm, cells, rep.genotypes[cells]
+            )[0]
+        )
+    )
     before = float(score(state.policy_params, state.normalizer))  # zero residual = the TG alone
     for c in range(5):
         state, metrics = pieces.policy.chunk(jax.random.key(c), state, rep)
@@ -101,10 +121,14 @@ def test_max_minutes_stops_at_chunk_boundaries_and_resumes_exactly(full_run, pie
     d = tmp_path / "leased"
     first = run_eetg(CFG, d, progress=False, pieces=pieces, evaluate=False, max_minutes=1e-6)
     assert first["stopped_after"] == 1
-    second = run_eetg(CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False, max_minutes=1e-6)
+    second = run_eetg(
+        CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False, max_minutes=1e-6
+    )
     assert second["stopped_after"] == 2
     assert not (d / "summary.json").exists()
-    rest = run_eetg(CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False, max_minutes=60)
+    rest = run_eetg(
+        CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False, max_minutes=60
+    )
     for x, y in zip(jax.tree.leaves(full_run[1]["state"]), jax.tree.leaves(rest["state"])):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert _history(d) == _history(full_run[0])
@@ -119,6 +143,7 @@ def test_bad_run_dir_and_config_errors(tmp_path, full_run):
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         run_eetg(CFG, tmp_path / "nothing", resume=True, progress=False)
     from eetg_jax.config import apply_overrides
+
     with pytest.raises(KeyError, match="unknown config key 'me.batch'"):
         apply_overrides(CFG, ["me.batch=3"])
     other = dataclasses.replace(CFG, seed=4)
@@ -128,6 +153,7 @@ def test_bad_run_dir_and_config_errors(tmp_path, full_run):
 
 def _history(d):
     import csv
+
     with open(d / "history.csv") as f:
         rows = list(csv.DictReader(f))
     for r in rows:
@@ -143,10 +169,20 @@ def test_evaluation_protocol_on_the_final_grid(full_run, pieces):
     assert set(ev["median_return"]) == {"slope", "stairs", "uneven", "beam"}
     assert set(ev["median_return_tg_only"]) == set(ev["median_return"])
     z = np.load(d / "evaluation.npz")
-    assert z["returns"].shape == z["tg_only"].shape == z["distance_x"].shape == z["fell"].shape == (80, 1)
+    assert (
+        z["returns"].shape
+        == z["tg_only"].shape
+        == z["distance_x"].shape
+        == z["fell"].shape
+        == (80, 1)
+    )
     assert np.all(np.isfinite(z["returns"]))
-    assert set(np.unique(z["fell"])) <= {0.0, 1.0} and np.all(np.abs(z["distance_x"]) < 2.0)  # 1 s episodes
-    assert 0.0 <= ev["fall_rate"]["beam"] <= 1.0 and set(ev["median_distance_x"]) == set(ev["median_return"])
+    assert set(np.unique(z["fell"])) <= {0.0, 1.0} and np.all(
+        np.abs(z["distance_x"]) < 2.0
+    )  # 1 s episodes
+    assert 0.0 <= ev["fall_rate"]["beam"] <= 1.0 and set(ev["median_distance_x"]) == set(
+        ev["median_return"]
+    )
     assert json.loads((d / "evaluation.json").read_text())["replications"] == 1
 
 

@@ -90,7 +90,9 @@ def _terms(env, qvel, feet=None, feet_prev=None, tau_sq=0.0):
     st = st.replace(data=st.data.replace(qvel=jnp.asarray(qvel, jnp.float32)))
     feet = jnp.zeros((4, 3)) if feet is None else feet
     feet_prev = jnp.zeros((2, 4, 3)) if feet_prev is None else feet_prev
-    return {k: float(v) for k, v in _jitted_terms(env)(st, feet, feet_prev, jnp.float32(tau_sq)).items()}
+    return {
+        k: float(v) for k, v in _jitted_terms(env)(st, feet, feet_prev, jnp.float32(tau_sq)).items()
+    }
 
 
 def test_reward_terms_sign_and_scale(env):
@@ -101,13 +103,18 @@ def test_reward_terms_sign_and_scale(env):
     assert at_target["lin_vel"] == pytest.approx(rc.lin_vel, rel=1e-4)
     assert abs(still["lin_vel"]) < 1e-4  # nothing for standing still
     too_fast = _terms(env, np.r_[2 * rc.target_vx, v[1:]])["lin_vel"]
-    assert abs(too_fast) < 1e-4 and at_target["lin_vel"] > _terms(env, np.r_[0.5 * rc.target_vx, v[1:]])["lin_vel"] > 0
+    assert (
+        abs(too_fast) < 1e-4
+        and at_target["lin_vel"] > _terms(env, np.r_[0.5 * rc.target_vx, v[1:]])["lin_vel"] > 0
+    )
     assert still["yaw_rate"] == pytest.approx(rc.yaw_rate)
-    yawing = np.zeros(18); yawing[5] = rc.yaw_rate_sigma
+    yawing = np.zeros(18)
+    yawing[5] = rc.yaw_rate_sigma
     assert abs(_terms(env, yawing)["yaw_rate"]) < 1e-4
     yawing[5] = 10.0
     assert _terms(env, yawing)["yaw_rate"] == pytest.approx(-rc.yaw_rate)  # clipped
-    rolling = np.zeros(18); rolling[3] = 2.0
+    rolling = np.zeros(18)
+    rolling[3] = 2.0
     assert _terms(env, rolling)["ang_vel"] == pytest.approx(-4 * rc.ang_vel, rel=1e-4)
     assert still["ang_vel"] == 0.0 and still["smoothness"] == 0.0 and still["torque"] == 0.0
     jerk = jnp.zeros((4, 3)).at[0, 0].set(rc.smoothness_scale)  # one 1-unit second difference
@@ -123,16 +130,29 @@ def test_precursor_reward_preset_and_what_standing_still_earns(env):
 
     g_env = A1Env(apply_overrides(EnvConfig(episode_seconds=5.0), ["reward=qd_pmtg"]))
     rc = g_env.config.reward
-    assert (rc.form, rc.lin_vel, rc.yaw_rate, rc.ang_vel, rc.pitch_rate, rc.smoothness, rc.torque) == (
-        "gaussian", 0.05, 0.05, 0.005, 0.01, 0.025, 0.0002)
+    assert (
+        rc.form,
+        rc.lin_vel,
+        rc.yaw_rate,
+        rc.ang_vel,
+        rc.pitch_rate,
+        rc.smoothness,
+        rc.torque,
+    ) == ("gaussian", 0.05, 0.05, 0.005, 0.01, 0.025, 0.0002)
     v = np.zeros(18)
     best = sum(_terms(g_env, np.r_[rc.target_vx, v[1:]]).values())
     assert best == pytest.approx(rc.max_step_reward(), rel=1e-4)
     assert g_env.config.max_episode_reward() == pytest.approx(0.115 * 300)
     still = sum(_terms(g_env, v).values()) / rc.max_step_reward()
-    assert still == pytest.approx((0.05 * (0.5 * np.exp(-15 * 0.09) + 0.5) + 0.065) / 0.115, rel=1e-4)
-    assert sum(_terms(env, v).values()) / env.config.reward.max_step_reward() == pytest.approx(1 / 6, rel=1e-4)
-    assert _terms(g_env, v, tau_sq=100.0)["torque"] == 0.0  # the L1 torque term reads tau_abs, not tau_sq
+    assert still == pytest.approx(
+        (0.05 * (0.5 * np.exp(-15 * 0.09) + 0.5) + 0.065) / 0.115, rel=1e-4
+    )
+    assert sum(_terms(env, v).values()) / env.config.reward.max_step_reward() == pytest.approx(
+        1 / 6, rel=1e-4
+    )
+    assert (
+        _terms(g_env, v, tau_sq=100.0)["torque"] == 0.0
+    )  # the L1 torque term reads tau_abs, not tau_sq
     with pytest.raises(ValueError, match="unknown preset 'nope'; allowed: default, qd_pmtg"):
         apply_overrides(EnvConfig(), ["reward=nope"])
     with pytest.raises(ValueError, match="reward.form 'box' is not allowed"):

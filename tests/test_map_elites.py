@@ -51,9 +51,7 @@ CONFIG = MEConfig(batch_size=64, qd_offset=-10.0)
 def run_scan(scoring_fn, num_steps=40, seed=0):
     state, init_metrics = me_init(jax.random.key(seed), scoring_fn, CONFIG)
     scan = jax.jit(
-        functools.partial(
-            me_scan, scoring_fn=scoring_fn, config=CONFIG, num_steps=num_steps
-        )
+        functools.partial(me_scan, scoring_fn=scoring_fn, config=CONFIG, num_steps=num_steps)
     )
     state, metrics = scan(jax.random.key(seed + 1), state)
     return init_metrics, state, jax.tree.map(np.asarray, metrics)
@@ -73,9 +71,7 @@ def test_add_elitism_collisions_and_force():
     rep3 = add(rep, g[1:2], jnp.array([3]), jnp.array([2.0]))
     np.testing.assert_array_equal(rep3.genotypes[3], g[1])
     # A batch collision keeps the max, with its own genotype.
-    rep4 = add(
-        init_repertoire(), g, jnp.array([7, 7, 7, 2]), jnp.array([0.1, 5.0, 3.0, -1.0])
-    )
+    rep4 = add(init_repertoire(), g, jnp.array([7, 7, 7, 2]), jnp.array([0.1, 5.0, 3.0, -1.0]))
     np.testing.assert_array_equal(rep4.genotypes[7], g[1])
     assert float(rep4.fitnesses[7]) == 5.0 and float(rep4.fitnesses[2]) == -1.0
     assert int(rep4.filled.sum()) == 2
@@ -148,9 +144,7 @@ def test_select_parents_uniform_among_filled():
     genotypes, chosen = select_parents(jax.random.key(0), rep, 40_000)
     counts = np.bincount(np.asarray(chosen), minlength=80)
     assert set(np.nonzero(counts)[0]) == {3, 10, 50, 79}
-    assert np.all(
-        np.abs(counts[[3, 10, 50, 79]] / 40_000 - 0.25) < 4 * np.sqrt(0.1875 / 40_000)
-    )
+    assert np.all(np.abs(counts[[3, 10, 50, 79]] / 40_000 - 0.25) < 4 * np.sqrt(0.1875 / 40_000))
     np.testing.assert_array_equal(genotypes[:, 0], chosen.astype(jnp.float32))
 
 
@@ -167,9 +161,7 @@ def test_iso_only_mean_and_std():
 def test_line_only_on_the_line():
     n, sigma = 20_000, 0.1
     x1 = jnp.broadcast_to(LOW + 0.4 * (HIGH - LOW), (n, 5))
-    x2 = jnp.broadcast_to(
-        LOW + jnp.array([0.6, 0.5, 0.3, 0.45, 0.55]) * (HIGH - LOW), (n, 5)
-    )
+    x2 = jnp.broadcast_to(LOW + jnp.array([0.6, 0.5, 0.3, 0.45, 0.55]) * (HIGH - LOW), (n, 5))
     children = np.asarray(iso_line_dd(jax.random.key(7), x1, x2, 0.0, sigma))
     t = (children - x1) / (x2 - x1)  # one coefficient per child if on the line
     np.testing.assert_allclose(t, t[:, :1] * np.ones((1, 5)), atol=1e-3)
@@ -213,9 +205,7 @@ def test_nan_scores_never_enter():
     rep = jax.tree.map(np.asarray, state.repertoire)
     assert rep.filled.sum() > 0 and m["failed_evaluations"].sum() > 0
     assert np.all(np.isfinite(rep.fitnesses[rep.filled]))
-    z_swing = (rep.genotypes[rep.filled, 0] - tg.TG_LOW[0]) / (
-        tg.TG_HIGH[0] - tg.TG_LOW[0]
-    )
+    z_swing = (rep.genotypes[rep.filled, 0] - tg.TG_LOW[0]) / (tg.TG_HIGH[0] - tg.TG_LOW[0])
     assert np.all(z_swing <= 0.5)
     assert np.all(np.isfinite(m["qd_score"]))
 
@@ -242,9 +232,7 @@ def test_parents_and_partners_use_distinct_keys():
     cells = jnp.arange(terrain.NUM_CELLS)
     genotypes = tg.random_genotypes(jax.random.key(3), terrain.NUM_CELLS)
     state, _ = me_init(jax.random.key(0), quadratic_scoring, CONFIG)
-    state = state.replace(
-        repertoire=add(init_repertoire(), genotypes, cells, jnp.zeros(80))
-    )
+    state = state.replace(repertoire=add(init_repertoire(), genotypes, cells, jnp.zeros(80)))
     seen = []
 
     def recording_scoring(key, children, targets):
@@ -256,9 +244,7 @@ def test_parents_and_partners_use_distinct_keys():
 
     config = MEConfig(batch_size=256, iso_sigma=0.0, qd_offset=-10.0)
     key = jax.random.key(4)
-    step = jax.jit(
-        functools.partial(me_step, scoring_fn=recording_scoring, config=config)
-    )
+    step = jax.jit(functools.partial(me_step, scoring_fn=recording_scoring, config=config))
     jax.block_until_ready(step(key, state))
     children, scoring_key = seen[0]
     dist = np.min(np.abs(children[:, None, :] - np.asarray(genotypes)[None]).sum(-1), 1)

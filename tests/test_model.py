@@ -29,9 +29,15 @@ def test_total_mass_and_trunk():
 def test_hip_positions_and_joint_ranges():
     m, d = _model_data(kinematics.STAND_ANGLES)
     for i, leg in enumerate(("FR", "FL", "RR", "RL")):
-        np.testing.assert_allclose(d.xpos[m.body(f"{leg}_hip").id] - d.xpos[1], kinematics.HIP_POS[i], atol=1e-6)
-        assert np.allclose(m.jnt_range[m.joint(f"{leg}_calf_joint").id], (-2.69653369433, -0.916297857297))
-        assert np.allclose(m.jnt_range[m.joint(f"{leg}_hip_joint").id], (-0.802851455917, 0.802851455917))
+        np.testing.assert_allclose(
+            d.xpos[m.body(f"{leg}_hip").id] - d.xpos[1], kinematics.HIP_POS[i], atol=1e-6
+        )
+        assert np.allclose(
+            m.jnt_range[m.joint(f"{leg}_calf_joint").id], (-2.69653369433, -0.916297857297)
+        )
+        assert np.allclose(
+            m.jnt_range[m.joint(f"{leg}_hip_joint").id], (-0.802851455917, 0.802851455917)
+        )
     assert np.allclose(m.actuator_ctrlrange, [[-33.5, 33.5]] * 12)
 
 
@@ -42,13 +48,17 @@ def test_foot_at_standing_pose_matches_facts_and_fk():
         expect = kinematics.HIP_POS[i] + np.array([0.0, kinematics.L_HIP[i], -0.2486])
         np.testing.assert_allclose(foot, expect, atol=2e-4)
     np.testing.assert_allclose(
-        np.asarray(kinematics.legs_fk(np.asarray(kinematics.STAND_ANGLES)))[:, 2], -0.2486, atol=2e-4
+        np.asarray(kinematics.legs_fk(np.asarray(kinematics.STAND_ANGLES)))[:, 2],
+        -0.2486,
+        atol=2e-4,
     )
 
 
 def test_only_feet_collide():
     m, _ = _model_data(kinematics.STAND_ANGLES)
-    colliding = [m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]]
+    colliding = [
+        m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]
+    ]
     assert sorted(colliding) == sorted(["floor", "FR_foot", "FL_foot", "RR_foot", "RL_foot"])
 
 

@@ -16,9 +16,25 @@ from eetg_jax import _setup, terrain, tg
 from eetg_jax.env import MODELS_DIR
 from eetg_jax.render import render_rollout
 
-_PHYSICS_FIELDS = ("geom_size", "geom_pos", "geom_friction", "geom_solref", "geom_solimp", "geom_contype",
-                   "geom_conaffinity", "geom_condim", "body_mass", "body_inertia", "dof_damping", "jnt_range",
-                   "actuator_gainprm", "actuator_biasprm", "hfield_size", "hfield_nrow", "hfield_ncol")
+_PHYSICS_FIELDS = (
+    "geom_size",
+    "geom_pos",
+    "geom_friction",
+    "geom_solref",
+    "geom_solimp",
+    "geom_contype",
+    "geom_conaffinity",
+    "geom_condim",
+    "body_mass",
+    "body_inertia",
+    "dof_damping",
+    "jnt_range",
+    "actuator_gainprm",
+    "actuator_biasprm",
+    "hfield_size",
+    "hfield_nrow",
+    "hfield_ncol",
+)
 
 
 def _cell_world(cell: int):
@@ -31,8 +47,18 @@ def test_render_writes_frames_that_are_not_blank(env, tmp_path, suffix):
     out = str(tmp_path / f"walk{suffix}")
     tasks = _cell_world(56)
     x = tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot")
-    info = render_rollout(env, x, tasks, jax.random.key(1), np.int32(56), out, fps=15, width=96, height=64,
-                          num_steps=12)
+    info = render_rollout(
+        env,
+        x,
+        tasks,
+        jax.random.key(1),
+        np.int32(56),
+        out,
+        fps=15,
+        width=96,
+        height=64,
+        num_steps=12,
+    )
     assert info["frames"] == 4 and os.path.getsize(out) > 500
     frames = np.asarray(imageio.mimread(out))
     assert frames.shape[1:3] == (64, 96)
@@ -56,19 +82,34 @@ def test_the_scene_changed_looks_not_physics():
     assert dressed.ntex >= 2 and dressed.nlight >= 2 and plain.ntex == 0
     for name in _PHYSICS_FIELDS:
         np.testing.assert_array_equal(getattr(dressed, name), getattr(plain, name), err_msg=name)
-    for name in ("timestep", "iterations", "ls_iterations", "integrator", "disableflags", "cone", "solver"):
+    for name in (
+        "timestep",
+        "iterations",
+        "ls_iterations",
+        "integrator",
+        "disableflags",
+        "cone",
+        "solver",
+    ):
         assert getattr(dressed.opt, name) == getattr(plain.opt, name), name
 
 
 def test_gl_backend_is_chosen_before_mujoco_and_a_user_choice_wins():
     code = "import os, eetg_jax, eetg_jax.env; print(os.environ['MUJOCO_GL'], os.environ.get('PYOPENGL_PLATFORM'))"
     base = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
-    auto = subprocess.run([sys.executable, "-c", code], env=base, capture_output=True, text=True, check=True)
+    auto = subprocess.run(
+        [sys.executable, "-c", code], env=base, capture_output=True, text=True, check=True
+    )
     want = "egl" if _setup.has_gpu() else "osmesa"
     assert auto.stdout.split() == [want, want]
     assert "Failed to import warp" not in auto.stdout + auto.stderr
-    user = subprocess.run([sys.executable, "-c", code], env={**base, "MUJOCO_GL": "glfw"}, capture_output=True,
-                          text=True, check=True)
+    user = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**base, "MUJOCO_GL": "glfw"},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert user.stdout.split() == ["glfw", "None"]
 
 

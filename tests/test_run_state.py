@@ -39,14 +39,18 @@ def test_grid_state_restores_a_dict_checkpoint(tmp_path):
 
 def test_states_flatten_to_the_old_dict_key_paths():
     def paths(tree):
-        return sorted(jax.tree_util.keystr(p).replace("['", ".").replace("']", "")
-                      for p, _ in jax.tree_util.tree_flatten_with_path(tree)[0])
+        return sorted(
+            jax.tree_util.keystr(p).replace("['", ".").replace("']", "")
+            for p, _ in jax.tree_util.tree_flatten_with_path(tree)[0]
+        )
 
     tg = jnp.zeros(5)
     assert paths(GridPolicyState(me=_me(0), ars=_ars(0))) == paths({"me": _me(0), "ars": _ars(0)})
     assert paths(TGPolicyState(tg=tg, ars=_ars(0))) == paths({"tg": tg, "ars": _ars(0)})
     cma = {"mean": jnp.zeros(5)}
-    assert paths(CMAPolicyState(cma=cma, tg=tg, ars=_ars(0))) == paths({"cma": cma, "tg": tg, "ars": _ars(0)})
+    assert paths(CMAPolicyState(cma=cma, tg=tg, ars=_ars(0))) == paths(
+        {"cma": cma, "tg": tg, "ars": _ars(0)}
+    )
 
 
 def test_resume_accepts_a_config_saved_before_keys_were_added(tmp_path):

@@ -67,11 +67,17 @@ print("RESULT " + json.dumps({
 
 @pytest.fixture(scope="module")
 def two_device_run():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300)
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "JAX_PLATFORMS": "cpu",
+    }
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))
-    return json.loads(line[len("RESULT "):])
+    return json.loads(line[len("RESULT ") :])
 
 
 def _close(a, b, tol=1e-6):
@@ -100,7 +106,10 @@ def test_sharded_rollout_matches_one_device(two_device_run):
 def test_padding_to_the_device_count_is_stripped(two_device_run):
     one, padded = two_device_run["one"], two_device_run["padded"]
     assert len(padded["ret"]) == 5
-    _close({k: v[:5] for k, v in one.items() if k != "terms"}, {k: v for k, v in padded.items() if k != "terms"})
+    _close(
+        {k: v[:5] for k, v in one.items() if k != "terms"},
+        {k: v for k, v in padded.items() if k != "terms"},
+    )
 
 
 def test_per_world_params_are_sharded_and_shared_ones_replicated(two_device_run):
@@ -151,10 +160,18 @@ print("RESULT " + json.dumps(out))
 
 
 def test_eetg_on_two_devices_equals_one_device():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-c", EETG_SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "JAX_PLATFORMS": "cpu",
+    }
+    proc = subprocess.run(
+        [sys.executable, "-c", EETG_SCRIPT], env=env, capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[len("RESULT "):])
+    out = json.loads(
+        next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[len("RESULT ") :]
+    )
     assert out["devices"] == 2
     # The same elites in the same cells. Returns agree to float32 rounding, except where
     # contact dynamics amplify the SPMD program's few-ulp differences (seen: one cell of
@@ -220,11 +237,22 @@ print("RESULT " + json.dumps(out))
 def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
     """PMTG (Ind.) and CMAES-PMTG (Enc.) with num_devices=2 (the --set override) end
     where one device ends; so does the evaluation of a run whose config says 2."""
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-c", BASELINES_SCRIPT, str(tmp_path)], env=env, capture_output=True,
-                          text=True, timeout=600)
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "JAX_PLATFORMS": "cpu",
+    }
+    proc = subprocess.run(
+        [sys.executable, "-c", BASELINES_SCRIPT, str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[len("RESULT "):])
+    out = json.loads(
+        next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[len("RESULT ") :]
+    )
     assert out["devices"] == 2
     # CMAES-PMTG (Enc.): the same CMA-ES path (discrete: identical), ARS to rounding.
     one, two = out["cmaes_pmtg_enc/1"], out["cmaes_pmtg_enc/2"]
@@ -238,9 +266,18 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
     assert two["tg"] == one["tg"]
     for k in ("params", "obs_mean"):
         _close_in_most_cells(two[k], one[k], err=k)
-    _close_in_most_cells(out["eval/2"], out["eval/1"], err="evaluation")  # same checkpoint, 2 vs 1 devices
-    assert [one["sharded_over"], two["sharded_over"], out["cmaes_pmtg_enc/2"]["sharded_over"]] == [1, 2, 2]
-    assert out["errors"] == [None, "num_devices=2 must divide cma.population_size x cma.cells_per_candidate (9)"]
+    _close_in_most_cells(
+        out["eval/2"], out["eval/1"], err="evaluation"
+    )  # same checkpoint, 2 vs 1 devices
+    assert [one["sharded_over"], two["sharded_over"], out["cmaes_pmtg_enc/2"]["sharded_over"]] == [
+        1,
+        2,
+        2,
+    ]
+    assert out["errors"] == [
+        None,
+        "num_devices=2 must divide cma.population_size x cma.cells_per_candidate (9)",
+    ]
 
 
 def _close_in_most_cells(a, b, err, tol=1e-3, allowed=4):

@@ -30,7 +30,9 @@ def test_stairs_step_height_and_direction(step):
     risers = d[np.abs(d) > 1e-6]
     np.testing.assert_allclose(risers, step, atol=1e-6)
     flight = terrain.XS[terrain.XS >= terrain.START_PAD]
-    assert len(risers) == int(np.ceil((flight[-1] - terrain.START_PAD) / terrain.STAIR_TREAD + 1e-6))
+    assert len(risers) == int(
+        np.ceil((flight[-1] - terrain.START_PAD) / terrain.STAIR_TREAD + 1e-6)
+    )
     # descending (negative) starts the robot on top: everything ahead is lower
     ahead = h[terrain.XS > terrain.START_PAD + 0.01]
     assert np.all(np.sign(ahead) == np.sign(step))
@@ -65,7 +67,9 @@ def test_beam_width_and_drop(width):
 
 
 def test_cell_params_and_noise():
-    np.testing.assert_allclose(terrain.cell_param(jnp.arange(20)), np.linspace(-11.5, 11.5, 20), atol=1e-5)
+    np.testing.assert_allclose(
+        terrain.cell_param(jnp.arange(20)), np.linspace(-11.5, 11.5, 20), atol=1e-5
+    )
     np.testing.assert_allclose(terrain.cell_param(jnp.array([60, 79])), [0.25, 0.75], atol=1e-6)
     keys = jax.random.split(jax.random.key(1), 4000)
     p = jax.vmap(lambda k: terrain.cell_task(jnp.int32(30), k, noise=True).param)(keys)
@@ -79,7 +83,8 @@ def test_hfield_layout_round_trip():
     back = terrain.from_hfield_data(data)
     np.testing.assert_allclose(back, h, atol=1e-5)
     assert float(terrain.height_at(jnp.asarray(h), 2.0, 0.3)) == pytest.approx(
-        (2.0 - terrain.START_PAD) * np.tan(np.deg2rad(8.0)), abs=1e-4)
+        (2.0 - terrain.START_PAD) * np.tan(np.deg2rad(8.0)), abs=1e-4
+    )
 
 
 def test_parse_env_errors():

@@ -19,8 +19,12 @@ import sys
 
 # backend -> (the library mujoco loads, the Debian package that has it)
 GL_LIBRARIES = {"egl": ("EGL", "libegl1"), "osmesa": ("OSMesa", "libosmesa6")}
-_NVIDIA_EGL = ("/usr/lib/x86_64-linux-gnu/libEGL_nvidia.so*", "/usr/lib64/libEGL_nvidia.so*",
-               "/usr/lib/libEGL_nvidia.so*", "/usr/lib/aarch64-linux-gnu/libEGL_nvidia.so*")
+_NVIDIA_EGL = (
+    "/usr/lib/x86_64-linux-gnu/libEGL_nvidia.so*",
+    "/usr/lib64/libEGL_nvidia.so*",
+    "/usr/lib/libEGL_nvidia.so*",
+    "/usr/lib/aarch64-linux-gnu/libEGL_nvidia.so*",
+)
 _QUIET_PREFIXES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 
@@ -52,7 +56,8 @@ def require_gl() -> str:
         other = "egl" if gl == "osmesa" else "osmesa"
         raise GLUnavailableError(
             f"rendering with MUJOCO_GL={gl} needs lib{lib}, which is not installed: "
-            f"apt-get install {package} (or set MUJOCO_GL={other} and install {GL_LIBRARIES[other][1]})")
+            f"apt-get install {package} (or set MUJOCO_GL={other} and install {GL_LIBRARIES[other][1]})"
+        )
     return gl
 
 

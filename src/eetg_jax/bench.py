@@ -130,8 +130,12 @@ def bench_rollout(env: A1Env, mode: str, batch: int, args) -> dict[str, Any]:
     res = timing["out"]
     backend = R.resolve_backend(env.config)
     threads = rollout_c.default_threads(env.config) if backend == "c" else None
-    row = {"mode": mode, "backend": backend, "threads": threads,
-           **_rates(timing, batch, num_steps, env.config.substeps)}
+    row = {
+        "mode": mode,
+        "backend": backend,
+        "threads": threads,
+        **_rates(timing, batch, num_steps, env.config.substeps),
+    }
     row["fell_rate"] = float(np.mean(np.asarray(res.fell)))
     row["nan_rate"] = float(np.mean(np.asarray(res.nan)))
     return row
@@ -196,6 +200,7 @@ def _ik_targets(genotype, phases, hip_y, foot_height):
 
 def _tg_joint_targets(env: A1Env, genotype, phase0, num_steps: int) -> jax.Array:
     """(T, 12) joint targets of the open-loop TG: the env's phase advance, Eq. (1), IK."""
+
     def adv(phase, _):
         phase = tg.advance_phase(phase, jnp.zeros(4), env.config.ctrl_dt)
         return phase, phase
@@ -218,10 +223,14 @@ def surface_lower_bound(h: jax.Array, x: jax.Array, y: jax.Array) -> jax.Array:
     i, j = jnp.floor(fx).astype(jnp.int32), jnp.floor(fy).astype(jnp.int32)
     a, b = fx - i, fy - j
     h00, h10, h01, h11 = h[i, j], h[i + 1, j], h[i, j + 1], h[i + 1, j + 1]
-    diag_a = jnp.where(a >= b, h00 + a * (h10 - h00) + b * (h11 - h10),
-                       h00 + b * (h01 - h00) + a * (h11 - h01))
-    diag_b = jnp.where(a + b <= 1.0, h00 + a * (h10 - h00) + b * (h01 - h00),
-                       h11 + (1 - a) * (h01 - h11) + (1 - b) * (h10 - h11))
+    diag_a = jnp.where(
+        a >= b, h00 + a * (h10 - h00) + b * (h11 - h10), h00 + b * (h01 - h00) + a * (h11 - h01)
+    )
+    diag_b = jnp.where(
+        a + b <= 1.0,
+        h00 + a * (h10 - h00) + b * (h01 - h00),
+        h11 + (1 - a) * (h01 - h11) + (1 - b) * (h10 - h11),
+    )
     return jnp.minimum(diag_a, diag_b)
 
 
@@ -238,6 +247,7 @@ def _clearance(state) -> tuple[jax.Array, jax.Array]:
 def make_clearance_rollout(env: A1Env, num_steps: int):
     """Jitted open-loop episodes that also return, per world, the minimum over control
     steps of the foot and trunk clearances, plus fell / nan flags."""
+
     def episode(genotype, task, key, cell):
         state = env.reset(genotype, task, key, cell)
 
@@ -258,7 +268,9 @@ def fall_through_batch(key: jax.Array, batch: int, random_tgs: bool = False):
     tumble: the hardest landings the solver meets in training."""
     n_cls = 3 if random_tgs else 2
     order = np.array([v for k in range(10) for v in (19 - k, k)])
-    cell_list = np.stack([t * terrain.NUM_VARIANTS + order for t in STAIRS_AND_UNEVEN], 1).reshape(-1)
+    cell_list = np.stack([t * terrain.NUM_VARIANTS + order for t in STAIRS_AND_UNEVEN], 1).reshape(
+        -1
+    )
     i = np.arange(batch)
     cells = jnp.asarray(cell_list[(i // n_cls) % cell_list.size], jnp.int32)
     k_task, k_tg = jax.random.split(key)
@@ -284,20 +296,22 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
     types = np.asarray(inputs[1].env_type)
     row = {"solver_iterations": iterations, "ls_iterations": cfg.ls_iterations}
     row.update(_rates(timing, batch, cfg.episode_steps, cfg.substeps))
-    row.update({
-        "fall_through_rate": float(through.mean()),
-        "fall_through_standing": _mean_or_none(through[cls == 0]),
-        "fall_through_stepping": _mean_or_none(through[cls == 1]),
-        "fall_through_random": _mean_or_none(through[cls == 2]),
-        "fall_through_count": int(through.sum()),
-        "worlds": batch,
-        "fall_through_stairs": _mean_or_none(through[types == 1]),
-        "fall_through_uneven": _mean_or_none(through[types == 2]),
-        "min_foot_clearance_m": float(np.nanmin(foot)),
-        "min_trunk_clearance_m": float(np.nanmin(trunk)),
-        "fell_rate": float(fell.mean()),
-        "nan_rate": float(nan.mean()),
-    })
+    row.update(
+        {
+            "fall_through_rate": float(through.mean()),
+            "fall_through_standing": _mean_or_none(through[cls == 0]),
+            "fall_through_stepping": _mean_or_none(through[cls == 1]),
+            "fall_through_random": _mean_or_none(through[cls == 2]),
+            "fall_through_count": int(through.sum()),
+            "worlds": batch,
+            "fall_through_stairs": _mean_or_none(through[types == 1]),
+            "fall_through_uneven": _mean_or_none(through[types == 2]),
+            "min_foot_clearance_m": float(np.nanmin(foot)),
+            "min_trunk_clearance_m": float(np.nanmin(trunk)),
+            "fell_rate": float(fell.mean()),
+            "nan_rate": float(nan.mean()),
+        }
+    )
     return row
 
 
@@ -332,8 +346,14 @@ def find_max_batch(env: A1Env, start: int, args) -> dict[str, Any]:
                 raise
             tried.append({"batch": batch, "oom": True})
             break
-        tried.append({"batch": batch, "oom": False, "steps_per_s": row["steps_per_s"],
-                      "compile_s": row["compile_s"]})
+        tried.append(
+            {
+                "batch": batch,
+                "oom": False,
+                "steps_per_s": row["steps_per_s"],
+                "compile_s": row["compile_s"],
+            }
+        )
         largest, batch = batch, batch * 2
     return {"largest_batch": largest, "cap": args.max_batch_cap, "tried": tried}
 
@@ -351,17 +371,29 @@ def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
 
 
 ROLLOUT_COLUMNS = [
-    ("backend", "backend", "s"), ("threads", "threads", "d"), ("mode", "mode", "s"), ("batch", "batch", "d"), ("compile s", "compile_s", ".1f"),
-    ("wall s", "best_s", ".3f"), ("physics steps/s", "steps_per_s", ",.0f"),
-    ("episodes/s", "episodes_per_s", ",.1f"), ("fell", "fell_rate", ".2f"),
+    ("backend", "backend", "s"),
+    ("threads", "threads", "d"),
+    ("mode", "mode", "s"),
+    ("batch", "batch", "d"),
+    ("compile s", "compile_s", ".1f"),
+    ("wall s", "best_s", ".3f"),
+    ("physics steps/s", "steps_per_s", ",.0f"),
+    ("episodes/s", "episodes_per_s", ",.1f"),
+    ("fell", "fell_rate", ".2f"),
 ]
 FALL_COLUMNS = [
-    ("iterations", "solver_iterations", "d"), ("ls", "ls_iterations", "d"),
-    ("batch", "batch", "d"), ("compile s", "compile_s", ".1f"),
-    ("physics steps/s", "steps_per_s", ",.0f"), ("fall-through", "fall_through_rate", ".3f"),
-    ("standing", "fall_through_standing", ".3f"), ("stepping", "fall_through_stepping", ".3f"),
-    ("random", "fall_through_random", ".3f"), ("through", "fall_through_count", "d"),
-    ("min foot gap m", "min_foot_clearance_m", "+.4f"), ("fell", "fell_rate", ".2f"),
+    ("iterations", "solver_iterations", "d"),
+    ("ls", "ls_iterations", "d"),
+    ("batch", "batch", "d"),
+    ("compile s", "compile_s", ".1f"),
+    ("physics steps/s", "steps_per_s", ",.0f"),
+    ("fall-through", "fall_through_rate", ".3f"),
+    ("standing", "fall_through_standing", ".3f"),
+    ("stepping", "fall_through_stepping", ".3f"),
+    ("random", "fall_through_random", ".3f"),
+    ("through", "fall_through_count", "d"),
+    ("min foot gap m", "min_foot_clearance_m", "+.4f"),
+    ("fell", "fell_rate", ".2f"),
     ("nan", "nan_rate", ".2f"),
 ]
 
@@ -401,19 +433,32 @@ def report(result: dict[str, Any]) -> str:
         _table(result["mjx"] + (result.get("c_backend") or []), ROLLOUT_COLUMNS),
     ]
     for mode, x in (result.get("c_speedup") or {}).items():
-        out.append(f"C backend / MJX, {mode} rollouts, best batch of each: {x:.2f}x physics steps/s")
+        out.append(
+            f"C backend / MJX, {mode} rollouts, best batch of each: {x:.2f}x physics steps/s"
+        )
     c = result.get("mujoco_c")
     if c:
-        out += ["", f"MuJoCo C, 1 thread, {c['env']}, {c['tg']}: {c['steps_per_s']:,.0f} physics "
-                f"steps/s ({c['episodes']} episodes, {c['physics_steps']} steps; timed: {c['timed']})"]
+        out += [
+            "",
+            f"MuJoCo C, 1 thread, {c['env']}, {c['tg']}: {c['steps_per_s']:,.0f} physics "
+            f"steps/s ({c['episodes']} episodes, {c['physics_steps']} steps; timed: {c['timed']})",
+        ]
     if result.get("fall_through"):
-        out += ["", f"fall-through (foot centre > {result['args']['fall_tol']} m below the terrain "
-                "or trunk below it, at any control step; stairs + uneven, standing + stepping"
-                + (" + random TGs" if result["args"].get("fall_random") else "") + "):",
-                _table(result["fall_through"], FALL_COLUMNS)]
+        out += [
+            "",
+            f"fall-through (foot centre > {result['args']['fall_tol']} m below the terrain "
+            "or trunk below it, at any control step; stairs + uneven, standing + stepping"
+            + (" + random TGs" if result["args"].get("fall_random") else "")
+            + "):",
+            _table(result["fall_through"], FALL_COLUMNS),
+        ]
     if result.get("max_batch"):
         mb = result["max_batch"]
-        out += ["", "largest batch: " + (mb.get("skipped") or f"{mb['largest_batch']} (tried {mb['tried']})")]
+        out += [
+            "",
+            "largest batch: "
+            + (mb.get("skipped") or f"{mb['largest_batch']} (tried {mb['tried']})"),
+        ]
     return "\n".join(out)
 
 
@@ -430,10 +475,18 @@ def run(args) -> dict[str, Any]:
     if any(m not in ("tg", "policy") for m in modes):
         raise ValueError(f"--rollouts {args.rollouts!r}: allowed tg, policy, none")
     sizes = {"tg": args.batch_sizes, "policy": args.policy_batch_sizes or args.batch_sizes}
-    mjx_rows = [bench_rollout(env, m, b, args) for m in modes for b in sizes[m]] if "mjx" in backends else []
+    mjx_rows = (
+        [bench_rollout(env, m, b, args) for m in modes for b in sizes[m]]
+        if "mjx" in backends
+        else []
+    )
     c_env = A1Env(dataclasses.replace(cfg, backend="c"))
     c_sizes = args.c_batch_sizes or args.batch_sizes
-    c_rows = [bench_rollout(c_env, m, b, args) for m in modes for b in c_sizes] if "c" in backends else []
+    c_rows = (
+        [bench_rollout(c_env, m, b, args) for m in modes for b in c_sizes]
+        if "c" in backends
+        else []
+    )
     result = {
         "environment": environment_info(),
         "args": {k: v for k, v in vars(args).items() if k != "json"},
@@ -442,7 +495,9 @@ def run(args) -> dict[str, Any]:
         "c_backend": c_rows,
         "c_speedup": _speedups(mjx_rows, c_rows),
         "mujoco_c": None if args.no_c else c_reference(env, args),
-        "fall_through": [fall_through(cfg, n, args) for n in args.solver_iterations] if args.fall_through else None,
+        "fall_through": [fall_through(cfg, n, args) for n in args.solver_iterations]
+        if args.fall_through
+        else None,
     }
     if args.find_max_batch:
         result["max_batch"] = find_max_batch(env, 2 * max(args.batch_sizes), args)

@@ -34,12 +34,13 @@ class Claim:
 
 def type_values(returns: np.ndarray, t: int) -> np.ndarray:
     """All finite returns of type t (its 20 cells x every replication and seed)."""
-    v = np.asarray(returns)[t * terrain.NUM_VARIANTS:(t + 1) * terrain.NUM_VARIANTS].ravel()
+    v = np.asarray(returns)[t * terrain.NUM_VARIANTS : (t + 1) * terrain.NUM_VARIANTS].ravel()
     return v[np.isfinite(v)]
 
 
-def median_difference_interval(a: np.ndarray, b: np.ndarray, num_resamples: int = 2000, seed: int = 0,
-                               level: float = 0.95) -> tuple[float, float, float]:
+def median_difference_interval(
+    a: np.ndarray, b: np.ndarray, num_resamples: int = 2000, seed: int = 0, level: float = 0.95
+) -> tuple[float, float, float]:
     """(median(a) - median(b), lower, upper) with a percentile bootstrap interval."""
     rng = np.random.default_rng(seed)
     ia = rng.integers(0, a.size, (num_resamples, a.size))
@@ -53,7 +54,9 @@ def compare(returns: dict[str, np.ndarray], a: str, b: str) -> list[str]:
     """Per type: "win" (interval above 0), "loss" (below 0) or "tie"."""
     out = []
     for t in range(terrain.NUM_TYPES):
-        _, lo, hi = median_difference_interval(type_values(returns[a], t), type_values(returns[b], t), seed=t)
+        _, lo, hi = median_difference_interval(
+            type_values(returns[a], t), type_values(returns[b], t), seed=t
+        )
         out.append("win" if lo > 0 else "loss" if hi < 0 else "tie")
     return out
 
@@ -69,8 +72,13 @@ def _pairs_claim(key, text, returns, winners, losers, min_types=3) -> Claim:
             wins = res.count("win")
             ok &= wins >= min_types
             parts.append(f"{w} vs {lo}: {'/'.join(res)} ({wins} wins)")
-    return Claim(key, text, "agrees" if ok else "disagrees",
-                 f"each pair must win on >= {min_types} of 4 types (slope/stairs/uneven/beam): " + "; ".join(parts))
+    return Claim(
+        key,
+        text,
+        "agrees" if ok else "disagrees",
+        f"each pair must win on >= {min_types} of 4 types (slope/stairs/uneven/beam): "
+        + "; ".join(parts),
+    )
 
 
 def _tally_claim(key, text, returns, winners, losers) -> Claim:
@@ -82,17 +90,32 @@ def _tally_claim(key, text, returns, winners, losers) -> Claim:
     wins = sum(r.count("win") for r in res.values())
     losses = sum(r.count("loss") for r in res.values())
     parts = "; ".join(f"{w} vs {lo}: {'/'.join(r)}" for (w, lo), r in res.items())
-    return Claim(key, text, "agrees" if wins > losses else "disagrees",
-                 f"{wins} wins against {losses} losses over {len(res)} pairs x 4 types (must be more wins): {parts}")
+    return Claim(
+        key,
+        text,
+        "agrees" if wins > losses else "disagrees",
+        f"{wins} wins against {losses} losses over {len(res)} pairs x 4 types (must be more wins): {parts}",
+    )
 
 
 def decide(returns: dict[str, np.ndarray], episodes: dict[str, int]) -> list[Claim]:
     """The four claims from returns [80, K] and total training episodes per algorithm."""
     claims = [
-        _pairs_claim("a", "Both CMAES-PMTG variants and EETG beat both PMTG variants", returns, list(LEARNT_TG),
-                     list(PMTG)),
-        _tally_claim("b", "Set-of-TG methods (EETG, CMAES-PMTG Ind.) tend to beat single-TG methods "
-                          "(PMTG Enc., CMAES-PMTG Enc.)", returns, list(SET_OF_TG), list(SINGLE_TG)),
+        _pairs_claim(
+            "a",
+            "Both CMAES-PMTG variants and EETG beat both PMTG variants",
+            returns,
+            list(LEARNT_TG),
+            list(PMTG),
+        ),
+        _tally_claim(
+            "b",
+            "Set-of-TG methods (EETG, CMAES-PMTG Ind.) tend to beat single-TG methods "
+            "(PMTG Enc., CMAES-PMTG Enc.)",
+            returns,
+            list(SET_OF_TG),
+            list(SINGLE_TG),
+        ),
     ]
     text_c = "EETG reaches CMAES-PMTG (Ind.) within noise on >= 3 of 4 types with about a fifth of its episodes"
     if "eetg" in returns and "cmaes_pmtg_ind" in returns:
@@ -100,18 +123,30 @@ def decide(returns: dict[str, np.ndarray], episodes: dict[str, int]) -> list[Cla
         reached = sum(r != "loss" for r in res)
         ratio = episodes["eetg"] / max(episodes["cmaes_pmtg_ind"], 1)
         ok = reached >= 3 and ratio <= 0.25
-        claims.append(Claim("c", text_c, "agrees" if ok else "disagrees",
-                            f"EETG vs CMAES-PMTG (Ind.): {'/'.join(res)} ({reached} of 4 not worse); "
-                            f"episodes {episodes['eetg']:,} / {episodes['cmaes_pmtg_ind']:,} = {ratio:.3f} "
-                            "(must be <= 0.25; the paper's is 0.205)"))
+        claims.append(
+            Claim(
+                "c",
+                text_c,
+                "agrees" if ok else "disagrees",
+                f"EETG vs CMAES-PMTG (Ind.): {'/'.join(res)} ({reached} of 4 not worse); "
+                f"episodes {episodes['eetg']:,} / {episodes['cmaes_pmtg_ind']:,} = {ratio:.3f} "
+                "(must be <= 0.25; the paper's is 0.205)",
+            )
+        )
     else:
         claims.append(Claim("c", text_c, "untestable", "needs runs of eetg and cmaes_pmtg_ind"))
     text_d = "The balance beam is EETG's lowest type"
     if "eetg" in returns:
         med = [float(np.median(type_values(returns["eetg"], t))) for t in range(terrain.NUM_TYPES)]
         lowest = int(np.argmin(med))
-        claims.append(Claim("d", text_d, "agrees" if lowest == terrain.NUM_TYPES - 1 else "disagrees",
-                            "EETG medians " + ", ".join(f"{n} {m:.2f}" for n, m in zip(terrain.ENV_TYPES, med))))
+        claims.append(
+            Claim(
+                "d",
+                text_d,
+                "agrees" if lowest == terrain.NUM_TYPES - 1 else "disagrees",
+                "EETG medians " + ", ".join(f"{n} {m:.2f}" for n, m in zip(terrain.ENV_TYPES, med)),
+            )
+        )
     else:
         claims.append(Claim("d", text_d, "untestable", "needs a run of eetg"))
     return claims
@@ -125,13 +160,22 @@ def budget_scale(episodes: dict[str, int]) -> float | None:
     return None
 
 
-def to_markdown(claims: list[Claim], episodes: dict[str, int], seeds: dict[str, int], device: str | None) -> str:
+def to_markdown(
+    claims: list[Claim], episodes: dict[str, int], seeds: dict[str, int], device: str | None
+) -> str:
     scale = budget_scale(episodes)
-    head = (f"Claims of the paper (Sec. IV-B) decided from these runs: budget Table I x "
-            f"{scale:.4g}" if scale is not None else "Claims of the paper (Sec. IV-B) decided from these runs")
+    head = (
+        f"Claims of the paper (Sec. IV-B) decided from these runs: budget Table I x {scale:.4g}"
+        if scale is not None
+        else "Claims of the paper (Sec. IV-B) decided from these runs"
+    )
     seed_txt = ", ".join(f"{k} {v}" for k, v in sorted(seeds.items()))
-    lines = [head + (f", card {device}" if device else "") + f"; seeds per algorithm: {seed_txt}.",
-             "Tests: 95 % bootstrap intervals of median differences per type over cells x replications x seeds.",
-             "", "| claim | verdict | detail |", "|---|---|---|"]
+    lines = [
+        head + (f", card {device}" if device else "") + f"; seeds per algorithm: {seed_txt}.",
+        "Tests: 95 % bootstrap intervals of median differences per type over cells x replications x seeds.",
+        "",
+        "| claim | verdict | detail |",
+        "|---|---|---|",
+    ]
     lines += [f"| ({c.key}) {c.text} | **{c.verdict}** | {c.detail} |" for c in claims]
     return "\n".join(lines) + "\n"

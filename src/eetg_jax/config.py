@@ -52,11 +52,15 @@ def check_ranges(cfg: Any, prefix: str, ranges: dict[str, Range]) -> None:
     for name, rng in ranges.items():
         value = getattr(cfg, name)
         integer = "int" in str(types[name]) and "float" not in str(types[name])
-        for v in (value if isinstance(value, tuple) else (value,)):
-            ok = (isinstance(v, int) if integer else isinstance(v, (int, float))) and not isinstance(v, bool)
+        for v in value if isinstance(value, tuple) else (value,):
+            ok = (
+                isinstance(v, int) if integer else isinstance(v, (int, float))
+            ) and not isinstance(v, bool)
             if not ok or not rng.holds(float(v)):
                 kind = "integers" if integer else "numbers"
-                raise ValueError(f"config key {prefix}{name}={value!r} out of range; allowed: {kind} {rng.describe()}")
+                raise ValueError(
+                    f"config key {prefix}{name}={value!r} out of range; allowed: {kind} {rng.describe()}"
+                )
 
 
 REWARD_FORMS = ("tent", "gaussian")
@@ -83,14 +87,28 @@ class RewardConfig:
     yaw_rate_sigma: float = 1.0  # rad/s
     smoothness_scale: float = 0.01  # m; second differences are measured in this unit
     form: str = "tent"  # "tent" | "gaussian"
-    pitch_rate: float = 0.0  # gaussian form only: exp(-2|pitch rate|) weight (ang_vel weighs the roll one)
+    pitch_rate: float = (
+        0.0  # gaussian form only: exp(-2|pitch rate|) weight (ang_vel weighs the roll one)
+    )
 
     def __post_init__(self):
         if self.form not in REWARD_FORMS:
-            raise ValueError(f"reward.form {self.form!r} is not allowed; allowed: {', '.join(REWARD_FORMS)}")
-        check_ranges(self, "env.reward.", {
-            **dict.fromkeys(("lin_vel", "yaw_rate", "ang_vel", "smoothness", "torque", "pitch_rate"), Range()),
-            "target_vx": POSITIVE, "yaw_rate_sigma": POSITIVE, "smoothness_scale": POSITIVE})
+            raise ValueError(
+                f"reward.form {self.form!r} is not allowed; allowed: {', '.join(REWARD_FORMS)}"
+            )
+        check_ranges(
+            self,
+            "env.reward.",
+            {
+                **dict.fromkeys(
+                    ("lin_vel", "yaw_rate", "ang_vel", "smoothness", "torque", "pitch_rate"),
+                    Range(),
+                ),
+                "target_vx": POSITIVE,
+                "yaw_rate_sigma": POSITIVE,
+                "smoothness_scale": POSITIVE,
+            },
+        )
 
     @staticmethod
     def presets() -> dict[str, dict]:
@@ -99,8 +117,15 @@ class RewardConfig:
             "default": {},
             # Weights as published in QD_PMTG's control_velocity.py (0.05 r_lv + 0.05 r_av +
             # 0.025 r_s + 0.005 r_br + 0.01 r_bp + 0.0002 r_t).
-            "qd_pmtg": {"form": "gaussian", "lin_vel": 0.05, "yaw_rate": 0.05, "ang_vel": 0.005,
-                        "pitch_rate": 0.01, "smoothness": 0.025, "torque": 0.0002},
+            "qd_pmtg": {
+                "form": "gaussian",
+                "lin_vel": 0.05,
+                "yaw_rate": 0.05,
+                "ang_vel": 0.005,
+                "pitch_rate": 0.01,
+                "smoothness": 0.025,
+                "torque": 0.0002,
+            },
         }
 
     def max_step_reward(self) -> float:
@@ -134,7 +159,9 @@ class EnvConfig:
     episode_seconds: float = 5.0
     ctrl_dt: float = 1.0 / 60.0
     substeps: int = 4  # physics steps (1/240 s) per control step
-    substep_unroll: int = 1  # lax.scan unroll of the substeps (a GPU speed lever, docs/benchmarks.md)
+    substep_unroll: int = (
+        1  # lax.scan unroll of the substeps (a GPU speed lever, docs/benchmarks.md)
+    )
     # PD gains of the PyBullet A1 PMTG code (a1_facts.md section 5, QD/OE active set);
     # docs/open_loop_tgs.md compares them with others.
     kp: tuple[float, float, float] = (100.0, 200.0, 200.0)  # abduction, thigh, knee
@@ -151,19 +178,41 @@ class EnvConfig:
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
-            raise ValueError(f"unknown env.backend {self.backend!r}; allowed: {', '.join(BACKENDS)}")
-        check_ranges(self, "env.", {
-            "c_threads": Range(0, 4096), "solver_iterations": Range(1, 1000), "ls_iterations": Range(1, 1000),
-            "max_contact_points": Range(0, 16), "ctrl_dt": Range(0.0, 1.0, lo_open=True),
-            "substeps": Range(1, 100), "substep_unroll": Range(1, 100), "kp": NON_NEGATIVE, "kd": NON_NEGATIVE,
-            "foot_height": Range(-0.4, 0.0), "residual_scale": NON_NEGATIVE, "freq_scale": NON_NEGATIVE,
-            "min_trunk_height": Range(0.0, 1.0), "max_tilt": Range(0.0, math.pi, lo_open=True),
-            "spawn_clearance": Range(0.0, 0.1), "nan_return": Range()})
-        if not (isinstance(self.episode_seconds, (int, float)) and not isinstance(self.episode_seconds, bool)
-                and self.ctrl_dt <= self.episode_seconds <= MAX_EPISODE_SECONDS):
-            raise ValueError(f"episode length {self.episode_seconds!r} s (env.episode_seconds, --seconds) out of "
-                             f"range; allowed: {self.ctrl_dt:.4g}..{MAX_EPISODE_SECONDS:g} s (one control step "
-                             f"to {MAX_EPISODE_SECONDS / 60:g} minutes)")
+            raise ValueError(
+                f"unknown env.backend {self.backend!r}; allowed: {', '.join(BACKENDS)}"
+            )
+        check_ranges(
+            self,
+            "env.",
+            {
+                "c_threads": Range(0, 4096),
+                "solver_iterations": Range(1, 1000),
+                "ls_iterations": Range(1, 1000),
+                "max_contact_points": Range(0, 16),
+                "ctrl_dt": Range(0.0, 1.0, lo_open=True),
+                "substeps": Range(1, 100),
+                "substep_unroll": Range(1, 100),
+                "kp": NON_NEGATIVE,
+                "kd": NON_NEGATIVE,
+                "foot_height": Range(-0.4, 0.0),
+                "residual_scale": NON_NEGATIVE,
+                "freq_scale": NON_NEGATIVE,
+                "min_trunk_height": Range(0.0, 1.0),
+                "max_tilt": Range(0.0, math.pi, lo_open=True),
+                "spawn_clearance": Range(0.0, 0.1),
+                "nan_return": Range(),
+            },
+        )
+        if not (
+            isinstance(self.episode_seconds, (int, float))
+            and not isinstance(self.episode_seconds, bool)
+            and self.ctrl_dt <= self.episode_seconds <= MAX_EPISODE_SECONDS
+        ):
+            raise ValueError(
+                f"episode length {self.episode_seconds!r} s (env.episode_seconds, --seconds) out of "
+                f"range; allowed: {self.ctrl_dt:.4g}..{MAX_EPISODE_SECONDS:g} s (one control step "
+                f"to {MAX_EPISODE_SECONDS / 60:g} minutes)"
+            )
 
     @property
     def episode_steps(self) -> int:
@@ -180,14 +229,18 @@ def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
     kwargs = {}
     for k, v in values.items():
         if k not in fields:
-            raise KeyError(
-                f"unknown config key {where}{k!r}; allowed: {', '.join(sorted(fields))}"
-            )
+            raise KeyError(f"unknown config key {where}{k!r}; allowed: {', '.join(sorted(fields))}")
         default = getattr(cls(), k)
-        if dataclasses.is_dataclass(default) and isinstance(v, str) and hasattr(type(default), "presets"):
+        if (
+            dataclasses.is_dataclass(default)
+            and isinstance(v, str)
+            and hasattr(type(default), "presets")
+        ):
             named = type(default).presets()
             if v not in named:
-                raise ValueError(f"config key {where}{k}: unknown preset {v!r}; allowed: {', '.join(named)}")
+                raise ValueError(
+                    f"config key {where}{k}: unknown preset {v!r}; allowed: {', '.join(named)}"
+                )
             v = named[v]
         if dataclasses.is_dataclass(default):
             if not isinstance(v, dict):
@@ -216,9 +269,13 @@ def _leaf(default: Any, v: Any, key: str) -> Any:
             try:
                 v = float(v) if kind is float else int(v)
             except ValueError:
-                raise ValueError(f"config key {key}={v!r} is not {'an integer' if kind is int else 'a number'}") from None
+                raise ValueError(
+                    f"config key {key}={v!r} is not {'an integer' if kind is int else 'a number'}"
+                ) from None
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(f"config key {key}={v!r} is not {'an integer' if kind is int else 'a number'}")
+            raise ValueError(
+                f"config key {key}={v!r} is not {'an integer' if kind is int else 'a number'}"
+            )
         if kind is int:
             if isinstance(v, float) and not v.is_integer():
                 raise ValueError(f"config key {key}={v!r} is not an integer")
@@ -256,6 +313,8 @@ def apply_overrides(cfg: T, overrides: list[str]) -> T:
                 raise KeyError(f"unknown config key {key!r}")
             node = node[p]
         if parts[-1] not in node:
-            raise KeyError(f"unknown config key {key!r}; allowed at that level: {', '.join(sorted(node))}")
+            raise KeyError(
+                f"unknown config key {key!r}; allowed at that level: {', '.join(sorted(node))}"
+            )
         node[parts[-1]] = val
     return from_dict(type(cfg), d)

@@ -25,8 +25,13 @@ from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, run_phases
 SMALL_BUDGET_SCALE = 2e-4
 
 
-def resolve_config(name: str, preset: str, seed: int = 0, budget_scale: float | None = None,
-                   overrides: tuple[str, ...] = ()):
+def resolve_config(
+    name: str,
+    preset: str,
+    seed: int = 0,
+    budget_scale: float | None = None,
+    overrides: tuple[str, ...] = (),
+):
     """Preset -> seed -> Table I budgets x scale -> dotted overrides."""
     presets = ALGORITHMS[name].presets()
     if preset not in presets:
@@ -67,22 +72,42 @@ def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
         return
     saved = read_config_json(saved_path)
     if saved.pop("algorithm", name) != name:
-        raise ValueError(f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm")
+        raise ValueError(
+            f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm"
+        )
     # A key added to a config since the run started (e.g. env.reward.form) takes its
     # default, the value the run was trained with: the saved config, completed.
     try:
-        saved = json.loads(json.dumps(cfgmod.to_dict(cfgmod.from_dict(ALGORITHMS[name].config_cls, saved))))
+        saved = json.loads(
+            json.dumps(cfgmod.to_dict(cfgmod.from_dict(ALGORITHMS[name].config_cls, saved)))
+        )
     except (KeyError, ValueError, TypeError) as e:
-        raise ValueError(f"--resume: {saved_path} is not a configuration of {name!r}: {e}") from None
+        raise ValueError(
+            f"--resume: {saved_path} is not a configuration of {name!r}: {e}"
+        ) from None
     # The device count may change between sessions: results agree up to SPMD rounding.
-    diff = sorted(k for k in set(saved) | set(cfg_dict) if k != "num_devices" and saved.get(k) != cfg_dict.get(k))
+    diff = sorted(
+        k
+        for k in set(saved) | set(cfg_dict)
+        if k != "num_devices" and saved.get(k) != cfg_dict.get(k)
+    )
     if diff:
-        raise ValueError(f"--resume with a configuration that differs from {saved_path} in: {', '.join(diff)}")
+        raise ValueError(
+            f"--resume with a configuration that differs from {saved_path} in: {', '.join(diff)}"
+        )
 
 
-def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: bool = True,
-                  stop_after: int | None = None, evaluate: bool = True, pieces: Any = None,
-                  max_minutes: float | None = None) -> dict:
+def run_algorithm(
+    name: str,
+    cfg,
+    run_dir: str,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after: int | None = None,
+    evaluate: bool = True,
+    pieces: Any = None,
+    max_minutes: float | None = None,
+) -> dict:
     """Trains one algorithm into run_dir (resumable) and writes summary.json and plots.
 
     Returns the summary plus "state" (the final run state); a run stopped early by
@@ -101,8 +126,16 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
     t0 = time.time()
     pieces = pieces or algo.build(cfg)
     phases = algo.make_phases(cfg, pieces)
-    state, rows = run_phases(run, phases, algo.initial_state(cfg, pieces), cfg.seed, resume, progress, stop_after,
-                             None if max_minutes is None else 60.0 * max_minutes)
+    state, rows = run_phases(
+        run,
+        phases,
+        algo.initial_state(cfg, pieces),
+        cfg.seed,
+        resume,
+        progress,
+        stop_after,
+        None if max_minutes is None else 60.0 * max_minutes,
+    )
     if len(rows) < sum(p.num_chunks for p in phases):
         return {"stopped_after": len(rows), "state": state}
     report.write_run_plots(run.path, rows, state, phases)
@@ -111,23 +144,36 @@ def run_algorithm(name: str, cfg, run_dir: str, resume: bool = False, progress: 
         "algorithm": name,
         "device": jax.devices()[0].device_kind,
         "wall_seconds": round(time.time() - t0, 1),
-        "episodes": {**spent, "total": sum(spent.values()), "planned": planned_episodes(phases),
-                     "budget_tg": cfg.tg_episodes, "budget_policy": cfg.policy_episodes},
+        "episodes": {
+            **spent,
+            "total": sum(spent.values()),
+            "planned": planned_episodes(phases),
+            "budget_tg": cfg.tg_episodes,
+            "budget_policy": cfg.policy_episodes,
+        },
         "episodes_per_second": round(sum(spent.values()) / max(time.time() - t0, 1e-9), 1),
         "final": rows[-1] if rows else {},
     }
     if isinstance(state, GridPolicyState):
         fitness = np.asarray(state.me.repertoire.fitnesses)
         summary["elite_fitness"] = [float(f) if np.isfinite(f) else None for f in fitness]
-        summary["map_elites"] = {**[r for r in rows if r.get("qd_score", "") != ""][-1],
-                                 "generations": int(state.me.generation)}
+        summary["map_elites"] = {
+            **[r for r in rows if r.get("qd_score", "") != ""][-1],
+            "generations": int(state.me.generation),
+        }
     if evaluate:
         summary["evaluation"] = evaluate_run(run.path, cfg=cfg, pieces=pieces, state=state)
         if isinstance(state, GridPolicyState):
-            summary["elite_walk"] = elite_walk_check(pieces.env, state.me.repertoire.genotypes,
-                                                     state.me.repertoire.fitnesses, seed=cfg.seed)
+            summary["elite_walk"] = elite_walk_check(
+                pieces.env,
+                state.me.repertoire.genotypes,
+                state.me.repertoire.fitnesses,
+                seed=cfg.seed,
+            )
             ev = summary["evaluation"]
-            summary["policy_beats_tg"] = policy_beats_tg(ev["median_return"], ev["median_return_tg_only"])
+            summary["policy_beats_tg"] = policy_beats_tg(
+                ev["median_return"], ev["median_return_tg_only"]
+            )
     run.write_json("summary.json", summary)
     return {**summary, "state": state}
 
@@ -136,14 +182,20 @@ def read_config_json(path: Path) -> dict:
     """A run's config.json as a dict, or ValueError naming the file and what to do."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: {path.parent} is not a run directory (written by eetg or baselines)")
+        raise FileNotFoundError(
+            f"{path} not found: {path.parent} is not a run directory (written by eetg or baselines)"
+        )
     try:
         saved = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path} is damaged (not JSON: {e}); restore it from a copy, or train the run again "
-                         "in a new --run-dir") from None
+        raise ValueError(
+            f"{path} is damaged (not JSON: {e}); restore it from a copy, or train the run again "
+            "in a new --run-dir"
+        ) from None
     if not isinstance(saved, dict):
-        raise ValueError(f"{path} is damaged (not a JSON object); restore it, or train the run again")
+        raise ValueError(
+            f"{path} is damaged (not a JSON object); restore it, or train the run again"
+        )
     return saved
 
 
@@ -153,8 +205,10 @@ def load_run_config(run_path: Path):
     saved = read_config_json(path)
     name = saved.pop("algorithm", None)
     if name not in ALGORITHMS:
-        raise ValueError(f"{path}: algorithm {name!r} is not one of {', '.join(ALGORITHMS)}; the file is damaged "
-                         "or from another program")
+        raise ValueError(
+            f"{path}: algorithm {name!r} is not one of {', '.join(ALGORITHMS)}; the file is damaged "
+            "or from another program"
+        )
     try:
         return name, cfgmod.from_dict(ALGORITHMS[name].config_cls, saved)
     except (KeyError, ValueError, TypeError) as e:
@@ -166,13 +220,22 @@ def restore_state(run_path, cfg, pieces, name: str):
     """The latest checkpointed run state of a run directory."""
     restored = RunDir(run_path, resume=True).restore(ALGORITHMS[name].initial_state(cfg, pieces))
     if restored is None:
-        raise FileNotFoundError(f"no checkpoint in {Path(run_path) / 'checkpoints'}: the run never finished a chunk; "
-                                "train it again (eetg / baselines --resume)")
+        raise FileNotFoundError(
+            f"no checkpoint in {Path(run_path) / 'checkpoints'}: the run never finished a chunk; "
+            "train it again (eetg / baselines --resume)"
+        )
     return restored[0]
 
 
-def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=None, state: Any = None,
-                 num_devices: int | None = None, tag: str = "") -> dict:
+def evaluate_run(
+    run_path,
+    replications: int | None = None,
+    cfg=None,
+    pieces=None,
+    state: Any = None,
+    num_devices: int | None = None,
+    tag: str = "",
+) -> dict:
     """Deploys a run's final TG(s)/policy(ies) (80 cells, noise, R replications);
     writes evaluation{tag}.npz (returns [80, R]) and evaluation{tag}.json into the run.
     ``num_devices`` overrides the run's own (e.g. a run trained on 8 GPUs evaluated on 1);
@@ -188,24 +251,47 @@ def evaluate_run(run_path, replications: int | None = None, cfg=None, pieces=Non
         state = restore_state(run_path, cfg, pieces, name)
     reps = replications or cfg.eval_replications
     deployed = algo.deploy(cfg, pieces, state, reps, extras=True)
-    arrays = {"returns": deployed["returns"], "distance_x": deployed["distance_x"], "fell": deployed["fell"]}
+    arrays = {
+        "returns": deployed["returns"],
+        "distance_x": deployed["distance_x"],
+        "fell": deployed["fell"],
+    }
     if algo.tg_only_evaluation:  # EETG variants: the elite TGs alone on the same noise draws
         alone = algo.deploy(cfg, pieces, state, reps, with_policy=False, extras=True)
-        arrays.update(tg_only=alone["returns"], tg_only_distance_x=alone["distance_x"], tg_only_fell=alone["fell"])
+        arrays.update(
+            tg_only=alone["returns"],
+            tg_only_distance_x=alone["distance_x"],
+            tg_only_fell=alone["fell"],
+        )
     np.savez(run_path / f"evaluation{tag}.npz", **arrays)
-    out = {"algorithm": name, "replications": reps, "median_return": per_type_medians(arrays["returns"]),
-           "mean_return_per_cell": arrays["returns"].mean(axis=1).tolist()}
+    out = {
+        "algorithm": name,
+        "replications": reps,
+        "median_return": per_type_medians(arrays["returns"]),
+        "mean_return_per_cell": arrays["returns"].mean(axis=1).tolist(),
+    }
     out["median_distance_x"] = per_type_medians(arrays["distance_x"])
     out["fall_rate"] = per_type_means(arrays["fell"])
     if "tg_only" in arrays:
         out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
         out["fall_rate_tg_only"] = per_type_means(arrays["tg_only_fell"])
     (run_path / f"evaluation{tag}.json").write_text(json.dumps(out, indent=2))
-    return {k: out[k] for k in ("replications", "median_return", "median_return_tg_only", "median_distance_x",
-                                "fall_rate") if k in out}
+    return {
+        k: out[k]
+        for k in (
+            "replications",
+            "median_return",
+            "median_return_tg_only",
+            "median_distance_x",
+            "fall_rate",
+        )
+        if k in out
+    }
 
 
-def collect(runs_root: Path, replications: int | None = None, num_devices: int | None = None) -> dict[str, dict]:
+def collect(
+    runs_root: Path, replications: int | None = None, num_devices: int | None = None
+) -> dict[str, dict]:
     """Per algorithm: returns [80, R x seeds] and the episodes of its (first) run;
     finished runs without an evaluation are evaluated first."""
     out: dict[str, dict] = {}
@@ -219,16 +305,27 @@ def collect(runs_root: Path, replications: int | None = None, num_devices: int |
             evaluate_run(run, replications, num_devices=num_devices)
         data = np.load(run / "evaluation.npz")
         returns = data["returns"] if "returns" in data else data["policy"]
-        entry = out.setdefault(name, {"returns": [], "episodes": summary["episodes"], "seeds": 0, "devices": [],
-                                      "distance_x": [], "fell": []})
+        entry = out.setdefault(
+            name,
+            {
+                "returns": [],
+                "episodes": summary["episodes"],
+                "seeds": 0,
+                "devices": [],
+                "distance_x": [],
+                "fell": [],
+            },
+        )
         entry["returns"].append(returns)
         for k in ("distance_x", "fell"):  # evaluations written before these were kept lack them
             entry[k].append(data[k] if k in data else np.full_like(returns, np.nan))
         entry["seeds"] += 1
         if summary.get("device") and summary["device"] not in entry["devices"]:
             entry["devices"].append(summary["device"])
-    return {k: {**v, **{a: np.concatenate(v[a], axis=1) for a in ("returns", "distance_x", "fell")}}
-            for k, v in out.items()}
+    return {
+        k: {**v, **{a: np.concatenate(v[a], axis=1) for a in ("returns", "distance_x", "fell")}}
+        for k, v in out.items()
+    }
 
 
 def cell_controller(run_path, cell: int):

@@ -55,7 +55,9 @@ def load_mj_model(config: EnvConfig) -> mujoco.MjModel:
     n = config.max_contact_points
     if n:
         if not 0 < n <= 16:
-            raise ValueError(f"max_contact_points={n}: allowed 0 (all 16 slots: 4 feet x 4) or 1..16")
+            raise ValueError(
+                f"max_contact_points={n}: allowed 0 (all 16 slots: 4 feet x 4) or 1..16"
+            )
         spec = mujoco.MjSpec.from_file(str(path))
         spec.add_numeric(name="max_contact_points", data=[float(n)])
         m = spec.compile()
@@ -115,7 +117,9 @@ class A1Env:
         return ACTION_SIZE
 
     # ----------------------------------------------------------------- reset
-    def reset(self, genotype: jax.Array, task: terrain.EnvTask, key: jax.Array, cell: jax.Array) -> EnvState:
+    def reset(
+        self, genotype: jax.Array, task: terrain.EnvTask, key: jax.Array, cell: jax.Array
+    ) -> EnvState:
         """Spawns the robot standing in its TG's initial pose on the start pad."""
         hfield, phase, feet, qpos = self.spawn(genotype, task, key)
         data = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
@@ -133,7 +137,14 @@ class A1Env:
         feet_base = kinematics.legs_fk(q)
         ground = terrain.height_at(h, terrain.START[0], terrain.START[1])
         z0 = ground - jnp.min(feet_base[:, 2]) + 0.02 + self.config.spawn_clearance
-        qpos = jnp.concatenate([jnp.array([terrain.START[0], terrain.START[1]]), z0[None], jnp.array([1.0, 0, 0, 0]), q])
+        qpos = jnp.concatenate(
+            [
+                jnp.array([terrain.START[0], terrain.START[1]]),
+                z0[None],
+                jnp.array([1.0, 0, 0, 0]),
+                q,
+            ]
+        )
         return hfield, phase, feet, qpos
 
     def initial_state(self, data, hfield, genotype, task, cell, phase, feet) -> EnvState:
@@ -141,9 +152,19 @@ class A1Env:
         zero = jnp.float32(0.0)
         metrics = {k: zero for k in self.reward_terms()}
         state = EnvState(
-            data=data, obs=jnp.zeros(self.observation_size), reward=zero, done=zero, nan=zero,
-            hfield=hfield, genotype=genotype, task=task, cell=jnp.asarray(cell, jnp.int32),
-            phase=phase, freq=jnp.full((4,), tg.F0), feet_prev=jnp.stack([feet, feet]), metrics=metrics,
+            data=data,
+            obs=jnp.zeros(self.observation_size),
+            reward=zero,
+            done=zero,
+            nan=zero,
+            hfield=hfield,
+            genotype=genotype,
+            task=task,
+            cell=jnp.asarray(cell, jnp.int32),
+            phase=phase,
+            freq=jnp.full((4,), tg.F0),
+            feet_prev=jnp.stack([feet, feet]),
+            metrics=metrics,
             step_count=jnp.int32(0),
         )
         return state.replace(obs=self._obs(state))
@@ -162,9 +183,12 @@ class A1Env:
             applied = jnp.clip(tau, -33.5, 33.5)
             return data, (jnp.sum(jnp.square(applied)), jnp.sum(jnp.abs(applied)))
 
-        data, (tau_sq, tau_abs) = jax.lax.scan(substep, state.data, None, length=cfg.substeps,
-                                               unroll=cfg.substep_unroll)
-        return self.finish_step(state, data, phase, f_res, feet, jnp.mean(tau_sq), jnp.mean(tau_abs))
+        data, (tau_sq, tau_abs) = jax.lax.scan(
+            substep, state.data, None, length=cfg.substeps, unroll=cfg.substep_unroll
+        )
+        return self.finish_step(
+            state, data, phase, f_res, feet, jnp.mean(tau_sq), jnp.mean(tau_abs)
+        )
 
     def control(self, genotype: jax.Array, phase: jax.Array, action: jax.Array):
         """(phases, f_i, foot targets (4, 3), joint targets (12,)) of one control step:
@@ -175,14 +199,19 @@ class A1Env:
         feet = self._feet_targets(genotype, phase, action[:12].reshape(4, 3) * self._res_scale)
         return phase, f_res, feet, kinematics.legs_ik(feet)
 
-    def finish_step(self, state: EnvState, data, phase, f_res, feet, tau_sq, tau_abs=0.0) -> EnvState:
+    def finish_step(
+        self, state: EnvState, data, phase, f_res, feet, tau_sq, tau_abs=0.0
+    ) -> EnvState:
         """Rewards, termination, NaN flag and observation once the physics of a control
         step has run (``data``: any pytree with ``qpos`` / ``qvel``; ``tau_sq`` /
         ``tau_abs``: means over substeps of the summed squared / absolute applied torques).
         Shared by both backends."""
         new = state.replace(
-            data=data, phase=phase, freq=jnp.maximum(tg.F0 + f_res, 0.0),
-            feet_prev=jnp.stack([feet, state.feet_prev[0]]), step_count=state.step_count + 1,
+            data=data,
+            phase=phase,
+            freq=jnp.maximum(tg.F0 + f_res, 0.0),
+            feet_prev=jnp.stack([feet, state.feet_prev[0]]),
+            step_count=state.step_count + 1,
         )
         terms = self._reward_terms(new, feet, state.feet_prev, tau_sq, tau_abs)
         reward = sum(terms.values())
@@ -195,7 +224,10 @@ class A1Env:
         reward = jnp.where(nan, 0.0, reward) * alive
         metrics = {k: state.metrics[k] + jnp.where(nan, 0.0, v) * alive for k, v in terms.items()}
         new = new.replace(
-            data=data, reward=reward, done=done, nan=jnp.maximum(state.nan, nan * alive),
+            data=data,
+            reward=reward,
+            done=done,
+            nan=jnp.maximum(state.nan, nan * alive),
             metrics=metrics,
         )
         return new.replace(obs=jnp.where(nan, 0.0, self._obs(new)))
@@ -217,9 +249,15 @@ class A1Env:
         qpos = state.data.qpos
         up_z = quat_to_mat(qpos[3:7])[2, 2]  # world z of the trunk's z axis
         rpy = quat_to_rpy(qpos[3:7])
-        tilted = (jnp.abs(rpy[0]) > self.config.max_tilt) | (jnp.abs(rpy[1]) > self.config.max_tilt) | (up_z < 0)
+        tilted = (
+            (jnp.abs(rpy[0]) > self.config.max_tilt)
+            | (jnp.abs(rpy[1]) > self.config.max_tilt)
+            | (up_z < 0)
+        )
         h = terrain.from_hfield_data(state.hfield)
-        ground = jnp.maximum(terrain.height_at(h, qpos[0], qpos[1]), terrain.support_top(state.task))
+        ground = jnp.maximum(
+            terrain.height_at(h, qpos[0], qpos[1]), terrain.support_top(state.task)
+        )
         low = qpos[2] - ground < self.config.min_trunk_height
         return (tilted | low).astype(jnp.float32)
 
@@ -242,8 +280,11 @@ class A1Env:
         if rc.form == "gaussian":  # the precursor's kernels (config.RewardConfig)
             feet_d2 = feet - 2 * feet_prev[0] + feet_prev[1]
             return {
-                "lin_vel": rc.lin_vel * (0.5 * jnp.exp(-15.0 * jnp.square(v_world[0] - rc.target_vx))
-                                         + 0.5 * jnp.exp(-15.0 * jnp.square(v_world[1]))),
+                "lin_vel": rc.lin_vel
+                * (
+                    0.5 * jnp.exp(-15.0 * jnp.square(v_world[0] - rc.target_vx))
+                    + 0.5 * jnp.exp(-15.0 * jnp.square(v_world[1]))
+                ),
                 "yaw_rate": rc.yaw_rate * jnp.exp(-10.0 * jnp.square(w_base[2])),
                 "ang_vel": rc.ang_vel * jnp.exp(-2.0 * jnp.abs(w_base[0]))
                 + rc.pitch_rate * jnp.exp(-2.0 * jnp.abs(w_base[1])),
@@ -264,7 +305,9 @@ class A1Env:
         _, v_base, w_base = self.base_velocities(d)
         q, qd = d.qpos[NQ_BASE:], d.qvel[6:]
         x = state.genotype
-        tg_params = (x[:4] - jnp.asarray(tg.TG_LOW[:4])) / jnp.asarray(tg.TG_HIGH[:4] - tg.TG_LOW[:4])
+        tg_params = (x[:4] - jnp.asarray(tg.TG_LOW[:4])) / jnp.asarray(
+            tg.TG_HIGH[:4] - tg.TG_LOW[:4]
+        )
         parts = [
             quat_to_rpy(d.qpos[3:7]),  # 3
             v_base,  # 3

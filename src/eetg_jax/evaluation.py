@@ -31,7 +31,14 @@ class Deployment:
     each batch is spread over that many local devices (padded to a multiple of them).
     """
 
-    def __init__(self, env: A1Env, net=None, replications: int = 20, batch_size: int = 320, num_devices: int = 1):
+    def __init__(
+        self,
+        env: A1Env,
+        net=None,
+        replications: int = 20,
+        batch_size: int = 320,
+        num_devices: int = 1,
+    ):
         self.env, self.net, self.replications = env, net, replications
         self.batch_size = min(batch_size, terrain.NUM_CELLS * replications)
         mesh = sharding.device_mesh(num_devices, {})  # None for one; any batch (padded)
@@ -40,7 +47,14 @@ class Deployment:
             ro = R.make_rollout(env, policy_fn=scoring.policy_fn(net), params_axis=(0, None))
             self._policy = _spread(ro, mesh, params_axis=(0, None))
 
-    def evaluate(self, key, genotypes, policy_params: Any = None, per_cell: bool = False, extras: bool = False):
+    def evaluate(
+        self,
+        key,
+        genotypes,
+        policy_params: Any = None,
+        per_cell: bool = False,
+        extras: bool = False,
+    ):
         n = terrain.NUM_CELLS * self.replications
         cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), self.replications)
         tasks, keys = R.cell_batch(cells, key, noise=True)
@@ -54,11 +68,16 @@ class Deployment:
                 res = self._open_loop(*args)
             else:
                 flat, norm = policy_params
-                flat = flat[c] if per_cell else jnp.broadcast_to(flat, (self.batch_size,) + flat.shape)
+                flat = (
+                    flat[c] if per_cell else jnp.broadcast_to(flat, (self.batch_size,) + flat.shape)
+                )
                 res = self._policy(*args, (flat, norm))
             for k, v in (("returns", res.ret), ("distance_x", res.distance_x), ("fell", res.fell)):
                 out[k].append(np.asarray(v, np.float32))
-        arrays = {k: np.concatenate(v)[:n].reshape(self.replications, terrain.NUM_CELLS).T for k, v in out.items()}
+        arrays = {
+            k: np.concatenate(v)[:n].reshape(self.replications, terrain.NUM_CELLS).T
+            for k, v in out.items()
+        }
         return arrays if extras else arrays["returns"]
 
 
@@ -93,8 +112,14 @@ WALK_SECONDS = 5.0
 WALK_DISTANCE = 0.3  # m in WALK_SECONDS: a gait that walks, not a pronk in place
 
 
-def elite_walk_check(env: A1Env, genotypes, fitnesses, seconds: float = WALK_SECONDS,
-                     min_distance: float = WALK_DISTANCE, seed: int = 0) -> dict:
+def elite_walk_check(
+    env: A1Env,
+    genotypes,
+    fitnesses,
+    seconds: float = WALK_SECONDS,
+    min_distance: float = WALK_DISTANCE,
+    seed: int = 0,
+) -> dict:
     """Each cell's elite TG (empty cells: the type's best, as deployed) rolled out open
     loop for ``seconds`` in its own cell at the nominal parameter (issue 13, item 7).
 
@@ -110,11 +135,19 @@ def elite_walk_check(env: A1Env, genotypes, fitnesses, seconds: float = WALK_SEC
     dist, fell = np.asarray(res.distance_x), np.asarray(res.fell | res.nan)
     beam = np.arange(terrain.NUM_CELLS) // terrain.NUM_VARIANTS == terrain.NUM_TYPES - 1
     d = dist.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)
-    return {"seconds": seconds, "min_distance": min_distance,
-            "walking_non_beam": int(np.sum((dist >= min_distance) & ~beam)), "non_beam": int(np.sum(~beam)),
-            "beams_stayed_on": int(np.sum(~fell & beam)), "beams": int(np.sum(beam)),
-            "median_distance": {n: round(float(np.median(d[i])), 3) for i, n in enumerate(terrain.ENV_TYPES)},
-            "distance": np.round(dist, 3).tolist(), "fell": fell.tolist()}
+    return {
+        "seconds": seconds,
+        "min_distance": min_distance,
+        "walking_non_beam": int(np.sum((dist >= min_distance) & ~beam)),
+        "non_beam": int(np.sum(~beam)),
+        "beams_stayed_on": int(np.sum(~fell & beam)),
+        "beams": int(np.sum(beam)),
+        "median_distance": {
+            n: round(float(np.median(d[i])), 3) for i, n in enumerate(terrain.ENV_TYPES)
+        },
+        "distance": np.round(dist, 3).tolist(),
+        "fell": fell.tolist(),
+    }
 
 
 def policy_beats_tg(median_policy: dict[str, float], median_tg: dict[str, float]) -> dict:

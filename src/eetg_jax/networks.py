@@ -28,9 +28,7 @@ class MLP(nn.Module):
         x = obs
         for width in self.hidden:
             x = nn.tanh(nn.Dense(width)(x))
-        out = nn.Dense(
-            self.action_size, kernel_init=nn.initializers.zeros, name="output"
-        )(x)
+        out = nn.Dense(self.action_size, kernel_init=nn.initializers.zeros, name="output")(x)
         return nn.tanh(out)
 
 

@@ -37,7 +37,10 @@ def plot_grid(fitness: np.ndarray, path: str, title: str = "Elite fitness per ce
     ax.set_yticks(range(terrain.NUM_TYPES), terrain.ENV_TYPES)
     lo, hi = terrain.PARAM_LOW, terrain.PARAM_HIGH
     ax.set_xticks([0, 19], ["low", "high"])
-    ax.set_xlabel("variant (slope %g..%g deg, stairs/uneven %g..%g m, beam %g..%g m)" % (lo[0], hi[0], lo[1], hi[1], lo[3], hi[3]))
+    ax.set_xlabel(
+        "variant (slope %g..%g deg, stairs/uneven %g..%g m, beam %g..%g m)"
+        % (lo[0], hi[0], lo[1], hi[1], lo[3], hi[3])
+    )
     ax.set_title(title)
     fig.colorbar(im, ax=ax, label="return")
     fig.tight_layout()

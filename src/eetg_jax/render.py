@@ -14,12 +14,16 @@ from eetg_jax.env import A1Env
 from eetg_jax.rollout import resolve_backend
 
 
-def trajectory(env: A1Env, genotype, task, key, cell, policy_fn=None, policy_params=None, num_steps=None):
+def trajectory(
+    env: A1Env, genotype, task, key, cell, policy_fn=None, policy_params=None, num_steps=None
+):
     """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's hfield data."""
     num_steps = num_steps or env.config.episode_steps
     if resolve_backend(env.config) != "mjx":
-        raise ValueError("render draws the MJX physics only; env.backend=c is not supported here "
-                         "(use --set env.backend=mjx, or rollout --set env.backend=c for C numbers)")
+        raise ValueError(
+            "render draws the MJX physics only; env.backend=c is not supported here "
+            "(use --set env.backend=mjx, or rollout --set env.backend=c for C numbers)"
+        )
 
     @jax.jit
     def run(genotype, task, key, cell, policy_params):
@@ -43,19 +47,38 @@ MAX_SIDE = 4096  # pixels; mujoco's offscreen buffer is grown to the frame size
 def check_output(out: str, fps: int, width: int, height: int) -> None:
     """ValueError for an output render_rollout cannot write (before any compile)."""
     if Path(out).suffix.lower() not in VIDEO_FORMATS:
-        raise ValueError(f"--out {out!r}: unknown video format; allowed: {', '.join(VIDEO_FORMATS)}")
+        raise ValueError(
+            f"--out {out!r}: unknown video format; allowed: {', '.join(VIDEO_FORMATS)}"
+        )
     if Path(out).is_dir():
         raise ValueError(f"--out {out!r} is a directory; give a file name ending in .mp4 or .gif")
     if not Path(out).resolve().parent.is_dir():
-        raise ValueError(f"--out {out!r}: directory {str(Path(out).resolve().parent)!r} does not exist")
-    for name, v, lo, hi in (("--fps", fps, 1, 240), ("--width", width, 16, MAX_SIDE), ("--height", height, 16, MAX_SIDE)):
+        raise ValueError(
+            f"--out {out!r}: directory {str(Path(out).resolve().parent)!r} does not exist"
+        )
+    for name, v, lo, hi in (
+        ("--fps", fps, 1, 240),
+        ("--width", width, 16, MAX_SIDE),
+        ("--height", height, 16, MAX_SIDE),
+    ):
         if not (isinstance(v, int) and lo <= v <= hi):
             raise ValueError(f"{name} {v!r} out of range; allowed: integers {lo}..{hi}")
 
 
-def render_rollout(env: A1Env, genotype, tasks, key, cell, out: str, fps: int = 30,
-                   width: int = 480, height: int = 360, policy_fn=None, policy_params: Any = None,
-                   num_steps: int | None = None) -> dict:
+def render_rollout(
+    env: A1Env,
+    genotype,
+    tasks,
+    key,
+    cell,
+    out: str,
+    fps: int = 30,
+    width: int = 480,
+    height: int = 360,
+    policy_fn=None,
+    policy_params: Any = None,
+    num_steps: int | None = None,
+) -> dict:
     """Writes an MP4 or GIF following the robot (``num_steps`` control steps, default the
     whole episode); returns a small summary."""
     check_output(out, fps, width, height)
@@ -64,7 +87,9 @@ def render_rollout(env: A1Env, genotype, tasks, key, cell, out: str, fps: int = 
     import mujoco
 
     task = jax.tree.map(lambda a: a[0], tasks)
-    qpos, done, hfield = trajectory(env, genotype, task, key, cell, policy_fn, policy_params, num_steps)
+    qpos, done, hfield = trajectory(
+        env, genotype, task, key, cell, policy_fn, policy_params, num_steps
+    )
     m = env.mj_model
     m.hfield_data[:] = hfield
     m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
@@ -86,5 +111,9 @@ def render_rollout(env: A1Env, genotype, tasks, key, cell, out: str, fps: int = 
     else:
         imageio.mimsave(out, frames, fps=fps)
     end = int(np.argmax(done)) if done.any() else len(done)
-    return {"out": out, "frames": len(frames), "distance_x": float(qpos[end, 0] - qpos[0, 0]),
-            "fell": bool(done.any())}
+    return {
+        "out": out,
+        "frames": len(frames),
+        "distance_x": float(qpos[end, 0] - qpos[0, 0]),
+        "fell": bool(done.any()),
+    }

@@ -24,27 +24,50 @@ def write_run_plots(path: Path, rows: list[dict], state: Any, phases) -> None:
     me = [r for r in rows if r.get("qd_score", "") != ""]
     if me:
         ev = [r["evaluations"] for r in me]
-        plots.plot_curves(ev, {"QD score": [r["qd_score"] for r in me]}, "episodes", "QD score",
-                          str(path / "qd_score.png"))
-        plots.plot_curves(ev, {"coverage": [r["coverage"] for r in me]}, "episodes", "coverage",
-                          str(path / "coverage.png"))
+        plots.plot_curves(
+            ev,
+            {"QD score": [r["qd_score"] for r in me]},
+            "episodes",
+            "QD score",
+            str(path / "qd_score.png"),
+        )
+        plots.plot_curves(
+            ev,
+            {"coverage": [r["coverage"] for r in me]},
+            "episodes",
+            "coverage",
+            str(path / "coverage.png"),
+        )
     policy_phases = {p.name for p in phases if p.kind == POLICY_OPTIMISATION}
     pol = [r for r in rows if r["phase"] in policy_phases and r.get("mean_return", "") != ""]
     if pol:
-        plots.plot_curves([r["evaluations"] for r in pol], {"mean return": [r["mean_return"] for r in pol],
-                          "max return": [r.get("max_return", np.nan) for r in pol]}, "episodes", "ARS return",
-                          str(path / "ars_return.png"))
+        plots.plot_curves(
+            [r["evaluations"] for r in pol],
+            {
+                "mean return": [r["mean_return"] for r in pol],
+                "max return": [r.get("max_return", np.nan) for r in pol],
+            },
+            "episodes",
+            "ARS return",
+            str(path / "ars_return.png"),
+        )
 
 
-def write_table(results: dict[str, dict], out_dir: Path, reeval: dict[str, dict] | None = None) -> None:
+def write_table(
+    results: dict[str, dict], out_dir: Path, reeval: dict[str, dict] | None = None
+) -> None:
     """results/table1.md and table1.csv; with ``reeval`` (name -> sim_to_sim.reevaluate
     output) also each type's re-scored median and its gap, side by side."""
     types = list(terrain.ENV_TYPES)
-    header = ["algorithm", "tg_opt_episodes", "policy_opt_episodes", "total_episodes"] + [f"median_{t}" for t in types]
+    header = ["algorithm", "tg_opt_episodes", "policy_opt_episodes", "total_episodes"] + [
+        f"median_{t}" for t in types
+    ]
     extra = [f"{k}_{t}" for k in ("reevaluated", "gap") for t in types] if reeval else []
     lines = [",".join(header + extra)]
-    md = ["| Algorithm | TG Opt. | Policy Opt. | Total | " + " | ".join(types + extra) + " |",
-          "|" + "---|" * (4 + len(types) + len(extra))]
+    md = [
+        "| Algorithm | TG Opt. | Policy Opt. | Total | " + " | ".join(types + extra) + " |",
+        "|" + "---|" * (4 + len(types) + len(extra)),
+    ]
     for name, algo in ALGORITHMS.items():
         if name not in results:
             continue
@@ -57,8 +80,13 @@ def write_table(results: dict[str, dict], out_dir: Path, reeval: dict[str, dict]
             cols += [r.get("median_return_reevaluated", {}).get(t, np.nan) for t in types]
             cols += [r.get("gap", {}).get(t, np.nan) for t in types]
         lines.append(",".join([algo.label] + [str(v) for v in vals] + [f"{c:.2f}" for c in cols]))
-        md.append(f"| {algo.label} | " + " | ".join(f"{v:,}" for v in vals) + " | "
-                  + " | ".join(f"{c:.2f}" for c in cols) + " |")
+        md.append(
+            f"| {algo.label} | "
+            + " | ".join(f"{v:,}" for v in vals)
+            + " | "
+            + " | ".join(f"{c:.2f}" for c in cols)
+            + " |"
+        )
     (out_dir / "table1.csv").write_text("\n".join(lines) + "\n")
     (out_dir / "table1.md").write_text("\n".join(md) + "\n")
 
@@ -68,16 +96,23 @@ def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str)
     import matplotlib.pyplot as plt  # plots (imported above) selected the Agg backend
 
     names = [n for n in names if n in results]
-    fig, axes = plt.subplots(1, terrain.NUM_TYPES, figsize=(3.2 * terrain.NUM_TYPES, 3.6), sharey=True)
+    fig, axes = plt.subplots(
+        1, terrain.NUM_TYPES, figsize=(3.2 * terrain.NUM_TYPES, 3.6), sharey=True
+    )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for t, ax in enumerate(axes):
-        data = [results[n]["returns"][t * terrain.NUM_VARIANTS:(t + 1) * terrain.NUM_VARIANTS].ravel() for n in names]
+        data = [
+            results[n]["returns"][t * terrain.NUM_VARIANTS : (t + 1) * terrain.NUM_VARIANTS].ravel()
+            for n in names
+        ]
         if data:
             box = ax.boxplot(data, patch_artist=True, showfliers=False)
             for patch, c in zip(box["boxes"], colors):
                 patch.set_facecolor(c)
         ax.set_title(terrain.ENV_TYPES[t])
-        ax.set_xticks(range(1, len(names) + 1), [ALGORITHMS[n].label for n in names], rotation=60, fontsize=7)
+        ax.set_xticks(
+            range(1, len(names) + 1), [ALGORITHMS[n].label for n in names], rotation=60, fontsize=7
+        )
     axes[0].set_ylabel("total reward")
     fig.suptitle(title)
     fig.tight_layout()
@@ -99,9 +134,18 @@ def write_claims(results: dict[str, dict], out_dir: Path) -> str:
     decided = claims.decide(returns, episodes)
     md = claims.to_markdown(decided, episodes, seeds, ", ".join(devices) or None)
     (out_dir / "claims.md").write_text(md)
-    (out_dir / "claims.json").write_text(json.dumps({
-        "budget_scale": claims.budget_scale(episodes), "devices": devices, "seeds": seeds, "episodes": episodes,
-        "claims": [dataclasses.asdict(c) for c in decided]}, indent=2))
+    (out_dir / "claims.json").write_text(
+        json.dumps(
+            {
+                "budget_scale": claims.budget_scale(episodes),
+                "devices": devices,
+                "seeds": seeds,
+                "episodes": episodes,
+                "claims": [dataclasses.asdict(c) for c in decided],
+            },
+            indent=2,
+        )
+    )
     return md
 
 
@@ -113,10 +157,16 @@ def walk_figure(results: dict[str, dict], path: Path) -> None:
     names = [n for n in ALGORITHMS if n in results]
     fig, axes = plt.subplots(len(names), 2, figsize=(11, 1.5 * len(names) + 0.6), squeeze=False)
     for row, name in zip(axes, names):
-        dist = np.median(results[name]["distance_x"], axis=1).reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)
-        fall = np.mean(results[name]["fell"], axis=1).reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)
-        for ax, data, cmap, vmin, vmax, label in ((row[0], dist, "viridis", 0.0, 1.5, "distance (m)"),
-                                                  (row[1], fall, "Reds", 0.0, 1.0, "fall rate")):
+        dist = np.median(results[name]["distance_x"], axis=1).reshape(
+            terrain.NUM_TYPES, terrain.NUM_VARIANTS
+        )
+        fall = np.mean(results[name]["fell"], axis=1).reshape(
+            terrain.NUM_TYPES, terrain.NUM_VARIANTS
+        )
+        for ax, data, cmap, vmin, vmax, label in (
+            (row[0], dist, "viridis", 0.0, 1.5, "distance (m)"),
+            (row[1], fall, "Reds", 0.0, 1.0, "fall rate"),
+        ):
             im = ax.imshow(data, cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
             ax.set_yticks(range(terrain.NUM_TYPES), terrain.ENV_TYPES, fontsize=7)
             ax.set_xticks([0, 9, 19], ["0", "9", "19"], fontsize=7)

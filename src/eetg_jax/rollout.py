@@ -50,14 +50,18 @@ def _episode(
 
     def body(carry, _):
         s, ret = carry
-        action = jnp.zeros(env.action_size) if policy_fn is None else policy_fn(policy_params, s.obs)
+        action = (
+            jnp.zeros(env.action_size) if policy_fn is None else policy_fn(policy_params, s.obs)
+        )
         alive = 1.0 - s.done
         obs = s.obs
         s = env.step(s, action)
         out = (obs, alive) if keep_obs else None
         return (s, ret + s.reward), (out, s.data.qpos[0], alive)
 
-    (s, ret), (out, xs, alive) = jax.lax.scan(body, (state, jnp.float32(0.0)), None, length=num_steps)
+    (s, ret), (out, xs, alive) = jax.lax.scan(
+        body, (state, jnp.float32(0.0)), None, length=num_steps
+    )
     return summarize(env, s, ret, xs, alive, x0, out, keep_obs)
 
 
@@ -114,14 +118,16 @@ def make_rollout(
     def rollout(genotypes, tasks, keys, cells, policy_params=None):
         res = batched(genotypes, tasks, keys, cells, policy_params)
         if keep_obs:
-            res = res._replace(obs=jnp.swapaxes(res.obs, 0, 1), obs_mask=jnp.swapaxes(res.obs_mask, 0, 1))
+            res = res._replace(
+                obs=jnp.swapaxes(res.obs, 0, 1), obs_mask=jnp.swapaxes(res.obs_mask, 0, 1)
+            )
         return res
 
     return jax.jit(rollout)
 
 
 def resolve_backend(config) -> str:
-    """"mjx" or "c" for ``config.backend`` (validated by EnvConfig); "auto" is c when JAX
+    """ "mjx" or "c" for ``config.backend`` (validated by EnvConfig); "auto" is c when JAX
     runs on the CPU (the faster one there, docs/benchmarks.md) and mjx on an accelerator."""
     if config.backend == "auto":
         return "c" if jax.default_backend() == "cpu" else "mjx"
@@ -132,5 +138,7 @@ def cell_batch(cells: jax.Array, key: jax.Array, noise: bool):
     """(tasks, terrain keys) for a batch of cells, with parameter noise if asked."""
     k_noise, k_terrain = jax.random.split(key)
     n = cells.shape[0]
-    tasks = jax.vmap(lambda c, k: terrain.cell_task(c, k, noise))(cells, jax.random.split(k_noise, n))
+    tasks = jax.vmap(lambda c, k: terrain.cell_task(c, k, noise))(
+        cells, jax.random.split(k_noise, n)
+    )
     return tasks, jax.random.split(k_terrain, n)

@@ -69,8 +69,11 @@ def load_c_model(config: EnvConfig) -> mujoco.MjModel:
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-TORQUE_LIMIT, TORQUE_LIMIT]
-        spec.add_sensor(type=mujoco.mjtSensor.mjSENS_ACTUATORFRC, objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,
-                        objname=act.name)
+        spec.add_sensor(
+            type=mujoco.mjtSensor.mjSENS_ACTUATORFRC,
+            objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,
+            objname=act.name,
+        )
     m = spec.compile()
     m.opt.iterations = config.solver_iterations
     m.opt.ls_iterations = config.ls_iterations
@@ -100,7 +103,9 @@ class CPhysics:
         template = mujoco.MjData(self.base)
         self.nstate = mujoco.mj_stateSize(self.base, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         self.state_template = np.empty(self.nstate)
-        mujoco.mj_getState(self.base, template, self.state_template, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        mujoco.mj_getState(
+            self.base, template, self.state_template, mujoco.mjtState.mjSTATE_FULLPHYSICS
+        )
 
     def _load_terrain(self, hfields: np.ndarray, fingerprints: np.ndarray):
         """Grows the model pool to the batch and copies each changed heightfield."""
@@ -108,7 +113,9 @@ class CPhysics:
         while len(self.models) < n:
             self.models.append(copy.deepcopy(self.base))
         if self.fingerprints.shape[0] < n:
-            self.fingerprints = np.concatenate([self.fingerprints, np.full(n - self.fingerprints.shape[0], np.nan)])
+            self.fingerprints = np.concatenate(
+                [self.fingerprints, np.full(n - self.fingerprints.shape[0], np.nan)]
+            )
         for i in np.nonzero(self.fingerprints[:n] != fingerprints)[0]:
             self.models[i].hfield_data[:] = hfields[i]
             self.fingerprints[i] = fingerprints[i]
@@ -122,14 +129,23 @@ class CPhysics:
         states, sens = [], []
         state, warm, dt = state0, warm0, self.base.opt.timestep
         for a in range(0, total, C_CALL_STEPS):
-            st, se = self.pool.rollout(models, self.datas, state, np.ascontiguousarray(ctrl[:, a:a + C_CALL_STEPS]),
-                                       initial_warmstart=warm)
+            st, se = self.pool.rollout(
+                models,
+                self.datas,
+                state,
+                np.ascontiguousarray(ctrl[:, a : a + C_CALL_STEPS]),
+                initial_warmstart=warm,
+            )
             states.append(st)
             sens.append(se)
             state = np.ascontiguousarray(st[:, -1])
-            prev = st[:, -2, 1 + nq:1 + nq + nv] if st.shape[1] > 1 else state0[:, 1 + nq:1 + nq + nv]
+            prev = (
+                st[:, -2, 1 + nq : 1 + nq + nv]
+                if st.shape[1] > 1
+                else state0[:, 1 + nq : 1 + nq + nv]
+            )
             # Euler (eulerdamp off): qvel' = qvel + dt qacc, and qacc is the next warm start.
-            warm = np.ascontiguousarray((state[:, 1 + nq:1 + nq + nv] - prev) / dt)
+            warm = np.ascontiguousarray((state[:, 1 + nq : 1 + nq + nv] - prev) / dt)
         return np.concatenate(states, 1), np.concatenate(sens, 1)
 
     def simulate(self, qpos, qvel, warm, targets, hfields, fingerprints, live):
@@ -154,8 +170,8 @@ class CPhysics:
             return out_q, out_v, tau_sq, warm_out
         state0 = np.tile(self.state_template, (idx.size, 1))
         state0[:, 0] = T0  # time: a warning stops it, or resets it to 0 (MuJoCo's autoreset)
-        state0[:, 1:1 + nq] = qpos[idx]
-        state0[:, 1 + nq:1 + nq + nv] = qvel[idx]
+        state0[:, 1 : 1 + nq] = qpos[idx]
+        state0[:, 1 + nq : 1 + nq + nv] = qvel[idx]
         ctrl = np.ascontiguousarray(np.repeat(targets[idx], k, axis=1), np.float64)
         warm0 = np.ascontiguousarray(warm[idx], np.float64)
         with self.lock:
@@ -164,15 +180,15 @@ class CPhysics:
             states, sens = self._rollout(models, state0, ctrl, warm0)
         dt = self.base.opt.timestep
         ok = np.abs(states[:, :, 0] - T0 - dt * np.arange(1, s * k + 1)) < 0.25 * dt
-        ok = np.logical_and.accumulate(ok, axis=1)[:, k - 1::k]  # [n, S]
-        q = states[:, k - 1::k, 1:1 + nq]
-        v = states[:, k - 1::k, 1 + nq:1 + nq + nv]
+        ok = np.logical_and.accumulate(ok, axis=1)[:, k - 1 :: k]  # [n, S]
+        q = states[:, k - 1 :: k, 1 : 1 + nq]
+        v = states[:, k - 1 :: k, 1 + nq : 1 + nq + nv]
         out_q[idx] = np.where(ok[..., None], q, np.nan)
         out_v[idx] = np.where(ok[..., None], v, np.nan)
         tau_sq[idx] = np.mean(np.sum(np.square(sens), -1).reshape(idx.size, s, k), -1)
         # Euler (eulerdamp off): qvel' = qvel + dt qacc, and mj_step keeps qacc as warmstart.
-        prev = states[:, -2, 1 + nq:1 + nq + nv] if s * k > 1 else qvel[idx]
-        warm_out[idx] = (states[:, -1, 1 + nq:1 + nq + nv] - prev) / dt
+        prev = states[:, -2, 1 + nq : 1 + nq + nv] if s * k > 1 else qvel[idx]
+        warm_out[idx] = (states[:, -1, 1 + nq : 1 + nq + nv] - prev) / dt
         return out_q, out_v, tau_sq, warm_out
 
 
@@ -200,26 +216,38 @@ def _physics_call(phys: CPhysics, state, targets, hfields, fingerprints, live):
     lead, s = targets.shape[:-2], targets.shape[-2]
     f32 = jnp.float32
     out_shapes = (
-        ((jax.ShapeDtypeStruct(lead + (nq,), f32),) * 2, (jax.ShapeDtypeStruct(lead + (nv,), f32),) * 2,
-         (jax.ShapeDtypeStruct(lead + (nv,), f32),) * 2),
-        jax.ShapeDtypeStruct(lead + (s, nq), f32), jax.ShapeDtypeStruct(lead + (s, nv), f32),
+        (
+            (jax.ShapeDtypeStruct(lead + (nq,), f32),) * 2,
+            (jax.ShapeDtypeStruct(lead + (nv,), f32),) * 2,
+            (jax.ShapeDtypeStruct(lead + (nv,), f32),) * 2,
+        ),
+        jax.ShapeDtypeStruct(lead + (s, nq), f32),
+        jax.ShapeDtypeStruct(lead + (s, nv), f32),
         jax.ShapeDtypeStruct(lead + (s,), f32),
     )
 
     def host(state, targets, hfields, fingerprints, live):
         lead = np.shape(targets)[:-2]
-        flat = lambda a: np.asarray(a).reshape((-1,) + np.shape(a)[len(lead):])
+        flat = lambda a: np.asarray(a).reshape((-1,) + np.shape(a)[len(lead) :])
         q, v, w = (flat(_join(h, l)) for h, l in state)
-        q_s, v_s, tau, w_end = phys.simulate(q, v, w, flat(targets).astype(np.float64), flat(hfields),
-                                             flat(fingerprints).astype(np.float64), flat(live))
+        q_s, v_s, tau, w_end = phys.simulate(
+            q,
+            v,
+            w,
+            flat(targets).astype(np.float64),
+            flat(hfields),
+            flat(fingerprints).astype(np.float64),
+            flat(live),
+        )
         last = lambda a: a[:, -1]
         new = (_split(last(q_s)), _split(last(v_s)), _split(w_end))
         new = jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), new)
         unflat = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])
         return new, unflat(q_s), unflat(v_s), unflat(tau)
 
-    return jax.pure_callback(host, out_shapes, state, targets, hfields, fingerprints, live,
-                             vmap_method="broadcast_all")
+    return jax.pure_callback(
+        host, out_shapes, state, targets, hfields, fingerprints, live, vmap_method="broadcast_all"
+    )
 
 
 def _fingerprint(hfield: jax.Array) -> jax.Array:
@@ -245,7 +273,9 @@ def segment_length(num_steps: int, longest: int = 15) -> int:
     return max(d for d in range(1, min(longest, num_steps) + 1) if num_steps % d == 0)
 
 
-def _open_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, genotypes, tasks, keys, cells):
+def _open_loop(
+    env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, genotypes, tasks, keys, cells
+):
     """Open-loop TG episodes: joint targets for the whole episode in one vectorised call,
     then C calls of ``segment_length`` control steps (live worlds only), each followed by
     the env's reward / termination for those steps."""
@@ -270,7 +300,9 @@ def _open_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, genot
     def segment(carry, xs):
         s, c_state, ret = carry
         phases, f_res, feet, q_t = xs
-        c_state, qpos, qvel, tau_sq = _physics_call(phys, c_state, jnp.swapaxes(q_t, 0, 1), hfield, fp, s.done == 0)
+        c_state, qpos, qvel, tau_sq = _physics_call(
+            phys, c_state, jnp.swapaxes(q_t, 0, 1), hfield, fp, s.done == 0
+        )
         per_step = (*(jnp.swapaxes(a, 0, 1) for a in (qpos, qvel, tau_sq)), phases, f_res, feet)
         (s, ret), out = jax.lax.scan(step, (s, ret), per_step)
         return (s, c_state, ret), out
@@ -281,8 +313,19 @@ def _open_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, genot
     return (s0, s, ret, *out)
 
 
-def _closed_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, policy_fn, params_axis,
-                 genotypes, tasks, keys, cells, policy_params):
+def _closed_loop(
+    env: A1Env,
+    phys: CPhysics,
+    num_steps: int,
+    keep_obs: bool,
+    policy_fn,
+    params_axis,
+    genotypes,
+    tasks,
+    keys,
+    cells,
+    policy_params,
+):
     """Policy episodes: every control step, the batched policy (jitted) then one C call
     that steps all live worlds by one control step."""
     s0, hfield, fp, state = _initial(env, genotypes, tasks, keys, cells)
@@ -291,10 +334,16 @@ def _closed_loop(env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, pol
     def body(carry, _):
         s, c_state, ret = carry
         obs, alive = s.obs, 1.0 - s.done
-        phase, f_res, feet, q_t = jax.vmap(env.control)(s.genotype, s.phase, policy(policy_params, obs))
+        phase, f_res, feet, q_t = jax.vmap(env.control)(
+            s.genotype, s.phase, policy(policy_params, obs)
+        )
         c_state, q, v, tau = _physics_call(phys, c_state, q_t[:, None], hfield, fp, s.done == 0)
         s = jax.vmap(env.finish_step)(s, QData(q[:, 0], v[:, 0]), phase, f_res, feet, tau[:, 0])
-        return (s, c_state, ret + s.reward), ((obs, alive) if keep_obs else None, s.data.qpos[:, 0], alive)
+        return (s, c_state, ret + s.reward), (
+            (obs, alive) if keep_obs else None,
+            s.data.qpos[:, 0],
+            alive,
+        )
 
     init = (s0, state, jnp.zeros(genotypes.shape[0]))
     (s, _, ret), (out, xs, alive) = jax.lax.scan(body, init, None, length=num_steps)
@@ -313,22 +362,38 @@ def make_rollout(
     RolloutResult with time-major observations)."""
     if env.config.reward.form != "tent":
         # the C physics returns sum tau^2 only; the precursor's reward needs sum |tau|
-        raise ValueError(f"env.backend=c supports reward.form 'tent' only, got {env.config.reward.form!r}; "
-                         "use env.backend=mjx for reward=qd_pmtg")
+        raise ValueError(
+            f"env.backend=c supports reward.form 'tent' only, got {env.config.reward.form!r}; "
+            "use env.backend=mjx for reward=qd_pmtg"
+        )
     num_steps = num_steps or env.config.episode_steps
     phys = physics_for(env.config)
 
     def rollout(genotypes, tasks, keys, cells, policy_params=None):
         if policy_fn is None:
-            s0, s, ret, out, xs, alive = _open_loop(env, phys, num_steps, keep_obs, genotypes, tasks, keys, cells)
+            s0, s, ret, out, xs, alive = _open_loop(
+                env, phys, num_steps, keep_obs, genotypes, tasks, keys, cells
+            )
         else:
-            s0, s, ret, out, xs, alive = _closed_loop(env, phys, num_steps, keep_obs, policy_fn, params_axis,
-                                                      genotypes, tasks, keys, cells, policy_params)
+            s0, s, ret, out, xs, alive = _closed_loop(
+                env,
+                phys,
+                num_steps,
+                keep_obs,
+                policy_fn,
+                params_axis,
+                genotypes,
+                tasks,
+                keys,
+                cells,
+                policy_params,
+            )
         x0 = s0.data.qpos[:, 0]
         # Per world: time-major (T, B) scan outputs to (B, T) for summarize's vmap.
         out_b = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), out) if keep_obs else None
         res = jax.vmap(functools.partial(R.summarize, env, keep_obs=keep_obs))(
-            s, ret, jnp.swapaxes(xs, 0, 1), jnp.swapaxes(alive, 0, 1), x0, out_b)
+            s, ret, jnp.swapaxes(xs, 0, 1), jnp.swapaxes(alive, 0, 1), x0, out_b
+        )
         if keep_obs:
             res = res._replace(obs=out[0], obs_mask=out[1])
         return res

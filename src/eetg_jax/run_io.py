@@ -26,8 +26,17 @@ TG_OPTIMISATION = "tg_optimisation"
 POLICY_OPTIMISATION = "policy_optimisation"
 PHASE_KINDS = (TG_OPTIMISATION, POLICY_OPTIMISATION)
 
-HISTORY_COLUMNS = ["phase", "chunk", "evaluations", "qd_score", "coverage", "max_fitness", "mean_return",
-                   "max_return", "wall_seconds"]
+HISTORY_COLUMNS = [
+    "phase",
+    "chunk",
+    "evaluations",
+    "qd_score",
+    "coverage",
+    "max_fitness",
+    "mean_return",
+    "max_return",
+    "wall_seconds",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,7 +86,9 @@ class RunDir:
     def __init__(self, path: str | os.PathLike, resume: bool = False):
         self.path = Path(path).resolve()
         if self.path.exists() and not self.path.is_dir():
-            raise ValueError(f"run directory {self.path} is an existing file, not a directory; give a new one")
+            raise ValueError(
+                f"run directory {self.path} is an existing file, not a directory; give a new one"
+            )
         if self.path.exists() and any(self.path.iterdir()) and not resume:
             raise FileExistsError(
                 f"run directory {self.path} already exists; use --resume to continue it or --run-dir for a new one"
@@ -86,7 +97,8 @@ class RunDir:
             raise FileNotFoundError(f"no checkpoint to resume in {self.path / 'checkpoints'}")
         self.path.mkdir(parents=True, exist_ok=True)
         self.ckpt = ocp.CheckpointManager(
-            self.path / "checkpoints", options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True)
+            self.path / "checkpoints",
+            options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True),
         )
 
     def write_json(self, name: str, obj: dict) -> None:
@@ -104,7 +116,12 @@ class RunDir:
         tmp.replace(self.path / "history.csv")
 
     def save(self, step: int, carry: Any, meta: dict) -> None:
-        self.ckpt.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(carry), meta=ocp.args.JsonSave(meta)))
+        self.ckpt.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(carry), meta=ocp.args.JsonSave(meta)
+            ),
+        )
         self.ckpt.wait_until_finished()
 
     def restore(self, template: Any) -> tuple[Any, dict] | None:
@@ -116,7 +133,9 @@ class RunDir:
         if not steps:
             return None
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
-        args = ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore())
+        args = ocp.args.Composite(
+            state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
+        )
         for step in steps:
             try:
                 out = self.ckpt.restore(step, args=args)
@@ -126,12 +145,16 @@ class RunDir:
             except Exception as e:  # orbax raises many types for damaged files
                 reason = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
                 self._set_aside(step)
-                sys.stderr.write(f"warning: checkpoint {step} in {self.path / 'checkpoints'} is unusable ({reason}); "
-                                 f"moved to unusable_checkpoints/, "
-                                 + ("resuming from the one before\n" if step != steps[-1] else "none left\n"))
-        raise ValueError(f"no usable checkpoint in {self.path / 'checkpoints'} (the damaged ones are in "
-                         f"{self.path / 'unusable_checkpoints'}); start the run again without --resume "
-                         "in a new --run-dir")
+                sys.stderr.write(
+                    f"warning: checkpoint {step} in {self.path / 'checkpoints'} is unusable ({reason}); "
+                    f"moved to unusable_checkpoints/, "
+                    + ("resuming from the one before\n" if step != steps[-1] else "none left\n")
+                )
+        raise ValueError(
+            f"no usable checkpoint in {self.path / 'checkpoints'} (the damaged ones are in "
+            f"{self.path / 'unusable_checkpoints'}); start the run again without --resume "
+            "in a new --run-dir"
+        )
 
     def _set_aside(self, step: int) -> None:
         aside = self.path / "unusable_checkpoints"
@@ -162,7 +185,9 @@ class Progress:
         width = 24
         frac = min(done / max(self.total, 1), 1.0)
         bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
-        sys.stderr.write(f"\r[{bar}] {phase:<11} {done:>9}/{self.total} episodes  {rate:8.1f} ep/s  best {best:8.3f}")
+        sys.stderr.write(
+            f"\r[{bar}] {phase:<11} {done:>9}/{self.total} episodes  {rate:8.1f} ep/s  best {best:8.3f}"
+        )
         sys.stderr.flush()
 
     def close(self) -> None:
@@ -170,9 +195,16 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def run_phases(run: RunDir, phases: list[Phase], carry: Any, seed: int, resume: bool,
-               progress: bool = True, stop_after: int | None = None,
-               max_seconds: float | None = None) -> tuple[Any, list[dict]]:
+def run_phases(
+    run: RunDir,
+    phases: list[Phase],
+    carry: Any,
+    seed: int,
+    resume: bool,
+    progress: bool = True,
+    stop_after: int | None = None,
+    max_seconds: float | None = None,
+) -> tuple[Any, list[dict]]:
     """Runs (or resumes) the phases, checkpointing after every chunk.
 
     Args:
@@ -218,7 +250,12 @@ def run_phases(run: RunDir, phases: list[Phase], carry: Any, seed: int, resume: 
             run.write_history(rows)
             best = row.get("max_fitness", "")
             best = row.get("max_return", "") if best == "" else best
-            bar.update(phase.name, evals, chunk_evals / max(dt, 1e-9), float(best) if best != "" else float("nan"))
+            bar.update(
+                phase.name,
+                evals,
+                chunk_evals / max(dt, 1e-9),
+                float(best) if best != "" else float("nan"),
+            )
             done_now += 1
             longest = max(longest, dt)
             out_of_time = max_seconds is not None and time.time() - t_call + longest > max_seconds

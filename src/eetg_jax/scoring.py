@@ -43,13 +43,17 @@ def make_tg_scoring_fn(env: A1Env, num_steps: int | None = None, noise: bool = F
     def scoring_fn(key, genotypes, cells):
         tasks, keys = R.cell_batch(cells, key, noise)
         res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh))
-        return _nan_if_failed(res), {"distance_x": res.distance_x, "fell": res.fell.astype(jnp.float32)}
+        return _nan_if_failed(res), {
+            "distance_x": res.distance_x,
+            "fell": res.fell.astype(jnp.float32),
+        }
 
     return scoring_fn
 
 
-def make_policy_scoring_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = False,
-                           mesh=None):
+def make_policy_scoring_fn(
+    env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = False, mesh=None
+):
     """Like make_tg_scoring_fn, but the TGs run under a fixed policy (EETG Itr.+Policy).
 
     Returns ``scoring_fn(key, genotypes, cells, policy_params=(flat, normalizer))``; with
@@ -65,8 +69,9 @@ def make_policy_scoring_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None
     return scoring_fn
 
 
-def make_ars_evaluate_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = True,
-                         mesh=None):
+def make_ars_evaluate_fn(
+    env: A1Env, net: PolicyNetwork, num_steps: int | None = None, noise: bool = True, mesh=None
+):
     """ARS population evaluation over cells with their TGs.
 
     Returns ``evaluate(key, params_batch [2N, P], normalizer, cells [N], genotypes
@@ -80,7 +85,10 @@ def make_ars_evaluate_fn(env: A1Env, net: PolicyNetwork, num_steps: int | None =
     def evaluate(key, params_batch, normalizer, cells, genotypes):
         tasks, keys = R.cell_batch(cells, key, noise)
         tile = lambda a: jnp.concatenate([a, a], axis=0)
-        batch = constrain_population((tile(genotypes), jax.tree.map(tile, tasks), tile(keys), tile(cells), params_batch), mesh)
+        batch = constrain_population(
+            (tile(genotypes), jax.tree.map(tile, tasks), tile(keys), tile(cells), params_batch),
+            mesh,
+        )
         res = ro(*batch[:4], (batch[4], normalizer))
         return _nan_if_failed(res), res.obs, res.obs_mask
 

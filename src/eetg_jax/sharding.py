@@ -65,8 +65,12 @@ def init_distributed() -> bool:
     except ValueError:
         raise ValueError("EETG_NUM_PROCESSES and EETG_PROCESS_ID must be integers") from None
     if num < 2 or not 0 <= pid < num:
-        raise ValueError(f"EETG_NUM_PROCESSES={num} must be > 1 and EETG_PROCESS_ID={pid} in 0..{num - 1}")
-    jax.distributed.initialize(coordinator_address=values["EETG_COORDINATOR"], num_processes=num, process_id=pid)
+        raise ValueError(
+            f"EETG_NUM_PROCESSES={num} must be > 1 and EETG_PROCESS_ID={pid} in 0..{num - 1}"
+        )
+    jax.distributed.initialize(
+        coordinator_address=values["EETG_COORDINATOR"], num_processes=num, process_id=pid
+    )
     return True
 
 
@@ -114,7 +118,9 @@ def device_mesh(num_devices: int, sizes: dict[str, int], cells: int = 1) -> Mesh
     devices = population_sharding(num_devices)[0].devices  # checks 1 <= num_devices <= available
     bad = {k: v for k, v in sizes.items() if v % num_devices}
     if bad:
-        raise ValueError(f"num_devices={num_devices} must divide {', '.join(f'{k} ({v})' for k, v in bad.items())}")
+        raise ValueError(
+            f"num_devices={num_devices} must divide {', '.join(f'{k} ({v})' for k, v in bad.items())}"
+        )
     if cells == 1:
         return Mesh(devices, (AXIS,))
     along_cells = math.gcd(num_devices, cells)

@@ -36,7 +36,9 @@ def gaps(original: dict[str, float], other: dict[str, float]) -> dict[str, float
     return {t: other[t] - original[t] for t in terrain.ENV_TYPES}
 
 
-def reevaluate(run_path, backend: str | None, overrides: list[str], replications: int | None = None) -> dict:
+def reevaluate(
+    run_path, backend: str | None, overrides: list[str], replications: int | None = None
+) -> dict:
     """Re-scores a run under ``backend`` / ``overrides``; returns (and stores in
     summary.json under "sim_to_sim"[tag]) both per-type medians and their gap."""
     from eetg_jax import driver
@@ -52,14 +54,19 @@ def reevaluate(run_path, backend: str | None, overrides: list[str], replications
     tag = tag_of(backend, overrides)
     driver.evaluate_run(run_path, reps, cfg=cfg, tag=f"-{tag}")
     new = np.load(run_path / f"evaluation-{tag}.npz")
-    out = {"settings": sets, "replications": reps,
-           "median_return": per_type_medians(base["returns"]),
-           "median_return_reevaluated": per_type_medians(new["returns"])}
+    out = {
+        "settings": sets,
+        "replications": reps,
+        "median_return": per_type_medians(base["returns"]),
+        "median_return_reevaluated": per_type_medians(new["returns"]),
+    }
     out["gap"] = gaps(out["median_return"], out["median_return_reevaluated"])
     if "tg_only" in base and "tg_only" in new:
         out["median_return_tg_only"] = per_type_medians(base["tg_only"])
         out["median_return_tg_only_reevaluated"] = per_type_medians(new["tg_only"])
-        out["gap_tg_only"] = gaps(out["median_return_tg_only"], out["median_return_tg_only_reevaluated"])
+        out["gap_tg_only"] = gaps(
+            out["median_return_tg_only"], out["median_return_tg_only_reevaluated"]
+        )
     summary_path = run_path / "summary.json"
     if summary_path.exists():
         summary = json.loads(summary_path.read_text())

@@ -156,7 +156,9 @@ def parse_env(spec: str) -> tuple[int, float, int | None]:
     """
     m = re.fullmatch(r"\s*([a-z]+)\s*([:=])\s*(\S+)\s*", spec)
     if not m:
-        raise ValueError(f"bad environment spec {spec!r}: use TYPE:INDEX (stairs:19) or TYPE=VALUE (slope=-5.0)")
+        raise ValueError(
+            f"bad environment spec {spec!r}: use TYPE:INDEX (stairs:19) or TYPE=VALUE (slope=-5.0)"
+        )
     name, sep, val = m.groups()
     if name not in ENV_TYPES:
         raise ValueError(f"unknown environment type {name!r}; allowed: {', '.join(ENV_TYPES)}")

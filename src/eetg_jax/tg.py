@@ -64,9 +64,7 @@ def random_genotypes(key: jax.Array, n: int) -> jax.Array:
     return jnp.asarray(TG_LOW) + u * (hi - jnp.asarray(TG_LOW))
 
 
-def foot_targets(
-    x: jax.Array, phi: jax.Array, hip_y: jax.Array, h: float
-) -> jax.Array:
+def foot_targets(x: jax.Array, phi: jax.Array, hip_y: jax.Array, h: float) -> jax.Array:
     """Nominal foot positions in each hip frame, Eq. (1).
 
     Args:
@@ -112,7 +110,9 @@ def parse_tg(spec: str) -> np.ndarray:
     seen = set()
     for part in filter(None, (p.strip() for p in spec.split(","))):
         if "=" not in part:
-            raise ValueError(f"TG spec item {part!r} is not KEY=VALUE (keys: {', '.join(PARAM_NAMES)})")
+            raise ValueError(
+                f"TG spec item {part!r} is not KEY=VALUE (keys: {', '.join(PARAM_NAMES)})"
+            )
         k, v = (s.strip() for s in part.split("=", 1))
         if k not in values:
             raise ValueError(f"unknown TG parameter {k!r}; allowed: {', '.join(PARAM_NAMES)}")

@@ -16,5 +16,17 @@ from eetg_jax.adapt.ite import (
     tg_features,
 )
 
-__all__ = ["ITEConfig", "ITEParams", "ITEState", "ite_init", "ite_run", "ite_select", "ite_step", "ite_tell",
-           "make_params", "posterior", "random_run", "tg_features"]
+__all__ = [
+    "ITEConfig",
+    "ITEParams",
+    "ITEState",
+    "ite_init",
+    "ite_run",
+    "ite_select",
+    "ite_step",
+    "ite_tell",
+    "make_params",
+    "posterior",
+    "random_run",
+    "tg_features",
+]

@@ -30,7 +30,11 @@ SEARCHES = ("ite", "random")
 def unseen_envs(key, envs_per_cell: int, cells=None):
     """(cells [M], (tasks, terrain keys)) for M = len(cells) x envs_per_cell noisy worlds
     (cells: default all 80)."""
-    cells = jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32) if cells is None else jnp.asarray(cells, jnp.int32)
+    cells = (
+        jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32)
+        if cells is None
+        else jnp.asarray(cells, jnp.int32)
+    )
     cells = jnp.tile(cells, envs_per_cell)
     tasks, keys = R.cell_batch(cells, key, noise=True)
     return cells, (tasks, keys)
@@ -48,13 +52,17 @@ def make_trial_fn(player: Player, genotypes, policy_params: Any = None):
         del key  # the world is fixed by env: trying the same elite twice gives its return again
         task, tkey = env
         one = lambda a: jnp.asarray(a)[None]
-        res = ro(genotypes[candidate][None], jax.tree.map(one, task), tkey[None], one(candidate), *extra)
+        res = ro(
+            genotypes[candidate][None], jax.tree.map(one, task), tkey[None], one(candidate), *extra
+        )
         return jnp.where(res.nan[0], jnp.nan, res.ret[0])
 
     return trial
 
 
-def fixed_choices(t: np.ndarray, valid: np.ndarray, cells: np.ndarray, map_cells=None) -> dict[str, np.ndarray]:
+def fixed_choices(
+    t: np.ndarray, valid: np.ndarray, cells: np.ndarray, map_cells=None
+) -> dict[str, np.ndarray]:
     """Elite index per environment [M] of each fixed baseline, from the map T [80, C, R]
     over ``map_cells`` (default: the full 80 x 80 map)."""
     m = np.where(valid[:, None], mean_map(t), -np.inf)
@@ -63,8 +71,11 @@ def fixed_choices(t: np.ndarray, valid: np.ndarray, cells: np.ndarray, map_cells
     col_type = (np.arange(terrain.NUM_CELLS) if map_cells is None else np.asarray(map_cells)) // v
     by_type = np.stack([m[:, col_type == k].mean(axis=1) for k in range(terrain.NUM_TYPES)], axis=1)
     types = cells // v
-    return {"oracle": cells.astype(np.int32), "type_oracle": np.argmax(by_type, axis=0)[types].astype(np.int32),
-            "best_average": np.full(cells.shape, np.argmax(m.mean(axis=1)), np.int32)}
+    return {
+        "oracle": cells.astype(np.int32),
+        "type_oracle": np.argmax(by_type, axis=0)[types].astype(np.int32),
+        "best_average": np.full(cells.shape, np.argmax(m.mean(axis=1)), np.int32),
+    }
 
 
 def make_adaptation(trial_fn, config: ite.ITEConfig):
@@ -79,17 +90,26 @@ def make_adaptation(trial_fn, config: ite.ITEConfig):
         rand, _ = ite.random_run(k_rand, params, fn, config.max_trials)
         fixed = jax.vmap(fn)(jax.random.split(k_fix, len(FIXED)), choices)
         fixed = jnp.where(jnp.isfinite(fixed), fixed, params.floor)
-        out = {"ite": m["best_return"], "ite_tried": m["tried"], "ite_candidate": m["candidate"], "random": rand}
+        out = {
+            "ite": m["best_return"],
+            "ite_tried": m["tried"],
+            "ite_candidate": m["candidate"],
+            "random": rand,
+        }
         return {**out, **{name: fixed[i] for i, name in enumerate(FIXED)}}
 
     def adaptation(key, params, envs, choices):
         n = choices.shape[1]
-        return jax.vmap(one_env, in_axes=(0, None, 0, 1))(jax.random.split(key, n), params, envs, choices)
+        return jax.vmap(one_env, in_axes=(0, None, 0, 1))(
+            jax.random.split(key, n), params, envs, choices
+        )
 
     return jax.jit(adaptation)
 
 
-def percent_of_oracle(types: np.ndarray, results: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+def percent_of_oracle(
+    types: np.ndarray, results: dict[str, np.ndarray]
+) -> dict[str, dict[str, np.ndarray]]:
     """Per type: 100 x median(method) / median(oracle); a search gives one value per k.
 
     NaN where the oracle's median is not positive (a ratio would mean nothing)."""
@@ -100,7 +120,11 @@ def percent_of_oracle(types: np.ndarray, results: dict[str, np.ndarray]) -> dict
         row = {}
         for method in SEARCHES + FIXED:
             med = np.median(results[method][sel], axis=0)
-            row[method] = np.where(ref > 0, 100.0 * med / ref, np.nan) if ref > 0 else np.full(np.shape(med), np.nan)
+            row[method] = (
+                np.where(ref > 0, 100.0 * med / ref, np.nan)
+                if ref > 0
+                else np.full(np.shape(med), np.nan)
+            )
         row["oracle_median"] = np.float64(ref)
         out[name] = row
     return out

@@ -22,31 +22,72 @@ def positive_int(name):
 
 
 def parser() -> argparse.ArgumentParser:
-    p = Parser(prog="eetg_jax adapt", description=(
-        "Intelligent Trial and Error over a finished EETG run's repertoire: the 80 x 80 transfer map "
-        "(RUN_DIR/transfer.npz, transfer.png), then GP-UCB trial and error on unseen noisy environments "
-        "against the cell oracle, type oracle, best-on-average and random elites "
-        "(RUN_DIR/adaptation.{md,csv,png})."))
+    p = Parser(
+        prog="eetg_jax adapt",
+        description=(
+            "Intelligent Trial and Error over a finished EETG run's repertoire: the 80 x 80 transfer map "
+            "(RUN_DIR/transfer.npz, transfer.png), then GP-UCB trial and error on unseen noisy environments "
+            "against the cell oracle, type oracle, best-on-average and random elites "
+            "(RUN_DIR/adaptation.{md,csv,png})."
+        ),
+    )
     p.add_argument("run_dir", type=run_dir_arg)
-    p.add_argument("--trials", type=positive_int("--trials"), default=10, help="trial budget N per environment")
-    p.add_argument("--replications", type=positive_int("--replications"), default=1,
-                   help="replications R of the transfer map (reused from transfer.npz when equal)")
-    p.add_argument("--envs-per-cell", type=positive_int("--envs-per-cell"), default=1,
-                   help="unseen environments drawn per cell (80 x this in all)")
-    p.add_argument("--prior", choices=transfer.PRIORS, default="own",
-                   help="own: own-cell return (M-BOA); type: mean over the elite's type")
-    p.add_argument("--kappa", type=float_in("--kappa", 0.0, 100.0), default=ite.ITEConfig.kappa, help="UCB exploration weight")
-    p.add_argument("--alpha", type=float_in("--alpha", 0.0, 1.0), default=ite.ITEConfig.alpha,
-                   help="stop when the best return reaches this fraction of the highest UCB (above the floor)")
-    p.add_argument("--lengthscale", type=float_in("--lengthscale", 0.0, 100.0, lo_open=True), default=ite.ITEConfig.lengthscale, help="Matern-5/2 length scale")
+    p.add_argument(
+        "--trials", type=positive_int("--trials"), default=10, help="trial budget N per environment"
+    )
+    p.add_argument(
+        "--replications",
+        type=positive_int("--replications"),
+        default=1,
+        help="replications R of the transfer map (reused from transfer.npz when equal)",
+    )
+    p.add_argument(
+        "--envs-per-cell",
+        type=positive_int("--envs-per-cell"),
+        default=1,
+        help="unseen environments drawn per cell (80 x this in all)",
+    )
+    p.add_argument(
+        "--prior",
+        choices=transfer.PRIORS,
+        default="own",
+        help="own: own-cell return (M-BOA); type: mean over the elite's type",
+    )
+    p.add_argument(
+        "--kappa",
+        type=float_in("--kappa", 0.0, 100.0),
+        default=ite.ITEConfig.kappa,
+        help="UCB exploration weight",
+    )
+    p.add_argument(
+        "--alpha",
+        type=float_in("--alpha", 0.0, 1.0),
+        default=ite.ITEConfig.alpha,
+        help="stop when the best return reaches this fraction of the highest UCB (above the floor)",
+    )
+    p.add_argument(
+        "--lengthscale",
+        type=float_in("--lengthscale", 0.0, 100.0, lo_open=True),
+        default=ite.ITEConfig.lengthscale,
+        help="Matern-5/2 length scale",
+    )
     p.add_argument("--seed", type=SEED, default=0)
-    p.add_argument("--recompute", action="store_true", help="recompute transfer.npz even if it matches")
-    p.add_argument("--cells-per-type", type=positive_int("--cells-per-type"), default=terrain.NUM_VARIANTS,
-                   help="a cheaper study: the transfer map over this many random cells per type (plus each elite "
-                        "in its own cell) and the unseen environments in as many other random cells per type "
-                        f"(default {terrain.NUM_VARIANTS}: the full 80 x 80 map, every cell)")
-    p.add_argument("--no-open-loop", action="store_true",
-                   help="skip the open-loop half of the transfer map (halves its cost; trial and error uses the policy)")
+    p.add_argument(
+        "--recompute", action="store_true", help="recompute transfer.npz even if it matches"
+    )
+    p.add_argument(
+        "--cells-per-type",
+        type=positive_int("--cells-per-type"),
+        default=terrain.NUM_VARIANTS,
+        help="a cheaper study: the transfer map over this many random cells per type (plus each elite "
+        "in its own cell) and the unseen environments in as many other random cells per type "
+        f"(default {terrain.NUM_VARIANTS}: the full 80 x 80 map, every cell)",
+    )
+    p.add_argument(
+        "--no-open-loop",
+        action="store_true",
+        help="skip the open-loop half of the transfer map (halves its cost; trial and error uses the policy)",
+    )
     return p
 
 
@@ -54,48 +95,98 @@ def _same_cells(saved: dict, cells: np.ndarray) -> bool:
     return np.array_equal(saved.get("cells", np.arange(terrain.NUM_CELLS)), cells)
 
 
-def load_or_make_maps(rep, player, run: Path, replications: int, recompute: bool,
-                      open_loop: bool = True, cells: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def load_or_make_maps(
+    rep,
+    player,
+    run: Path,
+    replications: int,
+    recompute: bool,
+    open_loop: bool = True,
+    cells: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """The transfer map over ``cells`` (default all 80; a subset adds each elite in its
     own cell, ``own_policy``), reused from transfer.npz when it matches."""
-    cells = np.arange(terrain.NUM_CELLS, dtype=np.int32) if cells is None else np.asarray(cells, np.int32)
+    cells = (
+        np.arange(terrain.NUM_CELLS, dtype=np.int32)
+        if cells is None
+        else np.asarray(cells, np.int32)
+    )
     full = cells.shape[0] == terrain.NUM_CELLS
     path = run / "transfer.npz"
     if path.exists() and not recompute:
         saved = dict(np.load(path))
-        if (saved["policy"].shape[-1] == replications and ("open_loop" in saved or not open_loop)
-                and _same_cells(saved, cells)):
+        if (
+            saved["policy"].shape[-1] == replications
+            and ("open_loop" in saved or not open_loop)
+            and _same_cells(saved, cells)
+        ):
             return {"cells": cells, **saved}  # maps saved before subsets were offered: all 80
     key = jax.random.key(rep.seed + 20_000)  # the same worlds with and without the policy
-    maps = {"cells": cells, "policy": transfer.transfer_map(player, key, rep.genotypes, replications,
-                                                           rep.policy_params, cells=cells, batch_size=rep.eval_batch)}
+    maps = {
+        "cells": cells,
+        "policy": transfer.transfer_map(
+            player,
+            key,
+            rep.genotypes,
+            replications,
+            rep.policy_params,
+            cells=cells,
+            batch_size=rep.eval_batch,
+        ),
+    }
     own = None
     if not full:  # the diagonal, in worlds of its own (key + 1)
-        batch = min(rep.eval_batch, terrain.NUM_CELLS * cells.shape[0] * replications)  # the map's: one compile
-        own = transfer.own_cell_returns(player, jax.random.fold_in(key, 1), rep.genotypes, replications,
-                                        rep.policy_params, batch_size=batch)
+        batch = min(
+            rep.eval_batch, terrain.NUM_CELLS * cells.shape[0] * replications
+        )  # the map's: one compile
+        own = transfer.own_cell_returns(
+            player,
+            jax.random.fold_in(key, 1),
+            rep.genotypes,
+            replications,
+            rep.policy_params,
+            batch_size=batch,
+        )
         maps["own_policy"] = own
     if open_loop:
-        maps["open_loop"] = transfer.transfer_map(player, key, rep.genotypes, replications, cells=cells,
-                                                  batch_size=rep.eval_batch)
-    maps.update(genotypes=rep.genotypes, fitness=rep.fitness,
-                prior_own=transfer.prior_mean(maps["policy"], "own", cells, own),
-                prior_type=transfer.prior_mean(maps["policy"], "type", cells))
+        maps["open_loop"] = transfer.transfer_map(
+            player, key, rep.genotypes, replications, cells=cells, batch_size=rep.eval_batch
+        )
+    maps.update(
+        genotypes=rep.genotypes,
+        fitness=rep.fitness,
+        prior_own=transfer.prior_mean(maps["policy"], "own", cells, own),
+        prior_type=transfer.prior_mean(maps["policy"], "type", cells),
+    )
     np.savez(path, **maps)
     titles = {"policy": "with the run's policy", "open_loop": "TG alone (open loop)"}
     if full:  # the 80 x 80 picture
-        report.plot_transfer({titles[k]: maps[k] for k in titles if k in maps}, run / "transfer.png")
+        report.plot_transfer(
+            {titles[k]: maps[k] for k in titles if k in maps}, run / "transfer.png"
+        )
     return maps
 
 
-def adapt(run_dir, trials: int = 10, replications: int = 1, envs_per_cell: int = 1, prior: str = "own",
-          kappa: float = ite.ITEConfig.kappa, alpha: float = ite.ITEConfig.alpha,
-          lengthscale: float = ite.ITEConfig.lengthscale, seed: int = 0, recompute: bool = False,
-          open_loop: bool = True, cells_per_type: int = terrain.NUM_VARIANTS) -> dict:
+def adapt(
+    run_dir,
+    trials: int = 10,
+    replications: int = 1,
+    envs_per_cell: int = 1,
+    prior: str = "own",
+    kappa: float = ite.ITEConfig.kappa,
+    alpha: float = ite.ITEConfig.alpha,
+    lengthscale: float = ite.ITEConfig.lengthscale,
+    seed: int = 0,
+    recompute: bool = False,
+    open_loop: bool = True,
+    cells_per_type: int = terrain.NUM_VARIANTS,
+) -> dict:
     """Runs the whole study on a finished run and writes its files; returns the summary."""
     if trials <= 0 or replications <= 0 or envs_per_cell <= 0:
-        raise ValueError(f"trials, replications and envs-per-cell must be > 0 (got {trials}, {replications}, "
-                         f"{envs_per_cell})")
+        raise ValueError(
+            f"trials, replications and envs-per-cell must be > 0 (got {trials}, {replications}, "
+            f"{envs_per_cell})"
+        )
     if prior not in transfer.PRIORS:
         raise ValueError(f"unknown prior {prior!r}; allowed: {', '.join(transfer.PRIORS)}")
     run = Path(run_dir)
@@ -109,33 +200,77 @@ def adapt(run_dir, trials: int = 10, replications: int = 1, envs_per_cell: int =
     pmean = maps[f"prior_{prior}"]
     valid = rep.filled & np.isfinite(pmean)
     amp, noise, floor = transfer.gp_scales(maps["policy"], np.nan_to_num(pmean), valid)
-    params = ite.make_params(rep.genotypes, np.where(valid, pmean, floor), valid, amp, noise, floor, cfg)
-    env_cells = None if cells_per_type >= terrain.NUM_VARIANTS else transfer.map_cells(
-        jax.random.key(seed + 60_000), cells_per_type)
-    cells, envs = compare.unseen_envs(jax.random.key(seed + 30_000), envs_per_cell, env_cells)  # never the map's worlds
+    params = ite.make_params(
+        rep.genotypes, np.where(valid, pmean, floor), valid, amp, noise, floor, cfg
+    )
+    env_cells = (
+        None
+        if cells_per_type >= terrain.NUM_VARIANTS
+        else transfer.map_cells(jax.random.key(seed + 60_000), cells_per_type)
+    )
+    cells, envs = compare.unseen_envs(
+        jax.random.key(seed + 30_000), envs_per_cell, env_cells
+    )  # never the map's worlds
     choices = compare.fixed_choices(maps["policy"], valid, np.asarray(cells), maps["cells"])
-    fn = compare.make_adaptation(compare.make_trial_fn(player, rep.genotypes, rep.policy_params), cfg)
-    out = fn(jax.random.key(seed + 40_000), params, envs, jnp.asarray(np.stack([choices[k] for k in compare.FIXED])))
+    fn = compare.make_adaptation(
+        compare.make_trial_fn(player, rep.genotypes, rep.policy_params), cfg
+    )
+    out = fn(
+        jax.random.key(seed + 40_000),
+        params,
+        envs,
+        jnp.asarray(np.stack([choices[k] for k in compare.FIXED])),
+    )
     results = {k: np.asarray(v) for k, v in out.items()}
     types = np.asarray(cells) // terrain.NUM_VARIANTS
     pct = compare.percent_of_oracle(types, results)
-    info = {"run": str(run), "envs": int(cells.shape[0]), "map_cells": int(maps["cells"].shape[0]),
-            "env_cells": terrain.NUM_CELLS if env_cells is None else int(env_cells.shape[0]), "prior": prior, "replications": int(maps["policy"].shape[-1]),
-            "device": jax.devices()[0].device_kind, "mean_trials": float(results["ite_tried"].sum(axis=1).mean())}
+    info = {
+        "run": str(run),
+        "envs": int(cells.shape[0]),
+        "map_cells": int(maps["cells"].shape[0]),
+        "env_cells": terrain.NUM_CELLS if env_cells is None else int(env_cells.shape[0]),
+        "prior": prior,
+        "replications": int(maps["policy"].shape[-1]),
+        "device": jax.devices()[0].device_kind,
+        "mean_trials": float(results["ite_tried"].sum(axis=1).mean()),
+    }
     report.write_csv(pct, run / "adaptation.csv")
     (run / "adaptation.md").write_text(report.markdown(pct, info))
     report.plot_adaptation(pct, run / "adaptation.png")
     np.savez(run / "adaptation.npz", cells=np.asarray(cells), **results)
-    summary = {"gp": {"amplitude": amp, "noise": noise, "floor": floor, "kappa": kappa, "alpha": alpha,
-                      "lengthscale": lengthscale}, **info,
-               "pct_of_oracle": {t: {m: np.round(np.atleast_1d(v), 1).tolist() for m, v in r.items()}
-                                 for t, r in pct.items()}}
+    summary = {
+        "gp": {
+            "amplitude": amp,
+            "noise": noise,
+            "floor": floor,
+            "kappa": kappa,
+            "alpha": alpha,
+            "lengthscale": lengthscale,
+        },
+        **info,
+        "pct_of_oracle": {
+            t: {m: np.round(np.atleast_1d(v), 1).tolist() for m, v in r.items()}
+            for t, r in pct.items()
+        },
+    }
     (run / "adaptation.json").write_text(json.dumps(summary, indent=2))
     return summary
 
 
 def adapt_main(argv):
     args = parser().parse_args(argv)
-    adapt(args.run_dir, args.trials, args.replications, args.envs_per_cell, args.prior, args.kappa, args.alpha,
-          args.lengthscale, args.seed, args.recompute, not args.no_open_loop, args.cells_per_type)
+    adapt(
+        args.run_dir,
+        args.trials,
+        args.replications,
+        args.envs_per_cell,
+        args.prior,
+        args.kappa,
+        args.alpha,
+        args.lengthscale,
+        args.seed,
+        args.recompute,
+        not args.no_open_loop,
+        args.cells_per_type,
+    )
     print((Path(args.run_dir) / "adaptation.md").read_text())

@@ -100,8 +100,14 @@ def tg_features(genotypes: jax.Array, gait_distance: float = 1.0) -> jax.Array:
 
 def make_params(genotypes, prior, valid, amplitude, noise, floor, config: ITEConfig) -> ITEParams:
     f32 = lambda a: jnp.asarray(a, jnp.float32)
-    return ITEParams(tg_features(f32(genotypes), config.gait_distance), f32(prior), jnp.asarray(valid, bool),
-                     f32(amplitude), f32(noise), f32(floor))
+    return ITEParams(
+        tg_features(f32(genotypes), config.gait_distance),
+        f32(prior),
+        jnp.asarray(valid, bool),
+        f32(amplitude),
+        f32(noise),
+        f32(floor),
+    )
 
 
 def posterior(tried, observed, params: ITEParams, config: ITEConfig) -> tuple[jax.Array, jax.Array]:
@@ -129,9 +135,15 @@ def ite_init(params: ITEParams, config: ITEConfig) -> ITEState:
     """The state before any trial: posterior = prior, std = amplitude."""
     n, k = config.max_trials, params.prior.shape[0]
     return ITEState(
-        tried=jnp.full((n,), -1, jnp.int32), observed=jnp.zeros((n,), jnp.float32), num_trials=jnp.int32(0),
-        best_return=jnp.float32(-jnp.inf), best_candidate=jnp.int32(-1), stopped=jnp.bool_(False),
-        mean=params.prior, std=jnp.full((k,), params.amplitude, jnp.float32))
+        tried=jnp.full((n,), -1, jnp.int32),
+        observed=jnp.zeros((n,), jnp.float32),
+        num_trials=jnp.int32(0),
+        best_return=jnp.float32(-jnp.inf),
+        best_candidate=jnp.int32(-1),
+        stopped=jnp.bool_(False),
+        mean=params.prior,
+        std=jnp.full((k,), params.amplitude, jnp.float32),
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -141,7 +153,9 @@ def ite_select(state: ITEState, params: ITEParams, config: ITEConfig) -> jax.Arr
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
-def ite_tell(state: ITEState, candidate, observed, params: ITEParams, config: ITEConfig) -> ITEState:
+def ite_tell(
+    state: ITEState, candidate, observed, params: ITEParams, config: ITEConfig
+) -> ITEState:
     """Adds one trial (a NaN return counts as the floor) and updates the GP and the
     stopping test; a stopped (or full) search is returned unchanged."""
     y = jnp.where(jnp.isfinite(observed), observed, params.floor).astype(jnp.float32)
@@ -151,11 +165,21 @@ def ite_tell(state: ITEState, candidate, observed, params: ITEParams, config: IT
     obs = state.observed.at[i].set(y, mode="drop")
     mean, std = posterior(tried, obs, params, config)
     better = y > state.best_return
-    new = ITEState(tried, obs, i + 1, jnp.where(better, y, state.best_return),
-                   jnp.where(better, candidate, state.best_candidate), state.stopped, mean, std)
+    new = ITEState(
+        tried,
+        obs,
+        i + 1,
+        jnp.where(better, y, state.best_return),
+        jnp.where(better, candidate, state.best_candidate),
+        state.stopped,
+        mean,
+        std,
+    )
     top = jnp.max(ucb(new, params, config))
-    new = new.replace(stopped=(new.best_return - params.floor >= config.alpha * (top - params.floor))
-                      | (new.num_trials >= config.max_trials))
+    new = new.replace(
+        stopped=(new.best_return - params.floor >= config.alpha * (top - params.floor))
+        | (new.num_trials >= config.max_trials)
+    )
     return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, state)
 
 
@@ -168,8 +192,13 @@ def ite_step(key, state: ITEState, trial_fn: TrialFn, params: ITEParams, config:
     ret = trial_fn(key, candidate)
     was_stopped = state.stopped
     state = ite_tell(state, candidate, ret, params, config)
-    return state, {"candidate": candidate, "return": ret, "best_return": state.best_return,
-                   "tried": ~was_stopped, "stopped": state.stopped}
+    return state, {
+        "candidate": candidate,
+        "return": ret,
+        "best_return": state.best_return,
+        "tried": ~was_stopped,
+        "stopped": state.stopped,
+    }
 
 
 @functools.partial(jax.jit, static_argnames=("trial_fn", "config"))

@@ -10,8 +10,13 @@ import numpy as np
 from eetg_jax import terrain
 from eetg_jax.adapt.compare import FIXED, SEARCHES, trials_to
 
-LABELS = {"ite": "ITE (GP-UCB)", "random": "random elite", "oracle": "cell oracle",
-          "type_oracle": "type oracle", "best_average": "best on average"}
+LABELS = {
+    "ite": "ITE (GP-UCB)",
+    "random": "random elite",
+    "oracle": "cell oracle",
+    "type_oracle": "type oracle",
+    "best_average": "best on average",
+}
 
 
 def _fmt(x) -> str:
@@ -27,7 +32,9 @@ def write_csv(pct: dict, path: Path) -> None:
                 for k, v in enumerate(row[method], 1):
                     w.writerow([name, method, k, f"{v:.2f}", f"{row['oracle_median']:.4f}"])
             for method in FIXED:
-                w.writerow([name, method, 1, f"{float(row[method]):.2f}", f"{row['oracle_median']:.4f}"])
+                w.writerow(
+                    [name, method, 1, f"{float(row[method]):.2f}", f"{row['oracle_median']:.4f}"]
+                )
 
 
 def _worlds(info: dict) -> str:
@@ -40,27 +47,45 @@ def markdown(pct: dict, info: dict, ks=(1, 2, 3, 5, 10)) -> str:
     """The summary table: % of the oracle's median return per type, and trials to 90 %."""
     n = len(next(iter(pct.values()))["ite"])
     ks = [k for k in ks if k <= n]
-    lines = [f"# Trial and error on unseen environments ({info['run']})", "",
-             f"{info['envs']} unseen worlds ({_worlds(info)}, noisy parameter, fresh "
-             f"terrain), up to {n} trials (one episode each); prior `{info['prior']}`, transfer map over "
-             f"{info.get('map_cells', terrain.NUM_CELLS)} cells with {info['replications']} replication(s); "
-             f"{info['device']}.", "",
-             "% of the cell oracle's median return, per type (ITE and random: best after k trials).", "",
-             "| type | oracle median | " + " | ".join(f"ITE k={k}" for k in ks) + " | ITE trials to 90 % | "
-             + " | ".join(f"random k={k}" for k in (1, 5) if k <= n) + " | type oracle | best on average |",
-             "|" + "---|" * (4 + len(ks) + len([k for k in (1, 5) if k <= n]) + 1)]
+    lines = [
+        f"# Trial and error on unseen environments ({info['run']})",
+        "",
+        f"{info['envs']} unseen worlds ({_worlds(info)}, noisy parameter, fresh "
+        f"terrain), up to {n} trials (one episode each); prior `{info['prior']}`, transfer map over "
+        f"{info.get('map_cells', terrain.NUM_CELLS)} cells with {info['replications']} replication(s); "
+        f"{info['device']}.",
+        "",
+        "% of the cell oracle's median return, per type (ITE and random: best after k trials).",
+        "",
+        "| type | oracle median | "
+        + " | ".join(f"ITE k={k}" for k in ks)
+        + " | ITE trials to 90 % | "
+        + " | ".join(f"random k={k}" for k in (1, 5) if k <= n)
+        + " | type oracle | best on average |",
+        "|" + "---|" * (4 + len(ks) + len([k for k in (1, 5) if k <= n]) + 1),
+    ]
     for name, row in pct.items():
         t90 = trials_to(row["ite"])
-        lines.append(f"| {name} | {row['oracle_median']:.3f} | " + " | ".join(_fmt(row["ite"][k - 1]) for k in ks)
-                     + f" | {t90 if t90 else f'> {n}'} | "
-                     + " | ".join(_fmt(row["random"][k - 1]) for k in (1, 5) if k <= n)
-                     + f" | {_fmt(float(row['type_oracle']))} | {_fmt(float(row['best_average']))} |")
+        lines.append(
+            f"| {name} | {row['oracle_median']:.3f} | "
+            + " | ".join(_fmt(row["ite"][k - 1]) for k in ks)
+            + f" | {t90 if t90 else f'> {n}'} | "
+            + " | ".join(_fmt(row["random"][k - 1]) for k in (1, 5) if k <= n)
+            + f" | {_fmt(float(row['type_oracle']))} | {_fmt(float(row['best_average']))} |"
+        )
     if n >= 5:
-        goal = "met" if all(np.isfinite(r["ite"][4]) and r["ite"][4] >= 90 for r in pct.values()) else "not met"
+        goal = (
+            "met"
+            if all(np.isfinite(r["ite"][4]) and r["ite"][4] >= 90 for r in pct.values())
+            else "not met"
+        )
     else:
         goal = f"not measured (needs --trials >= 5, ran {n})"
-    lines += ["", f"Goal (>= 90 % of the oracle's median within 5 trials on every type): {goal}. "
-              f"Mean trials run by ITE before it stopped: {info['mean_trials']:.1f}."]
+    lines += [
+        "",
+        f"Goal (>= 90 % of the oracle's median within 5 trials on every type): {goal}. "
+        f"Mean trials run by ITE before it stopped: {info['mean_trials']:.1f}.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -76,8 +101,12 @@ def plot_adaptation(pct: dict, path: Path) -> None:
         for method, style in (("ite", "o-"), ("random", "s--")):
             ax.plot(k, row[method], style, label=LABELS[method])
         for method, style in (("type_oracle", ":"), ("best_average", "-.")):
-            ax.axhline(float(row[method]), ls=style, color="gray" if method == "type_oracle" else "k",
-                       label=LABELS[method])
+            ax.axhline(
+                float(row[method]),
+                ls=style,
+                color="gray" if method == "type_oracle" else "k",
+                label=LABELS[method],
+            )
         ax.axhline(90, color="r", lw=0.8, label="90 % of oracle")
         ax.set(title=name, xlabel="trials k", xticks=k)
     axes[0].set_ylabel("% of oracle median return")

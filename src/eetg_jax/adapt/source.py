@@ -5,7 +5,6 @@ left (elite TGs, their fitness, the policy). Everything else in ``adapt/`` sees 
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
@@ -53,11 +52,15 @@ def load_repertoire(run_dir) -> Repertoire:
     if not (path / "config.json").exists():
         raise FileNotFoundError(f"{path} is not a run directory (no config.json)")
     if not (path / "summary.json").exists():
-        raise ValueError(f"{path} has no finished repertoire (no summary.json: still running or stopped early; "
-                         "finish it with --resume)")
+        raise ValueError(
+            f"{path} has no finished repertoire (no summary.json: still running or stopped early; "
+            "finish it with --resume)"
+        )
     name, cfg = driver.load_run_config(path)
     if name not in GRID_ALGORITHMS:
-        raise ValueError(f"{path} is a {name!r} run; adaptation needs a grid of elites ({', '.join(GRID_ALGORITHMS)})")
+        raise ValueError(
+            f"{path} is a {name!r} run; adaptation needs a grid of elites ({', '.join(GRID_ALGORITHMS)})"
+        )
     pieces = driver.ALGORITHMS[name].build(cfg)
     state = driver.restore_state(path, cfg, pieces, name)
     assert isinstance(state, GridPolicyState)
@@ -68,5 +71,12 @@ def load_repertoire(run_dir) -> Repertoire:
         raise ValueError(f"{path}: the repertoire has no elite")
     assert fitness.shape == (terrain.NUM_CELLS,)
     net = cfg.policy.network(pieces.env)
-    return Repertoire(pieces.env, scoring.policy_fn(net), (pol.policy_params, pol.normalizer),
-                      fill_empty(np.asarray(rep.genotypes), fitness), fitness, cfg.seed, cfg.eval_batch)
+    return Repertoire(
+        pieces.env,
+        scoring.policy_fn(net),
+        (pol.policy_params, pol.normalizer),
+        fill_empty(np.asarray(rep.genotypes), fitness),
+        fitness,
+        cfg.seed,
+        cfg.eval_batch,
+    )

@@ -29,8 +29,11 @@ class Player:
     def __init__(self, env, policy_fn=None):
         self.env = env
         self._open_loop = R.make_rollout(env)
-        self._policy = None if policy_fn is None else R.make_rollout(env, policy_fn=policy_fn,
-                                                                      params_axis=(None, None))
+        self._policy = (
+            None
+            if policy_fn is None
+            else R.make_rollout(env, policy_fn=policy_fn, params_axis=(None, None))
+        )
 
     def rollout(self, with_policy: bool):
         if with_policy and self._policy is None:
@@ -44,7 +47,9 @@ class Player:
         return jnp.where(res.nan, jnp.nan, res.ret)
 
 
-def _play_pairs(player: Player, genotypes, elites, world_cells, tasks, keys, policy_params, batch: int) -> np.ndarray:
+def _play_pairs(
+    player: Player, genotypes, elites, world_cells, tasks, keys, policy_params, batch: int
+) -> np.ndarray:
     """Returns [n] of elite ``elites[i]`` in world i, in batches of ``batch`` (the last
     one padded by wrapping, so one compile per batch size)."""
     n = elites.shape[0]
@@ -53,13 +58,25 @@ def _play_pairs(player: Player, genotypes, elites, world_cells, tasks, keys, pol
         idx = jnp.arange(start, start + batch) % n
         world = jnp.asarray(idx)
         task = jax.tree.map(lambda a: a[world], tasks)
-        out.append(np.asarray(player.play(genotypes[elites[world]], task, keys[world], world_cells[world],
-                                          policy_params)))
+        out.append(
+            np.asarray(
+                player.play(
+                    genotypes[elites[world]], task, keys[world], world_cells[world], policy_params
+                )
+            )
+        )
     return np.concatenate(out)[:n]
 
 
-def transfer_map(player: Player, key, genotypes, replications: int, policy_params: Any = None,
-                 cells=None, batch_size: int = 320) -> np.ndarray:
+def transfer_map(
+    player: Player,
+    key,
+    genotypes,
+    replications: int,
+    policy_params: Any = None,
+    cells=None,
+    batch_size: int = 320,
+) -> np.ndarray:
     """Returns T [E, C, R] for genotypes [E, 5] in cells [C] (default all 80).
 
     The E x C x R episodes run in batches of ``batch_size`` (the last one padded by
@@ -67,27 +84,49 @@ def transfer_map(player: Player, key, genotypes, replications: int, policy_param
     if replications <= 0:
         raise ValueError(f"replications must be > 0, got {replications}")
     genotypes = jnp.asarray(genotypes, jnp.float32)
-    cells = jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32) if cells is None else jnp.asarray(cells, jnp.int32)
+    cells = (
+        jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32)
+        if cells is None
+        else jnp.asarray(cells, jnp.int32)
+    )
     e, c = genotypes.shape[0], cells.shape[0]
     world_cells = jnp.tile(cells, replications)  # world w = r * C + j
     tasks, keys = R.cell_batch(world_cells, key, noise=True)
     n = e * c * replications
     idx = jnp.arange(n)
     elite, world = idx // (c * replications), idx % (c * replications)
-    ret = _play_pairs(player, genotypes, elite, world_cells[world], jax.tree.map(lambda a: a[world], tasks),
-                      keys[world], policy_params, min(batch_size, n))
+    ret = _play_pairs(
+        player,
+        genotypes,
+        elite,
+        world_cells[world],
+        jax.tree.map(lambda a: a[world], tasks),
+        keys[world],
+        policy_params,
+        min(batch_size, n),
+    )
     return np.transpose(ret.reshape(e, replications, c), (0, 2, 1))
 
 
-def own_cell_returns(player: Player, key, genotypes, replications: int, policy_params: Any = None,
-                     batch_size: int = 320) -> np.ndarray:
+def own_cell_returns(
+    player: Player,
+    key,
+    genotypes,
+    replications: int,
+    policy_params: Any = None,
+    batch_size: int = 320,
+) -> np.ndarray:
     """[80, R]: elite i in its own cell i (noisy worlds): the diagonal of the full map,
     for a map over a subset of cells (``map_cells``)."""
     genotypes = jnp.asarray(genotypes, jnp.float32)
-    world_cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), replications)  # r * 80 + i
+    world_cells = jnp.tile(
+        jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), replications
+    )  # r * 80 + i
     tasks, keys = R.cell_batch(world_cells, key, noise=True)
     # batch_size as given (padded by wrapping): pass the map's batch to share its compile
-    ret = _play_pairs(player, genotypes, world_cells, world_cells, tasks, keys, policy_params, batch_size)
+    ret = _play_pairs(
+        player, genotypes, world_cells, world_cells, tasks, keys, policy_params, batch_size
+    )
     return ret.reshape(replications, terrain.NUM_CELLS).T
 
 
@@ -98,7 +137,10 @@ def map_cells(key, per_type: int) -> np.ndarray:
     if per_type >= v:
         return np.arange(terrain.NUM_CELLS, dtype=np.int32)
     keys = jax.random.split(key, terrain.NUM_TYPES)
-    picks = [t * v + np.sort(np.asarray(jax.random.permutation(keys[t], v))[:per_type]) for t in range(terrain.NUM_TYPES)]
+    picks = [
+        t * v + np.sort(np.asarray(jax.random.permutation(keys[t], v))[:per_type])
+        for t in range(terrain.NUM_TYPES)
+    ]
     return np.concatenate(picks).astype(np.int32)
 
 

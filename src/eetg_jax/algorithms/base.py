@@ -15,12 +15,12 @@ import jax
 from flax import struct
 
 from eetg_jax import qd
-from eetg_jax.terrain import NUM_CELLS
 from eetg_jax.config import EnvConfig, Range, check_ranges
 from eetg_jax.env import A1Env
 from eetg_jax.es import ars
 from eetg_jax.networks import PolicyNetwork, make_policy_network
 from eetg_jax.qd import MEState
+from eetg_jax.terrain import NUM_CELLS
 
 # Table I of the paper, in episodes: (TG optimisation, policy optimisation).
 PAPER_BUDGETS = {
@@ -48,8 +48,12 @@ def ars_config(num_directions: int) -> ars.ARSConfig:
     """The ARS settings every algorithm shares (only the population size varies), so
     Table I compares TG priors, not ARS tuning: top half of the directions, step 0.005,
     noise 0.005 (docs/choices.md: noise 0.03 wrecks the MLP's gait)."""
-    return ars.ARSConfig(num_directions=num_directions, top_directions=max(1, num_directions // 2),
-                         step_size=0.005, noise_std=0.005)
+    return ars.ARSConfig(
+        num_directions=num_directions,
+        top_directions=max(1, num_directions // 2),
+        step_size=0.005,
+        noise_std=0.005,
+    )
 
 
 SMALL_ARS = ars_config(16)  # CPU presets, one policy
@@ -74,10 +78,18 @@ class PolicySpec:
 
 
 # Ranges of the run-level fields every algorithm's config shares (those it has).
-RUN_RANGES = {"tg_episodes": Range(0, 1e12), "policy_episodes": Range(0, 1e12), "me_chunk": Range(1, 100_000),
-              "ars_chunk": Range(1, 100_000), "cma_chunk": Range(1, 100_000), "num_devices": Range(1, 4096),
-              "eval_replications": Range(1, 100_000), "eval_batch": Range(1, 1 << 24), "seed": Range(0, 2**31 - 1),
-              "iterations": Range(1, 10_000)}
+RUN_RANGES = {
+    "tg_episodes": Range(0, 1e12),
+    "policy_episodes": Range(0, 1e12),
+    "me_chunk": Range(1, 100_000),
+    "ars_chunk": Range(1, 100_000),
+    "cma_chunk": Range(1, 100_000),
+    "num_devices": Range(1, 4096),
+    "eval_replications": Range(1, 100_000),
+    "eval_batch": Range(1, 1 << 24),
+    "seed": Range(0, 2**31 - 1),
+    "iterations": Range(1, 10_000),
+}
 
 
 def check_run(cfg: Any) -> None:
@@ -128,7 +140,8 @@ class GridConfig:
                 f"tg_episodes={self.tg_episodes} holds no MAP-Elites generation: it needs at least "
                 f"{self.me.num_init_cells} initial cells + me.batch_size={self.me.batch_size}"
                 + (f" per iteration x {self.iterations}" if hasattr(self, "iterations") else "")
-                + "; raise tg_episodes (or --budget-scale) or lower me.batch_size")
+                + "; raise tg_episodes (or --budget-scale) or lower me.batch_size"
+            )
 
     def me_plan(self) -> tuple[int, int]:
         """(chunks, steps per chunk) of MAP-Elites inside the TG budget."""
@@ -146,7 +159,9 @@ class GridConfig:
 # 32 generations of 32 with a 5x wider Iso noise, and an equal policy budget.
 GRID_SMALL = dict(
     env=EnvConfig(episode_seconds=5.0),
-    me=qd.MEConfig(batch_size=32, iso_sigma=0.05, line_sigma=0.1, init_fraction=0.5, qd_offset=-100.0),
+    me=qd.MEConfig(
+        batch_size=32, iso_sigma=0.05, line_sigma=0.1, init_fraction=0.5, qd_offset=-100.0
+    ),
     tg_episodes=1_064,  # 40 random + 32 x 32 offspring
     policy_episodes=1_024,  # 32 iterations x 32 rollouts
     eval_replications=2,
@@ -168,7 +183,9 @@ GRID_PAPER = dict(
 )
 
 
-def policy_plan(policy_episodes: int, config: ars.ARSConfig, independent: bool, chunk: int) -> tuple[int, int]:
+def policy_plan(
+    policy_episodes: int, config: ars.ARSConfig, independent: bool, chunk: int
+) -> tuple[int, int]:
     """(chunks, iterations per chunk) of ARS inside the policy budget; an Ind.
     iteration costs 80 x 2N episodes (one ARS per cell)."""
     per_iteration = 2 * config.num_directions * (NUM_CELLS if independent else 1)

@@ -20,7 +20,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from eetg_jax import tg
 from eetg_jax.algorithms import base, stages
@@ -76,15 +75,24 @@ def presets(independent: bool) -> dict[str, CMAESPMTGConfig]:
     """
     name = "cmaes_pmtg_ind" if independent else "cmaes_pmtg_enc"
     small = CMAESPMTGConfig(
-        env=EnvConfig(episode_seconds=2.0, env_encoding=not independent), independent=independent,
+        env=EnvConfig(episode_seconds=2.0, env_encoding=not independent),
+        independent=independent,
         cma=CMAConfig(population_size=3 if independent else 4, cells_per_candidate=4),
-        ars=base.SMALL_IND_ARS if independent else CMAESPMTGConfig.ars)
+        ars=base.SMALL_IND_ARS if independent else CMAESPMTGConfig.ars,
+    )
     tg_eps, pol_eps = base.PAPER_BUDGETS[name]
     paper = dataclasses.replace(
-        small, env=EnvConfig(episode_seconds=5.0, env_encoding=not independent),
+        small,
+        env=EnvConfig(episode_seconds=5.0, env_encoding=not independent),
         cma=CMAConfig(population_size=16 if independent else 32, cells_per_candidate=40),
-        ars=base.PAPER_IND_ARS if independent else base.PAPER_ARS, tg_episodes=tg_eps, policy_episodes=pol_eps,
-        cma_chunk=25, ars_chunk=25, eval_replications=20, eval_batch=1600)
+        ars=base.PAPER_IND_ARS if independent else base.PAPER_ARS,
+        tg_episodes=tg_eps,
+        policy_episodes=pol_eps,
+        cma_chunk=25,
+        ars_chunk=25,
+        eval_replications=20,
+        eval_batch=1600,
+    )
     return {"small": small, "paper": paper}
 
 
@@ -97,30 +105,53 @@ class Pieces:
 
 def build(cfg: CMAESPMTGConfig) -> Pieces:
     env = A1Env(cfg.env)
-    generation = (f"{NUM_CELLS} cells x cma.population_size" if cfg.independent
-                  else "cma.population_size x cma.cells_per_candidate")
+    generation = (
+        f"{NUM_CELLS} cells x cma.population_size"
+        if cfg.independent
+        else "cma.population_size x cma.cells_per_candidate"
+    )
     sizes = {**stages.ars_sizes(cfg.ars, cfg.independent), generation: cfg.generation_episodes()}
     mesh = stages.device_mesh(cfg.num_devices, sizes, cfg.independent)
     mode = stages.PolicyStage.one_tg_mode(cfg.independent)
-    policy = stages.PolicyStage.build(env, cfg.policy, cfg.ars, mode, cfg.ars_plan()[1], noise=cfg.ars_noise,
-                                      mesh=mesh)
+    policy = stages.PolicyStage.build(
+        env, cfg.policy, cfg.ars, mode, cfg.ars_plan()[1], noise=cfg.ars_noise, mesh=mesh
+    )
     cma = stages.CMAStage.build(env, cfg.cma, cfg.independent, cfg.cma_plan()[1], mesh=mesh)
     return Pieces(env, cma, policy)
 
 
 def initial_state(cfg: CMAESPMTGConfig, pieces: Pieces) -> CMAPolicyState:
     g = jnp.zeros((NUM_CELLS, tg.GENOTYPE_SIZE) if cfg.independent else (tg.GENOTYPE_SIZE,))
-    return CMAPolicyState(cma=pieces.cma.start(jax.random.key(0)), tg=g, ars=pieces.policy.template())
+    return CMAPolicyState(
+        cma=pieces.cma.start(jax.random.key(0)), tg=g, ars=pieces.policy.template()
+    )
 
 
 def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
     """CMA-ES over the TG(s), then ARS on the learnt TG(s)."""
     set_tg = lambda state: stages.CMAStage.genotype(state.cma)
-    return [pieces.cma.phase(cfg.cma_plan()[0]),
-            pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)]
+    return [
+        pieces.cma.phase(cfg.cma_plan()[0]),
+        pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg),
+    ]
 
 
-def deploy(cfg: CMAESPMTGConfig, pieces: Pieces, state: CMAPolicyState, replications: int, extras: bool = False):
+def deploy(
+    cfg: CMAESPMTGConfig,
+    pieces: Pieces,
+    state: CMAPolicyState,
+    replications: int,
+    extras: bool = False,
+):
     """The paper's protocol on the learnt TG(s) and policy(ies): returns [80, R]."""
-    return stages.deploy_tgs(pieces.env, pieces.policy.net, state, cfg.independent, replications,
-                             cfg.eval_batch, cfg.num_devices, cfg.seed, extras)
+    return stages.deploy_tgs(
+        pieces.env,
+        pieces.policy.net,
+        state,
+        cfg.independent,
+        replications,
+        cfg.eval_batch,
+        cfg.num_devices,
+        cfg.seed,
+        extras,
+    )

@@ -33,5 +33,7 @@ def presets() -> dict[str, EETGConfig]:
 def make_phases(config: EETGConfig, pieces: Pieces) -> list[Phase]:
     """MAP-Elites then ARS, as resumable phases for run_io.run_phases."""
     (me_n, _), (ars_n, _) = config.me_plan(), config.ars_plan()
-    return [pieces.map_elites.phase("map_elites", me_n, stages.policy_of),
-            pieces.policy.phase("ars", ars_n, stages.repertoire_of)]
+    return [
+        pieces.map_elites.phase("map_elites", me_n, stages.policy_of),
+        pieces.policy.phase("ars", ars_n, stages.repertoire_of),
+    ]

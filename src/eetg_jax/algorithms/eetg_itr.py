@@ -45,8 +45,10 @@ class ItrConfig(base.GridConfig):
 
 def presets(with_policy: bool) -> dict[str, ItrConfig]:
     """EETG's presets, but a small ME batch of 32 so each of the K=2 iterations gets steps."""
-    return {"small": ItrConfig(with_policy=with_policy),
-            "paper": ItrConfig(**base.GRID_PAPER, with_policy=with_policy)}
+    return {
+        "small": ItrConfig(with_policy=with_policy),
+        "paper": ItrConfig(**base.GRID_PAPER, with_policy=with_policy),
+    }
 
 
 def build(cfg: ItrConfig) -> Pieces:
@@ -60,6 +62,8 @@ def make_phases(cfg: ItrConfig, pieces: Pieces) -> list[Phase]:
     phases = []
     for i in range(cfg.iterations):
         first = i == 0
-        phases.append(pieces.map_elites.phase(f"map_elites_{i + 1}", me_n, stages.policy_of, first=first))
+        phases.append(
+            pieces.map_elites.phase(f"map_elites_{i + 1}", me_n, stages.policy_of, first=first)
+        )
         phases.append(pieces.policy.phase(f"ars_{i + 1}", ars_n, stages.repertoire_of, start=first))
     return phases

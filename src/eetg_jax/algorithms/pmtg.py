@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 from eetg_jax import tg
 from eetg_jax.algorithms import base, stages
 from eetg_jax.algorithms.base import TGPolicyState
@@ -66,12 +64,20 @@ class PMTGConfig:
 def presets(independent: bool) -> dict[str, PMTGConfig]:
     """``small`` (CPU) and ``paper`` (GPU) configurations of PMTG (Enc.) or (Ind.);
     small Ind. runs per-cell ARS with N=2, b=1 (one iteration = 320 episodes)."""
-    small = PMTGConfig(env=EnvConfig(episode_seconds=2.0, env_encoding=not independent), independent=independent,
-                       ars=base.SMALL_IND_ARS if independent else PMTGConfig.ars)
+    small = PMTGConfig(
+        env=EnvConfig(episode_seconds=2.0, env_encoding=not independent),
+        independent=independent,
+        ars=base.SMALL_IND_ARS if independent else PMTGConfig.ars,
+    )
     paper = dataclasses.replace(
-        small, env=EnvConfig(episode_seconds=5.0, env_encoding=not independent),
-        ars=base.PAPER_IND_ARS if independent else base.PAPER_ARS, ars_chunk=25, eval_replications=20,
-        eval_batch=1600, policy_episodes=base.PAPER_BUDGETS["pmtg_ind" if independent else "pmtg_enc"][1])
+        small,
+        env=EnvConfig(episode_seconds=5.0, env_encoding=not independent),
+        ars=base.PAPER_IND_ARS if independent else base.PAPER_ARS,
+        ars_chunk=25,
+        eval_replications=20,
+        eval_batch=1600,
+        policy_episodes=base.PAPER_BUDGETS["pmtg_ind" if independent else "pmtg_enc"][1],
+    )
     return {"small": small, "paper": paper}
 
 
@@ -83,9 +89,18 @@ class Pieces:
 
 def build(cfg: PMTGConfig) -> Pieces:
     env = A1Env(cfg.env)
-    mesh = stages.device_mesh(cfg.num_devices, stages.ars_sizes(cfg.ars, cfg.independent), cfg.independent)
-    policy = stages.PolicyStage.build(env, cfg.policy, cfg.ars, stages.PolicyStage.one_tg_mode(cfg.independent), cfg.ars_plan()[1],
-                                      noise=cfg.ars_noise, mesh=mesh)
+    mesh = stages.device_mesh(
+        cfg.num_devices, stages.ars_sizes(cfg.ars, cfg.independent), cfg.independent
+    )
+    policy = stages.PolicyStage.build(
+        env,
+        cfg.policy,
+        cfg.ars,
+        stages.PolicyStage.one_tg_mode(cfg.independent),
+        cfg.ars_plan()[1],
+        noise=cfg.ars_noise,
+        mesh=mesh,
+    )
     return Pieces(env, policy)
 
 
@@ -98,7 +113,18 @@ def make_phases(cfg: PMTGConfig, pieces: Pieces) -> list[Phase]:
     return [pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)]
 
 
-def deploy(cfg: PMTGConfig, pieces: Pieces, state: TGPolicyState, replications: int, extras: bool = False):
+def deploy(
+    cfg: PMTGConfig, pieces: Pieces, state: TGPolicyState, replications: int, extras: bool = False
+):
     """The paper's protocol on the final TG(s) and policy(ies): returns [80, R]."""
-    return stages.deploy_tgs(pieces.env, pieces.policy.net, state, cfg.independent, replications,
-                             cfg.eval_batch, cfg.num_devices, cfg.seed, extras)
+    return stages.deploy_tgs(
+        pieces.env,
+        pieces.policy.net,
+        state,
+        cfg.independent,
+        replications,
+        cfg.eval_batch,
+        cfg.num_devices,
+        cfg.seed,
+        extras,
+    )

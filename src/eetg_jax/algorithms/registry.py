@@ -31,23 +31,61 @@ class Algorithm:
 
 
 def _row(name, label, module, config_cls, presets, grid=False):
-    return Algorithm(name, label, config_cls, presets, module.build, module.initial_state, module.make_phases,
-                     module.deploy, tg_only_evaluation=grid)
+    return Algorithm(
+        name,
+        label,
+        config_cls,
+        presets,
+        module.build,
+        module.initial_state,
+        module.make_phases,
+        module.deploy,
+        tg_only_evaluation=grid,
+    )
 
 
-ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
-    _row("eetg", "EETG", eetg, eetg.EETGConfig, eetg.presets, grid=True),
-    _row("pmtg_enc", "PMTG (Enc.)", pmtg, pmtg.PMTGConfig, functools.partial(pmtg.presets, False)),
-    _row("pmtg_ind", "PMTG (Ind.)", pmtg, pmtg.PMTGConfig, functools.partial(pmtg.presets, True)),
-    _row("cmaes_pmtg_enc", "CMAES-PMTG (Enc.)", cmaes_pmtg, cmaes_pmtg.CMAESPMTGConfig,
-         functools.partial(cmaes_pmtg.presets, False)),
-    _row("cmaes_pmtg_ind", "CMAES-PMTG (Ind.)", cmaes_pmtg, cmaes_pmtg.CMAESPMTGConfig,
-         functools.partial(cmaes_pmtg.presets, True)),
-    _row("eetg_itr", "EETG Itr.", eetg_itr, eetg_itr.ItrConfig, functools.partial(eetg_itr.presets, False),
-         grid=True),
-    _row("eetg_itr_policy", "EETG Itr.+Policy", eetg_itr, eetg_itr.ItrConfig,
-         functools.partial(eetg_itr.presets, True), grid=True),
-)}
+ALGORITHMS: dict[str, Algorithm] = {
+    a.name: a
+    for a in (
+        _row("eetg", "EETG", eetg, eetg.EETGConfig, eetg.presets, grid=True),
+        _row(
+            "pmtg_enc", "PMTG (Enc.)", pmtg, pmtg.PMTGConfig, functools.partial(pmtg.presets, False)
+        ),
+        _row(
+            "pmtg_ind", "PMTG (Ind.)", pmtg, pmtg.PMTGConfig, functools.partial(pmtg.presets, True)
+        ),
+        _row(
+            "cmaes_pmtg_enc",
+            "CMAES-PMTG (Enc.)",
+            cmaes_pmtg,
+            cmaes_pmtg.CMAESPMTGConfig,
+            functools.partial(cmaes_pmtg.presets, False),
+        ),
+        _row(
+            "cmaes_pmtg_ind",
+            "CMAES-PMTG (Ind.)",
+            cmaes_pmtg,
+            cmaes_pmtg.CMAESPMTGConfig,
+            functools.partial(cmaes_pmtg.presets, True),
+        ),
+        _row(
+            "eetg_itr",
+            "EETG Itr.",
+            eetg_itr,
+            eetg_itr.ItrConfig,
+            functools.partial(eetg_itr.presets, False),
+            grid=True,
+        ),
+        _row(
+            "eetg_itr_policy",
+            "EETG Itr.+Policy",
+            eetg_itr,
+            eetg_itr.ItrConfig,
+            functools.partial(eetg_itr.presets, True),
+            grid=True,
+        ),
+    )
+}
 assert set(ALGORITHMS) == set(base.PAPER_BUDGETS)
 MAIN = ["eetg", "pmtg_enc", "pmtg_ind", "cmaes_pmtg_enc", "cmaes_pmtg_ind"]  # Fig. 3
 ABLATION = ["eetg", "eetg_itr", "eetg_itr_policy"]  # Fig. 4

@@ -100,22 +100,44 @@ class MapElitesStage:
     chunk: Callable
 
     @staticmethod
-    def build(env: A1Env, net: PolicyNetwork, config: qd.MEConfig, steps_per_chunk: int, noise: bool = False,
-              policy_scoring: bool = False, mesh=None) -> MapElitesStage:
+    def build(
+        env: A1Env,
+        net: PolicyNetwork,
+        config: qd.MEConfig,
+        steps_per_chunk: int,
+        noise: bool = False,
+        policy_scoring: bool = False,
+        mesh=None,
+    ) -> MapElitesStage:
         if not policy_scoring:
             score = scoring.make_tg_scoring_fn(env, noise=noise, mesh=mesh)
             start = jax.jit(functools.partial(qd.me_init, scoring_fn=score, config=config))
-            chunk = jax.jit(functools.partial(qd.me_scan, scoring_fn=score, config=config, num_steps=steps_per_chunk))
-            return MapElitesStage(config, steps_per_chunk, lambda key, pp: start(key),
-                                  lambda key, s, pp: chunk(key, s))
+            chunk = jax.jit(
+                functools.partial(
+                    qd.me_scan, scoring_fn=score, config=config, num_steps=steps_per_chunk
+                )
+            )
+            return MapElitesStage(
+                config,
+                steps_per_chunk,
+                lambda key, pp: start(key),
+                lambda key, s, pp: chunk(key, s),
+            )
         score_under = scoring.make_policy_scoring_fn(env, net, mesh=mesh)
 
         def start_under(key, pp):
-            return qd.me_init(key, scoring_fn=lambda k, g, c: score_under(k, g, c, pp), config=config)
+            return qd.me_init(
+                key, scoring_fn=lambda k, g, c: score_under(k, g, c, pp), config=config
+            )
 
         def chunk_under(key, state, pp):
-            return qd.me_scan(key, state, scoring_fn=lambda k, g, c: score_under(k, g, c, pp), config=config,
-                              num_steps=steps_per_chunk)
+            return qd.me_scan(
+                key,
+                state,
+                scoring_fn=lambda k, g, c: score_under(k, g, c, pp),
+                config=config,
+                num_steps=steps_per_chunk,
+            )
 
         return MapElitesStage(config, steps_per_chunk, jax.jit(start_under), jax.jit(chunk_under))
 
@@ -134,8 +156,15 @@ class MapElitesStage:
             me, m = self.chunk(key, state.me, policy_of(state))
             return state.replace(me=me), me_row(m)
 
-        return Phase(name, TG_OPTIMISATION, num_chunks, start, chunk, self.steps_per_chunk * self.config.batch_size,
-                     start_evaluations=self.config.num_init_cells if first else 0)
+        return Phase(
+            name,
+            TG_OPTIMISATION,
+            num_chunks,
+            start,
+            chunk,
+            self.steps_per_chunk * self.config.batch_size,
+            start_evaluations=self.config.num_init_cells if first else 0,
+        )
 
 
 def decode_unit(u: jax.Array) -> jax.Array:
@@ -173,21 +202,32 @@ def generation_episodes(config: cma_es.CMAConfig, independent: bool) -> int:
     return config.population_size * config.cells_per_candidate
 
 
-def cma_scan(key, state, es, params, scoring_fn, config: cma_es.CMAConfig, independent: bool, num_steps: int):
+def cma_scan(
+    key, state, es, params, scoring_fn, config: cma_es.CMAConfig, independent: bool, num_steps: int
+):
     """num_steps generations (of 80 vmapped CMA-ES for Ind.) in one lax.scan."""
 
     evaluations = jnp.int32(generation_episodes(config, independent))
 
     def generation(k, s):
         if not independent:
-            s, m = cma_es.cma_step(k, s, es, params, _enc_returns_fn(scoring_fn, config), decode_unit)
+            s, m = cma_es.cma_step(
+                k, s, es, params, _enc_returns_fn(scoring_fn, config), decode_unit
+            )
             return s, {**m, "evaluations": evaluations}
-        step = lambda kk, ss, c: cma_es.cma_step(kk, ss, es, params, _cell_returns_fn(scoring_fn, c), decode_unit)
+        step = lambda kk, ss, c: cma_es.cma_step(
+            kk, ss, es, params, _cell_returns_fn(scoring_fn, c), decode_unit
+        )
         # Cells onto the mesh's "cells" axis (if scoring_fn has a mesh; else a no-op).
-        s, m = jax.vmap(step, spmd_axis_name=sharding.CELLS)(jax.random.split(k, NUM_CELLS), s,
-                                                             jnp.arange(NUM_CELLS, dtype=jnp.int32))
-        return s, {"mean_return": jnp.mean(m["mean_return"]), "max_return": jnp.max(m["max_return"]),
-                   "std": jnp.mean(m["std"]), "evaluations": evaluations}
+        s, m = jax.vmap(step, spmd_axis_name=sharding.CELLS)(
+            jax.random.split(k, NUM_CELLS), s, jnp.arange(NUM_CELLS, dtype=jnp.int32)
+        )
+        return s, {
+            "mean_return": jnp.mean(m["mean_return"]),
+            "max_return": jnp.max(m["max_return"]),
+            "std": jnp.mean(m["std"]),
+            "evaluations": evaluations,
+        }
 
     return scan_last(generation, key, state, num_steps)
 
@@ -204,7 +244,9 @@ class CMAStage:
     chunk: Callable
 
     @staticmethod
-    def build(env: A1Env, config: cma_es.CMAConfig, independent: bool, steps_per_chunk: int, mesh=None) -> CMAStage:
+    def build(
+        env: A1Env, config: cma_es.CMAConfig, independent: bool, steps_per_chunk: int, mesh=None
+    ) -> CMAStage:
         es, params = cma_es.make_cma(config, tg.GENOTYPE_SIZE)
         score = scoring.make_tg_scoring_fn(env, noise=False, mesh=mesh)
         init = lambda k: cma_es.cma_init(k, es, params, tg.GENOTYPE_SIZE)
@@ -212,8 +254,17 @@ class CMAStage:
             start = jax.jit(lambda key: jax.vmap(init)(jax.random.split(key, NUM_CELLS)))
         else:
             start = jax.jit(init)
-        chunk = jax.jit(functools.partial(cma_scan, es=es, params=params, scoring_fn=score, config=config,
-                                          independent=independent, num_steps=steps_per_chunk))
+        chunk = jax.jit(
+            functools.partial(
+                cma_scan,
+                es=es,
+                params=params,
+                scoring_fn=score,
+                config=config,
+                independent=independent,
+                num_steps=steps_per_chunk,
+            )
+        )
         return CMAStage(config, independent, steps_per_chunk, start, chunk)
 
     @staticmethod
@@ -229,41 +280,64 @@ class CMAStage:
             cma, m = self.chunk(key, state.cma)
             return state.replace(cma=cma), m
 
-        return Phase("cma_es", TG_OPTIMISATION, num_chunks, start, chunk,
-                     self.steps_per_chunk * generation_episodes(self.config, self.independent))
+        return Phase(
+            "cma_es",
+            TG_OPTIMISATION,
+            num_chunks,
+            start,
+            chunk,
+            self.steps_per_chunk * generation_episodes(self.config, self.independent),
+        )
 
 
 # ------------------------------------------------------------------ policy stages
-def ars_template(env: A1Env, net: PolicyNetwork, config: ars.ARSConfig, independent: bool = False) -> ars.ARSState:
+def ars_template(
+    env: A1Env, net: PolicyNetwork, config: ars.ARSConfig, independent: bool = False
+) -> ars.ARSState:
     """The ARS state's shape before anything ran: one state, or 80 stacked (Ind.)."""
-    state = ars.ars_init(jax.random.key(0), env.observation_size, net.num_params, config,
-                         init_params=jnp.zeros(net.num_params))
+    state = ars.ars_init(
+        jax.random.key(0),
+        env.observation_size,
+        net.num_params,
+        config,
+        init_params=jnp.zeros(net.num_params),
+    )
     return stack_cells(state) if independent else state
 
 
-def ars_start(key, env: A1Env, net: PolicyNetwork, config: ars.ARSConfig, independent: bool = False) -> ars.ARSState:
+def ars_start(
+    key, env: A1Env, net: PolicyNetwork, config: ars.ARSConfig, independent: bool = False
+) -> ars.ARSState:
     """ARS from the network's initial parameters (zero output: the plain TG); Ind.:
     one draw per cell."""
     obs_size, num_params = env.observation_size, net.num_params
     if independent:
         init = jax.vmap(net.init)(jax.random.split(key, NUM_CELLS))
-        return jax.vmap(lambda p: ars.ars_init(key, obs_size, num_params, config, init_params=p))(init)
+        return jax.vmap(lambda p: ars.ars_init(key, obs_size, num_params, config, init_params=p))(
+            init
+        )
     return ars.ars_init(key, obs_size, num_params, config, init_params=net.init(key))
 
 
 def full_repertoire(genotype: jax.Array) -> qd.Repertoire:
     """Every cell filled with one TG: the shared policy's cells are then uniform."""
     g = jnp.broadcast_to(jnp.asarray(genotype, jnp.float32), (NUM_CELLS, tg.GENOTYPE_SIZE))
-    return qd.Repertoire(genotypes=g, fitnesses=jnp.zeros(NUM_CELLS), filled=jnp.ones(NUM_CELLS, bool))
+    return qd.Repertoire(
+        genotypes=g, fitnesses=jnp.zeros(NUM_CELLS), filled=jnp.ones(NUM_CELLS, bool)
+    )
 
 
-def grid_ars_iteration(key, state: ars.ARSState, repertoire: qd.Repertoire, evaluate_fn, config: ars.ARSConfig):
+def grid_ars_iteration(
+    key, state: ars.ARSState, repertoire: qd.Repertoire, evaluate_fn, config: ars.ARSConfig
+):
     """One ARS iteration over the grid: each direction (``config.cell_sampling ==
     "direction"``) or the whole iteration (``"iteration"``) in a uniformly drawn filled
     cell with that cell's elite TG (and parameter noise inside evaluate_fn)."""
     k_cells, k_step = jax.random.split(key)
     if config.cell_sampling == "iteration":
-        cells = jnp.broadcast_to(qd.sample_filled(k_cells, repertoire.filled, 1), (config.num_directions,))
+        cells = jnp.broadcast_to(
+            qd.sample_filled(k_cells, repertoire.filled, 1), (config.num_directions,)
+        )
     else:
         cells = qd.sample_filled(k_cells, repertoire.filled, config.num_directions)
     genotypes = repertoire.genotypes[cells]
@@ -271,7 +345,9 @@ def grid_ars_iteration(key, state: ars.ARSState, repertoire: qd.Repertoire, eval
     return ars.ars_step(k_step, state, ev, config)
 
 
-def per_cell_ars_iteration(key, states: ars.ARSState, genotypes: jax.Array, evaluate_fn, config: ars.ARSConfig):
+def per_cell_ars_iteration(
+    key, states: ars.ARSState, genotypes: jax.Array, evaluate_fn, config: ars.ARSConfig
+):
     """One ARS iteration of all 80 per-cell ARS at once (vmapped over cells).
 
     Args:
@@ -291,8 +367,9 @@ def per_cell_ars_iteration(key, states: ars.ARSState, genotypes: jax.Array, eval
 
     cells = jnp.arange(NUM_CELLS, dtype=jnp.int32)
     # Cells onto the mesh's "cells" axis (if evaluate_fn has a mesh; else a no-op).
-    states, m = jax.vmap(one, spmd_axis_name=sharding.CELLS)(jax.random.split(key, NUM_CELLS), states, cells,
-                                                            genotypes)
+    states, m = jax.vmap(one, spmd_axis_name=sharding.CELLS)(
+        jax.random.split(key, NUM_CELLS), states, cells, genotypes
+    )
     metrics = {k: jnp.nanmean(v.astype(jnp.float32)) for k, v in m.items()}
     metrics.update(max_return=jnp.max(m["max_return"]), evaluations=jnp.sum(m["evaluations"]))
     return states, metrics
@@ -334,13 +411,27 @@ class PolicyStage:
     PER_CELL = "per_cell"
 
     @staticmethod
-    def build(env: A1Env, policy: PolicySpec, config: ars.ARSConfig, mode: str, steps_per_chunk: int,
-              noise: bool = True, mesh=None) -> PolicyStage:
+    def build(
+        env: A1Env,
+        policy: PolicySpec,
+        config: ars.ARSConfig,
+        mode: str,
+        steps_per_chunk: int,
+        noise: bool = True,
+        mesh=None,
+    ) -> PolicyStage:
         net = policy.network(env)
         evaluate_fn = scoring.make_ars_evaluate_fn(env, net, noise=noise, mesh=mesh)
-        scan = {PolicyStage.SHARED_GRID: _grid_scan, PolicyStage.SHARED_ONE_TG: _one_tg_scan,
-                PolicyStage.PER_CELL: _per_cell_scan}[mode]
-        chunk = jax.jit(functools.partial(scan, evaluate_fn=evaluate_fn, config=config, num_steps=steps_per_chunk))
+        scan = {
+            PolicyStage.SHARED_GRID: _grid_scan,
+            PolicyStage.SHARED_ONE_TG: _one_tg_scan,
+            PolicyStage.PER_CELL: _per_cell_scan,
+        }[mode]
+        chunk = jax.jit(
+            functools.partial(
+                scan, evaluate_fn=evaluate_fn, config=config, num_steps=steps_per_chunk
+            )
+        )
         return PolicyStage(env, net, config, mode, steps_per_chunk, evaluate_fn, chunk)
 
     @staticmethod
@@ -359,8 +450,14 @@ class PolicyStage:
     def template(self) -> ars.ARSState:
         return ars_template(self.env, self.net, self.config, self.independent)
 
-    def phase(self, name: str, num_chunks: int, tgs_of: Callable, start: bool = True,
-              set_tg: Callable | None = None) -> Phase:
+    def phase(
+        self,
+        name: str,
+        num_chunks: int,
+        tgs_of: Callable,
+        start: bool = True,
+        set_tg: Callable | None = None,
+    ) -> Phase:
         """ARS chunks on ``state.ars`` over ``tgs_of(state)``. ``start``: (re)initialise
         the policy first; ``set_tg(state) -> TGs``: store them in ``state.tg`` first."""
 
@@ -368,14 +465,23 @@ class PolicyStage:
             if set_tg is not None:
                 state = state.replace(tg=set_tg(state))
             if start:
-                state = state.replace(ars=ars_start(key, self.env, self.net, self.config, self.independent))
+                state = state.replace(
+                    ars=ars_start(key, self.env, self.net, self.config, self.independent)
+                )
             return state
 
         def chunk(key, state):
             a, m = self.chunk(key, state.ars, tgs_of(state))
             return state.replace(ars=a), m
 
-        return Phase(name, POLICY_OPTIMISATION, num_chunks, begin, chunk, self.steps_per_chunk * self.iteration_episodes)
+        return Phase(
+            name,
+            POLICY_OPTIMISATION,
+            num_chunks,
+            begin,
+            chunk,
+            self.steps_per_chunk * self.iteration_episodes,
+        )
 
 
 def policy_of(state) -> Policy:
@@ -384,20 +490,42 @@ def policy_of(state) -> Policy:
 
 
 # ------------------------------------------------------------------ deployment
-def deploy_shared(env: A1Env, net: PolicyNetwork, genotypes, policy: Policy | None, replications: int,
-                  batch_size: int, num_devices: int, seed: int, extras: bool = False):
+def deploy_shared(
+    env: A1Env,
+    net: PolicyNetwork,
+    genotypes,
+    policy: Policy | None,
+    replications: int,
+    batch_size: int,
+    num_devices: int,
+    seed: int,
+    extras: bool = False,
+):
     """Each cell's TG (genotypes [80, 5]) with the one policy, or (policy None) the TGs
     alone: returns [80, R] (``extras``: Deployment.evaluate's dict)."""
-    dep = Deployment(env, net, replications=replications, batch_size=batch_size, num_devices=num_devices)
+    dep = Deployment(
+        env, net, replications=replications, batch_size=batch_size, num_devices=num_devices
+    )
     return dep.evaluate(jax.random.key(seed + DEPLOY_SEED_OFFSET), genotypes, policy, extras=extras)
 
 
-def deploy_grid(env, net, repertoire: qd.Repertoire, policy: Policy | None, replications, batch_size, num_devices,
-                seed, extras: bool = False):
+def deploy_grid(
+    env,
+    net,
+    repertoire: qd.Repertoire,
+    policy: Policy | None,
+    replications,
+    batch_size,
+    num_devices,
+    seed,
+    extras: bool = False,
+):
     """Each cell's elite TG (empty cells: best elite of the type) with the policy, or
     the elite TGs alone."""
     genotypes = fill_empty(np.asarray(repertoire.genotypes), np.asarray(repertoire.fitnesses))
-    return deploy_shared(env, net, genotypes, policy, replications, batch_size, num_devices, seed, extras)
+    return deploy_shared(
+        env, net, genotypes, policy, replications, batch_size, num_devices, seed, extras
+    )
 
 
 def packed_network(net: PolicyNetwork, obs_size: int) -> PolicyNetwork:
@@ -407,27 +535,57 @@ def packed_network(net: PolicyNetwork, obs_size: int) -> PolicyNetwork:
     p = net.num_params
 
     def apply(flat, obs):
-        theta, mean, std = flat[:p], flat[p:p + obs_size], flat[p + obs_size:]
+        theta, mean, std = flat[:p], flat[p : p + obs_size], flat[p + obs_size :]
         return net.apply(theta, (obs - mean) / std)
 
     return PolicyNetwork(init=net.init, apply=apply, num_params=p + 2 * obs_size)
 
 
-def deploy_per_cell(env: A1Env, net: PolicyNetwork, genotypes, states: ars.ARSState, replications: int,
-                    batch_size: int, num_devices: int, seed: int, extras: bool = False):
+def deploy_per_cell(
+    env: A1Env,
+    net: PolicyNetwork,
+    genotypes,
+    states: ars.ARSState,
+    replications: int,
+    batch_size: int,
+    num_devices: int,
+    seed: int,
+    extras: bool = False,
+):
     """Cell c's TG with cell c's policy and normaliser (states stacked [80]): [80, R]."""
     obs_size = env.observation_size
-    flat = jnp.concatenate([states.policy_params, states.normalizer.mean, states.normalizer.std], axis=1)
+    flat = jnp.concatenate(
+        [states.policy_params, states.normalizer.mean, states.normalizer.std], axis=1
+    )
     identity = jax.tree.map(lambda a: a[0], states.normalizer)
     identity = identity.replace(mean=jnp.zeros(obs_size), std=jnp.ones(obs_size))
-    dep = Deployment(env, packed_network(net, obs_size), replications=replications, batch_size=batch_size,
-                     num_devices=num_devices)
-    return dep.evaluate(jax.random.key(seed + DEPLOY_SEED_OFFSET), genotypes, (flat, identity), per_cell=True,
-                        extras=extras)
+    dep = Deployment(
+        env,
+        packed_network(net, obs_size),
+        replications=replications,
+        batch_size=batch_size,
+        num_devices=num_devices,
+    )
+    return dep.evaluate(
+        jax.random.key(seed + DEPLOY_SEED_OFFSET),
+        genotypes,
+        (flat, identity),
+        per_cell=True,
+        extras=extras,
+    )
 
 
-def deploy_tgs(env: A1Env, net: PolicyNetwork, state, independent: bool, replications: int, batch_size: int,
-               num_devices: int, seed: int, extras: bool = False):
+def deploy_tgs(
+    env: A1Env,
+    net: PolicyNetwork,
+    state,
+    independent: bool,
+    replications: int,
+    batch_size: int,
+    num_devices: int,
+    seed: int,
+    extras: bool = False,
+):
     """The TG(s) of ``state.tg`` ([5], or [80, 5] Ind.) with the policy (policies) of
     ``state.ars``: returns [80, R]."""
     genotypes = jnp.broadcast_to(state.tg, (NUM_CELLS, tg.GENOTYPE_SIZE))
@@ -450,8 +608,11 @@ class GridPieces:
 
 def grid_mesh(config: GridConfig):
     """The population mesh over ``config.num_devices`` local devices (None for one)."""
-    sizes = {"me.batch_size": config.me.batch_size, "random init cells": config.me.num_init_cells,
-             **ars_sizes(config.ars)}
+    sizes = {
+        "me.batch_size": config.me.batch_size,
+        "random init cells": config.me.num_init_cells,
+        **ars_sizes(config.ars),
+    }
     return device_mesh(config.num_devices, sizes)
 
 
@@ -460,10 +621,24 @@ def build_grid(config: GridConfig, policy_scoring: bool = False) -> GridPieces:
     MAP-Elites scores TGs under the current policy (EETG Itr.+Policy)."""
     env = A1Env(config.env)
     mesh = grid_mesh(config)
-    policy = PolicyStage.build(env, config.policy, config.ars, PolicyStage.SHARED_GRID, config.ars_plan()[1],
-                               noise=config.ars_noise, mesh=mesh)
-    me = MapElitesStage.build(env, policy.net, config.me, config.me_plan()[1], noise=config.me_noise,
-                              policy_scoring=policy_scoring, mesh=mesh)
+    policy = PolicyStage.build(
+        env,
+        config.policy,
+        config.ars,
+        PolicyStage.SHARED_GRID,
+        config.ars_plan()[1],
+        noise=config.ars_noise,
+        mesh=mesh,
+    )
+    me = MapElitesStage.build(
+        env,
+        policy.net,
+        config.me,
+        config.me_plan()[1],
+        noise=config.me_noise,
+        policy_scoring=policy_scoring,
+        mesh=mesh,
+    )
     return GridPieces(env, me, policy, mesh)
 
 
@@ -476,10 +651,24 @@ def repertoire_of(state: GridPolicyState) -> qd.Repertoire:
     return state.me.repertoire
 
 
-def deploy_grid_run(config: GridConfig, pieces: GridPieces, state: GridPolicyState, replications: int,
-                    with_policy: bool = True, extras: bool = False):
+def deploy_grid_run(
+    config: GridConfig,
+    pieces: GridPieces,
+    state: GridPolicyState,
+    replications: int,
+    with_policy: bool = True,
+    extras: bool = False,
+):
     """Each cell's elite TG with the one policy (or, with_policy=False, the elite TGs
     alone, on the same noise draws): returns [80, R]."""
-    return deploy_grid(pieces.env, pieces.policy.net, state.me.repertoire,
-                       policy_of(state) if with_policy else None, replications, config.eval_batch,
-                       config.num_devices, config.seed, extras)
+    return deploy_grid(
+        pieces.env,
+        pieces.policy.net,
+        state.me.repertoire,
+        policy_of(state) if with_policy else None,
+        replications,
+        config.eval_batch,
+        config.num_devices,
+        config.seed,
+        extras,
+    )

@@ -10,7 +10,17 @@ import importlib
 import sys
 
 # command -> module of eetg_jax.cli (imported when the command runs: jax loads lazily)
-_MODULES = ("rollout", "terrain", "render", "bench", "eetg", "baselines", "evaluate", "table", "adapt")
+_MODULES = (
+    "rollout",
+    "terrain",
+    "render",
+    "bench",
+    "eetg",
+    "baselines",
+    "evaluate",
+    "table",
+    "adapt",
+)
 _HELP = {
     "rollout": "run one TG (optionally with a policy checkpoint) in one environment",
     "terrain": "draw a cell's heightfield to PNG and/or save it as .npz",
@@ -38,7 +48,9 @@ def main(argv=None):
         return 0
     name = argv[0]
     if name not in COMMANDS:
-        print(f"error: unknown command {name!r}; choose from: {', '.join(COMMANDS)}", file=sys.stderr)
+        print(
+            f"error: unknown command {name!r}; choose from: {', '.join(COMMANDS)}", file=sys.stderr
+        )
         return 2
     from eetg_jax._setup import GLUnavailableError
     from eetg_jax.utils import enable_compile_cache
@@ -46,7 +58,14 @@ def main(argv=None):
     enable_compile_cache()
     try:
         command_main(name)(argv[1:])
-    except (ValueError, KeyError, FileNotFoundError, FileExistsError, NotADirectoryError, GLUnavailableError) as e:
+    except (
+        ValueError,
+        KeyError,
+        FileNotFoundError,
+        FileExistsError,
+        NotADirectoryError,
+        GLUnavailableError,
+    ) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"error: {msg}", file=sys.stderr)
         return 2

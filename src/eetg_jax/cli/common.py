@@ -28,7 +28,9 @@ def int_in(name: str, lo: int, hi: int | None = None):
         try:
             v = int(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{s!r} is not an integer; allowed: {allowed}") from None
+            raise argparse.ArgumentTypeError(
+                f"{s!r} is not an integer; allowed: {allowed}"
+            ) from None
         if v < lo or (hi is not None and v > hi):
             raise argparse.ArgumentTypeError(f"{v} out of range; allowed: {allowed}")
         return v
@@ -38,7 +40,9 @@ def int_in(name: str, lo: int, hi: int | None = None):
 
 def float_in(name: str, lo: float, hi: float | None = None, lo_open: bool = False):
     """argparse type: a finite number in lo..hi (``lo_open``: lo excluded)."""
-    allowed = (f"> {lo:g}" if lo_open else f">= {lo:g}") + (f" and <= {hi:g}" if hi is not None else "")
+    allowed = (f"> {lo:g}" if lo_open else f">= {lo:g}") + (
+        f" and <= {hi:g}" if hi is not None else ""
+    )
 
     def parse(s: str) -> float:
         try:
@@ -56,10 +60,14 @@ def run_dir_arg(s: str) -> str:
     """argparse type of an existing run directory (has config.json)."""
     p = Path(s)
     if not p.is_dir():
-        raise argparse.ArgumentTypeError(f"run directory {s!r} does not exist or is not a directory")
+        raise argparse.ArgumentTypeError(
+            f"run directory {s!r} does not exist or is not a directory"
+        )
     if not (p / "config.json").is_file():
-        raise argparse.ArgumentTypeError(f"{s!r} is not a run directory (no config.json): give a directory "
-                                         "written by eetg or baselines")
+        raise argparse.ArgumentTypeError(
+            f"{s!r} is not a run directory (no config.json): give a directory "
+            "written by eetg or baselines"
+        )
     return s
 
 
@@ -69,11 +77,15 @@ def out_file(name: str, suffixes: tuple[str, ...]):
     def parse(s: str) -> str:
         p = Path(s)
         if p.suffix.lower() not in suffixes:
-            raise argparse.ArgumentTypeError(f"{s!r}: unknown file type; allowed: {', '.join(suffixes)}")
+            raise argparse.ArgumentTypeError(
+                f"{s!r}: unknown file type; allowed: {', '.join(suffixes)}"
+            )
         if p.is_dir():
             raise argparse.ArgumentTypeError(f"{s!r} is a directory")
         if not p.resolve().parent.is_dir():
-            raise argparse.ArgumentTypeError(f"{s!r}: directory {str(p.resolve().parent)!r} does not exist")
+            raise argparse.ArgumentTypeError(
+                f"{s!r}: directory {str(p.resolve().parent)!r} does not exist"
+            )
         return s
 
     return parse
@@ -82,18 +94,36 @@ def out_file(name: str, suffixes: tuple[str, ...]):
 SEED = int_in("--seed", 0, 2**31 - 1)
 
 
-def add_set(p: argparse.ArgumentParser, what: str = "config override, dotted, e.g. env.episode_seconds=3") -> None:
+def add_set(
+    p: argparse.ArgumentParser, what: str = "config override, dotted, e.g. env.episode_seconds=3"
+) -> None:
     """The repeatable ``--set KEY=VALUE`` option (config.apply_overrides parses it)."""
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=f"{what} (repeatable)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help=f"{what} (repeatable)"
+    )
 
 
 def add_world_args(p: argparse.ArgumentParser, seconds: float = 5.0) -> None:
     """--env, --tg, --seconds, --noise, --seed and --set (EnvConfig) of one world."""
-    p.add_argument("--env", default="slope:10", help="TYPE:INDEX (stairs:19) or TYPE=VALUE (slope=-5.0, beam=0.4)")
-    p.add_argument("--tg", default=DEFAULT_TG, help="TG spec, e.g. swing=0.05,turn=0,lift=0.08,y=0,gait=trot")
-    p.add_argument("--seconds", type=float_in("--seconds", 0.0, 600.0, lo_open=True), default=seconds,
-                   help="episode length (s, up to 600)")
-    p.add_argument("--noise", action="store_true", help="add the training/evaluation noise on the environment parameter")
+    p.add_argument(
+        "--env",
+        default="slope:10",
+        help="TYPE:INDEX (stairs:19) or TYPE=VALUE (slope=-5.0, beam=0.4)",
+    )
+    p.add_argument(
+        "--tg", default=DEFAULT_TG, help="TG spec, e.g. swing=0.05,turn=0,lift=0.08,y=0,gait=trot"
+    )
+    p.add_argument(
+        "--seconds",
+        type=float_in("--seconds", 0.0, 600.0, lo_open=True),
+        default=seconds,
+        help="episode length (s, up to 600)",
+    )
+    p.add_argument(
+        "--noise",
+        action="store_true",
+        help="add the training/evaluation noise on the environment parameter",
+    )
     p.add_argument("--seed", type=SEED, default=0)
     add_set(p, "EnvConfig override, e.g. reward.target_vx=0.4")
 
@@ -137,17 +167,33 @@ def single_world(args):
 
 def add_training_args(p: argparse.ArgumentParser, budget_help: str) -> None:
     """Options of a training command (eetg, baselines)."""
-    p.add_argument("--config", default="small", help="preset: small (CPU, minutes) or paper (Table I budgets, GPU)")
-    p.add_argument("--budget-scale", type=float_in("--budget-scale", 0.0, 1000.0, lo_open=True), default=None,
-                   help=budget_help)
+    p.add_argument(
+        "--config",
+        default="small",
+        help="preset: small (CPU, minutes) or paper (Table I budgets, GPU)",
+    )
+    p.add_argument(
+        "--budget-scale",
+        type=float_in("--budget-scale", 0.0, 1000.0, lo_open=True),
+        default=None,
+        help=budget_help,
+    )
     p.add_argument("--seed", type=SEED, default=0)
-    p.add_argument("--resume", action="store_true", help="continue a killed run from its last checkpoint")
-    add_set(p, "config override, dotted: env.episode_seconds=3, me.batch_size=32, ars.step_size=0.01")
+    p.add_argument(
+        "--resume", action="store_true", help="continue a killed run from its last checkpoint"
+    )
+    add_set(
+        p, "config override, dotted: env.episode_seconds=3, me.batch_size=32, ars.step_size=0.01"
+    )
     p.add_argument("--no-evaluate", action="store_true", help="skip the final evaluation")
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
-    p.add_argument("--max-minutes", type=float_in("--max-minutes", 0.0, lo_open=True), default=None,
-                   help="stop cleanly at the last chunk boundary before this many minutes (checkpointed); "
-                        "continue with --resume")
+    p.add_argument(
+        "--max-minutes",
+        type=float_in("--max-minutes", 0.0, lo_open=True),
+        default=None,
+        help="stop cleanly at the last chunk boundary before this many minutes (checkpointed); "
+        "continue with --resume",
+    )
 
 
 def check_run_dir(run_dir: str, resume: bool, option: str) -> None:
@@ -155,19 +201,29 @@ def check_run_dir(run_dir: str, resume: bool, option: str) -> None:
     --resume) one that already holds something. Nothing is created here."""
     p = Path(run_dir)
     if p.exists() and not p.is_dir():
-        raise ValueError(f"{option} {run_dir!r} is an existing file, not a directory; give a new directory")
+        raise ValueError(
+            f"{option} {run_dir!r} is an existing file, not a directory; give a new directory"
+        )
     if not resume and p.is_dir() and any(p.iterdir()):
-        raise ValueError(f"{option} {run_dir!r} already exists; use --resume to continue it or another {option}")
+        raise ValueError(
+            f"{option} {run_dir!r} already exists; use --resume to continue it or another {option}"
+        )
     for parent in p.resolve().parents:
         if parent.exists():
             if not parent.is_dir():
-                raise ValueError(f"{option} {run_dir!r}: {str(parent)!r} is a file, not a directory")
+                raise ValueError(
+                    f"{option} {run_dir!r}: {str(parent)!r} is a file, not a directory"
+                )
             break
 
 
 def add_sim_to_sim_args(p: argparse.ArgumentParser) -> None:
     """--backend / --set of evaluate and table: re-score runs under other physics."""
-    p.add_argument("--backend", choices=("mjx", "c"), default=None,
-                   help="re-score under this physics backend (sim-to-sim; with --set, e.g. "
-                   "--backend c --set env.solver_iterations=50), beside the run's own evaluation")
+    p.add_argument(
+        "--backend",
+        choices=("mjx", "c"),
+        default=None,
+        help="re-score under this physics backend (sim-to-sim; with --set, e.g. "
+        "--backend c --set env.solver_iterations=50), beside the run's own evaluation",
+    )
     add_set(p, "run-config override for the re-scoring, e.g. env.solver_iterations=50")

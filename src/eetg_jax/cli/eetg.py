@@ -7,11 +7,16 @@ import json
 from eetg_jax.cli.common import Parser, add_training_args, check_run_dir
 
 
-
 def main(argv):
-    p = Parser(prog="eetg_jax eetg", description="EETG: MAP-Elites over TGs, then ARS on one policy.")
-    add_training_args(p, "set the budgets to Table I x this factor (ratios between algorithms stay the paper's)")
-    p.add_argument("--run-dir", default=None, help="output directory (default runs/eetg-<config>-s<seed>)")
+    p = Parser(
+        prog="eetg_jax eetg", description="EETG: MAP-Elites over TGs, then ARS on one policy."
+    )
+    add_training_args(
+        p, "set the budgets to Table I x this factor (ratios between algorithms stay the paper's)"
+    )
+    p.add_argument(
+        "--run-dir", default=None, help="output directory (default runs/eetg-<config>-s<seed>)"
+    )
     args = p.parse_args(argv)
     from eetg_jax import driver
 
@@ -21,18 +26,46 @@ def main(argv):
     import jax
 
     (me_n, me_k), (ars_n, ars_k) = cfg.me_plan(), cfg.ars_plan()
-    print(f"EETG ({args.config}) on {jax.devices()[0].device_kind}: MAP-Elites {me_n}x{me_k} steps of "
-          f"{cfg.me.batch_size}, ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}")
-    s = driver.run_algorithm("eetg", cfg, run_dir, resume=args.resume, progress=not args.no_progress,
-                             evaluate=not args.no_evaluate, max_minutes=args.max_minutes)
+    print(
+        f"EETG ({args.config}) on {jax.devices()[0].device_kind}: MAP-Elites {me_n}x{me_k} steps of "
+        f"{cfg.me.batch_size}, ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}"
+    )
+    s = driver.run_algorithm(
+        "eetg",
+        cfg,
+        run_dir,
+        resume=args.resume,
+        progress=not args.no_progress,
+        evaluate=not args.no_evaluate,
+        max_minutes=args.max_minutes,
+    )
     if "stopped_after" in s:
-        print(json.dumps({"run_dir": run_dir, "stopped_after_chunks": s["stopped_after"],
-                          "continue_with": "--resume"}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "run_dir": run_dir,
+                    "stopped_after_chunks": s["stopped_after"],
+                    "continue_with": "--resume",
+                },
+                indent=2,
+            )
+        )
         return
     me = s.get("map_elites", {})
-    print(json.dumps({"run_dir": run_dir, "wall_seconds": s["wall_seconds"], "episodes": s["episodes"],
-                      "coverage": me.get("coverage"), "qd_score": me.get("qd_score"),
-                      "final_ars_mean_return": s["final"].get("mean_return"), **s.get("evaluation", {})}, indent=2))
+    print(
+        json.dumps(
+            {
+                "run_dir": run_dir,
+                "wall_seconds": s["wall_seconds"],
+                "episodes": s["episodes"],
+                "coverage": me.get("coverage"),
+                "qd_score": me.get("qd_score"),
+                "final_ars_mean_return": s["final"].get("mean_return"),
+                **s.get("evaluation", {}),
+            },
+            indent=2,
+        )
+    )
     if "elite_walk" in s:
         print(figures_line(s))
 
@@ -40,10 +73,14 @@ def main(argv):
 def figures_line(s: dict) -> str:
     """Issue 13 item 7's three figures from a grid run's summary."""
     w, b = s["elite_walk"], s["policy_beats_tg"]
-    return (f"Elites rolled out {w['seconds']:g} s in their own cells: {w['walking_non_beam']}/{w['non_beam']} "
-            f"non-beam cells walk >= {w['min_distance']} m (target 40), {w['beams_stayed_on']}/{w['beams']} beams "
-            f"stayed on (target 10); the policy's median beats the elite TG alone on {b['types_beaten']}/"
-            f"{b['types']} types" + "".join(f", not on {t}" for t, v in b["beats"].items() if not v) + ".")
+    return (
+        f"Elites rolled out {w['seconds']:g} s in their own cells: {w['walking_non_beam']}/{w['non_beam']} "
+        f"non-beam cells walk >= {w['min_distance']} m (target 40), {w['beams_stayed_on']}/{w['beams']} beams "
+        f"stayed on (target 10); the policy's median beats the elite TG alone on {b['types_beaten']}/"
+        f"{b['types']} types"
+        + "".join(f", not on {t}" for t, v in b["beats"].items() if not v)
+        + "."
+    )
 
 
 def print_figures(run_dir) -> None:

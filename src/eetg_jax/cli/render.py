@@ -6,8 +6,16 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from eetg_jax.cli.common import (Parser, add_world_args, check_world_args, env_from_args, int_in, out_file,
-                                 run_dir_arg, single_world)
+from eetg_jax.cli.common import (
+    Parser,
+    add_world_args,
+    check_world_args,
+    env_from_args,
+    int_in,
+    out_file,
+    run_dir_arg,
+    single_world,
+)
 
 
 def main(argv):
@@ -15,13 +23,32 @@ def main(argv):
 
     p = Parser(prog="eetg_jax render", description="Render one episode.")
     add_world_args(p)
-    p.add_argument("--run", default=None, metavar="RUN_DIR", type=run_dir_arg,
-                   help="render the run's TG (and policy) for --env's cell instead of --tg")
-    p.add_argument("--no-policy", action="store_true", help="with --run: the TG alone, without the policy")
-    p.add_argument("--out", default="rollout.mp4", type=out_file("--out", VIDEO_FORMATS), help="output .mp4 or .gif")
+    p.add_argument(
+        "--run",
+        default=None,
+        metavar="RUN_DIR",
+        type=run_dir_arg,
+        help="render the run's TG (and policy) for --env's cell instead of --tg",
+    )
+    p.add_argument(
+        "--no-policy", action="store_true", help="with --run: the TG alone, without the policy"
+    )
+    p.add_argument(
+        "--out",
+        default="rollout.mp4",
+        type=out_file("--out", VIDEO_FORMATS),
+        help="output .mp4 or .gif",
+    )
     p.add_argument("--fps", type=int_in("--fps", 1, 240), default=30)
-    p.add_argument("--width", type=int_in("--width", 16, MAX_SIDE), default=480, help=f"pixels, 16..{MAX_SIDE}")
-    p.add_argument("--height", type=int_in("--height", 16, MAX_SIDE), default=360, help=f"pixels, 16..{MAX_SIDE}")
+    p.add_argument(
+        "--width", type=int_in("--width", 16, MAX_SIDE), default=480, help=f"pixels, 16..{MAX_SIDE}"
+    )
+    p.add_argument(
+        "--height",
+        type=int_in("--height", 16, MAX_SIDE),
+        default=360,
+        help=f"pixels, 16..{MAX_SIDE}",
+    )
     args = p.parse_args(argv)
     if args.no_policy and not args.run:
         p.error("--no-policy needs --run RUN_DIR")
@@ -38,7 +65,9 @@ def main(argv):
         from eetg_jax.env import A1Env
 
         cfg, genotype, params, net = driver.cell_controller(args.run, int(cells[0]))
-        env = A1Env(apply_overrides(dataclasses.replace(cfg.env, episode_seconds=args.seconds), args.set))
+        env = A1Env(
+            apply_overrides(dataclasses.replace(cfg.env, episode_seconds=args.seconds), args.set)
+        )
         x = genotype[None]
         if args.no_policy:
             params = None
@@ -46,8 +75,19 @@ def main(argv):
             policy_fn = scoring.policy_fn(net)
     else:
         env = env_from_args(args)
-    info = render_rollout(env, x[0], tasks, keys[0], cells[0], args.out, fps=args.fps, width=args.width,
-                          height=args.height, policy_fn=policy_fn, policy_params=params)
+    info = render_rollout(
+        env,
+        x[0],
+        tasks,
+        keys[0],
+        cells[0],
+        args.out,
+        fps=args.fps,
+        width=args.width,
+        height=args.height,
+        policy_fn=policy_fn,
+        policy_params=params,
+    )
     if args.run:
         from eetg_jax import tg
 

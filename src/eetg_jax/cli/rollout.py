@@ -7,8 +7,13 @@ import time
 
 import numpy as np
 
-from eetg_jax.cli.common import Parser, add_world_args, check_world_args, env_from_args, single_world
-
+from eetg_jax.cli.common import (
+    Parser,
+    add_world_args,
+    check_world_args,
+    env_from_args,
+    single_world,
+)
 
 
 def main(argv):

@@ -7,18 +7,30 @@ from pathlib import Path
 from eetg_jax.cli.common import Parser, add_sim_to_sim_args, int_in
 
 
-
 def main(argv):
-    p = Parser(prog="eetg_jax table", description=(
-        "Evaluate every finished run under --runs-root lacking an evaluation, then write "
-        "results/table1.{md,csv}, results/claims.{md,json} (the paper's four claims decided from "
-        "the numbers), results/fig3.png, results/fig4.png and results/fig_walk.png (distance walked and fall "
-        "rate per cell under evaluation, per algorithm)."))
+    p = Parser(
+        prog="eetg_jax table",
+        description=(
+            "Evaluate every finished run under --runs-root lacking an evaluation, then write "
+            "results/table1.{md,csv}, results/claims.{md,json} (the paper's four claims decided from "
+            "the numbers), results/fig3.png, results/fig4.png and results/fig_walk.png (distance walked and fall "
+            "rate per cell under evaluation, per algorithm)."
+        ),
+    )
     p.add_argument("--runs-root", default="runs")
     p.add_argument("--results", default="results")
-    p.add_argument("--replications", type=int_in("--replications", 1, 100_000), default=None, help="default: each run's config (small 2, paper 20)")
-    p.add_argument("--num-devices", type=int_in("--num-devices", 1, 4096), default=None,
-                   help="local devices for those evaluations (default: each run's config)")
+    p.add_argument(
+        "--replications",
+        type=int_in("--replications", 1, 100_000),
+        default=None,
+        help="default: each run's config (small 2, paper 20)",
+    )
+    p.add_argument(
+        "--num-devices",
+        type=int_in("--num-devices", 1, 4096),
+        default=None,
+        help="local devices for those evaluations (default: each run's config)",
+    )
     add_sim_to_sim_args(p)
     args = p.parse_args(argv)
     if not Path(args.runs_root).is_dir():
@@ -26,8 +38,8 @@ def main(argv):
     if Path(args.results).exists() and not Path(args.results).is_dir():
         p.error(f"--results {args.results!r} is a file, not a directory")
     if args.set:
-        from eetg_jax.config import apply_overrides
         from eetg_jax.algorithms.eetg import EETGConfig
+        from eetg_jax.config import apply_overrides
 
         apply_overrides(EETGConfig(), args.set)  # a bad key or value fails before any evaluation
     from eetg_jax import driver, report
@@ -46,7 +58,9 @@ def main(argv):
         from eetg_jax.algorithms.registry import ALGORITHMS
 
         reeval = {}
-        for run in sorted(q for q in Path(args.runs_root).glob("*") if (q / "summary.json").exists()):
+        for run in sorted(
+            q for q in Path(args.runs_root).glob("*") if (q / "summary.json").exists()
+        ):
             name = json.loads((run / "summary.json").read_text()).get("algorithm")
             if name in ALGORITHMS and name not in reeval:
                 reeval[name] = sim_to_sim.reevaluate(run, args.backend, args.set, args.replications)

@@ -7,12 +7,17 @@ import numpy as np
 from eetg_jax.cli.common import Parser, add_world_args, check_world_args, out_file, single_world
 
 
-
 def main(argv):
     p = Parser(prog="eetg_jax terrain", description="Draw or save the terrain of one environment.")
     add_world_args(p)
-    p.add_argument("--png", type=out_file("--png", (".png", ".pdf", ".svg", ".jpg")), help="output PNG path")
-    p.add_argument("--npz", type=out_file("--npz", (".npz",)), help="output .npz path (heights [nx, ny] m, x, y, start)")
+    p.add_argument(
+        "--png", type=out_file("--png", (".png", ".pdf", ".svg", ".jpg")), help="output PNG path"
+    )
+    p.add_argument(
+        "--npz",
+        type=out_file("--npz", (".npz",)),
+        help="output .npz path (heights [nx, ny] m, x, y, start)",
+    )
     args = p.parse_args(argv)
     if not args.png and not args.npz:
         p.error("give --png and/or --npz")

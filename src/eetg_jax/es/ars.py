@@ -58,18 +58,30 @@ class ARSConfig:
     rank_by: str = "max"  # "max": V2-t's max(r+, r-); "spread": |r+ - r-| / 2 (see above)
 
     def __post_init__(self):
-        check_ranges(self, "ars.", {"num_directions": Range(1, 1 << 24), "top_directions": COUNT,
-                                    "step_size": POSITIVE, "noise_std": POSITIVE})
+        check_ranges(
+            self,
+            "ars.",
+            {
+                "num_directions": Range(1, 1 << 24),
+                "top_directions": COUNT,
+                "step_size": POSITIVE,
+                "noise_std": POSITIVE,
+            },
+        )
         if not 0 < self.top_directions <= self.num_directions:
             raise ValueError(
                 f"top_directions={self.top_directions} must be in "
                 f"1..num_directions={self.num_directions}"
             )
         if self.cell_sampling not in CELL_SAMPLING:
-            raise ValueError(f"ars.cell_sampling {self.cell_sampling!r} is not allowed; allowed: "
-                             f"{', '.join(CELL_SAMPLING)}")
+            raise ValueError(
+                f"ars.cell_sampling {self.cell_sampling!r} is not allowed; allowed: "
+                f"{', '.join(CELL_SAMPLING)}"
+            )
         if self.rank_by not in RANK_BY:
-            raise ValueError(f"ars.rank_by {self.rank_by!r} is not allowed; allowed: {', '.join(RANK_BY)}")
+            raise ValueError(
+                f"ars.rank_by {self.rank_by!r} is not allowed; allowed: {', '.join(RANK_BY)}"
+            )
 
 
 CELL_SAMPLING = ("direction", "iteration")
@@ -105,9 +117,7 @@ def ars_init(
     perturbation would only change the output at second order in nu.
     """
     del key, config
-    params = (
-        jnp.zeros((num_params,), jnp.float32) if init_params is None else init_params
-    )
+    params = jnp.zeros((num_params,), jnp.float32) if init_params is None else init_params
     normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.float32))
     return ARSState(jnp.asarray(params, jnp.float32), normalizer, jnp.int32(0))
 
@@ -117,9 +127,7 @@ def normalize_obs(obs: jax.Array, normalizer: NormalizerState) -> jax.Array:
     return running_statistics.normalize(obs, normalizer)
 
 
-def ars_ask(
-    key: jax.Array, state: ARSState, config: ARSConfig
-) -> tuple[jax.Array, jax.Array]:
+def ars_ask(key: jax.Array, state: ARSState, config: ARSConfig) -> tuple[jax.Array, jax.Array]:
     """Antithetic perturbations.
 
     Returns:

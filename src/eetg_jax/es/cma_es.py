@@ -33,8 +33,15 @@ class CMAConfig:
     std_init: float = 0.3
 
     def __post_init__(self):
-        check_ranges(self, "cma.", {"population_size": Range(2, 1 << 20), "cells_per_candidate": Range(1, 80),
-                                    "std_init": POSITIVE})
+        check_ranges(
+            self,
+            "cma.",
+            {
+                "population_size": Range(2, 1 << 20),
+                "cells_per_candidate": Range(1, 80),
+                "std_init": POSITIVE,
+            },
+        )
 
 
 def negated_fitness(returns: jax.Array) -> jax.Array:
@@ -62,6 +69,8 @@ def cma_step(key, state, es, params, returns_fn: Callable, decode: Callable):
     returns = returns_fn(k_eval, decode(u))
     state, _ = es.tell(k_tell, u, negated_fitness(returns), state, params)
     finite = jnp.isfinite(returns)
-    return state, {"mean_return": jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.maximum(jnp.sum(finite), 1),
-                   "max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
-                   "std": state.std}
+    return state, {
+        "mean_return": jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.maximum(jnp.sum(finite), 1),
+        "max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
+        "std": state.std,
+    }

@@ -15,9 +15,7 @@ from eetg_jax import terrain, tg
 from eetg_jax.qd.repertoire import Repertoire
 
 
-def select_targets(
-    key: jax.Array, parent_cells: jax.Array, p_same: float = 0.7
-) -> jax.Array:
+def select_targets(key: jax.Array, parent_cells: jax.Array, p_same: float = 0.7) -> jax.Array:
     """Goal switching: target cells for offspring of parents in parent_cells.
 
     The target type is the parent's type with probability p_same and each other
@@ -36,16 +34,12 @@ def select_targets(
     parent_type = jnp.asarray(parent_cells, jnp.int32) // terrain.NUM_VARIANTS
     same = jax.random.bernoulli(key_same, p_same, shape)
     shift = jax.random.randint(key_other, shape, 1, terrain.NUM_TYPES)
-    target_type = jnp.where(
-        same, parent_type, (parent_type + shift) % terrain.NUM_TYPES
-    )
+    target_type = jnp.where(same, parent_type, (parent_type + shift) % terrain.NUM_TYPES)
     variant = jax.random.randint(key_variant, shape, 0, terrain.NUM_VARIANTS)
     return (target_type * terrain.NUM_VARIANTS + variant).astype(jnp.int32)
 
 
-def select_parents(
-    key: jax.Array, repertoire: Repertoire, n: int
-) -> tuple[jax.Array, jax.Array]:
+def select_parents(key: jax.Array, repertoire: Repertoire, n: int) -> tuple[jax.Array, jax.Array]:
     """n parents drawn uniformly (with replacement) among the filled cells.
 
     If no cell is filled, cells are drawn uniformly among all cells and the

@@ -28,9 +28,7 @@ from eetg_jax.config import FRACTION, NON_NEGATIVE, Range, check_ranges
 from eetg_jax.qd import emitters
 from eetg_jax.qd.repertoire import Repertoire, add, init_repertoire, qd_metrics
 
-ScoringFn = Callable[
-    [jax.Array, jax.Array, jax.Array], tuple[jax.Array, dict[str, jax.Array]]
-]
+ScoringFn = Callable[[jax.Array, jax.Array, jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,9 +53,18 @@ class MEConfig:
     qd_offset: float = -1000.0
 
     def __post_init__(self):
-        check_ranges(self, "me.", {"batch_size": Range(1, 1 << 24), "iso_sigma": NON_NEGATIVE,
-                                   "line_sigma": NON_NEGATIVE, "p_same_type": FRACTION,
-                                   "init_fraction": Range(0.0, 1.0, lo_open=True), "qd_offset": Range()})
+        check_ranges(
+            self,
+            "me.",
+            {
+                "batch_size": Range(1, 1 << 24),
+                "iso_sigma": NON_NEGATIVE,
+                "line_sigma": NON_NEGATIVE,
+                "p_same_type": FRACTION,
+                "init_fraction": Range(0.0, 1.0, lo_open=True),
+                "qd_offset": Range(),
+            },
+        )
 
     @property
     def num_init_cells(self) -> int:
@@ -162,9 +169,7 @@ def me_step(
     n = config.batch_size
     x1, parent_cells, x2 = _parents(keys, state.repertoire, n)
     targets = emitters.select_targets(keys.targets, parent_cells, config.p_same_type)
-    children = emitters.iso_line_dd(
-        keys.variation, x1, x2, config.iso_sigma, config.line_sigma
-    )
+    children = emitters.iso_line_dd(keys.variation, x1, x2, config.iso_sigma, config.line_sigma)
     fitness, extras = scoring_fn(keys.scoring, children, targets)
     state = MEState(
         repertoire=add(state.repertoire, children, targets, fitness),
