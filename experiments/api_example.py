@@ -12,9 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eetg_jax import qd, terrain, tg
+from eetg_jax import qd, tg
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.scoring import make_tg_scoring_fn
 from eetg_jax.utils import enable_compile_cache
 

@@ -10,7 +10,7 @@ import jax
 from eetg_jax import rollout as R
 from eetg_jax.bench import random_policy, world_batch
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.utils import enable_compile_cache
 
 enable_compile_cache()

@@ -23,10 +23,11 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
-from eetg_jax import kinematics, terrain, tg
 from eetg_jax import rollout as R
+from eetg_jax import tg
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import A1Env, load_mj_model
+from eetg_jax.envs.a1 import kinematics, terrain
+from eetg_jax.envs.a1.env import A1Env, load_mj_model
 from eetg_jax.es import ars
 from eetg_jax.networks import make_policy_network
 from eetg_jax.scoring import policy_fn

@@ -12,9 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import rollout as R
-from eetg_jax import terrain, tg
+from eetg_jax import tg
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.envs.a1.env import A1Env
 
 SETTINGS = {
     "kp100 kd(1,2,2) h-0.25": dict(kp=(100.0, 100.0, 100.0), kd=(1.0, 2.0, 2.0), foot_height=-0.25),

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from eetg_jax import rollout as R
-from eetg_jax import terrain, tg
+from eetg_jax import tg
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.utils import enable_compile_cache
 
 enable_compile_cache()

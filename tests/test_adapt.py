@@ -10,8 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eetg_jax import terrain, tg
+from eetg_jax import tg
 from eetg_jax.adapt import compare, ite, transfer
+from eetg_jax.envs.a1 import terrain
 
 K = terrain.NUM_CELLS
 CFG = ite.ITEConfig(max_trials=10)

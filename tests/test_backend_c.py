@@ -12,9 +12,9 @@ from conftest import genotype, open_loop_runner
 
 from eetg_jax import rollout as R
 from eetg_jax import rollout_c as RC
-from eetg_jax import terrain
 from eetg_jax.config import EnvConfig, apply_overrides
-from eetg_jax.env import A1Env, load_mj_model
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.envs.a1.env import A1Env, load_mj_model
 
 STAND = "swing=0,turn=0,lift=0,y=0,gait=trot"
 STEP = "swing=0.04,turn=0,lift=0.04,y=0,gait=trot"

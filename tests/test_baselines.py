@@ -9,9 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eetg_jax import driver, report, terrain, tg
+from eetg_jax import driver, report, tg
 from eetg_jax import rollout as R
 from eetg_jax.algorithms import base, pmtg, registry, stages
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.es import ars, cma_es
 from eetg_jax.evaluation import Deployment
 

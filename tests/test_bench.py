@@ -44,7 +44,7 @@ def test_surface_lower_bound_is_exact_on_planes_and_below_both_triangulations():
     import jax.numpy as jnp
     import numpy as np
 
-    from eetg_jax import terrain
+    from eetg_jax.envs.a1 import terrain
 
     X, Y = np.meshgrid(terrain.XS, terrain.YS, indexing="ij")
     plane = jnp.asarray(0.1 * X - 0.05 * Y)
@@ -64,7 +64,7 @@ def test_clearance_sees_a_foot_through_flat_ground():
     import jax.numpy as jnp
     import numpy as np
 
-    from eetg_jax import kinematics, terrain
+    from eetg_jax.envs.a1 import kinematics, terrain
 
     hfield = terrain.to_hfield_data(jnp.zeros((terrain.NX, terrain.NY)))  # z = 0 everywhere
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import genotype
 
-from eetg_jax import terrain
+from eetg_jax.envs.a1 import terrain
 
 STAND = genotype("swing=0,turn=0,lift=0,y=0,gait=trot")
 TROT = genotype("swing=0.08,turn=0,lift=0.05,y=0,gait=trot")
@@ -126,7 +126,7 @@ def test_precursor_reward_preset_and_what_standing_still_earns(env):
     """--set reward=qd_pmtg selects QD_PMTG's Gaussian kernels and weights; standing still
     earns ~84 % of the best step there, against 1/6 under the default tent reward."""
     from eetg_jax.config import EnvConfig, apply_overrides
-    from eetg_jax.env import A1Env
+    from eetg_jax.envs.a1.env import A1Env
 
     g_env = A1Env(apply_overrides(EnvConfig(episode_seconds=5.0), ["reward=qd_pmtg"]))
     rc = g_env.config.reward

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eetg_jax import kinematics, tg
+from eetg_jax import tg
+from eetg_jax.envs.a1 import kinematics
 
 
 def test_fk_ik_round_trip():

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eetg_jax import terrain, tg
+from eetg_jax import tg
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.qd import (
     MEConfig,
     add,

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from eetg_jax import kinematics
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import load_mj_model
+from eetg_jax.envs.a1 import kinematics
+from eetg_jax.envs.a1.env import load_mj_model
 
 
 def _model_data(q):

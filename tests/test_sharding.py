@@ -20,7 +20,7 @@ from eetg_jax.utils import enable_compile_cache
 enable_compile_cache()
 from eetg_jax import rollout as R, sharding, tg
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1.env import A1Env
 
 env = A1Env(EnvConfig(episode_seconds=0.25))  # 15 control steps
 ro = R.make_rollout(env)

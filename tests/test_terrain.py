@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eetg_jax import terrain
+from eetg_jax.envs.a1 import terrain
 
 
 def _h(env_type, param, seed=0):

@@ -40,10 +40,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eetg_jax import kinematics, networks, rollout_c, terrain, tg
+from eetg_jax import networks, rollout_c, tg
 from eetg_jax import rollout as R
 from eetg_jax.config import EnvConfig, apply_overrides, to_dict
-from eetg_jax.env import NQ_BASE, A1Env, quat_to_mat
+from eetg_jax.envs.a1 import kinematics, terrain
+from eetg_jax.envs.a1.env import NQ_BASE, A1Env, quat_to_mat
 
 STAND_TG = "swing=0,turn=0,lift=0,y=0,gait=trot"
 STEP_TG = "swing=0.04,turn=0,lift=0.04,y=0,gait=trot"

@@ -15,7 +15,7 @@ import dataclasses
 
 import numpy as np
 
-from eetg_jax import terrain
+from eetg_jax.envs.a1 import terrain
 
 PMTG = ("pmtg_enc", "pmtg_ind")
 LEARNT_TG = ("eetg", "cmaes_pmtg_enc", "cmaes_pmtg_ind")

@@ -11,8 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import rollout as R
-from eetg_jax import scoring, sharding, terrain
-from eetg_jax.env import A1Env
+from eetg_jax import scoring, sharding
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.envs.a1.env import A1Env
 
 
 def _spread(rollout_fn, mesh, params_axis=None):

@@ -8,7 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from eetg_jax import terrain
+from eetg_jax.envs.a1 import terrain
 
 
 def plot_heightfield(h: np.ndarray, title: str, path: str) -> None:

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax._setup import require_gl
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.rollout import resolve_backend
 
 

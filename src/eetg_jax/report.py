@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from eetg_jax import plots, terrain
+from eetg_jax import plots
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.evaluation import per_type_medians
 from eetg_jax.run_io import POLICY_OPTIMISATION
 

@@ -13,8 +13,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from eetg_jax import terrain
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.envs.a1.env import A1Env
 
 # policy_fn(params, obs) -> action (16,) in [-1, 1]
 PolicyFn = Callable[[Any, jax.Array], jax.Array]

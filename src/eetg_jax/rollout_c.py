@@ -42,9 +42,9 @@ import numpy as np
 
 from eetg_jax import rollout as R
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import MODELS_DIR, A1Env
+from eetg_jax.envs.a1.env import MODELS_DIR, A1Env
 
-TORQUE_LIMIT = 33.5  # N m, the motors' ctrlrange in models/a1/a1.xml
+TORQUE_LIMIT = 33.5  # N m, the motors' ctrlrange in envs/a1/a1.xml
 C_CALL_STEPS = 4  # physics steps per mujoco.rollout call (one control step)
 T0 = 1.0  # s, the clock every simulate call starts from (nothing in the model reads time)
 

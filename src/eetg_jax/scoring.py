@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from eetg_jax import rollout as R
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import ars
 from eetg_jax.networks import PolicyNetwork
 from eetg_jax.sharding import constrain_population

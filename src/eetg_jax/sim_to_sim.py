@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from eetg_jax import config as cfgmod
-from eetg_jax import terrain
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.evaluation import per_type_medians
 
 

@@ -19,9 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import rollout as R
-from eetg_jax import terrain
 from eetg_jax.adapt import ite
 from eetg_jax.adapt.transfer import Player, mean_map
+from eetg_jax.envs.a1 import terrain
 
 FIXED = ("oracle", "type_oracle", "best_average")
 SEARCHES = ("ite", "random")

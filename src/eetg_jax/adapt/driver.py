@@ -11,10 +11,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eetg_jax import terrain
 from eetg_jax.adapt import compare, ite, report, transfer
 from eetg_jax.adapt.source import load_repertoire
 from eetg_jax.cli.common import SEED, Parser, float_in, int_in, run_dir_arg
+from eetg_jax.envs.a1 import terrain
 
 
 def positive_int(name):

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from eetg_jax import terrain
 from eetg_jax.adapt.compare import FIXED, SEARCHES, trials_to
+from eetg_jax.envs.a1 import terrain
 
 LABELS = {
     "ite": "ITE (GP-UCB)",

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from eetg_jax import terrain
+from eetg_jax.envs.a1 import terrain
 
 GRID_ALGORITHMS = ("eetg", "eetg_itr", "eetg_itr_policy")
 

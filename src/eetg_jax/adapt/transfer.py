@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import rollout as R
-from eetg_jax import terrain
+from eetg_jax.envs.a1 import terrain
 
 PRIORS = ("own", "type")
 

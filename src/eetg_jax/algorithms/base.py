@@ -16,11 +16,11 @@ from flax import struct
 
 from eetg_jax import qd
 from eetg_jax.config import EnvConfig, Range, check_ranges
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1.env import A1Env
+from eetg_jax.envs.a1.terrain import NUM_CELLS
 from eetg_jax.es import ars
 from eetg_jax.networks import PolicyNetwork, make_policy_network
 from eetg_jax.qd import MEState
-from eetg_jax.terrain import NUM_CELLS
 
 # Table I of the paper, in episodes: (TG optimisation, policy optimisation).
 PAPER_BUDGETS = {

@@ -25,7 +25,7 @@ from eetg_jax import tg
 from eetg_jax.algorithms import base, stages
 from eetg_jax.algorithms.base import CMAPolicyState
 from eetg_jax.config import EnvConfig
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import ars
 from eetg_jax.es.cma_es import CMAConfig
 from eetg_jax.run_io import Phase

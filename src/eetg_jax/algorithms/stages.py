@@ -26,9 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eetg_jax import qd, scoring, sharding, terrain, tg
+from eetg_jax import qd, scoring, sharding, tg
 from eetg_jax.algorithms.base import GridConfig, GridPolicyState, PolicySpec
-from eetg_jax.env import A1Env
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import ars, cma_es
 from eetg_jax.evaluation import Deployment, fill_empty
 from eetg_jax.networks import PolicyNetwork

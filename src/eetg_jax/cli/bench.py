@@ -159,8 +159,9 @@ def _names(option: str, value: str, allowed: tuple[str, ...]) -> None:
 
 def check_args(args) -> None:
     """ValueError for a bad --tg, --c-env, --backends, --rollouts or --set (before any compile)."""
-    from eetg_jax import terrain, tg
+    from eetg_jax import tg
     from eetg_jax.config import EnvConfig, apply_overrides
+    from eetg_jax.envs.a1 import terrain
 
     if args.tg != "random":
         tg.parse_tg(args.tg)

@@ -137,7 +137,8 @@ def env_config_from_args(args, **overrides):
 
 def check_world_args(args) -> None:
     """Validates --env, --tg, --seconds and --set of one world (cheap: no compile)."""
-    from eetg_jax import terrain, tg
+    from eetg_jax import tg
+    from eetg_jax.envs.a1 import terrain
 
     terrain.parse_env(args.env)
     tg.parse_tg(args.tg)
@@ -146,7 +147,7 @@ def check_world_args(args) -> None:
 
 def env_from_args(args, **overrides):
     """The A1Env of --seconds and --set."""
-    from eetg_jax.env import A1Env
+    from eetg_jax.envs.a1.env import A1Env
 
     return A1Env(env_config_from_args(args, **overrides))
 
@@ -156,7 +157,8 @@ def single_world(args):
     import jax
     import jax.numpy as jnp
 
-    from eetg_jax import terrain, tg
+    from eetg_jax import tg
+    from eetg_jax.envs.a1 import terrain
 
     x = jnp.asarray(tg.parse_tg(args.tg))[None]
     k_noise, k_terrain = jax.random.split(jax.random.key(args.seed))

@@ -62,7 +62,7 @@ def main(argv):
     if args.run:
         from eetg_jax import driver, scoring
         from eetg_jax.config import apply_overrides
-        from eetg_jax.env import A1Env
+        from eetg_jax.envs.a1.env import A1Env
 
         cfg, genotype, params, net = driver.cell_controller(args.run, int(cells[0]))
         env = A1Env(

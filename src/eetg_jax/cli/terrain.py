@@ -24,7 +24,7 @@ def main(argv):
     check_world_args(args)
     import jax
 
-    from eetg_jax import terrain
+    from eetg_jax.envs.a1 import terrain
 
     _, tasks, keys, _ = single_world(args)
     task = jax.tree.map(lambda a: a[0], tasks)

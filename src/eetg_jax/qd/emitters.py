@@ -11,7 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from eetg_jax import terrain, tg
+from eetg_jax import tg
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.qd.repertoire import Repertoire
 
 

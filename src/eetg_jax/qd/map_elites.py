@@ -23,8 +23,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eetg_jax import terrain, tg
+from eetg_jax import tg
 from eetg_jax.config import FRACTION, NON_NEGATIVE, Range, check_ranges
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.qd import emitters
 from eetg_jax.qd.repertoire import Repertoire, add, init_repertoire, qd_metrics
 

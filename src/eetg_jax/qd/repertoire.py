@@ -11,7 +11,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eetg_jax import terrain, tg
+from eetg_jax import tg
+from eetg_jax.envs.a1 import terrain
 
 
 @struct.dataclass

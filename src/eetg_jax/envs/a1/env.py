@@ -16,14 +16,15 @@ import jax.numpy as jnp
 import mujoco
 from flax import struct
 
-from eetg_jax import kinematics, terrain, tg
+from eetg_jax import tg
 from eetg_jax._setup import quiet_optional_backends
+from eetg_jax.envs.a1 import kinematics, terrain
 
 with quiet_optional_backends():
     from mujoco import mjx
 from eetg_jax.config import EnvConfig
 
-MODELS_DIR = Path(__file__).resolve().parent / "models" / "a1"  # package data: works installed too
+MODELS_DIR = Path(__file__).resolve().parent  # the MJCF is package data beside this file
 ACTION_SIZE = 16
 NQ_BASE = 7  # free joint: position (3) + quaternion (4)
 

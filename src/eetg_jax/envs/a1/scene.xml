@@ -1,5 +1,5 @@
 <!-- The A1 on a per-world heightfield. hfield_data is overwritten for every world
-     (src/eetg_jax/terrain.py gives the grid: x -1..3 m, 101 samples; y -0.8..0.8 m,
+     (src/eetg_jax/envs/a1/terrain.py gives the grid: x -1..3 m, 101 samples; y -0.8..0.8 m,
      81 samples; value 0 is z = -1.5 m, value 1 is z = +1.0 m). -->
 <mujoco model="a1_terrain">
   <include file="a1.xml"/>
