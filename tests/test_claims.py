@@ -1,6 +1,7 @@
 """The Table I claims are decided by the numbers (synthetic returns with known answers)."""
 
 import numpy as np
+import pytest
 
 from eetg_jax import claims
 
@@ -82,3 +83,26 @@ def test_table_writes_the_claims_with_budget_seeds_and_card(tmp_path):
     saved = json.loads((tmp_path / "claims.json").read_text())
     assert [c["verdict"] for c in saved["claims"]] == ["agrees"] * 4
     assert saved["budget_scale"] == 0.01
+
+
+def test_table_refuses_runs_of_different_episode_lengths(tmp_path):
+    """A return grows with the episode: driver.collect (behind `table`) refuses to put a
+    5 s run and a 2 s run in one Table I, naming both, instead of ranking them by length."""
+    import json
+
+    from eetg_jax import driver
+    from eetg_jax.config import to_dict
+
+    for name, seconds in (("eetg", 5.0), ("pmtg_enc", 2.0)):
+        run = tmp_path / f"{name}-small-s0"
+        run.mkdir()
+        cfg = driver.resolve_config(name, "small", 0, None, (f"env.episode_seconds={seconds}",))
+        (run / "config.json").write_text(json.dumps({"algorithm": name, **to_dict(cfg)}))
+        episodes = {"tg_optimisation": 0, "policy_optimisation": 0, "total": 0}
+        (run / "summary.json").write_text(json.dumps({"algorithm": name, "episodes": episodes}))
+        np.savez(run / "evaluation.npz", returns=np.ones((80, 2)))
+    with pytest.raises(ValueError, match=r"eetg-small-s0: 5.0 s.*pmtg_enc-small-s0: 2.0 s"):
+        driver.collect(tmp_path)
+    # the same length: collected
+    (tmp_path / "eetg-small-s0" / "summary.json").unlink()  # no longer a finished run
+    assert set(driver.collect(tmp_path)) == {"pmtg_enc"}

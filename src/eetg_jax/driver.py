@@ -295,6 +295,8 @@ def collect(
     """Per algorithm: returns [80, R x seeds] and the episodes of its (first) run;
     finished runs without an evaluation are evaluated first."""
     out: dict[str, dict] = {}
+    lengths: dict[str, tuple] = {}  # run -> (episode seconds, reward config)
+    forms: dict[str, str] = {}
     for run in sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists()):
         summary = json.loads((run / "summary.json").read_text())
         name = summary.get("algorithm")
@@ -303,6 +305,10 @@ def collect(
         if not (run / "evaluation.npz").exists():
             print(f"evaluating {run}")
             evaluate_run(run, replications, num_devices=num_devices)
+        env_cfg = json.loads((run / "config.json").read_text()).get("env", {})
+        reward = env_cfg.get("reward", {})
+        lengths[run.name] = (env_cfg.get("episode_seconds"), json.dumps(reward, sort_keys=True))
+        forms[run.name] = reward.get("form", "tent")
         data = np.load(run / "evaluation.npz")
         returns = data["returns"] if "returns" in data else data["policy"]
         entry = out.setdefault(
@@ -322,6 +328,15 @@ def collect(
         entry["seeds"] += 1
         if summary.get("device") and summary["device"] not in entry["devices"]:
             entry["devices"].append(summary["device"])
+    if len(set(lengths.values())) > 1:
+        # Returns grow with the episode and differ by reward: a table mixing them ranks
+        # algorithms by their settings, not their learning.
+        runs = ", ".join(f"{r}: {s} s, reward {forms[r]}" for r, (s, _) in lengths.items())
+        raise ValueError(
+            f"runs under {runs_root} differ in env.episode_seconds or env.reward ({runs}); "
+            "Table I compares equal episodes: train them alike (--set env.episode_seconds=...) "
+            "or put them under different --runs-root"
+        )
     return {
         k: {**v, **{a: np.concatenate(v[a], axis=1) for a in ("returns", "distance_x", "fell")}}
         for k, v in out.items()

@@ -153,12 +153,16 @@ class GridConfig:
         return chunk_plan(self.policy_episodes // (2 * self.ars.num_directions), self.ars_chunk)
 
 
+# Every preset, small and paper, of every algorithm: Table I compares returns of equal
+# episodes (a return grows with the episode; driver.collect refuses a mixed table).
+EPISODE_SECONDS = 5.0
+
 # EETG's small preset (CPU, `make eetg`), over the grid defaults (issue 13, item 7;
 # docs/choices.md, "The small preset"): 5 s episodes (2 s barely pay walking over
 # standing), half the cells seeded at random (stepping stones of every type at once),
 # 32 generations of 32 with a 5x wider Iso noise, and an equal policy budget.
 GRID_SMALL = dict(
-    env=EnvConfig(episode_seconds=5.0),
+    env=EnvConfig(episode_seconds=EPISODE_SECONDS),
     me=qd.MEConfig(
         batch_size=32, iso_sigma=0.05, line_sigma=0.1, init_fraction=0.5, qd_offset=-100.0
     ),
@@ -169,7 +173,7 @@ GRID_SMALL = dict(
 
 # The paper preset of a grid run, over the small defaults.
 GRID_PAPER = dict(
-    env=EnvConfig(episode_seconds=5.0),
+    env=EnvConfig(episode_seconds=EPISODE_SECONDS),
     me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
     # 8192 rollouts per ARS iteration: the H100 measured 1.4M physics steps/s at 2048
     # worlds and 3.3M at 16384 (docs/benchmarks.md), so the policy phase needs the width.

@@ -75,7 +75,7 @@ def presets(independent: bool) -> dict[str, CMAESPMTGConfig]:
     """
     name = "cmaes_pmtg_ind" if independent else "cmaes_pmtg_enc"
     small = CMAESPMTGConfig(
-        env=EnvConfig(episode_seconds=2.0, env_encoding=not independent),
+        env=EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=not independent),
         independent=independent,
         cma=CMAConfig(population_size=3 if independent else 4, cells_per_candidate=4),
         ars=base.SMALL_IND_ARS if independent else CMAESPMTGConfig.ars,
@@ -83,7 +83,7 @@ def presets(independent: bool) -> dict[str, CMAESPMTGConfig]:
     tg_eps, pol_eps = base.PAPER_BUDGETS[name]
     paper = dataclasses.replace(
         small,
-        env=EnvConfig(episode_seconds=5.0, env_encoding=not independent),
+        env=EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=not independent),
         cma=CMAConfig(population_size=16 if independent else 32, cells_per_candidate=40),
         ars=base.PAPER_IND_ARS if independent else base.PAPER_ARS,
         tg_episodes=tg_eps,

@@ -18,6 +18,7 @@ from eetg_jax.algorithms.stages import GridPieces as Pieces
 from eetg_jax.algorithms.stages import build_grid
 from eetg_jax.algorithms.stages import deploy_grid_run as deploy
 from eetg_jax.algorithms.stages import grid_initial_state as initial_state
+from eetg_jax.config import EnvConfig
 from eetg_jax.run_io import Phase
 
 __all__ = ["ItrConfig", "Pieces", "build", "deploy", "initial_state", "make_phases", "presets"]
@@ -46,7 +47,9 @@ class ItrConfig(base.GridConfig):
 def presets(with_policy: bool) -> dict[str, ItrConfig]:
     """EETG's presets, but a small ME batch of 32 so each of the K=2 iterations gets steps."""
     return {
-        "small": ItrConfig(with_policy=with_policy),
+        "small": ItrConfig(
+            env=EnvConfig(episode_seconds=base.EPISODE_SECONDS), with_policy=with_policy
+        ),
         "paper": ItrConfig(**base.GRID_PAPER, with_policy=with_policy),
     }
 

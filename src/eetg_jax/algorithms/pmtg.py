@@ -65,13 +65,13 @@ def presets(independent: bool) -> dict[str, PMTGConfig]:
     """``small`` (CPU) and ``paper`` (GPU) configurations of PMTG (Enc.) or (Ind.);
     small Ind. runs per-cell ARS with N=2, b=1 (one iteration = 320 episodes)."""
     small = PMTGConfig(
-        env=EnvConfig(episode_seconds=2.0, env_encoding=not independent),
+        env=EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=not independent),
         independent=independent,
         ars=base.SMALL_IND_ARS if independent else PMTGConfig.ars,
     )
     paper = dataclasses.replace(
         small,
-        env=EnvConfig(episode_seconds=5.0, env_encoding=not independent),
+        env=EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=not independent),
         ars=base.PAPER_IND_ARS if independent else base.PAPER_ARS,
         ars_chunk=25,
         eval_replications=20,

@@ -17,7 +17,7 @@ def main(argv):
         prog="eetg_jax baselines",
         description=(
             "Train the algorithms of Table I (each into <runs-root>/<algo>-<config>-s<seed>/), resumable. "
-            f"Small default: --budget-scale {small} (2 s episodes; PMTG/CMAES-PMTG Ind. use "
+            f"Small default: --budget-scale {small} (5 s episodes, as every preset; PMTG/CMAES-PMTG Ind. use "
             "per-cell ARS with N=2, b=1 and CMA-ES (Ind.) 3 candidates per cell)."
         ),
     )
