@@ -8,11 +8,11 @@ from pathlib import Path
 TYPES = ("slope", "stairs", "uneven", "beam")
 
 
-def table(run: Path) -> str:
+def table(run: Path, label: str | None = None) -> str:
     s = json.loads((run / "summary.json").read_text())
     ep = s["episodes"]
     lines = [
-        f"`{run}` ({s['algorithm']}, {ep['total']:,} episodes on {s['device']}, "
+        f"`{label or run}` ({s['algorithm']}, {ep['total']:,} episodes on {s['device']}, "
         f"{json.loads((run / 'config.json').read_text())['env']['episode_seconds']:g} s episodes):",
         "",
         "| re-scored under | deployed | " + " | ".join(TYPES) + " |",
