@@ -11,10 +11,13 @@ O=${OUT:-.}
 name=$(basename "$RUN")
 resume=()
 [ -d "$RUN/checkpoints" ] && resume=(--resume)
-mkdir -p "$RUN"
-echo "== $(date -u +%FT%TZ) $* --run-dir $RUN --max-minutes $MINUTES ${resume[*]}" >> "$RUN/log.txt"
+# The log goes beside the run until the command made the directory (a fresh run refuses an
+# existing --run-dir), then is appended to RUN/log.txt.
+log=$(mktemp)
+echo "== $(date -u +%FT%TZ) $* --run-dir $RUN --max-minutes $MINUTES ${resume[*]}" >> "$log"
 python3 -m eetg_jax "$@" --run-dir "$RUN" --max-minutes "$MINUTES" --no-progress "${resume[@]}" 2>&1 \
-  | grep -v -i "import warp" | tee -a "$RUN/log.txt"
+  | grep -v -i "import warp" | tee -a "$log"
 rc=${PIPESTATUS[0]}
+mkdir -p "$RUN" && cat "$log" >> "$RUN/log.txt"
 tar czf "$O/$name.tgz" -C "$(dirname "$RUN")" "$name"
 exit "$rc"
