@@ -116,20 +116,41 @@ def _table1(run: Path) -> list[str]:
 
 
 def _long_run(run: Path) -> list[str]:
+    import csv
+
     hist = run / "history.csv"
     if not hist.exists():
         return []
     cfg = _json(run / "config.json")
-    lines = hist.read_text().splitlines()
-    header, last = lines[0].split(","), lines[-1].split(",")
-    row = dict(zip(header, last, strict=False))
-    done = "finished" if (run / "summary.json").exists() else "in progress"
-    return [
-        f"**Long run `{run.relative_to(ROOT)}`** ({done}): budget {cfg['tg_episodes']:,} TG + "
-        f"{cfg['policy_episodes']:,} policy episodes; last history row: phase "
-        f"{row.get('phase')}, chunk {row.get('chunk')}, "
-        f"{int(float(row.get('evaluations', 0))):,} episodes of that phase."
-    ] + _note(run)
+    rows = list(csv.DictReader(hist.open()))
+
+    def col(row, name):  # history columns were namespaced (qd/, ars/) in session 5
+        for k in (name, f"qd/{name}", f"ars/{name}"):
+            if row.get(k) not in (None, ""):
+                return float(row[k])
+        return float("nan")
+
+    budget = cfg["tg_episodes"] + cfg["policy_episodes"]
+    done = int(col(rows[-1], "evaluations"))
+    out = [
+        f"**EETG at the paper's full budget, in progress** (`{run.relative_to(ROOT)}`): "
+        f"{done:,} of {budget:,} episodes so far ({100 * done / budget:.0f} %)."
+    ]
+    me = [r for r in rows if r["phase"] == "map_elites"]
+    if me:
+        out[-1] += (
+            f" MAP-Elites: {int(col(me[-1], 'generation'))} generations, coverage "
+            f"{col(me[-1], 'coverage'):.2f}, mean elite return {col(me[0], 'mean_fitness'):.2f} "
+            f"after the first chunk -> {col(me[-1], 'mean_fitness'):.2f}, best "
+            f"{col(me[0], 'max_fitness'):.2f} -> {col(me[-1], 'max_fitness'):.2f}."
+        )
+    ars = [r for r in rows if r["phase"] == "ars"]
+    if ars:
+        out[-1] += (
+            f" ARS: {len(ars)} chunks, mean rollout return {col(ars[0], 'mean_return'):.2f} "
+            f"(first chunk) -> {col(ars[-1], 'mean_return'):.2f}."
+        )
+    return out + _note(run)
 
 
 def section() -> str:
@@ -191,7 +212,8 @@ if __name__ == "__main__":
     if "--check" in sys.argv[1:]:
         if new != old:
             print(
-                "README.md's results section is out of date: run python experiments/readme_results.py"
+                "README.md's results section is out of date: "
+                "run python experiments/readme_results.py"
             )
             sys.exit(1)
     else:
