@@ -18,7 +18,7 @@ def table(run: Path) -> str:
         "| re-scored under | deployed | " + " | ".join(TYPES) + " |",
         "|---|---|" + "---:|" * len(TYPES),
     ]
-    for tag, r in s.get("sim_to_sim", {}).items():
+    for r in s.get("sim_to_sim", {}).values():
         for what, suffix in (("TG + policy", ""), ("TG alone", "_tg_only")):
             if f"median_return{suffix}" not in r:
                 continue

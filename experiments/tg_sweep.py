@@ -37,7 +37,7 @@ def main():
     a = ap.parse_args()
     _, _, cell = terrain.parse_env(a.cell)
     grid = list(itertools.product(range(4), (0.04, 0.08), (0.05, 0.08, 0.12)))
-    x = jnp.array([[s, 0.0, l, 0.0, g] for g, s, l in grid], jnp.float32)
+    x = jnp.array([[s, 0.0, lift, 0.0, g] for g, s, lift in grid], jnp.float32)
     cells = jnp.full((len(grid),), cell, jnp.int32)
     tasks, keys = R.cell_batch(cells, jax.random.key(0), False)
     names = a.settings.split("|")
@@ -49,12 +49,12 @@ def main():
     print(f"Cell {a.cell}, {a.seconds:g} s, open loop; distance x (m) / return, F = fell\n")
     print("| gait | swing | lift | " + " | ".join(names) + " |")
     print("|---|---|---|" + "---|" * len(names))
-    for i, (g, s, l) in enumerate(grid):
+    for i, (g, s, lift) in enumerate(grid):
         vals = [
             f"{cols[n][0][i]:.2f}{' F' if cols[n][1][i] else ''} / {cols[n][2][i]:.1f}"
             for n in names
         ]
-        print(f"| {tg.GAIT_NAMES[g]} | {s} | {l} | " + " | ".join(vals) + " |")
+        print(f"| {tg.GAIT_NAMES[g]} | {s} | {lift} | " + " | ".join(vals) + " |")
 
 
 if __name__ == "__main__":

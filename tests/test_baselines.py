@@ -125,7 +125,10 @@ def test_cma_adapter_maximises_a_quadratic_peak():
     @jax.jit
     def run(key):
         state = cma_es.cma_init(key, es, params, tg.GENOTYPE_SIZE)
-        body = lambda s, k: cma_es.cma_step(k, s, es, params, returns_fn, stages.decode_unit)
+
+        def body(s, k):
+            return cma_es.cma_step(k, s, es, params, returns_fn, stages.decode_unit)
+
         state, m = jax.lax.scan(body, state, jax.random.split(key, 150))
         return stages.CMAStage.genotype(state), m["max_return"]
 

@@ -110,7 +110,7 @@ def test_resumed_run_equals_uninterrupted_run(full_run, pieces, tmp_path):
     assert partial["stopped_after"] == 3  # killed in the ARS phase, after 2 ME chunks + 1 ARS chunk
     resumed = run_eetg(CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False)
     a, b = full_run[1]["state"], resumed["state"]
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert _history(d) == _history(full_run[0])
 
@@ -129,7 +129,9 @@ def test_max_minutes_stops_at_chunk_boundaries_and_resumes_exactly(full_run, pie
     rest = run_eetg(
         CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False, max_minutes=60
     )
-    for x, y in zip(jax.tree.leaves(full_run[1]["state"]), jax.tree.leaves(rest["state"])):
+    for x, y in zip(
+        jax.tree.leaves(full_run[1]["state"]), jax.tree.leaves(rest["state"]), strict=True
+    ):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert _history(d) == _history(full_run[0])
     with pytest.raises(ValueError, match="max-minutes must be > 0, got 0"):

@@ -47,7 +47,7 @@ def test_eq1_lifted_half_raises_foot_by_lift_and_turns_outwards():
 
 
 def test_gait_phase_offsets():
-    for g, name in enumerate(tg.GAIT_NAMES):
+    for g in range(len(tg.GAIT_NAMES)):
         x = jnp.array([0, 0, 0, 0, g + 0.5])
         np.testing.assert_allclose(tg.phase_offsets(x), 2 * np.pi * tg.GAIT_PHASES[g])
     np.testing.assert_allclose(tg.GAIT_PHASES[1], [0, 0.5, 0.5, 0])  # trot: FR+RL, FL+RR

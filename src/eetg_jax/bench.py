@@ -318,7 +318,10 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
 
 def _speedups(mjx_rows: list[dict], c_rows: list[dict]) -> dict[str, float]:
     """Per mode: best C backend steps/s over its batches / best MJX steps/s over its."""
-    best = lambda rows, m: max((r["steps_per_s"] for r in rows if r["mode"] == m), default=None)
+
+    def best(rows, m):
+        return max((r["steps_per_s"] for r in rows if r["mode"] == m), default=None)
+
     modes = {r["mode"] for r in mjx_rows} & {r["mode"] for r in c_rows}
     return {m: best(c_rows, m) / best(mjx_rows, m) for m in sorted(modes)}
 
@@ -366,7 +369,7 @@ def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
     for r in rows:
         cells.append(["-" if r.get(k) is None else format(r[k], f) for _, k, f in columns])
     widths = [max(len(row[i]) for row in cells) for i in range(len(columns))]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in cells]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 

@@ -144,7 +144,8 @@ def decide(returns: dict[str, np.ndarray], episodes: dict[str, int]) -> list[Cla
                 "d",
                 text_d,
                 "agrees" if lowest == terrain.NUM_TYPES - 1 else "disagrees",
-                "EETG medians " + ", ".join(f"{n} {m:.2f}" for n, m in zip(terrain.ENV_TYPES, med)),
+                "EETG medians "
+                + ", ".join(f"{n} {m:.2f}" for n, m in zip(terrain.ENV_TYPES, med, strict=True)),
             )
         )
     else:

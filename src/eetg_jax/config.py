@@ -22,7 +22,9 @@ class Range(NamedTuple):
     lo_open: bool = False
 
     def describe(self) -> str:
-        f = lambda x: str(int(x)) if float(x).is_integer() else f"{x:g}"
+        def f(x):
+            return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
         low = None if self.lo is None else f"{'>' if self.lo_open else '>='} {f(self.lo)}"
         if self.hi is None:
             return low or "any finite number"

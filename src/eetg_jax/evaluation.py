@@ -64,7 +64,7 @@ class Deployment:
         for start in range(0, n, self.batch_size):
             idx = jnp.arange(start, start + self.batch_size) % n  # pad the last batch by wrapping
             c = cells[idx]
-            args = (genotypes[c], jax.tree.map(lambda a: a[idx], tasks), keys[idx], c)
+            args = (genotypes[c], jax.tree.map(lambda a, idx=idx: a[idx], tasks), keys[idx], c)
             if policy_params is None:
                 res = self._open_loop(*args)
             else:

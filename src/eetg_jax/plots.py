@@ -38,8 +38,8 @@ def plot_grid(fitness: np.ndarray, path: str, title: str = "Elite fitness per ce
     lo, hi = terrain.PARAM_LOW, terrain.PARAM_HIGH
     ax.set_xticks([0, 19], ["low", "high"])
     ax.set_xlabel(
-        "variant (slope %g..%g deg, stairs/uneven %g..%g m, beam %g..%g m)"
-        % (lo[0], hi[0], lo[1], hi[1], lo[3], hi[3])
+        f"variant (slope {lo[0]:g}..{hi[0]:g} deg, stairs/uneven {lo[1]:g}..{hi[1]:g} m, "
+        f"beam {lo[3]:g}..{hi[3]:g} m)"
     )
     ax.set_title(title)
     fig.colorbar(im, ax=ax, label="return")

@@ -108,7 +108,8 @@ def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str)
         ]
         if data:
             box = ax.boxplot(data, patch_artist=True, showfliers=False)
-            for patch, c in zip(box["boxes"], colors):
+            # colors is the whole colour cycle (10 by default), longer than the boxes.
+            for patch, c in zip(box["boxes"], colors, strict=False):
                 patch.set_facecolor(c)
         ax.set_title(terrain.ENV_TYPES[t])
         ax.set_xticks(
@@ -157,7 +158,7 @@ def walk_figure(results: dict[str, dict], path: Path) -> None:
 
     names = [n for n in ALGORITHMS if n in results]
     fig, axes = plt.subplots(len(names), 2, figsize=(11, 1.5 * len(names) + 0.6), squeeze=False)
-    for row, name in zip(axes, names):
+    for row, name in zip(axes, names, strict=True):
         dist = np.median(results[name]["distance_x"], axis=1).reshape(
             terrain.NUM_TYPES, terrain.NUM_VARIANTS
         )

@@ -228,8 +228,11 @@ def _physics_call(phys: CPhysics, state, targets, hfields, fingerprints, live):
 
     def host(state, targets, hfields, fingerprints, live):
         lead = np.shape(targets)[:-2]
-        flat = lambda a: np.asarray(a).reshape((-1,) + np.shape(a)[len(lead) :])
-        q, v, w = (flat(_join(h, l)) for h, l in state)
+
+        def flat(a):
+            return np.asarray(a).reshape((-1,) + np.shape(a)[len(lead) :])
+
+        q, v, w = (flat(_join(hi, lo)) for hi, lo in state)
         q_s, v_s, tau, w_end = phys.simulate(
             q,
             v,
@@ -239,10 +242,16 @@ def _physics_call(phys: CPhysics, state, targets, hfields, fingerprints, live):
             flat(fingerprints).astype(np.float64),
             flat(live),
         )
-        last = lambda a: a[:, -1]
+
+        def last(a):
+            return a[:, -1]
+
         new = (_split(last(q_s)), _split(last(v_s)), _split(w_end))
         new = jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), new)
-        unflat = lambda a: a.astype(np.float32).reshape(lead + a.shape[1:])
+
+        def unflat(a):
+            return a.astype(np.float32).reshape(lead + a.shape[1:])
+
         return new, unflat(q_s), unflat(v_s), unflat(tau)
 
     return jax.pure_callback(

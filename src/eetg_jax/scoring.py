@@ -84,7 +84,10 @@ def make_ars_evaluate_fn(
 
     def evaluate(key, params_batch, normalizer, cells, genotypes):
         tasks, keys = R.cell_batch(cells, key, noise)
-        tile = lambda a: jnp.concatenate([a, a], axis=0)
+
+        def tile(a):
+            return jnp.concatenate([a, a], axis=0)
+
         batch = constrain_population(
             (tile(genotypes), jax.tree.map(tile, tasks), tile(keys), tile(cells), params_batch),
             mesh,

@@ -166,7 +166,10 @@ def _place_params(params: Any, params_axis: Any, put_pop: Callable, replicated: 
 def _strip(res: Any, n: int) -> Any:
     """Drops padded worlds: axis 0 of every leaf, axis 1 of the time-major obs."""
     if isinstance(res, RolloutResult):
-        head = lambda a: a[:n]
+
+        def head(a):
+            return a[:n]
+
         cut = res._replace(obs=None, obs_mask=None)
         cut = jax.tree.map(head, cut)
         return cut._replace(
@@ -198,7 +201,10 @@ def shard_rollout(rollout_fn: Callable, mesh: Mesh, params_axis: Any = None) -> 
     def sharded(genotypes, tasks, keys, cells, policy_params=None):
         n = genotypes.shape[0]
         n_pad = (-n) % num
-        put = lambda a: jax.device_put(_pad(a, n_pad), pop)
+
+        def put(a):
+            return jax.device_put(_pad(a, n_pad), pop)
+
         batch = jax.tree.map(put, (genotypes, tasks, keys, cells))
         params = _place_params(policy_params, params_axis, put, replicated)
         res = rollout_fn(*batch, params)

@@ -77,7 +77,7 @@ def foot_targets(x: jax.Array, phi: jax.Array, hip_y: jax.Array, h: float) -> ja
     Returns:
       (4, 3) foot targets (x, y, z) in the hip frames, leg order FR FL RR RL.
     """
-    s, t, l, y_off = x[0], x[1], x[2], x[3]
+    s, t, lift, y_off = x[0], x[1], x[2], x[3]
     phi = jnp.mod(phi, 2.0 * jnp.pi)
     beta1 = (jnp.sin(phi + jnp.pi / 2) - 1.0) / 2.0  # in [-1, 0]
     beta2 = (jnp.sin(2.0 * phi + jnp.pi / 2) - 1.0) / 2.0  # in [-1, 0]
@@ -87,7 +87,7 @@ def foot_targets(x: jax.Array, phi: jax.Array, hip_y: jax.Array, h: float) -> ja
     # y offset and turn act mirrored per side: positive = away from the body centre.
     y_delta = hip_y + side * y_off
     fy = jnp.where(lifted, y_delta - side * t * beta2, y_delta)
-    fz = jnp.where(lifted, h - l * beta2, h)
+    fz = jnp.where(lifted, h - lift * beta2, h)
     return jnp.stack([fx, fy, fz], axis=-1)
 
 

@@ -51,7 +51,10 @@ def make_trial_fn(player: Player, genotypes, policy_params: Any = None):
     def trial(key, env, candidate):
         del key  # the world is fixed by env: trying the same elite twice gives its return again
         task, tkey = env
-        one = lambda a: jnp.asarray(a)[None]
+
+        def one(a):
+            return jnp.asarray(a)[None]
+
         res = ro(
             genotypes[candidate][None], jax.tree.map(one, task), tkey[None], one(candidate), *extra
         )
@@ -85,7 +88,10 @@ def make_adaptation(trial_fn, config: ite.ITEConfig):
 
     def one_env(key, params, env, choices):
         k_ite, k_rand, k_fix = jax.random.split(key, 3)
-        fn = lambda k, c: trial_fn(k, env, c)
+
+        def fn(k, c):
+            return trial_fn(k, env, c)
+
         state, m = ite.ite_run(k_ite, params, fn, config)
         rand, _ = ite.random_run(k_rand, params, fn, config.max_trials)
         fixed = jax.vmap(fn)(jax.random.split(k_fix, len(FIXED)), choices)

@@ -99,7 +99,9 @@ def tg_features(genotypes: jax.Array, gait_distance: float = 1.0) -> jax.Array:
 
 
 def make_params(genotypes, prior, valid, amplitude, noise, floor, config: ITEConfig) -> ITEParams:
-    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    def f32(a):
+        return jnp.asarray(a, jnp.float32)
+
     return ITEParams(
         tg_features(f32(genotypes), config.gait_distance),
         f32(prior),

@@ -96,7 +96,7 @@ def plot_adaptation(pct: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(pct), figsize=(4 * len(pct), 3.2), sharey=True)
-    for ax, (name, row) in zip(axes, pct.items()):
+    for ax, (name, row) in zip(axes, pct.items(), strict=True):
         k = np.arange(1, len(row["ite"]) + 1)
         for method, style in (("ite", "o-"), ("random", "s--")):
             ax.plot(k, row[method], style, label=LABELS[method])
@@ -127,7 +127,7 @@ def plot_transfer(maps: dict[str, np.ndarray], path: Path) -> None:
 
     fig, axes = plt.subplots(1, len(maps), figsize=(6 * len(maps), 5.2), squeeze=False)
     ticks = [terrain.NUM_VARIANTS * (k + 0.5) for k in range(terrain.NUM_TYPES)]
-    for ax, (title, t) in zip(axes[0], maps.items()):
+    for ax, (title, t) in zip(axes[0], maps.items(), strict=True):
         im = ax.imshow(mean_map(t), cmap="viridis", aspect="equal")
         for b in range(1, terrain.NUM_TYPES):
             ax.axhline(b * terrain.NUM_VARIANTS - 0.5, color="w", lw=0.6)

@@ -57,7 +57,7 @@ def _play_pairs(
     for start in range(0, n, batch):
         idx = jnp.arange(start, start + batch) % n
         world = jnp.asarray(idx)
-        task = jax.tree.map(lambda a: a[world], tasks)
+        task = jax.tree.map(lambda a, world=world: a[world], tasks)
         out.append(
             np.asarray(
                 player.play(

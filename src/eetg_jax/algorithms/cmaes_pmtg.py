@@ -129,7 +129,10 @@ def initial_state(cfg: CMAESPMTGConfig, pieces: Pieces) -> CMAPolicyState:
 
 def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
     """CMA-ES over the TG(s), then ARS on the learnt TG(s)."""
-    set_tg = lambda state: stages.CMAStage.genotype(state.cma)
+
+    def set_tg(state):
+        return stages.CMAStage.genotype(state.cma)
+
     return [
         pieces.cma.phase(cfg.cma_plan()[0]),
         pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg),

@@ -109,7 +109,9 @@ def initial_state(cfg: PMTGConfig, pieces: Pieces) -> TGPolicyState:
 
 
 def make_phases(cfg: PMTGConfig, pieces: Pieces) -> list[Phase]:
-    set_tg = lambda state: stages.fixed_tg(cfg.tg, cfg.independent)
+    def set_tg(state):
+        return stages.fixed_tg(cfg.tg, cfg.independent)
+
     return [pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)]
 
 

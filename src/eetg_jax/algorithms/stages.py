@@ -216,9 +216,10 @@ def cma_scan(
                 k, s, es, params, _enc_returns_fn(scoring_fn, config), decode_unit
             )
             return s, {**m, "evaluations": evaluations}
-        step = lambda kk, ss, c: cma_es.cma_step(
-            kk, ss, es, params, _cell_returns_fn(scoring_fn, c), decode_unit
-        )
+
+        def step(kk, ss, c):
+            return cma_es.cma_step(kk, ss, es, params, _cell_returns_fn(scoring_fn, c), decode_unit)
+
         # Cells onto the mesh's "cells" axis (if scoring_fn has a mesh; else a no-op).
         s, m = jax.vmap(step, spmd_axis_name=sharding.CELLS)(
             jax.random.split(k, NUM_CELLS), s, jnp.arange(NUM_CELLS, dtype=jnp.int32)
@@ -250,7 +251,10 @@ class CMAStage:
     ) -> CMAStage:
         es, params = cma_es.make_cma(config, tg.GENOTYPE_SIZE)
         score = scoring.make_tg_scoring_fn(env, noise=False, mesh=mesh)
-        init = lambda k: cma_es.cma_init(k, es, params, tg.GENOTYPE_SIZE)
+
+        def init(k):
+            return cma_es.cma_init(k, es, params, tg.GENOTYPE_SIZE)
+
         if independent:
             start = jax.jit(lambda key: jax.vmap(init)(jax.random.split(key, NUM_CELLS)))
         else:
@@ -342,7 +346,10 @@ def grid_ars_iteration(
     else:
         cells = qd.sample_filled(k_cells, repertoire.filled, config.num_directions)
     genotypes = repertoire.genotypes[cells]
-    ev = lambda k, p, norm: evaluate_fn(k, p, norm, cells, genotypes)
+
+    def ev(k, p, norm):
+        return evaluate_fn(k, p, norm, cells, genotypes)
+
     return ars.ars_step(k_step, state, ev, config)
 
 
@@ -363,7 +370,10 @@ def per_cell_ars_iteration(
     def one(k, state, cell, genotype):
         cells = jnp.full((n,), cell, jnp.int32)
         genos = jnp.broadcast_to(genotype, (n, tg.GENOTYPE_SIZE))
-        ev = lambda kk, p, norm: evaluate_fn(kk, p, norm, cells, genos)
+
+        def ev(kk, p, norm):
+            return evaluate_fn(kk, p, norm, cells, genos)
+
         return ars.ars_step(k, state, ev, config)
 
     cells = jnp.arange(NUM_CELLS, dtype=jnp.int32)
@@ -377,7 +387,9 @@ def per_cell_ars_iteration(
 
 
 def _grid_scan(key, state, repertoire, evaluate_fn, config, num_steps):
-    step = lambda k, s: grid_ars_iteration(k, s, repertoire, evaluate_fn, config)
+    def step(k, s):
+        return grid_ars_iteration(k, s, repertoire, evaluate_fn, config)
+
     return scan_last(step, key, state, num_steps)
 
 
@@ -386,7 +398,9 @@ def _one_tg_scan(key, state, genotype, evaluate_fn, config, num_steps):
 
 
 def _per_cell_scan(key, states, genotypes, evaluate_fn, config, num_steps):
-    step = lambda k, s: per_cell_ars_iteration(k, s, genotypes, evaluate_fn, config)
+    def step(k, s):
+        return per_cell_ars_iteration(k, s, genotypes, evaluate_fn, config)
+
     return scan_last(step, key, states, num_steps)
 
 
