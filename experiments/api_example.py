@@ -37,7 +37,8 @@ def main():
     for i in range(3):
         state, metrics = scan(jax.random.key(i + 1), state)
         print(
-            f"chunk {i}: coverage {float(metrics['coverage'][-1]):.3f}  max fitness {float(metrics['max_fitness'][-1]):.3f}"
+            f"chunk {i}: coverage {float(metrics['coverage'][-1]):.3f}  "
+            f"max fitness {float(metrics['max_fitness'][-1]):.3f}"
         )
     rep = state.repertoire
     best = int(jnp.argmax(rep.fitnesses))

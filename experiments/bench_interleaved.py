@@ -1,4 +1,5 @@
-"""Interleaved timing: each round times every (backend, mode, batch) once, so load swings hit all alike."""
+"""Interleaved timing: each round times every (backend, mode, batch) once, so load swings hit
+all alike."""
 
 import dataclasses
 import os
@@ -52,7 +53,8 @@ for c in cases:
     med = c[2] * 240 / statistics.median(times[c])
     best[c] = sps
     print(
-        f"{c[0]:>4} {c[1]:>6} {c[2]:>4}: best {sps:9,.0f} steps/s, median {med:9,.0f}, episodes/s {c[2] / min(times[c]):7.1f}"
+        f"{c[0]:>4} {c[1]:>6} {c[2]:>4}: best {sps:9,.0f} steps/s, median {med:9,.0f}, "
+        f"episodes/s {c[2] / min(times[c]):7.1f}"
     )
 for mode in ("tg", "policy"):
     m = max(v for k, v in best.items() if k[0] == "mjx" and k[1] == mode)

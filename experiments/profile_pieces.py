@@ -126,7 +126,8 @@ def main():
             "share_of_full": round(t / rows["full"]["wall_s"], 4),
         }
         print(
-            f"{'reset':>12}: {t:.4f} s per batch ({100 * t / rows['full']['wall_s']:.2f} % of a full episode)",
+            f"{'reset':>12}: {t:.4f} s per batch "
+            f"({100 * t / rows['full']['wall_s']:.2f} % of a full episode)",
             flush=True,
         )
     record("physics", physics_only(env, ctrl_steps * cfg.substeps), states)

@@ -23,7 +23,8 @@ def table(run: Path) -> str:
             if f"median_return{suffix}" not in r:
                 continue
             cells = [
-                f"{r[f'median_return{suffix}'][t]:.2f} -> {r[f'median_return{suffix}_reevaluated'][t]:.2f} "
+                f"{r[f'median_return{suffix}'][t]:.2f} -> "
+                f"{r[f'median_return{suffix}_reevaluated'][t]:.2f} "
                 f"({r[f'gap{suffix}'][t]:+.2f})"
                 for t in TYPES
             ]

@@ -96,7 +96,10 @@ def test_the_scene_changed_looks_not_physics():
 
 
 def test_gl_backend_is_chosen_before_mujoco_and_a_user_choice_wins():
-    code = "import os, eetg_jax, eetg_jax.envs.a1.env; print(os.environ['MUJOCO_GL'], os.environ.get('PYOPENGL_PLATFORM'))"
+    code = (
+        "import os, eetg_jax, eetg_jax.envs.a1.env; "
+        "print(os.environ['MUJOCO_GL'], os.environ.get('PYOPENGL_PLATFORM'))"
+    )
     base = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     auto = subprocess.run(
         [sys.executable, "-c", code], env=base, capture_output=True, text=True, check=True

@@ -47,21 +47,38 @@ padded = sharded(*first5((genotypes, tasks, keys, cells)))  # 5 worlds padded to
 def fake(genotypes, tasks, keys, cells, params):
     w, scale = params
     v = genotypes.sum(1) + w.sum(1) * scale + tasks.param
-    return R.RolloutResult(ret=v, distance_x=2 * v, mean_vx=v, fell=v > 0, nan=v < -1e9,
-                           steps=cells, terms={"a": v}, obs=jnp.stack([v, -v, v], 0)[..., None],
-                           obs_mask=jnp.ones((3, v.shape[0])))
+    return R.RolloutResult(
+        ret=v,
+        distance_x=2 * v,
+        mean_vx=v,
+        fell=v > 0,
+        nan=v < -1e9,
+        steps=cells,
+        terms={"a": v},
+        obs=jnp.stack([v, -v, v], 0)[..., None],
+        obs_mask=jnp.ones((3, v.shape[0])),
+    )
 
 
 params = (jnp.arange(5 * 3.0).reshape(5, 3), jnp.float32(0.5))
 f1 = fake(*first5((genotypes, tasks, keys, cells)), params)
-f2 = sharding.shard_rollout(fake, mesh, params_axis=(0, None))(*first5((genotypes, tasks, keys, cells)), params)
-print("RESULT " + json.dumps({
-    "devices": jax.device_count(),
-    "sharded_over": len(two.ret.sharding.device_set),
-    "one": summary(one), "two": summary(two), "padded": summary(padded),
-    "fake_one": [np.asarray(f1.ret).tolist(), np.asarray(f1.obs).tolist()],
-    "fake_two": [np.asarray(f2.ret).tolist(), np.asarray(f2.obs).tolist()],
-}))
+f2 = sharding.shard_rollout(fake, mesh, params_axis=(0, None))(
+    *first5((genotypes, tasks, keys, cells)), params
+)
+print(
+    "RESULT "
+    + json.dumps(
+        {
+            "devices": jax.device_count(),
+            "sharded_over": len(two.ret.sharding.device_set),
+            "one": summary(one),
+            "two": summary(two),
+            "padded": summary(padded),
+            "fake_one": [np.asarray(f1.ret).tolist(), np.asarray(f1.obs).tolist()],
+            "fake_two": [np.asarray(f2.ret).tolist(), np.asarray(f2.obs).tolist()],
+        }
+    )
+)
 """
 
 
@@ -137,8 +154,15 @@ from eetg_jax import qd
 from eetg_jax.algorithms import base, eetg
 from eetg_jax.config import EnvConfig
 
-cfg = eetg.EETGConfig(env=EnvConfig(episode_seconds=0.25), me=qd.MEConfig(batch_size=8, qd_offset=-100.0),
-                      ars=base.ars_config(2), tg_episodes=8 + 2 * 8, policy_episodes=2 * 4, me_chunk=2, ars_chunk=2)
+cfg = eetg.EETGConfig(
+    env=EnvConfig(episode_seconds=0.25),
+    me=qd.MEConfig(batch_size=8, qd_offset=-100.0),
+    ars=base.ars_config(2),
+    tg_episodes=8 + 2 * 8,
+    policy_episodes=2 * 4,
+    me_chunk=2,
+    ars_chunk=2,
+)
 out = {"devices": jax.device_count()}
 for n in (1, 2):
     c = dataclasses.replace(cfg, num_devices=n)
@@ -147,9 +171,11 @@ for n in (1, 2):
     for i, phase in enumerate(eetg.make_phases(c, p)):
         carry = phase.start(jax.random.key(10 + i), carry)
         carry, _ = phase.chunk(jax.random.key(20 + i), carry)
-    out[n] = {"fitness": np.nan_to_num(np.asarray(carry.me.repertoire.fitnesses), neginf=-1e9).tolist(),
-              "genotypes": np.asarray(carry.me.repertoire.genotypes).tolist(),
-              "params": np.asarray(carry.ars.policy_params).tolist()}
+    out[n] = {
+        "fitness": np.nan_to_num(np.asarray(carry.me.repertoire.fitnesses), neginf=-1e9).tolist(),
+        "genotypes": np.asarray(carry.me.repertoire.genotypes).tolist(),
+        "params": np.asarray(carry.ars.policy_params).tolist(),
+    }
 try:
     eetg.build(dataclasses.replace(cfg, num_devices=2, me=qd.MEConfig(batch_size=7)))
     out["error"] = None
@@ -197,10 +223,24 @@ from eetg_jax.algorithms import registry
 # iterations of 4 rollouts. At most 80 worlds a device: above ~100 the CPU backend's
 # batched Cholesky (MJX solver) waits for its 2-thread pool, held by both devices, forever.
 TINY = {
-    "pmtg_ind": ("policy_episodes=160", "ars.num_directions=1", "ars.top_directions=1", "ars_chunk=1",
-                 "eval_replications=1", "eval_batch=80"),
-    "cmaes_pmtg_enc": ("tg_episodes=16", "policy_episodes=8", "cma.population_size=4", "cma.cells_per_candidate=2",
-                       "cma_chunk=2", "ars.num_directions=2", "ars.top_directions=1", "ars_chunk=2"),
+    "pmtg_ind": (
+        "policy_episodes=160",
+        "ars.num_directions=1",
+        "ars.top_directions=1",
+        "ars_chunk=1",
+        "eval_replications=1",
+        "eval_batch=80",
+    ),
+    "cmaes_pmtg_enc": (
+        "tg_episodes=16",
+        "policy_episodes=8",
+        "cma.population_size=4",
+        "cma.cells_per_candidate=2",
+        "cma_chunk=2",
+        "ars.num_directions=2",
+        "ars.top_directions=1",
+        "ars_chunk=2",
+    ),
 }
 root = sys.argv[1]
 out, cfgs = {"devices": jax.device_count()}, {}
@@ -208,11 +248,16 @@ for name, sets in TINY.items():
     for n in (1, 2):
         sets_n = ("env.episode_seconds=0.25", f"num_devices={n}") + sets  # as --set on the CLI
         cfg = cfgs[name, n] = driver.resolve_config(name, "small", overrides=sets_n)
-        carry = driver.run_algorithm(name, cfg, f"{root}/{name}-{n}", progress=False, evaluate=False)["state"]
+        carry = driver.run_algorithm(
+            name, cfg, f"{root}/{name}-{n}", progress=False, evaluate=False
+        )["state"]
         ars = carry.ars
-        out[f"{name}/{n}"] = {"tg": np.asarray(carry.tg).tolist(), "params": np.asarray(ars.policy_params).tolist(),
-                              "obs_mean": np.asarray(ars.normalizer.mean).tolist(),
-                              "sharded_over": len(ars.policy_params.sharding.device_set)}
+        out[f"{name}/{n}"] = {
+            "tg": np.asarray(carry.tg).tolist(),
+            "params": np.asarray(ars.policy_params).tolist(),
+            "obs_mean": np.asarray(ars.normalizer.mean).tolist(),
+            "sharded_over": len(ars.policy_params.sharding.device_set),
+        }
         if hasattr(carry, "cma"):
             out[f"{name}/{n}"]["cma_mean"] = np.asarray(carry.cma.mean).tolist()
 # The 2-device run's checkpoint deployed as its config says (2 devices), then on one.
@@ -222,8 +267,10 @@ out["eval/2"] = np.load(f"{run}/evaluation.npz")["returns"].tolist()
 driver.evaluate_run(run, cfg=dataclasses.replace(cfgs["pmtg_ind", 2], num_devices=1))
 out["eval/1"] = np.load(f"{run}/evaluation.npz")["returns"].tolist()
 errors = []
-for name, sets in (("cmaes_pmtg_ind", ("num_devices=2",)),  # 80 cells x 3 candidates split, 3 would not
-                   ("cmaes_pmtg_enc", ("num_devices=2", "cma.population_size=3", "cma.cells_per_candidate=3"))):
+for name, sets in (
+    ("cmaes_pmtg_ind", ("num_devices=2",)),  # 80 cells x 3 candidates split, 3 would not
+    ("cmaes_pmtg_enc", ("num_devices=2", "cma.population_size=3", "cma.cells_per_candidate=3")),
+):
     try:
         registry.ALGORITHMS[name].build(driver.resolve_config(name, "small", overrides=sets))
         errors.append(None)
@@ -266,14 +313,14 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
     assert two["tg"] == one["tg"]
     for k in ("params", "obs_mean"):
         _close_in_most_cells(two[k], one[k], err=k)
-    _close_in_most_cells(
-        out["eval/2"], out["eval/1"], err="evaluation"
-    )  # same checkpoint, 2 vs 1 devices
-    assert [one["sharded_over"], two["sharded_over"], out["cmaes_pmtg_enc/2"]["sharded_over"]] == [
-        1,
-        2,
-        2,
+    # The same checkpoint, 2 vs 1 devices.
+    _close_in_most_cells(out["eval/2"], out["eval/1"], err="evaluation")
+    sharded_over = [
+        one["sharded_over"],
+        two["sharded_over"],
+        out["cmaes_pmtg_enc/2"]["sharded_over"],
     ]
+    assert sharded_over == [1, 2, 2]
     assert out["errors"] == [
         None,
         "num_devices=2 must divide cma.population_size x cma.cells_per_candidate (9)",
@@ -281,7 +328,8 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
 
 
 def _close_in_most_cells(a, b, err, tol=1e-3, allowed=4):
-    """Rows (cells) of a and b equal to tol (relative, and absolute 1e-4), but for at most ``allowed``."""
+    """Rows (cells) of a and b equal to tol (relative, and absolute 1e-4), but for at most
+    ``allowed``."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     ok = np.all(np.abs(a - b) <= 1e-4 + tol * np.abs(b), axis=tuple(range(1, a.ndim)))
     assert ok.sum() >= len(ok) - allowed, f"{err}: cells {np.where(~ok)[0].tolist()} differ"

@@ -56,7 +56,8 @@ def require_gl() -> str:
         other = "egl" if gl == "osmesa" else "osmesa"
         raise GLUnavailableError(
             f"rendering with MUJOCO_GL={gl} needs lib{lib}, which is not installed: "
-            f"apt-get install {package} (or set MUJOCO_GL={other} and install {GL_LIBRARIES[other][1]})"
+            f"apt-get install {package} "
+            f"(or set MUJOCO_GL={other} and install {GL_LIBRARIES[other][1]})"
         )
     return gl
 

@@ -1,10 +1,11 @@
 """Throughput and contact-solver benchmark: MJX (batched, jitted) against MuJoCo C.
 
-``python -m eetg_jax bench --help`` (the command line is cli/bench.py). Four measurements, all on the same A1 model:
+``python -m eetg_jax bench --help`` (the command line is cli/bench.py). Four measurements,
+all on the same A1 model:
 
 1. **Rollouts** (``rollout.make_rollout``) for each backend (``--backends``: MJX, and the
-   MuJoCo C backend of ``rollout_c.py`` on ``env.c_threads`` threads) and batch size: TG-only worlds and
-   worlds under the residual MLP (one random parameter vector per world). Every world
+   MuJoCo C backend of ``rollout_c.py`` on ``env.c_threads`` threads) and batch size: TG-only
+   worlds and worlds under the residual MLP (one random parameter vector per world). Every world
    has its own cell drawn over the whole 4 x 20 grid with parameter noise, so every
    world carries its own heightfield. Timed after an explicit compile (reported
    separately) and one warm-up call, with ``jax.block_until_ready``.

@@ -94,7 +94,8 @@ def _tally_claim(key, text, returns, winners, losers) -> Claim:
         key,
         text,
         "agrees" if wins > losses else "disagrees",
-        f"{wins} wins against {losses} losses over {len(res)} pairs x 4 types (must be more wins): {parts}",
+        f"{wins} wins against {losses} losses over {len(res)} pairs x 4 types "
+        f"(must be more wins): {parts}",
     )
 
 
@@ -117,7 +118,10 @@ def decide(returns: dict[str, np.ndarray], episodes: dict[str, int]) -> list[Cla
             list(SINGLE_TG),
         ),
     ]
-    text_c = "EETG reaches CMAES-PMTG (Ind.) within noise on >= 3 of 4 types with about a fifth of its episodes"
+    text_c = (
+        "EETG reaches CMAES-PMTG (Ind.) within noise on >= 3 of 4 types "
+        "with about a fifth of its episodes"
+    )
     if "eetg" in returns and "cmaes_pmtg_ind" in returns:
         res = compare(returns, "eetg", "cmaes_pmtg_ind")
         reached = sum(r != "loss" for r in res)
@@ -173,7 +177,8 @@ def to_markdown(
     seed_txt = ", ".join(f"{k} {v}" for k, v in sorted(seeds.items()))
     lines = [
         head + (f", card {device}" if device else "") + f"; seeds per algorithm: {seed_txt}.",
-        "Tests: 95 % bootstrap intervals of median differences per type over cells x replications x seeds.",
+        "Tests: 95 % bootstrap intervals of median differences per type "
+        "over cells x replications x seeds.",
         "",
         "| claim | verdict | detail |",
         "|---|---|---|",

@@ -61,7 +61,8 @@ def check_ranges(cfg: Any, prefix: str, ranges: dict[str, Range]) -> None:
             if not ok or not rng.holds(float(v)):
                 kind = "integers" if integer else "numbers"
                 raise ValueError(
-                    f"config key {prefix}{name}={value!r} out of range; allowed: {kind} {rng.describe()}"
+                    f"config key {prefix}{name}={value!r} out of range; "
+                    f"allowed: {kind} {rng.describe()}"
                 )
 
 
@@ -211,9 +212,9 @@ class EnvConfig:
             and self.ctrl_dt <= self.episode_seconds <= MAX_EPISODE_SECONDS
         ):
             raise ValueError(
-                f"episode length {self.episode_seconds!r} s (env.episode_seconds, --seconds) out of "
-                f"range; allowed: {self.ctrl_dt:.4g}..{MAX_EPISODE_SECONDS:g} s (one control step "
-                f"to {MAX_EPISODE_SECONDS / 60:g} minutes)"
+                f"episode length {self.episode_seconds!r} s (env.episode_seconds, --seconds) "
+                f"out of range; allowed: {self.ctrl_dt:.4g}..{MAX_EPISODE_SECONDS:g} s "
+                f"(one control step to {MAX_EPISODE_SECONDS / 60:g} minutes)"
             )
 
     @property

@@ -206,8 +206,8 @@ def load_run_config(run_path: Path):
     name = saved.pop("algorithm", None)
     if name not in ALGORITHMS:
         raise ValueError(
-            f"{path}: algorithm {name!r} is not one of {', '.join(ALGORITHMS)}; the file is damaged "
-            "or from another program"
+            f"{path}: algorithm {name!r} is not one of {', '.join(ALGORITHMS)}; "
+            "the file is damaged or from another program"
         )
     try:
         return name, cfgmod.from_dict(ALGORITHMS[name].config_cls, saved)

@@ -27,9 +27,10 @@ class Deployment:
 
     ``evaluate(key, genotypes [80, 5], policy_params=None, per_cell=False)`` returns
     returns [80, R]; with ``extras=True`` a dict of returns, distance_x (m walked along
-    +x) and fell (0/1), each [80, R]. policy_params is ``(flat [P] or [80, P], normalizer)``; per_cell
-    selects one parameter vector per cell (Ind. baselines). With ``num_devices > 1``
-    each batch is spread over that many local devices (padded to a multiple of them).
+    +x) and fell (0/1), each [80, R]. policy_params is ``(flat [P] or [80, P],
+    normalizer)``; per_cell selects one parameter vector per cell (Ind. baselines). With
+    ``num_devices > 1`` each batch is spread over that many local devices (padded to a multiple
+    of them).
     """
 
     def __init__(

@@ -91,7 +91,8 @@ class RunDir:
             )
         if self.path.exists() and any(self.path.iterdir()) and not resume:
             raise FileExistsError(
-                f"run directory {self.path} already exists; use --resume to continue it or --run-dir for a new one"
+                f"run directory {self.path} already exists; "
+                "use --resume to continue it or --run-dir for a new one"
             )
         if resume and not (self.path / "checkpoints").exists():
             raise FileNotFoundError(f"no checkpoint to resume in {self.path / 'checkpoints'}")
@@ -146,7 +147,8 @@ class RunDir:
                 reason = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
                 self._set_aside(step)
                 sys.stderr.write(
-                    f"warning: checkpoint {step} in {self.path / 'checkpoints'} is unusable ({reason}); "
+                    f"warning: checkpoint {step} in {self.path / 'checkpoints'} "
+                    f"is unusable ({reason}); "
                     f"moved to unusable_checkpoints/, "
                     + ("resuming from the one before\n" if step != steps[-1] else "none left\n")
                 )
@@ -186,7 +188,8 @@ class Progress:
         frac = min(done / max(self.total, 1), 1.0)
         bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
         sys.stderr.write(
-            f"\r[{bar}] {phase:<11} {done:>9}/{self.total} episodes  {rate:8.1f} ep/s  best {best:8.3f}"
+            f"\r[{bar}] {phase:<11} {done:>9}/{self.total} episodes  "
+            f"{rate:8.1f} ep/s  best {best:8.3f}"
         )
         sys.stderr.flush()
 

@@ -119,7 +119,8 @@ def device_mesh(num_devices: int, sizes: dict[str, int], cells: int = 1) -> Mesh
     bad = {k: v for k, v in sizes.items() if v % num_devices}
     if bad:
         raise ValueError(
-            f"num_devices={num_devices} must divide {', '.join(f'{k} ({v})' for k, v in bad.items())}"
+            f"num_devices={num_devices} must divide "
+            f"{', '.join(f'{k} ({v})' for k, v in bad.items())}"
         )
     if cells == 1:
         return Mesh(devices, (AXIS,))

@@ -25,8 +25,9 @@ def parser() -> argparse.ArgumentParser:
     p = Parser(
         prog="eetg_jax adapt",
         description=(
-            "Intelligent Trial and Error over a finished EETG run's repertoire: the 80 x 80 transfer map "
-            "(RUN_DIR/transfer.npz, transfer.png), then GP-UCB trial and error on unseen noisy environments "
+            "Intelligent Trial and Error over a finished EETG run's repertoire: "
+            "the 80 x 80 transfer map (RUN_DIR/transfer.npz, transfer.png), "
+            "then GP-UCB trial and error on unseen noisy environments "
             "against the cell oracle, type oracle, best-on-average and random elites "
             "(RUN_DIR/adaptation.{md,csv,png})."
         ),
@@ -79,14 +80,16 @@ def parser() -> argparse.ArgumentParser:
         "--cells-per-type",
         type=positive_int("--cells-per-type"),
         default=terrain.NUM_VARIANTS,
-        help="a cheaper study: the transfer map over this many random cells per type (plus each elite "
-        "in its own cell) and the unseen environments in as many other random cells per type "
+        help="a cheaper study: the transfer map over this many random cells per type "
+        "(plus each elite in its own cell) and the unseen environments "
+        "in as many other random cells per type "
         f"(default {terrain.NUM_VARIANTS}: the full 80 x 80 map, every cell)",
     )
     p.add_argument(
         "--no-open-loop",
         action="store_true",
-        help="skip the open-loop half of the transfer map (halves its cost; trial and error uses the policy)",
+        help="skip the open-loop half of the transfer map "
+        "(halves its cost; trial and error uses the policy)",
     )
     return p
 

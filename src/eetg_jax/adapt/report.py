@@ -51,8 +51,9 @@ def markdown(pct: dict, info: dict, ks=(1, 2, 3, 5, 10)) -> str:
         f"# Trial and error on unseen environments ({info['run']})",
         "",
         f"{info['envs']} unseen worlds ({_worlds(info)}, noisy parameter, fresh "
-        f"terrain), up to {n} trials (one episode each); prior `{info['prior']}`, transfer map over "
-        f"{info.get('map_cells', terrain.NUM_CELLS)} cells with {info['replications']} replication(s); "
+        f"terrain), up to {n} trials (one episode each); prior `{info['prior']}`, "
+        f"transfer map over {info.get('map_cells', terrain.NUM_CELLS)} cells "
+        f"with {info['replications']} replication(s); "
         f"{info['device']}.",
         "",
         "% of the cell oracle's median return, per type (ITE and random: best after k trials).",

@@ -59,7 +59,8 @@ def load_repertoire(run_dir) -> Repertoire:
     name, cfg = driver.load_run_config(path)
     if name not in GRID_ALGORITHMS:
         raise ValueError(
-            f"{path} is a {name!r} run; adaptation needs a grid of elites ({', '.join(GRID_ALGORITHMS)})"
+            f"{path} is a {name!r} run; "
+            f"adaptation needs a grid of elites ({', '.join(GRID_ALGORITHMS)})"
         )
     pieces = driver.ALGORITHMS[name].build(cfg)
     state = driver.restore_state(path, cfg, pieces, name)

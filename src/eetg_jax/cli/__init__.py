@@ -30,7 +30,10 @@ _HELP = {
     "baselines": "run the baselines and ablations of Table I",
     "evaluate": "evaluate a finished run with the paper's protocol",
     "table": "evaluate every finished run and write results/table1.{md,csv} and figures",
-    "adapt": "transfer map + Intelligent Trial and Error of a finished EETG run (adaptation.{md,csv,png})",
+    "adapt": (
+        "transfer map + Intelligent Trial and Error of a finished EETG run "
+        "(adaptation.{md,csv,png})"
+    ),
 }
 COMMANDS = {name: _HELP[name] for name in _MODULES}
 

@@ -16,7 +16,8 @@ def main(argv):
     p = Parser(
         prog="eetg_jax baselines",
         description=(
-            "Train the algorithms of Table I (each into <runs-root>/<algo>-<config>-s<seed>/), resumable. "
+            "Train the algorithms of Table I "
+            "(each into <runs-root>/<algo>-<config>-s<seed>/), resumable. "
             f"Small default: --budget-scale {small} (2 s episodes; PMTG/CMAES-PMTG Ind. use "
             "per-cell ARS with N=2, b=1 and CMA-ES (Ind.) 3 candidates per cell)."
         ),
@@ -53,7 +54,8 @@ def main(argv):
             continue
         resume = args.resume and (run_dir / "checkpoints").exists()
         print(
-            f"{name} ({args.config}, TG {cfg.tg_episodes} + policy {cfg.policy_episodes} episodes) -> {run_dir}"
+            f"{name} ({args.config}, TG {cfg.tg_episodes} + policy {cfg.policy_episodes} "
+            f"episodes) -> {run_dir}"
         )
         s = driver.run_algorithm(
             name,
@@ -66,7 +68,8 @@ def main(argv):
         )
         if "stopped_after" in s:
             print(
-                f"{name}: stopped after {s['stopped_after']} chunks (--max-minutes); continue with --resume"
+                f"{name}: stopped after {s['stopped_after']} chunks (--max-minutes); "
+                "continue with --resume"
             )
             continue
         print(

@@ -72,7 +72,8 @@ def run_dir_arg(s: str) -> str:
 
 
 def out_file(name: str, suffixes: tuple[str, ...]):
-    """argparse type of an output file: a known suffix, in an existing directory, not a directory."""
+    """argparse type of an output file: a known suffix, in an existing directory, not a
+    directory."""
 
     def parse(s: str) -> str:
         p = Path(s)

@@ -27,8 +27,9 @@ def main(argv):
 
     (me_n, me_k), (ars_n, ars_k) = cfg.me_plan(), cfg.ars_plan()
     print(
-        f"EETG ({args.config}) on {jax.devices()[0].device_kind}: MAP-Elites {me_n}x{me_k} steps of "
-        f"{cfg.me.batch_size}, ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}"
+        f"EETG ({args.config}) on {jax.devices()[0].device_kind}: "
+        f"MAP-Elites {me_n}x{me_k} steps of {cfg.me.batch_size}, "
+        f"ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}"
     )
     s = driver.run_algorithm(
         "eetg",
@@ -74,9 +75,10 @@ def figures_line(s: dict) -> str:
     """Issue 13 item 7's three figures from a grid run's summary."""
     w, b = s["elite_walk"], s["policy_beats_tg"]
     return (
-        f"Elites rolled out {w['seconds']:g} s in their own cells: {w['walking_non_beam']}/{w['non_beam']} "
-        f"non-beam cells walk >= {w['min_distance']} m (target 40), {w['beams_stayed_on']}/{w['beams']} beams "
-        f"stayed on (target 10); the policy's median beats the elite TG alone on {b['types_beaten']}/"
+        f"Elites rolled out {w['seconds']:g} s in their own cells: "
+        f"{w['walking_non_beam']}/{w['non_beam']} non-beam cells walk >= {w['min_distance']} m "
+        f"(target 40), {w['beams_stayed_on']}/{w['beams']} beams stayed on (target 10); "
+        f"the policy's median beats the elite TG alone on {b['types_beaten']}/"
         f"{b['types']} types"
         + "".join(f", not on {t}" for t, v in b["beats"].items() if not v)
         + "."

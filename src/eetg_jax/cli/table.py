@@ -12,9 +12,10 @@ def main(argv):
         prog="eetg_jax table",
         description=(
             "Evaluate every finished run under --runs-root lacking an evaluation, then write "
-            "results/table1.{md,csv}, results/claims.{md,json} (the paper's four claims decided from "
-            "the numbers), results/fig3.png, results/fig4.png and results/fig_walk.png (distance walked and fall "
-            "rate per cell under evaluation, per algorithm)."
+            "results/table1.{md,csv}, results/claims.{md,json} "
+            "(the paper's four claims decided from the numbers), "
+            "results/fig3.png, results/fig4.png and results/fig_walk.png "
+            "(distance walked and fall rate per cell under evaluation, per algorithm)."
         ),
     )
     p.add_argument("--runs-root", default="runs")

@@ -100,7 +100,8 @@ class A1Env:
         self.mj_model = load_mj_model(config)
         if abs(self.mj_model.opt.timestep * config.substeps - config.ctrl_dt) > 1e-6:
             raise ValueError(
-                f"timestep {self.mj_model.opt.timestep} x substeps {config.substeps} != ctrl_dt {config.ctrl_dt}"
+                f"timestep {self.mj_model.opt.timestep} x substeps {config.substeps} "
+                f"!= ctrl_dt {config.ctrl_dt}"
             )
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         self._data0 = mjx.make_data(self.mjx_model)
