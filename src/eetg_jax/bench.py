@@ -146,7 +146,7 @@ def bench_rollout(env: A1Env, mode: str, batch: int, args) -> dict[str, Any]:
 # ---------------------------------------------------------- MuJoCo C reference
 def c_reference(env: A1Env, args) -> dict[str, Any]:
     """MuJoCo C, one thread, one world; times only the mj_step + PD loop."""
-    import mujoco
+    import mujoco  # compiled, no type stubs: hence the pyright ignores below
 
     cfg = env.config
     task, nominal = terrain.spec_task(args.c_env)
@@ -156,14 +156,14 @@ def c_reference(env: A1Env, args) -> dict[str, Any]:
     targets = np.asarray(_tg_joint_targets(env, genotype, state.phase, cfg.episode_steps))
     m = copy.copy(env.mj_model)  # a deep copy; env.mj_model keeps its heightfield
     m.hfield_data[:] = np.asarray(terrain.to_hfield_data(terrain.heights(task, key)))
-    d = mujoco.MjData(m)
+    d = mujoco.MjData(m)  # pyright: ignore[reportAttributeAccessIssue]
     kp, kd = np.tile(np.asarray(cfg.kp), 4), np.tile(np.asarray(cfg.kd), 4)
     qpos0 = np.asarray(state.data.qpos, np.float64)
     wall, steps, episodes, dist = 0.0, 0, 0, []
     while steps < args.c_min_steps or episodes == 0:
-        mujoco.mj_resetData(m, d)
+        mujoco.mj_resetData(m, d)  # pyright: ignore[reportAttributeAccessIssue]
         d.qpos[:] = qpos0
-        mujoco.mj_forward(m, d)
+        mujoco.mj_forward(m, d)  # pyright: ignore[reportAttributeAccessIssue]
         wall += _c_episode(m, d, targets, kp, kd, cfg.substeps)
         steps += targets.shape[0] * cfg.substeps
         episodes += 1
@@ -183,14 +183,14 @@ def c_reference(env: A1Env, args) -> dict[str, Any]:
 
 def _c_episode(m, d, targets: np.ndarray, kp: np.ndarray, kd: np.ndarray, substeps: int) -> float:
     """Runs one episode of precomputed joint targets; returns its wall time."""
-    import mujoco
+    import mujoco  # compiled, no type stubs: hence the pyright ignores below
 
     q, qd = d.qpos[NQ_BASE:], d.qvel[6:]  # views into MjData
     t0 = time.perf_counter()
     for q_target in targets:
         for _ in range(substeps):
             d.ctrl[:] = kp * (q_target - q) - kd * qd
-            mujoco.mj_step(m, d)
+            mujoco.mj_step(m, d)  # pyright: ignore[reportAttributeAccessIssue]
     return time.perf_counter() - t0
 
 
@@ -296,7 +296,7 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
     through = (foot < -args.fall_tol) | (trunk < 0.0)
     cls = np.arange(batch) % (3 if random_tgs else 2)
     types = np.asarray(inputs[1].env_type)
-    row = {"solver_iterations": iterations, "ls_iterations": cfg.ls_iterations}
+    row: dict[str, Any] = {"solver_iterations": iterations, "ls_iterations": cfg.ls_iterations}
     row.update(_rates(timing, batch, cfg.episode_steps, cfg.substeps))
     row.update(
         {
@@ -320,8 +320,8 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
 def _speedups(mjx_rows: list[dict], c_rows: list[dict]) -> dict[str, float]:
     """Per mode: best C backend steps/s over its batches / best MJX steps/s over its."""
 
-    def best(rows, m):
-        return max((r["steps_per_s"] for r in rows if r["mode"] == m), default=None)
+    def best(rows, m) -> float:  # m is in both row sets
+        return max(r["steps_per_s"] for r in rows if r["mode"] == m)
 
     modes = {r["mode"] for r in mjx_rows} & {r["mode"] for r in c_rows}
     return {m: best(c_rows, m) / best(mjx_rows, m) for m in sorted(modes)}
@@ -420,7 +420,8 @@ def environment_info() -> dict[str, Any]:
         "jax": jax.__version__,
         "mujoco": version("mujoco"),
         "mujoco_mjx": version("mujoco-mjx"),
-        "compile_cache_dir": jax.config.jax_compilation_cache_dir,
+        # jax documents this attribute read; its Config type does not declare the flags.
+        "compile_cache_dir": jax.config.jax_compilation_cache_dir,  # pyright: ignore[reportAttributeAccessIssue]
     }
 
 

@@ -8,9 +8,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Any, NamedTuple, TypeVar
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")  # the configs are dataclasses
 
 
 class Range(NamedTuple):
@@ -234,18 +237,15 @@ def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
         if k not in fields:
             raise KeyError(f"unknown config key {where}{k!r}; allowed: {', '.join(sorted(fields))}")
         default = getattr(cls(), k)
-        if (
-            dataclasses.is_dataclass(default)
-            and isinstance(v, str)
-            and hasattr(type(default), "presets")
-        ):
-            named = type(default).presets()
+        presets = getattr(type(default), "presets", None)
+        if dataclasses.is_dataclass(default) and isinstance(v, str) and presets is not None:
+            named = presets()
             if v not in named:
                 raise ValueError(
                     f"config key {where}{k}: unknown preset {v!r}; allowed: {', '.join(named)}"
                 )
             v = named[v]
-        if dataclasses.is_dataclass(default):
+        if dataclasses.is_dataclass(default) and not isinstance(default, type):  # a nested config
             if not isinstance(v, dict):
                 raise ValueError(f"config key {where}{k} must be a mapping")
             v = _build(type(default), v, f"{where}{k}.")

@@ -48,7 +48,7 @@ def resolve_config(
 
 def planned_episodes(phases: list[Phase]) -> dict[str, int]:
     """Episodes the phases will spend, by kind."""
-    out = dict.fromkeys(PHASE_KINDS, 0)
+    out: dict[str, int] = dict.fromkeys(PHASE_KINDS, 0)
     for p in phases:
         out[p.kind] += p.planned_evaluations
     return out
@@ -58,7 +58,7 @@ def spent_episodes(rows: list[dict], phases: list[Phase]) -> dict[str, int]:
     """Episodes actually counted by the chunks (history rows), by kind; a phase start's
     episodes (the random ME initialisation) count with its first chunk."""
     kind = {p.name: p.kind for p in phases}
-    out = dict.fromkeys(PHASE_KINDS, 0)
+    out: dict[str, int] = dict.fromkeys(PHASE_KINDS, 0)
     prev = 0
     for r in rows:
         out[kind[str(r["phase"])]] += int(r["evaluations"]) - prev

@@ -60,6 +60,7 @@ def make_policy_network(
         return ravel_pytree(module.init(key, dummy_obs))[0]
 
     def apply(flat_params: jax.Array, normalized_obs: jax.Array) -> jax.Array:
-        return module.apply(unravel(flat_params), normalized_obs)
+        # flax types apply's result for the mutable= case too; without it, it is the output.
+        return module.apply(unravel(flat_params), normalized_obs)  # pyright: ignore[reportReturnType]
 
     return PolicyNetwork(init=init, apply=apply, num_params=int(template.size))

@@ -84,7 +84,7 @@ def render_rollout(
     check_output(out, fps, width, height)
     require_gl()  # MUJOCO_GL itself was chosen when eetg_jax was imported (_setup.py)
     import imageio.v2 as imageio
-    import mujoco
+    import mujoco  # compiled, no type stubs: hence the pyright ignores below
 
     task = jax.tree.map(lambda a: a[0], tasks)
     qpos, done, hfield = trajectory(
@@ -94,15 +94,15 @@ def render_rollout(
     m.hfield_data[:] = hfield
     m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
     m.vis.global_.offheight = max(m.vis.global_.offheight, height)
-    d = mujoco.MjData(m)
+    d = mujoco.MjData(m)  # pyright: ignore[reportAttributeAccessIssue]
     stride = max(1, round(1.0 / (fps * env.config.ctrl_dt)))
-    cam = mujoco.MjvCamera()
+    cam = mujoco.MjvCamera()  # pyright: ignore[reportAttributeAccessIssue]
     cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 135.0
     frames = []
     with mujoco.Renderer(m, height=height, width=width) as r:
         for t in range(0, len(qpos), stride):
             d.qpos[:] = qpos[t]
-            mujoco.mj_forward(m, d)
+            mujoco.mj_forward(m, d)  # pyright: ignore[reportAttributeAccessIssue]
             cam.lookat[:] = d.qpos[:3]
             r.update_scene(d, camera=cam)
             frames.append(r.render())

@@ -118,6 +118,7 @@ def make_rollout(
     def rollout(genotypes, tasks, keys, cells, policy_params=None):
         res = batched(genotypes, tasks, keys, cells, policy_params)
         if keep_obs:
+            assert res.obs is not None and res.obs_mask is not None  # kept by _episode
             res = res._replace(
                 obs=jnp.swapaxes(res.obs, 0, 1), obs_mask=jnp.swapaxes(res.obs_mask, 0, 1)
             )

@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import mujoco
+import mujoco  # compiled, no type stubs: hence the pyright ignores below
 import mujoco.rollout
 import numpy as np
 
@@ -56,22 +56,22 @@ class QData(NamedTuple):
     qvel: jax.Array
 
 
-def load_c_model(config: EnvConfig) -> mujoco.MjModel:
+def load_c_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[reportAttributeAccessIssue]
     """The env's model with the PD law as position actuators (see the module docstring)
     and one actuatorfrc sensor per joint; solver settings from the config."""
-    spec = mujoco.MjSpec.from_file(str(MODELS_DIR / config.model_xml))
+    spec = mujoco.MjSpec.from_file(str(MODELS_DIR / config.model_xml))  # pyright: ignore[reportAttributeAccessIssue]
     kp, kd = np.tile(config.kp, 4), np.tile(config.kd, 4)
     for i, act in enumerate(spec.actuators):
-        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED  # pyright: ignore[reportAttributeAccessIssue]
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE  # pyright: ignore[reportAttributeAccessIssue]
         act.gainprm = [kp[i]] + [0.0] * 9
         act.biasprm = [0.0, -kp[i], -kd[i]] + [0.0] * 7
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE  # pyright: ignore[reportAttributeAccessIssue]
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE  # pyright: ignore[reportAttributeAccessIssue]
         act.forcerange = [-TORQUE_LIMIT, TORQUE_LIMIT]
         spec.add_sensor(
-            type=mujoco.mjtSensor.mjSENS_ACTUATORFRC,
-            objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,
+            type=mujoco.mjtSensor.mjSENS_ACTUATORFRC,  # pyright: ignore[reportAttributeAccessIssue]
+            objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,  # pyright: ignore[reportAttributeAccessIssue]
             objname=act.name,
         )
     m = spec.compile()
@@ -95,16 +95,19 @@ class CPhysics:
         self.config = config
         self.base = load_c_model(config)
         self.nthread = default_threads(config)
-        self.models: list[mujoco.MjModel] = []
+        self.models: list[mujoco.MjModel] = []  # pyright: ignore[reportAttributeAccessIssue]
         self.fingerprints = np.zeros((0,), np.float64)
-        self.datas = [mujoco.MjData(self.base) for _ in range(max(1, self.nthread))]
+        self.datas = [mujoco.MjData(self.base) for _ in range(max(1, self.nthread))]  # pyright: ignore[reportAttributeAccessIssue]
         self.pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
         self.lock = threading.Lock()
-        template = mujoco.MjData(self.base)
-        self.nstate = mujoco.mj_stateSize(self.base, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        template = mujoco.MjData(self.base)  # pyright: ignore[reportAttributeAccessIssue]
+        self.nstate = mujoco.mj_stateSize(self.base, mujoco.mjtState.mjSTATE_FULLPHYSICS)  # pyright: ignore[reportAttributeAccessIssue]
         self.state_template = np.empty(self.nstate)
-        mujoco.mj_getState(
-            self.base, template, self.state_template, mujoco.mjtState.mjSTATE_FULLPHYSICS
+        mujoco.mj_getState(  # pyright: ignore[reportAttributeAccessIssue]
+            self.base,
+            template,
+            self.state_template,
+            mujoco.mjtState.mjSTATE_FULLPHYSICS,  # pyright: ignore[reportAttributeAccessIssue]
         )
 
     def _load_terrain(self, hfields: np.ndarray, fingerprints: np.ndarray):
@@ -136,6 +139,7 @@ class CPhysics:
                 np.ascontiguousarray(ctrl[:, a : a + C_CALL_STEPS]),
                 initial_warmstart=warm,
             )
+            st, se = np.asarray(st), np.asarray(se)  # arrays; mujoco types them ArrayLike | None
             states.append(st)
             sens.append(se)
             state = np.ascontiguousarray(st[:, -1])
@@ -404,6 +408,7 @@ def make_rollout(
             s, ret, jnp.swapaxes(xs, 0, 1), jnp.swapaxes(alive, 0, 1), x0, out_b
         )
         if keep_obs:
+            assert out is not None  # the scans returned (obs, alive) per step
             res = res._replace(obs=out[0], obs_mask=out[1])
         return res
 

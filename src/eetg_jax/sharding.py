@@ -54,7 +54,7 @@ def init_distributed() -> bool:
       ValueError: if only some of the variables are set, or they are malformed.
     """
     names = ("EETG_COORDINATOR", "EETG_NUM_PROCESSES", "EETG_PROCESS_ID")
-    values = {n: os.environ.get(n) for n in names}
+    values = {n: os.environ.get(n, "") for n in names}
     if not any(values.values()):
         return False
     missing = [n for n, v in values.items() if not v]
@@ -75,7 +75,9 @@ def init_distributed() -> bool:
 
 
 def population_sharding(
-    num_devices: int | None = None, devices: Sequence[jax.Device] | None = None
+    # jax.Device is a plain assignment in jax/__init__.py, which pyright does not take as a type.
+    num_devices: int | None = None,
+    devices: Sequence[jax.Device] | None = None,  # pyright: ignore[reportInvalidTypeForm]
 ) -> tuple[Mesh, NamedSharding]:
     """A one-axis mesh ``("pop",)`` and the sharding of population-leading arrays.
 

@@ -161,7 +161,8 @@ def load_or_make_maps(
         prior_own=transfer.prior_mean(maps["policy"], "own", cells, own),
         prior_type=transfer.prior_mean(maps["policy"], "type", cells),
     )
-    np.savez(path, **maps)
+    # numpy's stub lets a ** key reach savez's allow_pickle; the keys here are map names.
+    np.savez(path, **maps)  # pyright: ignore[reportArgumentType]
     titles = {"policy": "with the run's policy", "open_loop": "TG alone (open loop)"}
     if full:  # the 80 x 80 picture
         report.plot_transfer(
@@ -240,7 +241,7 @@ def adapt(
     report.write_csv(pct, run / "adaptation.csv")
     (run / "adaptation.md").write_text(report.markdown(pct, info))
     report.plot_adaptation(pct, run / "adaptation.png")
-    np.savez(run / "adaptation.npz", cells=np.asarray(cells), **results)
+    np.savez(run / "adaptation.npz", cells=np.asarray(cells), **results)  # pyright: ignore[reportArgumentType]
     summary = {
         "gp": {
             "amplitude": amp,

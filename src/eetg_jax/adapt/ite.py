@@ -178,7 +178,7 @@ def ite_tell(
         std,
     )
     top = jnp.max(ucb(new, params, config))
-    new = new.replace(
+    new = new.replace(  # pyright: ignore[reportAttributeAccessIssue]  # flax adds replace at runtime, untyped
         stopped=(new.best_return - params.floor >= config.alpha * (top - params.floor))
         | (new.num_trials >= config.max_trials)
     )

@@ -36,9 +36,11 @@ class Player:
         )
 
     def rollout(self, with_policy: bool):
-        if with_policy and self._policy is None:
+        if not with_policy:
+            return self._open_loop
+        if self._policy is None:
             raise ValueError("this Player has no policy")
-        return self._policy if with_policy else self._open_loop
+        return self._policy
 
     def play(self, genotypes, tasks, keys, cells, policy_params: Any = None) -> jax.Array:
         ro = self.rollout(policy_params is not None)

@@ -136,10 +136,11 @@ class GridConfig:
         dynamics are in its generations: a silent run without one is a mistake). Checked
         on the final config (after --budget-scale and --set), before anything is written."""
         if self.me_plan()[0] == 0:
+            iterations = getattr(self, "iterations", None)  # EETG-ITR's K
             raise ValueError(
                 f"tg_episodes={self.tg_episodes} holds no MAP-Elites generation: it needs at least "
                 f"{self.me.num_init_cells} initial cells + me.batch_size={self.me.batch_size}"
-                + (f" per iteration x {self.iterations}" if hasattr(self, "iterations") else "")
+                + (f" per iteration x {iterations}" if iterations is not None else "")
                 + "; raise tg_episodes (or --budget-scale) or lower me.batch_size"
             )
 
@@ -157,7 +158,7 @@ class GridConfig:
 # docs/choices.md, "The small preset"): 5 s episodes (2 s barely pay walking over
 # standing), half the cells seeded at random (stepping stones of every type at once),
 # 32 generations of 32 with a 5x wider Iso noise, and an equal policy budget.
-GRID_SMALL = dict(
+GRID_SMALL: dict[str, Any] = dict(
     env=EnvConfig(episode_seconds=5.0),
     me=qd.MEConfig(
         batch_size=32, iso_sigma=0.05, line_sigma=0.1, init_fraction=0.5, qd_offset=-100.0
@@ -168,7 +169,7 @@ GRID_SMALL = dict(
 )
 
 # The paper preset of a grid run, over the small defaults.
-GRID_PAPER = dict(
+GRID_PAPER: dict[str, Any] = dict(
     env=EnvConfig(episode_seconds=5.0),
     me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
     # 8192 rollouts per ARS iteration: the H100 measured 1.4M physics steps/s at 2048

@@ -569,8 +569,10 @@ def deploy_per_cell(
 ):
     """Cell c's TG with cell c's policy and normaliser (states stacked [80]): [80, R]."""
     obs_size = env.observation_size
+    # brax types the normaliser's statistics as any nest of arrays; here they are arrays.
     flat = jnp.concatenate(
-        [states.policy_params, states.normalizer.mean, states.normalizer.std], axis=1
+        [states.policy_params, states.normalizer.mean, states.normalizer.std],  # pyright: ignore[reportArgumentType]
+        axis=1,
     )
     identity = jax.tree.map(lambda a: a[0], states.normalizer)
     identity = identity.replace(mean=jnp.zeros(obs_size), std=jnp.ones(obs_size))

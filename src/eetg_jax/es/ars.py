@@ -144,7 +144,8 @@ def _update_normalizer(
     normalizer: NormalizerState, obs: jax.Array, obs_mask: jax.Array
 ) -> NormalizerState:
     """Masked Welford update; non-finite or masked rows are ignored."""
-    obs_size = normalizer.mean.shape[-1]
+    # brax types the statistics as any nest of arrays; here they are one array.
+    obs_size = normalizer.mean.shape[-1]  # pyright: ignore[reportAttributeAccessIssue]
     flat = obs.reshape(-1, obs_size)
     mask = obs_mask.reshape(-1).astype(bool) & jnp.all(jnp.isfinite(flat), axis=-1)
     flat = jnp.where(mask[:, None], flat, 0.0)
@@ -154,7 +155,7 @@ def _update_normalizer(
     def pick(a, b):
         return jnp.where(keep, a, b)
 
-    return new.replace(
+    return new.replace(  # pyright: ignore[reportAttributeAccessIssue]  # brax's flax dataclass
         count=jax.tree.map(pick, new.count, normalizer.count),
         mean=pick(new.mean, normalizer.mean),
         summed_variance=pick(new.summed_variance, normalizer.summed_variance),

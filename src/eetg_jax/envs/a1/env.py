@@ -13,7 +13,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import mujoco
+import mujoco  # compiled, no type stubs: hence the pyright ignores below
 from flax import struct
 
 from eetg_jax import tg
@@ -49,7 +49,7 @@ class EnvState:
     step_count: jax.Array
 
 
-def load_mj_model(config: EnvConfig) -> mujoco.MjModel:
+def load_mj_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[reportAttributeAccessIssue]
     path = MODELS_DIR / config.model_xml
     if not path.exists():
         raise FileNotFoundError(f"model file {path} not found")
@@ -59,11 +59,11 @@ def load_mj_model(config: EnvConfig) -> mujoco.MjModel:
             raise ValueError(
                 f"max_contact_points={n}: allowed 0 (all 16 slots: 4 feet x 4) or 1..16"
             )
-        spec = mujoco.MjSpec.from_file(str(path))
+        spec = mujoco.MjSpec.from_file(str(path))  # pyright: ignore[reportAttributeAccessIssue]
         spec.add_numeric(name="max_contact_points", data=[float(n)])
         m = spec.compile()
     else:
-        m = mujoco.MjModel.from_xml_path(str(path))
+        m = mujoco.MjModel.from_xml_path(str(path))  # pyright: ignore[reportAttributeAccessIssue]
     m.opt.iterations = config.solver_iterations
     m.opt.ls_iterations = config.ls_iterations
     return m
@@ -169,7 +169,7 @@ class A1Env:
             metrics=metrics,
             step_count=jnp.int32(0),
         )
-        return state.replace(obs=self._obs(state))
+        return state.replace(obs=self._obs(state))  # pyright: ignore[reportAttributeAccessIssue]  # flax adds replace at runtime, untyped
 
     # ------------------------------------------------------------------ step
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -202,13 +202,13 @@ class A1Env:
         return phase, f_res, feet, kinematics.legs_ik(feet)
 
     def finish_step(
-        self, state: EnvState, data, phase, f_res, feet, tau_sq, tau_abs=0.0
+        self, state: EnvState, data, phase, f_res, feet, tau_sq, tau_abs: jax.Array | float = 0.0
     ) -> EnvState:
         """Rewards, termination, NaN flag and observation once the physics of a control
         step has run (``data``: any pytree with ``qpos`` / ``qvel``; ``tau_sq`` /
         ``tau_abs``: means over substeps of the summed squared / absolute applied torques).
         Shared by both backends."""
-        new = state.replace(
+        new = state.replace(  # pyright: ignore[reportAttributeAccessIssue]  # flax adds replace at runtime, untyped
             data=data,
             phase=phase,
             freq=jnp.maximum(tg.F0 + f_res, 0.0),
@@ -273,7 +273,9 @@ class A1Env:
     def reward_terms() -> tuple[str, ...]:
         return ("lin_vel", "yaw_rate", "ang_vel", "smoothness", "torque")
 
-    def _reward_terms(self, state: EnvState, feet, feet_prev, tau_sq, tau_abs=0.0) -> dict:
+    def _reward_terms(
+        self, state: EnvState, feet, feet_prev, tau_sq, tau_abs: jax.Array | float = 0.0
+    ) -> dict:
         """The five terms of Eq. (2), each already multiplied by its scale."""
         rc = self.config.reward
         v_world, _, w_base = self.base_velocities(state.data)

@@ -66,6 +66,8 @@ def cell_task(cell: jax.Array, key: jax.Array | None = None, noise: bool = False
     t = cell // NUM_VARIANTS
     p = cell_param(cell)
     if noise:
+        if key is None:
+            raise ValueError("cell_task: noise=True needs a PRNG key, got key=None")
         p = p + jax.random.normal(key, p.shape) * jnp.asarray(CELL_WIDTH)[t]
         p = jnp.where(t == 3, jnp.maximum(p, 0.1), p)
     return EnvTask(t, p.astype(jnp.float32))
@@ -129,7 +131,7 @@ def from_hfield_data(data: jax.Array) -> jax.Array:
     return data.reshape(NY, NX).T * Z_RANGE + Z_BASE
 
 
-def height_at(h: jax.Array, x: jax.Array, y: jax.Array) -> jax.Array:
+def height_at(h: jax.Array, x: jax.Array | float, y: jax.Array | float) -> jax.Array:
     """Bilinear terrain height at world (x, y) from heights (NX, NY)."""
     fx = jnp.clip((x - X_MIN) / DX, 0.0, NX - 1.001)
     fy = jnp.clip((y - Y_MIN) / DY, 0.0, NY - 1.001)
@@ -188,6 +190,8 @@ def spec_task(spec: str, key: jax.Array | None = None, noise: bool = False) -> t
         return cell_task(jnp.int32(cell), key, noise=noise), cell
     task = EnvTask(jnp.int32(env_type), jnp.float32(param))
     if noise:
+        if key is None:
+            raise ValueError("spec_task: noise=True needs a PRNG key, got key=None")
         task = task._replace(param=task.param + jax.random.normal(key) * CELL_WIDTH[env_type])
     return task, env_type * NUM_VARIANTS
 
