@@ -3,10 +3,11 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.installed-dev
 export JAX_PLATFORMS ?= cpu
 ARGS ?=
 
-.PHONY: venv test eetg baselines table bench render clean
+.PHONY: venv test lint eetg baselines table bench render clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -15,6 +16,17 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 venv: $(STAMP)
+
+# The dev extra (ruff, pyright, pre-commit) on top of the test install. The variable
+# skips pyright-python's PyPI version check: lint needs no network.
+$(DEV_STAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[test,dev]'
+	touch $(DEV_STAMP)
+
+lint: $(DEV_STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	PYRIGHT_PYTHON_IGNORE_WARNINGS=1 $(BIN)/pyright
 
 # Two workers, whole files each (session fixtures stay in one process): the suite is
 # mostly single-threaded XLA compiles, so a 2-core machine runs it in about half the time.
