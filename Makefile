@@ -7,7 +7,7 @@ DEV_STAMP := $(VENV)/.installed-dev
 export JAX_PLATFORMS ?= cpu
 ARGS ?=
 
-.PHONY: venv test lint eetg baselines table bench render clean
+.PHONY: venv test test-fast lint eetg baselines table bench render clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -33,6 +33,10 @@ lint: $(DEV_STAMP)
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+
+# The tests not marked slow or multidevice (pyproject.toml), same workers.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile -m "not slow and not multidevice" $(ARGS)
 
 # The run goes to EETG_RUN; its adaptation summary (transfer map + trial and error,
 # issue 15) is printed at the end. ADAPT_ARGS are passed to `adapt`.

@@ -153,6 +153,7 @@ def tiny_rep(tiny_run):
     return rep, transfer.Player(rep.env, rep.policy_fn)
 
 
+@pytest.mark.slow
 def test_transfer_map_pairs_worlds_and_matches_direct_rollouts(tiny_rep):
     rep, player = tiny_rep
     g = np.stack([rep.genotypes[0], rep.genotypes[0], rep.genotypes[79]])
@@ -193,6 +194,7 @@ def _fake_map(rep, path):
     )
 
 
+@pytest.mark.slow
 def test_adapt_writes_its_files(tiny_run, tiny_rep):
     from eetg_jax.adapt.driver import adapt
 
@@ -243,6 +245,7 @@ def test_adapt_needs_a_finished_repertoire(tmp_path):
     assert r.returncode == 2 and "no finished repertoire" in r.stderr.strip().splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_cheap_study_over_a_subset_of_cells(tiny_run, tiny_rep):
     """--cells-per-type 1: a map over 4 cells plus each elite in its own cell, 4 unseen
     worlds; the priors and choices come from the subset."""

@@ -77,6 +77,7 @@ def test_position_actuators_apply_the_mjx_pd_law():
     np.testing.assert_allclose(dp.qvel, dm.qvel, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_per_step_states_match_mjx_over_the_first_control_steps(env, c_env):
     genotypes, tasks, keys, cells = _worlds((STAND, STEP), variants=(0, 19))
     s = jax.jit(jax.vmap(env.reset))(genotypes, tasks, keys, cells)
@@ -123,6 +124,7 @@ def c_open_loop(c_env):
     return open_loop_runner(c_env)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec", [STAND, STEP])
 def test_median_return_matches_mjx_over_all_cells(spec, open_loop, c_open_loop, all_cells):
     mjx_res = open_loop(genotype(spec), all_cells, seed=1, noise=True)
@@ -134,6 +136,7 @@ def test_median_return_matches_mjx_over_all_cells(spec, open_loop, c_open_loop, 
     assert abs(m_c - m_mjx) <= MEDIAN_RETURN_TOL * abs(m_mjx), (m_c, m_mjx)
 
 
+@pytest.mark.slow
 def test_policy_path_equals_open_loop_under_a_zero_policy_and_keeps_obs(c_env):
     genotypes, tasks, keys, cells = _worlds((STEP,))
     short = A1Env(dataclasses.replace(c_env.config, episode_seconds=0.2))
@@ -147,6 +150,7 @@ def test_policy_path_equals_open_loop_under_a_zero_policy_and_keeps_obs(c_env):
     assert b.obs_mask.shape == (short.config.episode_steps, 4)
 
 
+@pytest.mark.slow
 def test_a_mujoco_warning_is_flagged_like_a_nan(c_env):
     """A world whose physics raises a MuJoCo warning (here: a velocity over mjMAXVAL,
     which MuJoCo answers by resetting the world) is NaN from then on; others run on."""
@@ -209,6 +213,7 @@ def test_table1_carries_the_reevaluation_and_its_gap_side_by_side(tmp_path):
     assert row.split(",")[-1] == "-0.50" and row.split(",")[-5] == "0.50"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["eetg_itr_policy", "cmaes_pmtg_ind"])
 def test_algorithms_run_end_to_end_on_the_c_backend(name, tmp_path):
     """--set env.backend=c reaches MAP-Elites / CMA-ES (vmapped over cells) / ARS scans

@@ -47,6 +47,7 @@ def tiny_config(name: str):
     return cfg
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(TINY_BUDGETS))
 def test_baseline_spends_exactly_its_budget(name, tmp_path):
     cfg = tiny_config(name)
@@ -75,6 +76,7 @@ def enc_pieces():
     return pmtg.build(tiny_config("pmtg_enc"))
 
 
+@pytest.mark.slow
 def test_enc_one_hot_is_the_cell(enc_pieces):
     env = enc_pieces.env
     cells = jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32)
@@ -89,6 +91,7 @@ def test_enc_one_hot_is_the_cell(enc_pieces):
     np.testing.assert_array_equal(one_hot, expected)
 
 
+@pytest.mark.slow
 def test_deployment_of_a_fixed_policy_is_seeded(enc_pieces):
     env, net = enc_pieces.env, enc_pieces.policy.net
     state = ars.ars_init(

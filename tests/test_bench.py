@@ -2,10 +2,13 @@
 
 import json
 
+import pytest
+
 from eetg_jax import bench
 from eetg_jax.cli import bench as bench_cli
 
 
+@pytest.mark.slow
 def test_bench_writes_rates_for_mjx_mujoco_c_and_fall_through(tmp_path, capsys):
     out = tmp_path / "bench.json"
     bench_cli.main(

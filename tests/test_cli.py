@@ -15,6 +15,7 @@ def _run(capsys, argv):
     return code, out.out, out.err
 
 
+@pytest.mark.slow
 def test_rollout_json_contract_and_reproducible(capsys):
     argv = [
         "rollout",

@@ -14,6 +14,9 @@ from eetg_jax.config import EnvConfig
 from eetg_jax.driver import run_algorithm
 from eetg_jax.es import ars
 
+# Every test here reads one real EETG run (module fixtures): minutes on a 2-core CPU.
+pytestmark = pytest.mark.slow
+
 CFG = eetg.EETGConfig(
     env=EnvConfig(episode_seconds=1.0),
     me=qd.MEConfig(batch_size=32, qd_offset=-100.0),

@@ -19,11 +19,13 @@ def standing(open_loop, all_cells):
     return open_loop(STAND, all_cells)
 
 
+@pytest.mark.slow
 def test_every_cell_runs_in_one_batched_call(standing):
     assert standing.ret.shape == (80,) and np.all(np.isfinite(standing.ret))
     assert not standing.nan.any()
 
 
+@pytest.mark.slow
 def test_stands_still_and_upright_on_every_non_beam_cell(standing):
     non_beam = slice(0, 60)
     assert not standing.fell[non_beam].any()
@@ -31,6 +33,7 @@ def test_stands_still_and_upright_on_every_non_beam_cell(standing):
     assert np.all(np.abs(standing.distance_x[non_beam]) < 0.05)
 
 
+@pytest.mark.slow
 def test_plain_trot_walks_forward_on_near_flat_slopes(open_loop):
     cells = np.array([9, 10] * 40, np.int32)  # slope cells -0.6 and +0.6 deg
     r = open_loop(TROT, cells)
@@ -39,11 +42,13 @@ def test_plain_trot_walks_forward_on_near_flat_slopes(open_loop):
     assert r.mean_vx.min() > 0.04
 
 
+@pytest.mark.slow
 def test_trot_scores_more_than_standing_on_flat_ground(open_loop, standing):
     r = open_loop(TROT, np.full(80, 10, np.int32))
     assert r.ret[0] > standing.ret[10]
 
 
+@pytest.mark.slow
 def test_feet_outside_the_narrowest_beam_fall_and_the_episode_ends(open_loop, standing):
     wide = genotype("swing=0,turn=0,lift=0.08,y=0.12,gait=trot")
     r = open_loop(wide, np.full(80, 60, np.int32))  # beam 0.25 m wide
@@ -54,6 +59,7 @@ def test_feet_outside_the_narrowest_beam_fall_and_the_episode_ends(open_loop, st
     assert not standing.fell[75:].any()
 
 
+@pytest.mark.slow
 def test_same_tg_cell_and_seed_give_the_same_numbers(open_loop):
     cells = np.arange(40, 80, dtype=np.int32).repeat(2)
     a = open_loop(TROT, cells, seed=7, noise=True)
@@ -64,6 +70,7 @@ def test_same_tg_cell_and_seed_give_the_same_numbers(open_loop):
     assert not np.array_equal(a.ret, c.ret)
 
 
+@pytest.mark.slow
 def test_nan_simulation_is_flagged_with_a_very_low_return(open_loop, env):
     x = np.tile(TROT, (80, 1))
     x[3, 0] = np.nan
@@ -95,6 +102,7 @@ def _terms(env, qvel, feet=None, feet_prev=None, tau_sq=0.0):
     }
 
 
+@pytest.mark.slow
 def test_reward_terms_sign_and_scale(env):
     rc = env.config.reward
     v = np.zeros(18)
@@ -122,6 +130,7 @@ def test_reward_terms_sign_and_scale(env):
     assert _terms(env, v, tau_sq=100.0)["torque"] == pytest.approx(-100 * rc.torque, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_precursor_reward_preset_and_what_standing_still_earns(env):
     """--set reward=qd_pmtg selects QD_PMTG's Gaussian kernels and weights; standing still
     earns ~84 % of the best step there, against 1/6 under the default tent reward."""

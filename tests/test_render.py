@@ -43,6 +43,7 @@ def _cell_world(cell: int):
     return jax.tree.map(lambda a: np.asarray(a)[None], task)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
 def test_render_writes_frames_that_are_not_blank(env, tmp_path, suffix):
     out = str(tmp_path / f"walk{suffix}")

@@ -109,17 +109,23 @@ def _close(a, b, tol=1e-6):
     np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=tol, atol=tol)
 
 
+@pytest.mark.multidevice
+@pytest.mark.slow
 def test_two_devices_were_used(two_device_run):
     assert two_device_run["devices"] == 2
     assert two_device_run["sharded_over"] == 2
 
 
+@pytest.mark.multidevice
+@pytest.mark.slow
 def test_sharded_rollout_matches_one_device(two_device_run):
     one, two = two_device_run["one"], two_device_run["two"]
     assert one["steps"] == two["steps"] and one["fell"] == two["fell"]
     _close(one, two)
 
 
+@pytest.mark.multidevice
+@pytest.mark.slow
 def test_padding_to_the_device_count_is_stripped(two_device_run):
     one, padded = two_device_run["one"], two_device_run["padded"]
     assert len(padded["ret"]) == 5
@@ -129,6 +135,8 @@ def test_padding_to_the_device_count_is_stripped(two_device_run):
     )
 
 
+@pytest.mark.multidevice
+@pytest.mark.slow
 def test_per_world_params_are_sharded_and_shared_ones_replicated(two_device_run):
     _close(two_device_run["fake_one"][0], two_device_run["fake_two"][0], 0)
     _close(two_device_run["fake_one"][1], two_device_run["fake_two"][1], 0)
@@ -185,6 +193,8 @@ print("RESULT " + json.dumps(out))
 """
 
 
+@pytest.mark.multidevice
+@pytest.mark.slow
 def test_eetg_on_two_devices_equals_one_device():
     env = {
         **os.environ,
@@ -281,6 +291,8 @@ print("RESULT " + json.dumps(out))
 """
 
 
+@pytest.mark.multidevice
+@pytest.mark.slow
 def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
     """PMTG (Ind.) and CMAES-PMTG (Enc.) with num_devices=2 (the --set override) end
     where one device ends; so does the evaluation of a run whose config says 2."""
