@@ -108,7 +108,8 @@ def test_priors_and_fixed_choices_from_a_map():
     t[3, 3] = 10.0
     t[41, 0, 0] = np.nan
     assert transfer.prior_mean(t, "own")[3] == 10.0
-    assert transfer.prior_mean(t, "type")[3] == pytest.approx((19 * 5 + 10) / 20)
+    v = terrain.NUM_VARIANTS  # elite 3: 10 in its own slope cell, 5 in the other v - 1
+    assert transfer.prior_mean(t, "type")[3] == pytest.approx(((v - 1) * 5 + 10) / v)
     cells = np.array([0, 25, 79])
     ch = compare.fixed_choices(t, np.ones(K, bool), cells)
     assert ch["oracle"].tolist() == [0, 25, 79] and ch["type_oracle"][0] == 3
@@ -251,14 +252,18 @@ def test_cheap_study_over_a_subset_of_cells(tiny_run, tiny_rep):
     worlds; the priors and choices come from the subset."""
     from eetg_jax.adapt.driver import adapt
 
+    types = terrain.NUM_TYPES  # one cell per type
     cells = transfer.map_cells(jax.random.key(0), 1)
-    assert cells.shape == (4,) and np.array_equal(cells // terrain.NUM_VARIANTS, np.arange(4))
-    assert np.array_equal(transfer.map_cells(jax.random.key(0), 20), np.arange(K))
+    assert cells.shape == (types,)
+    assert np.array_equal(cells // terrain.NUM_VARIANTS, np.arange(types))
+    assert np.array_equal(transfer.map_cells(jax.random.key(0), terrain.NUM_VARIANTS), np.arange(K))
     s = adapt(tiny_run, trials=2, replications=1, cells_per_type=1, open_loop=False, recompute=True)
     saved = np.load(tiny_run / "transfer.npz")
-    assert saved["policy"].shape == (K, 4, 1) and saved["own_policy"].shape == (K, 1)
+    assert saved["policy"].shape == (K, types, 1) and saved["own_policy"].shape == (K, 1)
     np.testing.assert_allclose(saved["prior_own"], saved["own_policy"][:, 0], rtol=1e-6)
     assert (
-        s["envs"] == 4 and s["map_cells"] == 4 and set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
+        s["envs"] == types
+        and s["map_cells"] == types
+        and set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
     )
-    assert "in 4 random cells" in (tiny_run / "adaptation.md").read_text()
+    assert f"in {types} random cells" in (tiny_run / "adaptation.md").read_text()

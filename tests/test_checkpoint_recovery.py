@@ -40,7 +40,7 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_one_before(tmp_path, caps
     assert sorted(run.ckpt.all_steps()) == [2, 3]  # the last two are kept
     _damage(tmp_path / "run" / "checkpoints" / "3")
     state, meta = RunDir(tmp_path / "run", resume=True).restore(TEMPLATE)
-    assert int(state["n"]) == 2 and meta["evaluations"] == 20
+    assert int(state["n"]) == 2 and meta["evaluations"] == _meta(2)["evaluations"]
     err = capsys.readouterr().err
     assert "checkpoint 3" in err and "unusable" in err and "resuming from the one before" in err
     assert list(

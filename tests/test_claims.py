@@ -3,14 +3,16 @@
 import numpy as np
 
 from eetg_jax import claims
+from eetg_jax.algorithms.base import PAPER_BUDGETS
+from eetg_jax.envs.a1 import terrain
 
 RNG = np.random.default_rng(0)
 
 
 def _returns(per_type, noise=0.5, reps=20):
     """[80, reps] returns with the given median per type."""
-    means = np.repeat(np.asarray(per_type, float), 20)[:, None]
-    return means + noise * RNG.standard_normal((80, reps))
+    means = np.repeat(np.asarray(per_type, float), terrain.NUM_VARIANTS)[:, None]
+    return means + noise * RNG.standard_normal((terrain.NUM_CELLS, reps))
 
 
 PAPERLIKE = {  # Table I's medians, divided by 10
@@ -20,7 +22,8 @@ PAPERLIKE = {  # Table I's medians, divided by 10
     "cmaes_pmtg_enc": _returns([18.7, 16.4, 16.8, 15.9]),
     "cmaes_pmtg_ind": _returns([18.7, 16.9, 16.8, 16.6]),
 }
-EPISODES = {"eetg": 4_992_000, "cmaes_pmtg_ind": 24_320_000}
+# Table I's episodes (TG + policy budgets).
+EPISODES = {n: sum(PAPER_BUDGETS[n]) for n in ("eetg", "cmaes_pmtg_ind")}
 
 
 def _verdicts(returns, episodes=EPISODES):
@@ -41,7 +44,8 @@ def test_claims_fail_when_the_numbers_say_otherwise():
     assert v["a"] == v["b"] == v["c"] == v["d"] == "disagrees"
     # the same returns as CMAES-PMTG (Ind.), but five times its episodes: (c) fails on budget
     same = dict(PAPERLIKE, eetg=PAPERLIKE["cmaes_pmtg_ind"])
-    assert _verdicts(same, {"eetg": 24_320_000, "cmaes_pmtg_ind": 24_320_000})["c"] == "disagrees"
+    episodes = dict.fromkeys(EPISODES, EPISODES["cmaes_pmtg_ind"])
+    assert _verdicts(same, episodes)["c"] == "disagrees"
 
 
 def test_within_noise_is_a_tie_not_a_win():
@@ -57,9 +61,8 @@ def test_missing_algorithms_are_untestable_and_nans_are_dropped():
     only["eetg"][0, 0] = np.nan
     v = _verdicts(only, {"eetg": 1})
     assert v == {"a": "untestable", "b": "untestable", "c": "untestable", "d": "agrees"}
-    md = claims.to_markdown(
-        claims.decide(only, {"eetg": 49_920}), {"eetg": 49_920}, {"eetg": 2}, "cpu"
-    )
+    small = {"eetg": round(EPISODES["eetg"] * 0.01)}  # Table I x 0.01
+    md = claims.to_markdown(claims.decide(only, small), small, {"eetg": 2}, "cpu")
     assert "Table I x 0.01" in md and "untestable" in md
 
 

@@ -12,6 +12,7 @@ from eetg_jax import qd, tg
 from eetg_jax.algorithms import eetg
 from eetg_jax.config import EnvConfig
 from eetg_jax.driver import run_algorithm
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.es import ars
 
 # Every test here reads one real EETG run (module fixtures): minutes on a 2-core CPU.
@@ -29,6 +30,7 @@ CFG = eetg.EETGConfig(
     eval_batch=80,
     seed=3,
 )
+NON_BEAM = (terrain.NUM_TYPES - 1) * terrain.NUM_VARIANTS  # the beam is the last type
 
 
 @pytest.fixture(scope="module")
@@ -64,9 +66,15 @@ def test_run_directory_contract(full_run):
         assert col in header
     summary = json.loads((d / "summary.json").read_text())
     ep = summary["episodes"]
-    assert (ep["tg_optimisation"], ep["policy_optimisation"], ep["total"]) == (136, 256, 392)
-    assert (ep["budget_tg"], ep["budget_policy"]) == (136, 256)
-    assert json.loads((d / "config.json").read_text())["me"]["batch_size"] == 32
+    # CFG's budgets hold whole chunks: the plans spend them exactly.
+    (me_n, me_k), (ars_n, ars_k) = CFG.me_plan(), CFG.ars_plan()
+    tg_eps = CFG.me.num_init_cells + me_n * me_k * CFG.me.batch_size
+    policy_eps = ars_n * ars_k * 2 * CFG.ars.num_directions
+    assert (tg_eps, policy_eps) == (CFG.tg_episodes, CFG.policy_episodes)
+    spent = (ep["tg_optimisation"], ep["policy_optimisation"], ep["total"])
+    assert spent == (tg_eps, policy_eps, tg_eps + policy_eps)
+    assert (ep["budget_tg"], ep["budget_policy"]) == (CFG.tg_episodes, CFG.policy_episodes)
+    assert json.loads((d / "config.json").read_text())["me"]["batch_size"] == CFG.me.batch_size
 
 
 def test_map_elites_improves_the_grid(full_run):
@@ -81,8 +89,9 @@ def test_map_elites_improves_the_grid(full_run):
 def test_ars_improves_the_policy(pieces):
     """ARS phase of EETG (ars_scan) on a grid whose non-beam cells hold a plain trot."""
     trot = jnp.asarray(tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot"))
+    n = terrain.NUM_CELLS
     rep = qd.init_repertoire().replace(
-        genotypes=jnp.tile(trot, (80, 1)), fitnesses=jnp.zeros(80), filled=jnp.arange(80) < 60
+        genotypes=jnp.tile(trot, (n, 1)), fitnesses=jnp.zeros(n), filled=jnp.arange(n) < NON_BEAM
     )
     state = ars.ars_init(
         jax.random.key(0),
@@ -91,11 +100,17 @@ def test_ars_improves_the_policy(pieces):
         CFG.ars,
         init_params=pieces.policy.net.init(jax.random.key(1)),
     )
-    cells = jnp.arange(0, 60, 4, dtype=jnp.int32)[:8]
+    # One ARS population: N cells, each under the +/- pair of one direction (2N rollouts).
+    num_dirs = CFG.ars.num_directions
+    cells = jnp.arange(0, NON_BEAM, 4, dtype=jnp.int32)[:num_dirs]
     score = jax.jit(
         lambda p, norm: jnp.mean(
             pieces.policy.evaluate_fn(
-                jax.random.key(99), jnp.tile(p, (16, 1)), norm, cells, rep.genotypes[cells]
+                jax.random.key(99),
+                jnp.tile(p, (2 * num_dirs, 1)),
+                norm,
+                cells,
+                rep.genotypes[cells],
             )[0]
         )
     )
@@ -109,8 +124,9 @@ def test_ars_improves_the_policy(pieces):
 
 def test_resumed_run_equals_uninterrupted_run(full_run, pieces, tmp_path):
     d = tmp_path / "killed"
-    partial = run_eetg(CFG, d, progress=False, pieces=pieces, stop_after=3, evaluate=False)
-    assert partial["stopped_after"] == 3  # killed in the ARS phase, after 2 ME chunks + 1 ARS chunk
+    stop = CFG.me_plan()[0] + 1  # killed in the ARS phase: after every ME chunk + 1 ARS chunk
+    partial = run_eetg(CFG, d, progress=False, pieces=pieces, stop_after=stop, evaluate=False)
+    assert partial["stopped_after"] == stop
     resumed = run_eetg(CFG, d, resume=True, progress=False, pieces=pieces, evaluate=False)
     a, b = full_run[1]["state"], resumed["state"]
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
@@ -179,7 +195,7 @@ def test_evaluation_protocol_on_the_final_grid(full_run, pieces):
         == z["tg_only"].shape
         == z["distance_x"].shape
         == z["fell"].shape
-        == (80, 1)
+        == (terrain.NUM_CELLS, 1)
     )
     assert np.all(np.isfinite(z["returns"]))
     assert set(np.unique(z["fell"])) <= {0.0, 1.0} and np.all(
@@ -213,8 +229,10 @@ def test_elite_walk_check_figures(full_run, pieces):
 
     rep = full_run[1]["state"].me.repertoire
     w = elite_walk_check(pieces.env, rep.genotypes, rep.fitnesses, seconds=0.5)
-    assert (w["non_beam"], w["beams"], len(w["distance"]), len(w["fell"])) == (60, 20, 80, 80)
-    assert 0 <= w["walking_non_beam"] <= 60 and 0 <= w["beams_stayed_on"] <= 20
+    beams, n = terrain.NUM_VARIANTS, terrain.NUM_CELLS
+    sizes = (w["non_beam"], w["beams"], len(w["distance"]), len(w["fell"]))
+    assert sizes == (NON_BEAM, beams, n, n)
+    assert 0 <= w["walking_non_beam"] <= NON_BEAM and 0 <= w["beams_stayed_on"] <= beams
     assert set(w["median_distance"]) == {"slope", "stairs", "uneven", "beam"}
     b = policy_beats_tg({"slope": 2.0, "beam": 1.0}, {"slope": 1.0, "beam": 1.0})
     assert (b["types_beaten"], b["types"], b["beats"]["beam"]) == (1, 2, False)

@@ -12,6 +12,8 @@ from eetg_jax.envs.a1 import terrain
 
 STAND = genotype("swing=0,turn=0,lift=0,y=0,gait=trot")
 TROT = genotype("swing=0.08,turn=0,lift=0.05,y=0,gait=trot")
+N = terrain.NUM_CELLS
+NON_BEAM = slice(0, (terrain.NUM_TYPES - 1) * terrain.NUM_VARIANTS)  # the beam is the last type
 
 
 @pytest.fixture(scope="module")
@@ -21,16 +23,15 @@ def standing(open_loop, all_cells):
 
 @pytest.mark.slow
 def test_every_cell_runs_in_one_batched_call(standing):
-    assert standing.ret.shape == (80,) and np.all(np.isfinite(standing.ret))
+    assert standing.ret.shape == (N,) and np.all(np.isfinite(standing.ret))
     assert not standing.nan.any()
 
 
 @pytest.mark.slow
-def test_stands_still_and_upright_on_every_non_beam_cell(standing):
-    non_beam = slice(0, 60)
-    assert not standing.fell[non_beam].any()
-    assert np.all(standing.steps[non_beam] == 300)  # the full 5 s
-    assert np.all(np.abs(standing.distance_x[non_beam]) < 0.05)
+def test_stands_still_and_upright_on_every_non_beam_cell(standing, env):
+    assert not standing.fell[NON_BEAM].any()
+    assert np.all(standing.steps[NON_BEAM] == env.config.episode_steps)  # the full 5 s
+    assert np.all(np.abs(standing.distance_x[NON_BEAM]) < 0.05)
 
 
 @pytest.mark.slow
@@ -72,10 +73,10 @@ def test_same_tg_cell_and_seed_give_the_same_numbers(open_loop):
 
 @pytest.mark.slow
 def test_nan_simulation_is_flagged_with_a_very_low_return(open_loop, env):
-    x = np.tile(TROT, (80, 1))
+    x = np.tile(TROT, (N, 1))
     x[3, 0] = np.nan
-    r = open_loop(x, np.full(80, 10, np.int32))
-    assert r.nan[3] and not r.nan[np.arange(80) != 3].any()
+    r = open_loop(x, np.full(N, 10, np.int32))
+    assert r.nan[3] and not r.nan[np.arange(N) != 3].any()
     assert r.ret[3] == env.config.nan_return
     assert np.all(np.isfinite(r.ret)) and np.isfinite(r.distance_x).all()
 

@@ -47,9 +47,10 @@ def all_nan_scoring(key, genotypes, cells):
 
 
 CONFIG = MEConfig(batch_size=64, qd_offset=-10.0)
+SCAN_STEPS = 40
 
 
-def run_scan(scoring_fn, num_steps=40, seed=0):
+def run_scan(scoring_fn, num_steps=SCAN_STEPS, seed=0):
     state, init_metrics = me_init(jax.random.key(seed), scoring_fn, CONFIG)
     scan = jax.jit(
         functools.partial(me_scan, scoring_fn=scoring_fn, config=CONFIG, num_steps=num_steps)
@@ -111,7 +112,7 @@ def test_qd_metrics_by_hand():
         jnp.array([1.0, 3.0, -2.0]),
     )
     m = qd_metrics(rep, qd_offset=-10.0)
-    assert float(m["coverage"]) == pytest.approx(3 / 80)
+    assert float(m["coverage"]) == pytest.approx(3 / terrain.NUM_CELLS)
     assert float(m["qd_score"]) == pytest.approx(11 + 13 + 8)
     assert float(m["max_fitness"]) == 3.0
     tm = np.asarray(m["type_mean"])
@@ -185,8 +186,10 @@ def test_iso_line_dd_stays_in_range():
 
 def test_me_init_seeds_ten_percent():
     state, metrics = me_init(jax.random.key(0), quadratic_scoring, CONFIG)
-    assert int(state.repertoire.filled.sum()) == 8
-    assert int(metrics["evaluations"]) == 8 and int(state.total_evaluations) == 8
+    seeded = round(CONFIG.init_fraction * terrain.NUM_CELLS)  # 10 % of the 80 cells
+    assert CONFIG.init_fraction == 0.1 and seeded == CONFIG.num_init_cells
+    assert int(state.repertoire.filled.sum()) == seeded
+    assert int(metrics["evaluations"]) == seeded and int(state.total_evaluations) == seeded
 
 
 def test_map_elites_improves_synthetic_task():
@@ -196,9 +199,9 @@ def test_map_elites_improves_synthetic_task():
     assert m["coverage"][-1] == 1.0
     assert m["max_fitness"][-1] > float(init_metrics["max_fitness"])
     assert m["mean_fitness"][-1] > m["mean_fitness"][0] + 0.1
-    assert np.all(m["evaluations"] == 64)
-    assert int(state.total_evaluations) == 8 + 40 * 64
-    assert m["type_mean"].shape == (40, 4)
+    assert np.all(m["evaluations"] == CONFIG.batch_size)
+    assert int(state.total_evaluations) == CONFIG.num_init_cells + SCAN_STEPS * CONFIG.batch_size
+    assert m["type_mean"].shape == (SCAN_STEPS, terrain.NUM_TYPES)
 
 
 def test_nan_scores_never_enter():
