@@ -3,10 +3,11 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.installed-dev
 export JAX_PLATFORMS ?= cpu
 ARGS ?=
 
-.PHONY: venv test eetg baselines table bench render clean
+.PHONY: venv test test-fast lint eetg baselines table bench render clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,11 +17,26 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# The dev extra (ruff, pyright, pre-commit) on top of the test install. The variable
+# skips pyright-python's PyPI version check: lint needs no network.
+$(DEV_STAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[test,dev]'
+	touch $(DEV_STAMP)
+
+lint: $(DEV_STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	PYRIGHT_PYTHON_IGNORE_WARNINGS=1 $(BIN)/pyright
+
 # Two workers, whole files each (session fixtures stay in one process): the suite is
 # mostly single-threaded XLA compiles, so a 2-core machine runs it in about half the time.
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+
+# The tests not marked slow or multidevice (pyproject.toml), same workers.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile -m "not slow and not multidevice" $(ARGS)
 
 # The run goes to EETG_RUN; its adaptation summary (transfer map + trial and error,
 # issue 15) is printed at the end. ADAPT_ARGS are passed to `adapt`.

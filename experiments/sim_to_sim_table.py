@@ -18,12 +18,13 @@ def table(run: Path, label: str | None = None) -> str:
         "| re-scored under | deployed | " + " | ".join(TYPES) + " |",
         "|---|---|" + "---:|" * len(TYPES),
     ]
-    for tag, r in s.get("sim_to_sim", {}).items():
+    for r in s.get("sim_to_sim", {}).values():
         for what, suffix in (("TG + policy", ""), ("TG alone", "_tg_only")):
             if f"median_return{suffix}" not in r:
                 continue
             cells = [
-                f"{r[f'median_return{suffix}'][t]:.2f} -> {r[f'median_return{suffix}_reevaluated'][t]:.2f} "
+                f"{r[f'median_return{suffix}'][t]:.2f} -> "
+                f"{r[f'median_return{suffix}_reevaluated'][t]:.2f} "
                 f"({r[f'gap{suffix}'][t]:+.2f})"
                 for t in TYPES
             ]

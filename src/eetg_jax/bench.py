@@ -1,10 +1,11 @@
 """Throughput and contact-solver benchmark: MJX (batched, jitted) against MuJoCo C.
 
-``python -m eetg_jax bench --help`` (the command line is cli/bench.py). Four measurements, all on the same A1 model:
+``python -m eetg_jax bench --help`` (the command line is cli/bench.py). Four measurements,
+all on the same A1 model:
 
 1. **Rollouts** (``rollout.make_rollout``) for each backend (``--backends``: MJX, and the
-   MuJoCo C backend of ``rollout_c.py`` on ``env.c_threads`` threads) and batch size: TG-only worlds and
-   worlds under the residual MLP (one random parameter vector per world). Every world
+   MuJoCo C backend of ``rollout_c.py`` on ``env.c_threads`` threads) and batch size: TG-only
+   worlds and worlds under the residual MLP (one random parameter vector per world). Every world
    has its own cell drawn over the whole 4 x 20 grid with parameter noise, so every
    world carries its own heightfield. Timed after an explicit compile (reported
    separately) and one warm-up call, with ``jax.block_until_ready``.
@@ -145,7 +146,7 @@ def bench_rollout(env: A1Env, mode: str, batch: int, args) -> dict[str, Any]:
 # ---------------------------------------------------------- MuJoCo C reference
 def c_reference(env: A1Env, args) -> dict[str, Any]:
     """MuJoCo C, one thread, one world; times only the mj_step + PD loop."""
-    import mujoco
+    import mujoco  # compiled, no type stubs: hence the pyright ignores below
 
     cfg = env.config
     task, nominal = terrain.spec_task(args.c_env)
@@ -155,14 +156,14 @@ def c_reference(env: A1Env, args) -> dict[str, Any]:
     targets = np.asarray(_tg_joint_targets(env, genotype, state.phase, cfg.episode_steps))
     m = copy.copy(env.mj_model)  # a deep copy; env.mj_model keeps its heightfield
     m.hfield_data[:] = np.asarray(terrain.to_hfield_data(terrain.heights(task, key)))
-    d = mujoco.MjData(m)
+    d = mujoco.MjData(m)  # pyright: ignore[reportAttributeAccessIssue]
     kp, kd = np.tile(np.asarray(cfg.kp), 4), np.tile(np.asarray(cfg.kd), 4)
     qpos0 = np.asarray(state.data.qpos, np.float64)
     wall, steps, episodes, dist = 0.0, 0, 0, []
     while steps < args.c_min_steps or episodes == 0:
-        mujoco.mj_resetData(m, d)
+        mujoco.mj_resetData(m, d)  # pyright: ignore[reportAttributeAccessIssue]
         d.qpos[:] = qpos0
-        mujoco.mj_forward(m, d)
+        mujoco.mj_forward(m, d)  # pyright: ignore[reportAttributeAccessIssue]
         wall += _c_episode(m, d, targets, kp, kd, cfg.substeps)
         steps += targets.shape[0] * cfg.substeps
         episodes += 1
@@ -182,14 +183,14 @@ def c_reference(env: A1Env, args) -> dict[str, Any]:
 
 def _c_episode(m, d, targets: np.ndarray, kp: np.ndarray, kd: np.ndarray, substeps: int) -> float:
     """Runs one episode of precomputed joint targets; returns its wall time."""
-    import mujoco
+    import mujoco  # compiled, no type stubs: hence the pyright ignores below
 
     q, qd = d.qpos[NQ_BASE:], d.qvel[6:]  # views into MjData
     t0 = time.perf_counter()
     for q_target in targets:
         for _ in range(substeps):
             d.ctrl[:] = kp * (q_target - q) - kd * qd
-            mujoco.mj_step(m, d)
+            mujoco.mj_step(m, d)  # pyright: ignore[reportAttributeAccessIssue]
     return time.perf_counter() - t0
 
 
@@ -295,7 +296,7 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
     through = (foot < -args.fall_tol) | (trunk < 0.0)
     cls = np.arange(batch) % (3 if random_tgs else 2)
     types = np.asarray(inputs[1].env_type)
-    row = {"solver_iterations": iterations, "ls_iterations": cfg.ls_iterations}
+    row: dict[str, Any] = {"solver_iterations": iterations, "ls_iterations": cfg.ls_iterations}
     row.update(_rates(timing, batch, cfg.episode_steps, cfg.substeps))
     row.update(
         {
@@ -318,7 +319,10 @@ def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
 
 def _speedups(mjx_rows: list[dict], c_rows: list[dict]) -> dict[str, float]:
     """Per mode: best C backend steps/s over its batches / best MJX steps/s over its."""
-    best = lambda rows, m: max((r["steps_per_s"] for r in rows if r["mode"] == m), default=None)
+
+    def best(rows, m) -> float:  # m is in both row sets
+        return max(r["steps_per_s"] for r in rows if r["mode"] == m)
+
     modes = {r["mode"] for r in mjx_rows} & {r["mode"] for r in c_rows}
     return {m: best(c_rows, m) / best(mjx_rows, m) for m in sorted(modes)}
 
@@ -366,7 +370,7 @@ def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
     for r in rows:
         cells.append(["-" if r.get(k) is None else format(r[k], f) for _, k, f in columns])
     widths = [max(len(row[i]) for row in cells) for i in range(len(columns))]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in cells]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 
@@ -416,7 +420,8 @@ def environment_info() -> dict[str, Any]:
         "jax": jax.__version__,
         "mujoco": version("mujoco"),
         "mujoco_mjx": version("mujoco-mjx"),
-        "compile_cache_dir": jax.config.jax_compilation_cache_dir,
+        # jax documents this attribute read; its Config type does not declare the flags.
+        "compile_cache_dir": jax.config.jax_compilation_cache_dir,  # pyright: ignore[reportAttributeAccessIssue]
     }
 
 

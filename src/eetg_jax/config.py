@@ -8,9 +8,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Any, NamedTuple, TypeVar
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")  # the configs are dataclasses
 
 
 class Range(NamedTuple):
@@ -22,7 +25,9 @@ class Range(NamedTuple):
     lo_open: bool = False
 
     def describe(self) -> str:
-        f = lambda x: str(int(x)) if float(x).is_integer() else f"{x:g}"
+        def f(x):
+            return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
         low = None if self.lo is None else f"{'>' if self.lo_open else '>='} {f(self.lo)}"
         if self.hi is None:
             return low or "any finite number"
@@ -59,7 +64,8 @@ def check_ranges(cfg: Any, prefix: str, ranges: dict[str, Range]) -> None:
             if not ok or not rng.holds(float(v)):
                 kind = "integers" if integer else "numbers"
                 raise ValueError(
-                    f"config key {prefix}{name}={value!r} out of range; allowed: {kind} {rng.describe()}"
+                    f"config key {prefix}{name}={value!r} out of range; "
+                    f"allowed: {kind} {rng.describe()}"
                 )
 
 
@@ -209,9 +215,9 @@ class EnvConfig:
             and self.ctrl_dt <= self.episode_seconds <= MAX_EPISODE_SECONDS
         ):
             raise ValueError(
-                f"episode length {self.episode_seconds!r} s (env.episode_seconds, --seconds) out of "
-                f"range; allowed: {self.ctrl_dt:.4g}..{MAX_EPISODE_SECONDS:g} s (one control step "
-                f"to {MAX_EPISODE_SECONDS / 60:g} minutes)"
+                f"episode length {self.episode_seconds!r} s (env.episode_seconds, --seconds) "
+                f"out of range; allowed: {self.ctrl_dt:.4g}..{MAX_EPISODE_SECONDS:g} s "
+                f"(one control step to {MAX_EPISODE_SECONDS / 60:g} minutes)"
             )
 
     @property
@@ -231,18 +237,15 @@ def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
         if k not in fields:
             raise KeyError(f"unknown config key {where}{k!r}; allowed: {', '.join(sorted(fields))}")
         default = getattr(cls(), k)
-        if (
-            dataclasses.is_dataclass(default)
-            and isinstance(v, str)
-            and hasattr(type(default), "presets")
-        ):
-            named = type(default).presets()
+        presets = getattr(type(default), "presets", None)
+        if dataclasses.is_dataclass(default) and isinstance(v, str) and presets is not None:
+            named = presets()
             if v not in named:
                 raise ValueError(
                     f"config key {where}{k}: unknown preset {v!r}; allowed: {', '.join(named)}"
                 )
             v = named[v]
-        if dataclasses.is_dataclass(default):
+        if dataclasses.is_dataclass(default) and not isinstance(default, type):  # a nested config
             if not isinstance(v, dict):
                 raise ValueError(f"config key {where}{k} must be a mapping")
             v = _build(type(default), v, f"{where}{k}.")

@@ -54,7 +54,7 @@ def init_distributed() -> bool:
       ValueError: if only some of the variables are set, or they are malformed.
     """
     names = ("EETG_COORDINATOR", "EETG_NUM_PROCESSES", "EETG_PROCESS_ID")
-    values = {n: os.environ.get(n) for n in names}
+    values = {n: os.environ.get(n, "") for n in names}
     if not any(values.values()):
         return False
     missing = [n for n, v in values.items() if not v]
@@ -75,7 +75,9 @@ def init_distributed() -> bool:
 
 
 def population_sharding(
-    num_devices: int | None = None, devices: Sequence[jax.Device] | None = None
+    # jax.Device is a plain assignment in jax/__init__.py, which pyright does not take as a type.
+    num_devices: int | None = None,
+    devices: Sequence[jax.Device] | None = None,  # pyright: ignore[reportInvalidTypeForm]
 ) -> tuple[Mesh, NamedSharding]:
     """A one-axis mesh ``("pop",)`` and the sharding of population-leading arrays.
 
@@ -119,7 +121,8 @@ def device_mesh(num_devices: int, sizes: dict[str, int], cells: int = 1) -> Mesh
     bad = {k: v for k, v in sizes.items() if v % num_devices}
     if bad:
         raise ValueError(
-            f"num_devices={num_devices} must divide {', '.join(f'{k} ({v})' for k, v in bad.items())}"
+            f"num_devices={num_devices} must divide "
+            f"{', '.join(f'{k} ({v})' for k, v in bad.items())}"
         )
     if cells == 1:
         return Mesh(devices, (AXIS,))
@@ -166,7 +169,10 @@ def _place_params(params: Any, params_axis: Any, put_pop: Callable, replicated: 
 def _strip(res: Any, n: int) -> Any:
     """Drops padded worlds: axis 0 of every leaf, axis 1 of the time-major obs."""
     if isinstance(res, RolloutResult):
-        head = lambda a: a[:n]
+
+        def head(a):
+            return a[:n]
+
         cut = res._replace(obs=None, obs_mask=None)
         cut = jax.tree.map(head, cut)
         return cut._replace(
@@ -198,7 +204,10 @@ def shard_rollout(rollout_fn: Callable, mesh: Mesh, params_axis: Any = None) -> 
     def sharded(genotypes, tasks, keys, cells, policy_params=None):
         n = genotypes.shape[0]
         n_pad = (-n) % num
-        put = lambda a: jax.device_put(_pad(a, n_pad), pop)
+
+        def put(a):
+            return jax.device_put(_pad(a, n_pad), pop)
+
         batch = jax.tree.map(put, (genotypes, tasks, keys, cells))
         params = _place_params(policy_params, params_axis, put, replicated)
         res = rollout_fn(*batch, params)
