@@ -19,6 +19,7 @@ from eetg_jax import report
 from eetg_jax.algorithms import base
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
+from eetg_jax.envs.a1.terrain import NUM_CELLS
 from eetg_jax.evaluation import elite_walk_check, per_type_means, per_type_medians, policy_beats_tg
 from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, run_phases
 
@@ -333,6 +334,13 @@ def cell_controller(run_path, cell: int):
     policy params ``(flat, normaliser)``, policy network). Grid runs: the cell's elite
     (empty cells: the type's best, as in the evaluation); one-TG runs: their TG; Ind.
     runs: the cell's own TG and policy."""
+    cfg, genotypes, params, net, _ = grid_controllers(run_path)
+    return cfg, genotypes[cell], jax.tree.map(lambda a: a[cell], params), net
+
+
+def grid_controllers(run_path):
+    """cell_controller of all 80 cells at once: (config, genotypes [80, 5], policy params
+    ``(flat [80, P], normaliser stacked [80])``, policy network, run state)."""
     import jax.numpy as jnp
 
     from eetg_jax.evaluation import fill_empty
@@ -341,14 +349,14 @@ def cell_controller(run_path, cell: int):
     name, cfg = load_run_config(run_path)
     pieces = ALGORITHMS[name].build(cfg)
     state = restore_state(run_path, cfg, pieces, name)
+    n = NUM_CELLS
     if isinstance(state, GridPolicyState):
         rep = state.me.repertoire
-        genotype = fill_empty(np.asarray(rep.genotypes), np.asarray(rep.fitnesses))[cell]
+        genotypes = fill_empty(np.asarray(rep.genotypes), np.asarray(rep.fitnesses))
     else:
-        tgs = np.asarray(state.tg)
-        genotype = tgs[cell] if tgs.ndim == 2 else tgs
+        genotypes = np.broadcast_to(np.asarray(state.tg), (n, np.shape(state.tg)[-1]))
     ars_state = state.ars
-    if np.ndim(ars_state.policy_params) == 2:  # per-cell policies (Ind.)
-        ars_state = jax.tree.map(lambda a: a[cell], ars_state)
-    net = cfg.policy.network(pieces.env)
-    return cfg, jnp.asarray(genotype), (ars_state.policy_params, ars_state.normalizer), net
+    if np.ndim(ars_state.policy_params) == 1:  # one shared policy: a copy per cell
+        ars_state = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), ars_state)
+    params = (ars_state.policy_params, ars_state.normalizer)
+    return cfg, jnp.asarray(genotypes), params, cfg.policy.network(pieces.env), state

@@ -40,6 +40,84 @@ def trajectory(
     return jax.tree.map(np.asarray, run(genotype, task, key, cell, policy_params))
 
 
+def trajectories(
+    env: A1Env,
+    genotypes,
+    tasks,
+    keys,
+    cells,
+    policy_fn=None,
+    policy_params=None,
+    num_steps: int | None = None,
+    stride: int = 1,
+):
+    """A batch of worlds in one jitted rollout: qpos [B, F, nq] of every ``stride``-th
+    control step (F = num_steps // stride + 1), done [B, T] and hfield data [B, ...].
+    ``policy_params`` has one set per world (leading axis B) or is None (TGs alone)."""
+    num_steps = num_steps or env.config.episode_steps
+    if resolve_backend(env.config) != "mjx":
+        raise ValueError("trajectories draws the MJX physics only (env.backend=mjx)")
+
+    def one(genotype, task, key, cell, params):
+        s = env.reset(genotype, task, key, cell)
+
+        def body(s, _):
+            a = jnp.zeros(env.action_size) if policy_fn is None else policy_fn(params, s.obs)
+            s = env.step(s, a)
+            return s, (s.data.qpos, s.done)
+
+        _, (qs, done) = jax.lax.scan(body, s, None, length=num_steps)
+        return jnp.concatenate([s.data.qpos[None], qs])[::stride], done, s.hfield
+
+    run = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None if policy_params is None else 0)))
+    return jax.tree.map(np.asarray, run(genotypes, tasks, keys, cells, policy_params))
+
+
+def draw_frames(env: A1Env, qpos, hfield, width: int, height: int) -> list[np.ndarray]:
+    """RGB frames [H, W, 3] of one world's qpos sequence [F, nq], the camera following
+    the trunk (MuJoCo's renderer; the GL backend must be available)."""
+    return list(draw_worlds(env, qpos[None], hfield[None], width, height))[0]
+
+
+def draw_worlds(env: A1Env, qpos, hfields, width: int, height: int, fast: bool = False):
+    """Yields the frames of each world (qpos [B, F, nq], hfield data [B, ...]) from one
+    renderer, each world's heightfield uploaded in turn. ``fast`` drops shadows,
+    reflections and multisampling: about 7x cheaper under software GL (OSMesa)."""
+    import mujoco
+
+    m = env.mj_model
+    m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
+    m.vis.global_.offheight = max(m.vis.global_.offheight, height)
+    samples = m.vis.quality.offsamples
+    if fast:
+        m.vis.quality.offsamples = 0
+    d = mujoco.MjData(m)
+    cam = mujoco.MjvCamera()
+    cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 135.0
+    off = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION) if fast else ()
+    m.hfield_data[:] = hfields[0]
+    try:
+        with mujoco.Renderer(m, height=height, width=width) as r:
+            for i, (qs, hfield) in enumerate(zip(qpos, hfields, strict=True)):
+                if i:  # the first one went up with the renderer's context
+                    m.hfield_data[:] = hfield
+                    r._gl_context.make_current()
+                    for h in range(m.nhfield):
+                        mujoco.mjr_uploadHField(m, r._mjr_context, h)
+                frames = []
+                for q in qs:
+                    d.qpos[:] = q
+                    mujoco.mj_forward(m, d)
+                    cam.lookat[:] = d.qpos[:3]
+                    r.update_scene(d, camera=cam)
+                    for flag in off:
+                        r.scene.flags[flag] = 0
+                    frames.append(r.render())
+                yield frames
+    finally:
+        m.vis.quality.offsamples = samples
+
+
 VIDEO_FORMATS = (".mp4", ".gif")
 MAX_SIDE = 4096  # pixels; mujoco's offscreen buffer is grown to the frame size
 
@@ -84,28 +162,13 @@ def render_rollout(
     check_output(out, fps, width, height)
     require_gl()  # MUJOCO_GL itself was chosen when eetg_jax was imported (_setup.py)
     import imageio.v2 as imageio
-    import mujoco
 
     task = jax.tree.map(lambda a: a[0], tasks)
     qpos, done, hfield = trajectory(
         env, genotype, task, key, cell, policy_fn, policy_params, num_steps
     )
-    m = env.mj_model
-    m.hfield_data[:] = hfield
-    m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
-    m.vis.global_.offheight = max(m.vis.global_.offheight, height)
-    d = mujoco.MjData(m)
     stride = max(1, round(1.0 / (fps * env.config.ctrl_dt)))
-    cam = mujoco.MjvCamera()
-    cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 135.0
-    frames = []
-    with mujoco.Renderer(m, height=height, width=width) as r:
-        for t in range(0, len(qpos), stride):
-            d.qpos[:] = qpos[t]
-            mujoco.mj_forward(m, d)
-            cam.lookat[:] = d.qpos[:3]
-            r.update_scene(d, camera=cam)
-            frames.append(r.render())
+    frames = draw_frames(env, qpos[::stride], hfield, width, height)
     if out.lower().endswith(".gif"):
         imageio.mimsave(out, frames, duration=1000.0 / fps, loop=0)  # ms per frame (pillow)
     else:

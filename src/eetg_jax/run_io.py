@@ -22,6 +22,8 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from eetg_jax.utils import StatusLine, bar
+
 TG_OPTIMISATION = "tg_optimisation"
 POLICY_OPTIMISATION = "policy_optimisation"
 PHASE_KINDS = (TG_OPTIMISATION, POLICY_OPTIMISATION)
@@ -115,6 +117,23 @@ class RunDir:
             w.writerows(rows)
         tmp.replace(self.path / "history.csv")
 
+    def repair_history(self, rows: list[dict]) -> None:
+        """On resume: a history.csv that is missing, torn or corrupt is rewritten from
+        the checkpoint's rows (the damaged file is kept beside it), with a note on stderr."""
+        path = self.path / "history.csv"
+        try:
+            note = read_history(path)[1]
+        except (FileNotFoundError, ValueError) as e:
+            note = str(e)
+        if note is None:
+            return
+        if path.exists():
+            aside = path.with_name(f"history.csv.damaged-{time.strftime('%Y%m%d-%H%M%S')}")
+            path.replace(aside)
+            note += f"; the damaged file is kept as {aside.name}"
+        self.write_history(rows)
+        sys.stderr.write(f"warning: {note}; rewrote it from the checkpoint ({len(rows)} rows)\n")
+
     def save(self, step: int, carry: Any, meta: dict) -> None:
         self.ckpt.save(
             step,
@@ -165,6 +184,101 @@ class RunDir:
         self.ckpt.reload()
 
 
+def read_history(path: str | os.PathLike) -> tuple[list[dict], str | None]:
+    """(rows, note) of a history.csv: numbers as floats, "" for empty cells.
+
+    The note is None for a whole file, or says that a torn last line (a run killed while
+    writing it) was dropped; every whole row is kept. FileNotFoundError when missing,
+    ValueError naming the file for anything else (no header, a bad row before the last).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path} is damaged (not text)") from None
+    lines = list(csv.reader(text.splitlines()))
+    header = lines[0] if lines else []
+    if "phase" not in header or "evaluations" not in header:
+        raise ValueError(f"{path} is damaged (no header with phase and evaluations)")
+    rows, note = [], None
+    for i, fields in enumerate(lines[1:], start=2):
+        row = _history_row(header, fields)
+        last = i == len(lines)
+        if row is None or (last and not text.endswith("\n")):
+            if not last:
+                raise ValueError(f"{path} is damaged at line {i}")
+            note = f"{path}: dropped a torn last line (line {i}); {len(rows)} whole rows kept"
+            break
+        rows.append(row)
+    return rows, note
+
+
+def load_history(run_path: str | os.PathLike) -> list[dict]:
+    """A run's history rows for reading (report), never writing: history.csv, a torn
+    last line dropped (note on stderr); a damaged or missing file falls back on the newest
+    checkpoint's rows (note on stderr). [] when the run has neither; ValueError naming
+    the file when it is damaged and no checkpoint holds the rows."""
+    path = Path(run_path) / "history.csv"
+    try:
+        rows, note = read_history(path)
+    except (FileNotFoundError, ValueError) as e:
+        rows, note = None, str(e)
+    if rows is not None:
+        if note:
+            sys.stderr.write(f"warning: {note}\n")
+        return rows
+    ckpt_dir = path.parent / "checkpoints"
+    if ckpt_dir.is_dir():
+        mgr = ocp.CheckpointManager(
+            ckpt_dir.resolve(), options=ocp.CheckpointManagerOptions(create=False, read_only=True)
+        )
+        for step in sorted(mgr.all_steps(), reverse=True):
+            try:
+                meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+                ckpt_rows = list(meta["meta"]["rows"])
+            except Exception:  # a damaged checkpoint (orbax raises many types): the one before
+                continue
+            sys.stderr.write(
+                f"warning: {note}; using the {len(ckpt_rows)} rows of checkpoint {step} "
+                "(train with --resume to rewrite history.csv)\n"
+            )
+            return ckpt_rows
+    if path.exists():
+        raise ValueError(f"{note}, and no checkpoint holds its rows; train the run again")
+    return []
+
+
+def _history_row(header: list[str], fields: list[str]) -> dict | None:
+    """One parsed row, or None when it is not whole (wrong width, bad number)."""
+    if len(fields) != len(header):
+        return None
+    row: dict[str, Any] = {}
+    for k, v in zip(header, fields, strict=True):
+        if k == "phase":
+            if not v:
+                return None
+            row[k] = v
+            continue
+        try:
+            row[k] = float(v) if v != "" else ""
+        except ValueError:
+            return None
+    return row if row.get("evaluations", "") != "" else None
+
+
+def history_value(row: dict, name: str, default: Any = "") -> Any:
+    """Column ``name`` of a history row, bare (``coverage``) or namespaced (``qd/coverage``,
+    ``ars/mean_return``, ``cma/...``): runs of either naming read the same."""
+    if name in row:
+        return row[name]
+    for k, v in row.items():
+        if k.rpartition("/")[2] == name and "/" in k:
+            return v
+    return default
+
+
 def _json_default(o):
     if isinstance(o, (np.ndarray, jax.Array)):
         return np.asarray(o).tolist()
@@ -174,25 +288,21 @@ def _json_default(o):
 
 
 class Progress:
-    """One status line on stderr: phase, evaluations / budget, evals/s, current best."""
+    """One status line on stderr: phase, evaluations / budget, evals/s, current best
+    (utils.StatusLine: off under --quiet)."""
 
     def __init__(self, total: int, enabled: bool = True):
-        self.total, self.enabled = total, enabled
+        self.total, self.line = total, StatusLine(enabled)
+        self.enabled = self.line.enabled
 
     def update(self, phase: str, done: int, rate: float, best: float) -> None:
-        if not self.enabled:
-            return
-        width = 24
-        frac = min(done / max(self.total, 1), 1.0)
-        bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
-        sys.stderr.write(
-            f"\r[{bar}] {phase:<11} {done:>9}/{self.total} episodes  {rate:8.1f} ep/s  best {best:8.3f}"
+        self.line.show(
+            f"{bar(done, self.total)} {phase:<11} {done:>9}/{self.total} episodes  "
+            f"{rate:8.1f} ep/s  best {best:8.3f}"
         )
-        sys.stderr.flush()
 
     def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
+        self.line.close()
 
 
 def run_phases(
@@ -226,6 +336,7 @@ def run_phases(
         if restored is not None:
             carry, meta = restored
             pos, rows, evals = tuple(meta["position"]), meta["rows"], meta["evaluations"]
+            run.repair_history(rows)
     total = sum(p.planned_evaluations for p in phases)
     bar = Progress(total, progress)
     done_now, t_call, longest = 0, time.time(), 0.0

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import sys
+import threading
+import time
 from pathlib import Path
 
 import jax
@@ -20,3 +23,103 @@ def enable_compile_cache(path: str | os.PathLike | None = None) -> None:
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+# ------------------------------------------------------------------ --quiet and the progress line
+_QUIET = [False]
+
+
+def set_quiet(on: bool) -> None:
+    """--quiet: no progress line and no informational prints (the CLI drops stdout)."""
+    _QUIET[0] = bool(on)
+
+
+def quiet() -> bool:
+    return _QUIET[0]
+
+
+class QuietStdout:
+    """sys.stdout while a command runs: forwards to the real stream unless --quiet."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, s: str) -> int:
+        return len(s) if quiet() else self._stream.write(s)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+class StatusLine:
+    """One line on stderr rewritten in place (``\\r``, padded over a longer old line),
+    ended by ``close``. Off when disabled or under --quiet. ``tick`` > 0 redraws the
+    last text every ``tick`` s with the seconds elapsed, so a line stays live through
+    one long jitted call (a compile, an evaluation)."""
+
+    def __init__(self, enabled: bool = True, tick: float = 0.0):
+        self.enabled = enabled and not quiet()
+        self._width, self._text, self._t0 = 0, "", time.time()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = None
+        if self.enabled and tick > 0:
+            self._thread = threading.Thread(target=self._ticker, args=(tick,), daemon=True)
+            self._thread.start()
+
+    def _ticker(self, tick: float) -> None:
+        while not self._stop.wait(tick):
+            self._draw()
+
+    def _draw(self) -> None:
+        with self._lock:
+            if not self._text:
+                return
+            line = self._text + (f"  {time.time() - self._t0:.0f} s" if self._thread else "")
+            sys.stderr.write("\r" + line + " " * max(0, self._width - len(line)))
+            sys.stderr.flush()
+            self._width = len(line)
+
+    def show(self, text: str) -> None:
+        if self.enabled:
+            self._text = text
+            self._draw()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self.enabled and self._width:
+            with self._lock:
+                sys.stderr.write("\n")
+                sys.stderr.flush()
+                self._width = 0
+
+
+def bar(done: float, total: float, width: int = 24) -> str:
+    """``[#####-----]`` of done / total."""
+    frac = min(done / max(total, 1), 1.0) if total else 0.0
+    n = int(frac * width)
+    return "[" + "#" * n + "-" * (width - n) + "]"
+
+
+class Stages:
+    """A command's progress line over named stages: ``stage(text)`` shows
+    ``<label>: <text>`` (optionally ``i/n``) with the elapsed seconds ticking."""
+
+    def __init__(self, label: str, enabled: bool = True, tick: float = 1.0):
+        self.label, self.line = label, StatusLine(enabled, tick)
+
+    def stage(self, text: str, done: int | None = None, total: int | None = None) -> None:
+        count = f"{bar(done, total, 16)} {done}/{total} " if total else ""
+        self.line.show(f"{self.label}: {count}{text}")
+
+    def close(self) -> None:
+        self.line.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

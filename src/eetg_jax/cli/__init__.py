@@ -20,6 +20,7 @@ _MODULES = (
     "evaluate",
     "table",
     "adapt",
+    "report",
 )
 _HELP = {
     "rollout": "run one TG (optionally with a policy checkpoint) in one environment",
@@ -31,6 +32,7 @@ _HELP = {
     "evaluate": "evaluate a finished run with the paper's protocol",
     "table": "evaluate every finished run and write results/table1.{md,csv} and figures",
     "adapt": "transfer map + Intelligent Trial and Error of a finished EETG run (adaptation.{md,csv,png})",
+    "report": "one self-contained RUN_DIR/report.html: grid heatmaps, clips, curves, evaluation",
 }
 COMMANDS = {name: _HELP[name] for name in _MODULES}
 
@@ -53,9 +55,11 @@ def main(argv=None):
         )
         return 2
     from eetg_jax._setup import GLUnavailableError
-    from eetg_jax.utils import enable_compile_cache
+    from eetg_jax.utils import QuietStdout, enable_compile_cache, set_quiet
 
     enable_compile_cache()
+    stdout = sys.stdout
+    sys.stdout = QuietStdout(stdout)  # --quiet (parsed by the command) drops what it prints
     try:
         command_main(name)(argv[1:])
     except (
@@ -69,4 +73,7 @@ def main(argv=None):
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"error: {msg}", file=sys.stderr)
         return 2
+    finally:
+        sys.stdout = stdout
+        set_quiet(False)
     return 0

@@ -12,7 +12,24 @@ DEFAULT_TG = "swing=0.08,turn=0,lift=0.05,y=0,gait=trot"
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: ``error: <prog>: <message> (see --help)``, exit 2."""
+    """argparse with one-line errors: ``error: <prog>: <message> (see --help)``, exit 2,
+    and the ``--quiet`` option of every command."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.add_argument(
+            "-q",
+            "--quiet",
+            action="store_true",
+            help="no progress line and nothing on stdout (results go to files; errors to stderr)",
+        )
+
+    def parse_args(self, args=None, namespace=None):
+        from eetg_jax.utils import set_quiet
+
+        parsed = super().parse_args(args, namespace)
+        set_quiet(parsed.quiet)
+        return parsed
 
     def error(self, message: str):
         sys.stderr.write(f"error: {self.prog}: {message} (see --help)\n")

@@ -1,0 +1,195 @@
+"""``report RUN_DIR``: one self-contained RUN_DIR/report.html (html_report.py) with a
+short clip of each cell's TG (and the run's policy), cached under RUN_DIR/report_media/."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+import warnings
+from pathlib import Path
+
+from eetg_jax.cli.common import Parser, float_in, int_in, run_dir_arg
+
+CLIP_FORMAT = 1  # bump when the clips' look changes: cached ones are redrawn
+
+
+def _latest_checkpoint(run: Path) -> int | None:
+    d = run / "checkpoints"
+    steps = [int(p.name) for p in d.iterdir() if p.name.isdigit()] if d.is_dir() else []
+    return max(steps) if steps else None
+
+
+def _encode_mp4(frames, path: Path, fps: int) -> None:
+    """H.264 MP4 (yuv420p plays in every browser); written beside, then moved in place."""
+    import imageio.v2 as imageio
+
+    tmp = path.with_name(path.stem + ".tmp.mp4")
+    with warnings.catch_warnings():  # JAX warns on any fork; ffmpeg's is a fork + exec
+        warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
+        imageio.mimwrite(
+            tmp,
+            frames,
+            format="FFMPEG",
+            fps=fps,
+            codec="libx264",
+            quality=None,
+            macro_block_size=8,
+            pixelformat="yuv420p",
+            ffmpeg_params=["-crf", "30", "-preset", "slow"],
+            ffmpeg_log_level="error",
+        )
+    tmp.replace(path)
+
+
+def render_clips(run: Path, seconds: float, width: int, height: int, every: int, stages) -> dict:
+    """The 80 clips (one batched rollout, nominal cell parameters) and the cells' TG
+    specs; reused from report_media/clips.json when the run and the settings match."""
+    from eetg_jax import driver
+
+    media = run / "report_media"
+    index_path = media / "clips.json"
+    _, cfg = driver.load_run_config(run)
+    has_policy = getattr(cfg, "policy_episodes", 0) > 0
+    key = {
+        "format": CLIP_FORMAT,
+        "checkpoint": _latest_checkpoint(run),
+        "seconds": seconds,
+        "size": [width, height],
+        "every": every,
+        "policy": has_policy,
+    }
+    if index_path.is_file():
+        try:
+            index = json.loads(index_path.read_text())
+            if index.get("key") == key and all((media / f).is_file() for f in index["files"]):
+                return index
+        except (json.JSONDecodeError, KeyError, TypeError):
+            pass  # a damaged index: draw again
+    import jax
+    import numpy as np
+
+    from eetg_jax import render, scoring, tg
+    from eetg_jax import rollout as R
+    from eetg_jax._setup import require_gl
+    from eetg_jax.envs.a1.env import A1Env
+    from eetg_jax.envs.a1.terrain import NUM_CELLS
+
+    require_gl()  # before the compile: a missing GL library is a one-line error
+    stages.stage("restoring the run")
+    cfg, genotypes, params, net, _ = driver.grid_controllers(run)
+    env = A1Env(dataclasses.replace(cfg.env, episode_seconds=seconds, backend="mjx"))
+    cells = jax.numpy.arange(NUM_CELLS, dtype=jax.numpy.int32)
+    tasks, keys = R.cell_batch(cells, jax.random.key(cfg.seed), noise=False)
+    stages.stage(f"rolling out the {NUM_CELLS} clips (one batched rollout; compiles first)")
+    qpos, _, hfield = render.trajectories(
+        env,
+        genotypes,
+        tasks,
+        keys,
+        cells,
+        scoring.policy_fn(net) if has_policy else None,
+        params if has_policy else None,
+        stride=every,
+    )
+    media.mkdir(exist_ok=True)
+    fps = max(1, round(1.0 / (every * env.config.ctrl_dt)))
+    files = []
+    frames = render.draw_worlds(env, qpos, hfield, width, height, fast=True)
+    for c, clip in enumerate(frames):
+        stages.stage("drawing clips", c + 1, NUM_CELLS)
+        files.append(f"cell_{c:02d}.mp4")
+        _encode_mp4(clip, media / files[-1], fps)
+    index = {
+        "key": key,
+        "files": files,
+        "tgs": [tg.format_tg(np.asarray(g)) for g in np.asarray(genotypes)],
+    }
+    tmp = index_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(index, indent=1))
+    tmp.replace(index_path)
+    return index
+
+
+def write_report(
+    run_dir,
+    video: bool = True,
+    seconds: float = 2.0,
+    width: int = 160,
+    height: int = 120,
+    every: int = 4,
+    progress: bool = True,
+) -> dict:
+    """Writes RUN_DIR/report.html; returns its path, size and what it holds."""
+    from eetg_jax import html_report
+    from eetg_jax.utils import Stages
+
+    run = Path(run_dir)
+    t0 = time.time()
+    with Stages("report", enabled=progress) as stages:
+        stages.stage("reading the run")
+        data = html_report.gather(run)
+        clips, tgs, note = {}, None, "Click a cell to play its clip."
+        if not video:
+            note = "No clips (report --no-video)."
+        elif _latest_checkpoint(run) is None:
+            note = "No clips: the run has no checkpoint yet."
+        else:
+            index = render_clips(run, seconds, width, height, every, stages)
+            clips = {
+                str(c): html_report.data_uri(run / "report_media" / f)
+                for c, f in enumerate(index["files"])
+            }
+            tgs = index["tgs"]
+        stages.stage("writing report.html")
+        text = html_report.page(data, clips, tgs, note)
+        out = run / "report.html"
+        tmp = run / "report.html.tmp"
+        tmp.write_text(text)
+        tmp.replace(out)
+    return {
+        "report": str(out),
+        "bytes": out.stat().st_size,
+        "clips": len(clips),
+        "evaluation": data["evaluation"] is not None,
+        "wall_seconds": round(time.time() - t0, 1),
+    }
+
+
+def main(argv):
+    p = Parser(
+        prog="eetg_jax report",
+        description="Write one self-contained RUN_DIR/report.html: config and budget, the 4 x 20 "
+        "grid as heatmaps (fitness, return, distance, fall rate) where a click plays the cell's "
+        "clip, training curves and the evaluation per type. Opens with no network.",
+    )
+    p.add_argument("run_dir", type=run_dir_arg)
+    p.add_argument("--no-video", action="store_true", help="no clips (no rollout, no rendering)")
+    p.add_argument(
+        "--seconds",
+        type=float_in("--seconds", 0.0, 30.0, lo_open=True),
+        default=2.0,
+        help="clip length (s, up to 30; default 2)",
+    )
+    p.add_argument("--width", type=int_in("--width", 16, 1920), default=160, help="clip pixels")
+    p.add_argument("--height", type=int_in("--height", 16, 1080), default=120, help="clip pixels")
+    p.add_argument(
+        "--every",
+        type=int_in("--every", 1, 60),
+        default=4,
+        help="one frame every this many control steps (default 4: 15 fps)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    args = p.parse_args(argv)
+    if args.width % 2 or args.height % 2:
+        p.error(f"--width {args.width} / --height {args.height}: H.264 needs even sizes")
+    info = write_report(
+        args.run_dir,
+        not args.no_video,
+        args.seconds,
+        args.width,
+        args.height,
+        args.every,
+        progress=not args.no_progress,
+    )
+    print(json.dumps(info))
