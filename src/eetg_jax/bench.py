@@ -463,8 +463,10 @@ def report(result: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
-def run(args) -> dict[str, Any]:
-    """Runs the benchmark described by parsed ``args``; returns the JSON-able result."""
+def run(args, status: Callable[..., None] | None = None) -> dict[str, Any]:
+    """Runs the benchmark described by parsed ``args``; returns the JSON-able result.
+    ``status(text)`` hears of each measurement before it starts (a progress line)."""
+    status = status or (lambda *a, **k: None)
     if args.no_compile_cache:
         jax.config.update("jax_enable_compilation_cache", False)
     cfg = apply_overrides(EnvConfig(episode_seconds=args.seconds), args.set or [])
@@ -476,18 +478,25 @@ def run(args) -> dict[str, Any]:
     if any(m not in ("tg", "policy") for m in modes):
         raise ValueError(f"--rollouts {args.rollouts!r}: allowed tg, policy, none")
     sizes = {"tg": args.batch_sizes, "policy": args.policy_batch_sizes or args.batch_sizes}
+
+    def timed(e, mode, batch, backend):
+        status(f"{backend} {mode} rollouts, batch {batch} (compile, then {args.repeats} timed)")
+        return bench_rollout(e, mode, batch, args)
+
     mjx_rows = (
-        [bench_rollout(env, m, b, args) for m in modes for b in sizes[m]]
-        if "mjx" in backends
-        else []
+        [timed(env, m, b, "mjx") for m in modes for b in sizes[m]] if "mjx" in backends else []
     )
     c_env = A1Env(dataclasses.replace(cfg, backend="c"))
     c_sizes = args.c_batch_sizes or args.batch_sizes
-    c_rows = (
-        [bench_rollout(c_env, m, b, args) for m in modes for b in c_sizes]
-        if "c" in backends
-        else []
-    )
+    c_rows = [timed(c_env, m, b, "c") for m in modes for b in c_sizes] if "c" in backends else []
+    if not args.no_c:
+        status("MuJoCo C reference")
+    mujoco_c = None if args.no_c else c_reference(env, args)
+
+    def fall(n):
+        status(f"fall-through check, solver_iterations={n}")
+        return fall_through(cfg, n, args)
+
     result = {
         "environment": environment_info(),
         "args": {k: v for k, v in vars(args).items() if k != "json"},
@@ -495,11 +504,10 @@ def run(args) -> dict[str, Any]:
         "mjx": mjx_rows,
         "c_backend": c_rows,
         "c_speedup": _speedups(mjx_rows, c_rows),
-        "mujoco_c": None if args.no_c else c_reference(env, args),
-        "fall_through": [fall_through(cfg, n, args) for n in args.solver_iterations]
-        if args.fall_through
-        else None,
+        "mujoco_c": mujoco_c,
+        "fall_through": [fall(n) for n in args.solver_iterations] if args.fall_through else None,
     }
     if args.find_max_batch:
+        status("largest batch (doubling until out of memory)")
         result["max_batch"] = find_max_batch(env, 2 * max(args.batch_sizes), args)
     return result

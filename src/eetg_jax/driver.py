@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1.terrain import NUM_CELLS
 from eetg_jax.evaluation import elite_walk_check, per_type_means, per_type_medians, policy_beats_tg
 from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, run_phases
+from eetg_jax.utils import Stages
 
 SMALL_BUDGET_SCALE = 2e-4
 
@@ -163,8 +165,12 @@ def run_algorithm(
             "generations": int(state.me.generation),
         }
     if evaluate:
-        summary["evaluation"] = evaluate_run(run.path, cfg=cfg, pieces=pieces, state=state)
+        stages = Stages("evaluate", enabled=progress)
+        summary["evaluation"] = evaluate_run(
+            run.path, cfg=cfg, pieces=pieces, state=state, status=stages.stage
+        )
         if isinstance(state, GridPolicyState):
+            stages.stage("each elite in its own cell (elite walk check)")
             summary["elite_walk"] = elite_walk_check(
                 pieces.env,
                 state.me.repertoire.genotypes,
@@ -175,6 +181,7 @@ def run_algorithm(
             summary["policy_beats_tg"] = policy_beats_tg(
                 ev["median_return"], ev["median_return_tg_only"]
             )
+        stages.close()
     run.write_json("summary.json", summary)
     return {**summary, "state": state}
 
@@ -236,11 +243,14 @@ def evaluate_run(
     state: Any = None,
     num_devices: int | None = None,
     tag: str = "",
+    status: Callable[..., None] | None = None,
 ) -> dict:
     """Deploys a run's final TG(s)/policy(ies) (80 cells, noise, R replications);
     writes evaluation{tag}.npz (returns [80, R]) and evaluation{tag}.json into the run.
     ``num_devices`` overrides the run's own (e.g. a run trained on 8 GPUs evaluated on 1);
-    a ``cfg`` with other env settings re-scores it (sim_to_sim.py, with a tag)."""
+    a ``cfg`` with other env settings re-scores it (sim_to_sim.py, with a tag);
+    ``status(text)`` hears of each stage (a progress line)."""
+    status = status or (lambda *a, **k: None)
     run_path = Path(run_path)
     name, saved_cfg = load_run_config(run_path)
     cfg = cfg or saved_cfg
@@ -249,8 +259,10 @@ def evaluate_run(
     algo = ALGORITHMS[name]
     pieces = pieces or algo.build(cfg)
     if state is None:
+        status("restoring the run")
         state = restore_state(run_path, cfg, pieces, name)
     reps = replications or cfg.eval_replications
+    status(f"deploying in 80 cells x {reps} replications (compiles first)")
     deployed = algo.deploy(cfg, pieces, state, reps, extras=True)
     arrays = {
         "returns": deployed["returns"],
@@ -258,6 +270,7 @@ def evaluate_run(
         "fell": deployed["fell"],
     }
     if algo.tg_only_evaluation:  # EETG variants: the elite TGs alone on the same noise draws
+        status(f"the TGs alone, 80 cells x {reps} replications")
         alone = algo.deploy(cfg, pieces, state, reps, with_policy=False, extras=True)
         arrays.update(
             tg_only=alone["returns"],
@@ -291,19 +304,30 @@ def evaluate_run(
 
 
 def collect(
-    runs_root: Path, replications: int | None = None, num_devices: int | None = None
+    runs_root: Path,
+    replications: int | None = None,
+    num_devices: int | None = None,
+    status: Callable[..., None] | None = None,
 ) -> dict[str, dict]:
     """Per algorithm: returns [80, R x seeds] and the episodes of its (first) run;
-    finished runs without an evaluation are evaluated first."""
+    finished runs without an evaluation are evaluated first. ``status(text, done,
+    total)`` hears of each run (a progress line)."""
+    status = status or (lambda *a, **k: None)
     out: dict[str, dict] = {}
-    for run in sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists()):
+    runs = sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists())
+    for i, run in enumerate(runs):
+        status(f"{run.name}", i, len(runs))
         summary = json.loads((run / "summary.json").read_text())
         name = summary.get("algorithm")
         if name not in ALGORITHMS:
             continue
         if not (run / "evaluation.npz").exists():
-            print(f"evaluating {run}")
-            evaluate_run(run, replications, num_devices=num_devices)
+            evaluate_run(
+                run,
+                replications,
+                num_devices=num_devices,
+                status=lambda text, run=run, i=i: status(f"{run.name}: {text}", i, len(runs)),
+            )
         data = np.load(run / "evaluation.npz")
         returns = data["returns"] if "returns" in data else data["policy"]
         entry = out.setdefault(

@@ -180,8 +180,11 @@ def adapt(
     recompute: bool = False,
     open_loop: bool = True,
     cells_per_type: int = terrain.NUM_VARIANTS,
+    status=None,
 ) -> dict:
-    """Runs the whole study on a finished run and writes its files; returns the summary."""
+    """Runs the whole study on a finished run and writes its files; returns the summary.
+    ``status(text)`` hears of each stage (a progress line)."""
+    status = status or (lambda *a, **k: None)
     if trials <= 0 or replications <= 0 or envs_per_cell <= 0:
         raise ValueError(
             f"trials, replications and envs-per-cell must be > 0 (got {trials}, {replications}, "
@@ -190,11 +193,13 @@ def adapt(
     if prior not in transfer.PRIORS:
         raise ValueError(f"unknown prior {prior!r}; allowed: {', '.join(transfer.PRIORS)}")
     run = Path(run_dir)
+    status("loading the repertoire")
     rep = load_repertoire(run)
     player = transfer.Player(rep.env, rep.policy_fn)
     if cells_per_type <= 0:
         raise ValueError(f"cells-per-type must be > 0, got {cells_per_type}")
     map_cells = transfer.map_cells(jax.random.key(seed + 50_000), cells_per_type)
+    status(f"transfer map over {map_cells.shape[0]} cells (reused when it matches)")
     maps = load_or_make_maps(rep, player, run, replications, recompute, open_loop, map_cells)
     cfg = ite.ITEConfig(max_trials=trials, kappa=kappa, alpha=alpha, lengthscale=lengthscale)
     pmean = maps[f"prior_{prior}"]
@@ -215,6 +220,7 @@ def adapt(
     fn = compare.make_adaptation(
         compare.make_trial_fn(player, rep.genotypes, rep.policy_params), cfg
     )
+    status(f"trial and error in {cells.shape[0]} unseen environments, up to {trials} trials")
     out = fn(
         jax.random.key(seed + 40_000),
         params,
@@ -258,7 +264,15 @@ def adapt(
 
 
 def adapt_main(argv):
+    from eetg_jax.utils import Stages
+
     args = parser().parse_args(argv)
+    with Stages("adapt") as stages:
+        _adapt_args(args, stages.stage)
+    print((Path(args.run_dir) / "adaptation.md").read_text())
+
+
+def _adapt_args(args, status):
     adapt(
         args.run_dir,
         args.trials,
@@ -272,5 +286,5 @@ def adapt_main(argv):
         args.recompute,
         not args.no_open_loop,
         args.cells_per_type,
+        status,
     )
-    print((Path(args.run_dir) / "adaptation.md").read_text())

@@ -176,7 +176,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point (``python -m eetg_jax bench``); prints a table, writes --json."""
     args = build_parser().parse_args(argv)
     check_args(args)
-    result = bench.run(args)
+    from eetg_jax.utils import Stages
+
+    with Stages("bench") as stages:
+        result = bench.run(args, status=stages.stage)
     print(bench.report(result))
     if args.json:
         with open(args.json, "w") as f:

@@ -37,9 +37,10 @@ def main(argv):
         )
         return
 
-    print(
-        json.dumps(
-            driver.evaluate_run(args.run_dir, args.replications, num_devices=args.num_devices),
-            indent=2,
+    from eetg_jax.utils import Stages
+
+    with Stages("evaluate") as stages:
+        out = driver.evaluate_run(
+            args.run_dir, args.replications, num_devices=args.num_devices, status=stages.stage
         )
-    )
+    print(json.dumps(out, indent=2))

@@ -44,8 +44,12 @@ def main(argv):
         apply_overrides(EETGConfig(), args.set)  # a bad key or value fails before any evaluation
     from eetg_jax import driver, report
     from eetg_jax.algorithms.registry import ABLATION, MAIN
+    from eetg_jax.utils import Stages
 
-    results = driver.collect(Path(args.runs_root), args.replications, args.num_devices)
+    with Stages("table") as stages:
+        results = driver.collect(
+            Path(args.runs_root), args.replications, args.num_devices, status=stages.stage
+        )
     if not results:
         raise ValueError(f"no finished runs (summary.json) under {args.runs_root}")
     out = Path(args.results)
