@@ -28,9 +28,13 @@ EETG_RUN ?= runs/eetg-small-s0
 # The small default: the map over 1 random cell per type (+ each elite in its own cell), policy
 # only, 4 unseen worlds, 5 trials (about 2-3 min on 2 CPU cores); `adapt` alone runs the full 80 x 80 study.
 ADAPT_ARGS ?= --cells-per-type 1 --no-open-loop --trials 5
+# report.html of the run (80 clips in one batched rollout: about 1 min on 2 CPU cores;
+# REPORT_ARGS=--no-video skips them)
+REPORT_ARGS ?=
 eetg: $(STAMP)
 	$(BIN)/python -m eetg_jax eetg --run-dir $(EETG_RUN) $(ARGS)
 	$(BIN)/python -m eetg_jax adapt $(EETG_RUN) $(ADAPT_ARGS)
+	$(BIN)/python -m eetg_jax report $(EETG_RUN) $(REPORT_ARGS)
 	@$(BIN)/python -c "from eetg_jax.cli.eetg import print_figures; print_figures('$(EETG_RUN)')"
 
 baselines: $(STAMP)

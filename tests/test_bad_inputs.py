@@ -36,9 +36,14 @@ def scratch(tmp_path_factory):
         "wrongalg": '{"algorithm": "nope"}',
         "badvalue": json.dumps({"algorithm": "eetg", "me": {"batch_size": -4}}),
         "nockpt": json.dumps(_eetg_config()),
+        "badhistory": json.dumps(_eetg_config()),
     }.items():
         (root / name).mkdir()
         (root / name / "config.json").write_text(text)
+    # a history.csv damaged before its last line, and no checkpoint that holds its rows
+    (root / "badhistory" / "history.csv").write_text(
+        "phase,chunk,evaluations\n\0garbage\nars,1,8\n"
+    )
     return root
 
 
@@ -185,6 +190,18 @@ CASES = [
     (["adapt", f"{T}/nockpt", "--lengthscale", "0"], "--lengthscale: 0 out of range"),
     (["adapt", f"{T}/nockpt", "--prior", "best"], "invalid choice: 'best'"),
     (["adapt", f"{T}/nockpt"], "no finished repertoire"),
+    # report
+    (["report", f"{T}/missing"], "does not exist or is not a directory"),
+    (["report", f"{T}/empty"], "is not a run directory (no config.json)"),
+    (["report", f"{T}/corrupt"], "corrupt/config.json is damaged (not JSON"),
+    (["report", f"{T}/nockpt", "--width", "0"], "--width: 0 out of range"),
+    (["report", f"{T}/nockpt", "--width", "161"], "H.264 needs even sizes"),
+    (["report", f"{T}/nockpt", "--seconds", "0"], "--seconds: 0 out of range"),
+    (["report", f"{T}/nockpt", "--every", "0"], "--every: 0 out of range"),
+    (
+        ["report", f"{T}/badhistory", "--no-video"],
+        "badhistory/history.csv is damaged at line 2, and no checkpoint holds its rows",
+    ),
     (["fly"], "unknown command 'fly'"),
 ]
 

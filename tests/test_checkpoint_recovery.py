@@ -89,3 +89,85 @@ def test_sigkill_during_saves_leaves_a_restorable_run(tmp_path):
     state, meta = RunDir(tmp_path / "run", resume=True).restore(TEMPLATE)
     assert int(state["n"]) == meta["evaluations"] >= 2
     np.testing.assert_array_equal(np.asarray(state["w"]), float(meta["evaluations"]))
+
+
+# ------------------------------------------------------------------ a damaged history.csv
+def _counting_phases(num_chunks=3):
+    from eetg_jax.run_io import TG_OPTIMISATION, Phase
+
+    def chunk(key, carry):
+        n = carry["n"] + 1
+        return {**carry, "n": n}, {"evaluations": 4, "qd/coverage": n / 10}
+
+    return [Phase("count", TG_OPTIMISATION, num_chunks, lambda k, c: c, chunk, 4)]
+
+
+def _damage_history(path, how):
+    data = path.read_bytes()
+    if how == "torn":  # a kill in the middle of the last line
+        path.write_bytes(data[: len(data) - 7])
+    elif how == "corrupt":  # a bad row before the last
+        head, rest = data.split(b"\n", 1)
+        path.write_bytes(head + b"\n\0\0garbage\n" + rest)
+    else:
+        path.unlink()
+
+
+def test_read_history_drops_a_torn_last_line_and_keeps_every_whole_row(tmp_path):
+    from eetg_jax.run_io import history_value, read_history, run_phases
+
+    run = RunDir(tmp_path / "run")
+    run_phases(run, _counting_phases(), {"n": jnp.zeros((), jnp.int32)}, 0, False, False)
+    path = tmp_path / "run" / "history.csv"
+    rows, note = read_history(path)
+    assert note is None and [r["evaluations"] for r in rows] == [4.0, 8.0, 12.0]
+    assert history_value(rows[-1], "coverage") == pytest.approx(0.3)  # qd/coverage
+    _damage_history(path, "torn")
+    rows, note = read_history(path)
+    assert len(rows) == 2 and "dropped a torn last line (line 4); 2 whole rows kept" in note
+    _damage_history(path, "corrupt")
+    with pytest.raises(ValueError, match=r"history.csv is damaged at line 2"):
+        read_history(path)
+    path.unlink()
+    with pytest.raises(FileNotFoundError, match="history.csv is missing"):
+        read_history(path)
+
+
+@pytest.mark.parametrize("how", ["torn", "corrupt", "missing"])
+def test_resume_rewrites_a_damaged_history_from_the_checkpoint(tmp_path, capsys, how):
+    from eetg_jax.run_io import load_history, read_history, run_phases
+
+    template = {"n": jnp.zeros((), jnp.int32)}
+    run = RunDir(tmp_path / "run")
+    run_phases(run, _counting_phases(), template, 0, False, False, stop_after=2)  # killed
+    path = tmp_path / "run" / "history.csv"
+    before = path.read_bytes()
+    _damage_history(path, how)
+    rows = load_history(tmp_path / "run")  # the report's reader: the checkpoint's rows
+    assert len(rows) == (1 if how == "torn" else 2)
+    capsys.readouterr()
+    carry, rows = run_phases(
+        RunDir(tmp_path / "run", resume=True), _counting_phases(), template, 0, True, False
+    )
+    err = capsys.readouterr().err
+    assert "rewrote it from the checkpoint (2 rows)" in err and str(path) in err
+    whole, note = read_history(path)
+    assert int(carry["n"]) == 3 and note is None
+    assert [r["evaluations"] for r in whole] == [r["evaluations"] for r in rows] == [4, 8, 12]
+    kept = list((tmp_path / "run").glob("history.csv.damaged-*"))
+    assert len(kept) == (0 if how == "missing" else 1)  # nothing already written is lost
+    if how == "torn":
+        assert before.startswith(kept[0].read_bytes())
+
+
+def test_a_whole_history_is_left_alone_on_resume(tmp_path, capsys):
+    from eetg_jax.run_io import run_phases
+
+    template = {"n": jnp.zeros((), jnp.int32)}
+    run_phases(
+        RunDir(tmp_path / "run"), _counting_phases(), template, 0, False, False, stop_after=2
+    )
+    capsys.readouterr()
+    run_phases(RunDir(tmp_path / "run", resume=True), _counting_phases(), template, 0, True, False)
+    assert "history" not in capsys.readouterr().err
+    assert not list((tmp_path / "run").glob("history.csv.damaged-*"))

@@ -10,7 +10,10 @@ from eetg_jax import cli
 
 
 def _run(capsys, argv):
-    code = cli.main(argv)
+    try:
+        code = cli.main(argv)
+    except SystemExit as e:  # argparse's errors
+        code = e.code
     out = capsys.readouterr()
     return code, out.out, out.err
 
@@ -99,3 +102,31 @@ def test_a_tg_budget_without_one_generation_is_an_error(tmp_path):
     with pytest.raises(ValueError, match="tg_episodes=100 holds no MAP-Elites generation"):
         driver.run_algorithm("eetg", bad, str(tmp_path / "run"), progress=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_quiet_prints_nothing_on_stdout(capsys, tmp_path):
+    argv = ["terrain", "--env", "stairs:3", "--npz"]
+    code, out, err = _run(capsys, argv + [str(tmp_path / "a.npz")])
+    assert code == 0 and out.startswith("wrote ")
+    code, out, err = _run(capsys, argv + [str(tmp_path / "b.npz"), "--quiet"])
+    assert code == 0 and out == "" and (tmp_path / "b.npz").exists()  # the result is written
+    code, out, err = _run(capsys, argv + [str(tmp_path / "c.txt"), "-q"])
+    assert code == 2 and out == "" and err.startswith("error: ")  # errors still say so
+    print("back")
+    assert capsys.readouterr().out == "back\n"  # stdout is the real one again afterwards
+
+
+def test_progress_line_and_its_quiet_off_switch(capsys, tmp_path):
+    """The shared progress line (utils.Stages) on a cheap long command, off with --quiet."""
+    from eetg_jax import driver
+    from eetg_jax.config import to_dict
+
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = {"algorithm": "eetg", **to_dict(driver.resolve_config("eetg", "small"))}
+    (run / "config.json").write_text(json.dumps(cfg))
+    code, out, err = _run(capsys, ["report", str(run), "--no-video"])
+    assert code == 0 and "\rreport: writing report.html" in err
+    assert json.loads(out)["clips"] == 0
+    code, out, err = _run(capsys, ["report", str(run), "--no-video", "--quiet"])
+    assert code == 0 and out == "" and err == ""

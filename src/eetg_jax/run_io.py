@@ -271,10 +271,8 @@ def _history_row(header: list[str], fields: list[str]) -> dict | None:
 def history_value(row: dict, name: str, default: Any = "") -> Any:
     """Column ``name`` of a history row, bare (``coverage``) or namespaced (``qd/coverage``,
     ``ars/mean_return``, ``cma/...``): runs of either naming read the same."""
-    if name in row:
-        return row[name]
-    for k, v in row.items():
-        if k.rpartition("/")[2] == name and "/" in k:
+    for k, v in row.items():  # the bare column may be there but empty (HISTORY_COLUMNS)
+        if (k == name or ("/" in k and k.rpartition("/")[2] == name)) and v not in ("", None):
             return v
     return default
 

@@ -88,11 +88,12 @@ class StatusLine:
             self._text = text
             self._draw()
 
-    def close(self) -> None:
+    def close(self, clear: bool = False) -> None:
+        """Ends the line (``clear``: blanks it instead, e.g. before an error message)."""
         self._stop.set()
         if self.enabled and self._width:
             with self._lock:
-                sys.stderr.write("\n")
+                sys.stderr.write("\r" + " " * self._width + "\r" if clear else "\n")
                 sys.stderr.flush()
                 self._width = 0
 
@@ -115,11 +116,11 @@ class Stages:
         count = f"{bar(done, total, 16)} {done}/{total} " if total else ""
         self.line.show(f"{self.label}: {count}{text}")
 
-    def close(self) -> None:
-        self.line.close()
+    def close(self, clear: bool = False) -> None:
+        self.line.close(clear)
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, *exc):
+        self.close(clear=exc_type is not None)  # an error's message then starts the line

@@ -126,9 +126,8 @@ def write_report(
 
     run = Path(run_dir)
     t0 = time.time()
+    data = html_report.gather(run)  # a damaged run is a one-line error before any progress
     with Stages("report", enabled=progress) as stages:
-        stages.stage("reading the run")
-        data = html_report.gather(run)
         clips, tgs, note = {}, None, "Click a cell to play its clip."
         if not video:
             note = "No clips (report --no-video)."
