@@ -258,8 +258,7 @@ def evaluate_run(
         cfg = dataclasses.replace(cfg, num_devices=num_devices)
     algo = ALGORITHMS[name]
     pieces = pieces or algo.build(cfg)
-    if state is None:
-        status("restoring the run")
+    if state is None:  # no progress line before this: its errors are one line
         state = restore_state(run_path, cfg, pieces, name)
     reps = replications or cfg.eval_replications
     status(f"deploying in 80 cells x {reps} replications (compiles first)")

@@ -193,8 +193,7 @@ def adapt(
     if prior not in transfer.PRIORS:
         raise ValueError(f"unknown prior {prior!r}; allowed: {', '.join(transfer.PRIORS)}")
     run = Path(run_dir)
-    status("loading the repertoire")
-    rep = load_repertoire(run)
+    rep = load_repertoire(run)  # a run without one is a one-line error before any progress
     player = transfer.Player(rep.env, rep.policy_fn)
     if cells_per_type <= 0:
         raise ValueError(f"cells-per-type must be > 0, got {cells_per_type}")
