@@ -36,9 +36,8 @@ def main():
     scan = jax.jit(functools.partial(qd.me_scan, scoring_fn=robust, config=config, num_steps=4))
     for i in range(3):
         state, metrics = scan(jax.random.key(i + 1), state)
-        print(
-            f"chunk {i}: coverage {float(metrics['coverage'][-1]):.3f}  max fitness {float(metrics['max_fitness'][-1]):.3f}"
-        )
+        coverage, best = (float(metrics[k][-1]) for k in ("qd/coverage", "qd/max_fitness"))
+        print(f"chunk {i}: coverage {coverage:.3f}  max fitness {best:.3f}")
     rep = state.repertoire
     best = int(jnp.argmax(rep.fitnesses))
     print("best cell", terrain.cell_name(best), "TG", tg.format_tg(np.asarray(rep.genotypes[best])))

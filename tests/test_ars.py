@@ -84,8 +84,8 @@ def test_update_matches_formula():
     sel = np.array([3, 1])
     sigma, expected = _ars_step_by_hand(returns, deltas, sel, 0.1)
     np.testing.assert_allclose(theta, expected, rtol=1e-5)
-    assert float(m["sigma_r"]) == pytest.approx(sigma)
-    assert int(m["num_nan_directions"]) == 0 and int(m["num_selected"]) == 2
+    assert float(m["ars/sigma_r"]) == pytest.approx(sigma)
+    assert int(m["ars/num_nan_directions"]) == 0 and int(m["ars/num_selected"]) == 2
 
 
 def test_nan_directions_are_excluded():
@@ -97,17 +97,17 @@ def test_nan_directions_are_excluded():
     sel = np.array([2, 0])
     sigma, expected = _ars_step_by_hand(returns, deltas, sel, 0.1)
     np.testing.assert_allclose(theta, expected, rtol=1e-5)
-    assert int(m["num_nan_directions"]) == 2
+    assert int(m["ars/num_nan_directions"]) == 2
     all_nan, m = ars_update(jnp.ones(3), deltas, jnp.full(8, jnp.nan), config)
     np.testing.assert_array_equal(all_nan, 1.0)
-    assert int(m["num_selected"]) == 0 and np.isfinite(float(m["update_norm"]))
+    assert int(m["ars/num_selected"]) == 0 and np.isfinite(float(m["ars/update_norm"]))
 
 
 def test_equal_returns_give_zero_step():
     config = ARSConfig(num_directions=4, top_directions=2)
     theta, m = ars_update(jnp.zeros(3), jnp.ones((4, 3)), jnp.ones(8), config)
     np.testing.assert_array_equal(theta, 0.0)
-    assert float(m["sigma_r"]) == 1.0
+    assert float(m["ars/sigma_r"]) == 1.0
 
 
 def test_normalizer_ignores_masked_and_nan_obs():
@@ -172,7 +172,7 @@ def test_ars_improves_double_integrator():
     state, history = train(evaluate_fn, 30, config)
     after = mean_return(state)
     assert after > 0.2 * before, (before, after)  # returns are negative
-    assert np.all(history["num_nan_directions"] == 0)
+    assert np.all(history["ars/num_nan_directions"] == 0)
     assert int(state.iteration) == 30
 
 
@@ -189,8 +189,8 @@ def test_ars_with_nan_rows_stays_finite_and_learns():
     assert np.all(np.isfinite(np.asarray(state.policy_params)))
     assert np.all(np.isfinite(np.asarray(state.normalizer.mean)))
     assert np.all(np.isfinite(np.asarray(state.normalizer.std)))
-    assert np.all(history["num_nan_directions"] > 0)
-    assert np.all(np.isfinite(history["update_norm"]))
+    assert np.all(history["ars/num_nan_directions"] > 0)
+    assert np.all(np.isfinite(history["ars/update_norm"]))
 
 
 def test_ask_and_evaluate_keys_differ():

@@ -228,5 +228,5 @@ def test_algorithms_run_end_to_end_on_the_c_backend(name, tmp_path):
         summary["episodes"]["tg_optimisation"],
         summary["episodes"]["policy_optimisation"],
     ) == TINY_BUDGETS[name]
-    assert np.isfinite(summary["final"]["mean_return"])
+    assert np.isfinite(summary["final"]["ars/mean_return"])
     assert all(np.isfinite(v) for v in summary["evaluation"]["median_return"].values())

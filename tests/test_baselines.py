@@ -60,7 +60,7 @@ def test_baseline_spends_exactly_its_budget(name, tmp_path):
     }
     on_disk = json.loads((tmp_path / name / "summary.json").read_text())
     assert on_disk["episodes"]["total"] == ep["total"]
-    assert np.isfinite(summary["final"]["mean_return"])
+    assert np.isfinite(summary["final"]["ars/mean_return"])
 
 
 def test_registry_names_are_table1():
@@ -127,7 +127,7 @@ def test_cma_adapter_maximises_a_quadratic_peak():
         state = cma_es.cma_init(key, es, params, tg.GENOTYPE_SIZE)
         body = lambda s, k: cma_es.cma_step(k, s, es, params, returns_fn, stages.decode_unit)
         state, m = jax.lax.scan(body, state, jax.random.split(key, 150))
-        return stages.CMAStage.genotype(state), m["max_return"]
+        return stages.CMAStage.genotype(state), m["cma/max_return"]
 
     genotype, best = run(jax.random.key(0))
     np.testing.assert_allclose(np.asarray((genotype - target) / span), 0.0, atol=0.02)

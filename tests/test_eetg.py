@@ -57,7 +57,14 @@ def test_run_directory_contract(full_run):
     ):
         assert (d / name).exists(), name
     header = (d / "history.csv").read_text().splitlines()[0].split(",")
-    for col in ("phase", "evaluations", "qd_score", "coverage", "max_fitness", "mean_return"):
+    for col in (
+        "phase",
+        "evaluations",
+        "qd/qd_score",
+        "qd/coverage",
+        "qd/max_fitness",
+        "ars/mean_return",
+    ):
         assert col in header
     summary = json.loads((d / "summary.json").read_text())
     ep = summary["episodes"]
@@ -68,9 +75,9 @@ def test_run_directory_contract(full_run):
 
 def test_map_elites_improves_the_grid(full_run):
     rows = [r for r in _history(full_run[0]) if r["phase"] == "map_elites"]
-    qd_scores = [float(r["qd_score"]) for r in rows]
+    qd_scores = [float(r["qd/qd_score"]) for r in rows]
     assert qd_scores == sorted(qd_scores) and qd_scores[-1] > qd_scores[0]
-    assert float(rows[-1]["coverage"]) > 0.5
+    assert float(rows[-1]["qd/coverage"]) > 0.5
     rep = full_run[1]["state"].me.repertoire
     assert np.all(np.isfinite(np.asarray(rep.fitnesses)[np.asarray(rep.filled)]))
 
@@ -99,7 +106,7 @@ def test_ars_improves_the_policy(pieces):
     before = float(score(state.policy_params, state.normalizer))  # zero residual = the TG alone
     for c in range(5):
         state, metrics = pieces.policy.chunk(jax.random.key(c), state, rep)
-        assert np.isfinite(float(metrics["mean_return"]))
+        assert np.isfinite(float(metrics["ars/mean_return"]))
     after = float(score(state.policy_params, state.normalizer))
     assert after > before + 0.2, (before, after)
 

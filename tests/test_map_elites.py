@@ -111,14 +111,14 @@ def test_qd_metrics_by_hand():
         jnp.array([1.0, 3.0, -2.0]),
     )
     m = qd_metrics(rep, qd_offset=-10.0)
-    assert float(m["coverage"]) == pytest.approx(3 / 80)
-    assert float(m["qd_score"]) == pytest.approx(11 + 13 + 8)
-    assert float(m["max_fitness"]) == 3.0
-    tm = np.asarray(m["type_mean"])
+    assert float(m["qd/coverage"]) == pytest.approx(3 / 80)
+    assert float(m["qd/qd_score"]) == pytest.approx(11 + 13 + 8)
+    assert float(m["qd/max_fitness"]) == 3.0
+    tm = np.asarray(m["qd/type_mean"])
     assert tm[0] == pytest.approx(2.0) and tm[2] == pytest.approx(-2.0)
     assert np.isnan(tm[1]) and np.isnan(tm[3])
     empty = qd_metrics(init_repertoire(), qd_offset=-10.0)
-    assert float(empty["qd_score"]) == 0.0 and float(empty["coverage"]) == 0.0
+    assert float(empty["qd/qd_score"]) == 0.0 and float(empty["qd/coverage"]) == 0.0
 
 
 # Emitters
@@ -191,30 +191,30 @@ def test_me_init_seeds_ten_percent():
 
 def test_map_elites_improves_synthetic_task():
     init_metrics, state, m = run_scan(quadratic_scoring)
-    qd = np.concatenate([[float(init_metrics["qd_score"])], m["qd_score"]])
+    qd = np.concatenate([[float(init_metrics["qd/qd_score"])], m["qd/qd_score"]])
     assert np.all(np.diff(qd) >= 0), "QD score decreased"
-    assert m["coverage"][-1] == 1.0
-    assert m["max_fitness"][-1] > float(init_metrics["max_fitness"])
-    assert m["mean_fitness"][-1] > m["mean_fitness"][0] + 0.1
+    assert m["qd/coverage"][-1] == 1.0
+    assert m["qd/max_fitness"][-1] > float(init_metrics["qd/max_fitness"])
+    assert m["qd/mean_fitness"][-1] > m["qd/mean_fitness"][0] + 0.1
     assert np.all(m["evaluations"] == 64)
     assert int(state.total_evaluations) == 8 + 40 * 64
-    assert m["type_mean"].shape == (40, 4)
+    assert m["qd/type_mean"].shape == (40, 4)
 
 
 def test_nan_scores_never_enter():
     _, state, m = run_scan(nan_scoring, num_steps=20)
     rep = jax.tree.map(np.asarray, state.repertoire)
-    assert rep.filled.sum() > 0 and m["failed_evaluations"].sum() > 0
+    assert rep.filled.sum() > 0 and m["qd/failed_evaluations"].sum() > 0
     assert np.all(np.isfinite(rep.fitnesses[rep.filled]))
     z_swing = (rep.genotypes[rep.filled, 0] - tg.TG_LOW[0]) / (tg.TG_HIGH[0] - tg.TG_LOW[0])
     assert np.all(z_swing <= 0.5)
-    assert np.all(np.isfinite(m["qd_score"]))
+    assert np.all(np.isfinite(m["qd/qd_score"]))
 
 
 def test_empty_grid_falls_back_to_random_parents():
     state, metrics = me_init(jax.random.key(0), all_nan_scoring, CONFIG)
     assert int(state.repertoire.filled.sum()) == 0
-    assert float(metrics["qd_score"]) == 0.0
+    assert float(metrics["qd/qd_score"]) == 0.0
     state, metrics = jax.jit(
         functools.partial(me_step, scoring_fn=quadratic_scoring, config=CONFIG)
     )(jax.random.key(1), state)

@@ -20,7 +20,7 @@ from eetg_jax.algorithms import base
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.evaluation import elite_walk_check, per_type_means, per_type_medians, policy_beats_tg
-from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, run_phases
+from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, read_summary, run_phases
 
 SMALL_BUDGET_SCALE = 2e-4
 
@@ -158,7 +158,7 @@ def run_algorithm(
         fitness = np.asarray(state.me.repertoire.fitnesses)
         summary["elite_fitness"] = [float(f) if np.isfinite(f) else None for f in fitness]
         summary["map_elites"] = {
-            **[r for r in rows if r.get("qd_score", "") != ""][-1],
+            **[r for r in rows if r.get("qd/qd_score", "") != ""][-1],
             "generations": int(state.me.generation),
         }
     if evaluate:
@@ -296,7 +296,7 @@ def collect(
     finished runs without an evaluation are evaluated first."""
     out: dict[str, dict] = {}
     for run in sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists()):
-        summary = json.loads((run / "summary.json").read_text())
+        summary = read_summary(run)
         name = summary.get("algorithm")
         if name not in ALGORITHMS:
             continue

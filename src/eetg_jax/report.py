@@ -22,31 +22,31 @@ def write_run_plots(path: Path, rows: list[dict], state: Any, phases) -> None:
     path = Path(path)
     if isinstance(state, GridPolicyState):
         plots.plot_grid(np.asarray(state.me.repertoire.fitnesses), str(path / "grid.png"))
-    me = [r for r in rows if r.get("qd_score", "") != ""]
+    me = [r for r in rows if r.get("qd/qd_score", "") != ""]
     if me:
         ev = [r["evaluations"] for r in me]
         plots.plot_curves(
             ev,
-            {"QD score": [r["qd_score"] for r in me]},
+            {"QD score": [r["qd/qd_score"] for r in me]},
             "episodes",
             "QD score",
             str(path / "qd_score.png"),
         )
         plots.plot_curves(
             ev,
-            {"coverage": [r["coverage"] for r in me]},
+            {"coverage": [r["qd/coverage"] for r in me]},
             "episodes",
             "coverage",
             str(path / "coverage.png"),
         )
     policy_phases = {p.name for p in phases if p.kind == POLICY_OPTIMISATION}
-    pol = [r for r in rows if r["phase"] in policy_phases and r.get("mean_return", "") != ""]
+    pol = [r for r in rows if r["phase"] in policy_phases and r.get("ars/mean_return", "") != ""]
     if pol:
         plots.plot_curves(
             [r["evaluations"] for r in pol],
             {
-                "mean return": [r["mean_return"] for r in pol],
-                "max return": [r.get("max_return", np.nan) for r in pol],
+                "mean return": [r["ars/mean_return"] for r in pol],
+                "max return": [r.get("ars/max_return", np.nan) for r in pol],
             },
             "episodes",
             "ARS return",

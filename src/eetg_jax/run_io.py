@@ -26,17 +26,78 @@ TG_OPTIMISATION = "tg_optimisation"
 POLICY_OPTIMISATION = "policy_optimisation"
 PHASE_KINDS = (TG_OPTIMISATION, POLICY_OPTIMISATION)
 
+# Metric keys are namespaced by the component that logs them: qd/ (MAP-Elites), ars/
+# (ARS), cma/ (CMA-ES); phase, chunk, evaluations and wall_seconds are the run's own.
 HISTORY_COLUMNS = [
     "phase",
     "chunk",
     "evaluations",
+    "qd/qd_score",
+    "qd/coverage",
+    "qd/max_fitness",
+    "ars/mean_return",
+    "ars/max_return",
+    "wall_seconds",
+]
+BEST_KEYS = ("qd/max_fitness", "ars/max_return", "cma/max_return")  # the progress line's best
+
+# Runs written before the keys were namespaced (history.csv, checkpoint rows,
+# summary.json) name them without a prefix; upgrade_row maps them on read. mean_return,
+# max_return were logged by both ARS and CMA-ES: the phase says which.
+_OLD_QD_KEYS = (
     "qd_score",
     "coverage",
     "max_fitness",
-    "mean_return",
-    "max_return",
-    "wall_seconds",
-]
+    "mean_fitness",
+    "num_filled",
+    "total_evaluations",
+    "generation",
+    "failed_evaluations",
+    "batch_max_fitness",
+    "type_mean_0",
+    "type_mean_1",
+    "type_mean_2",
+    "type_mean_3",
+)
+_OLD_ARS_KEYS = ("sigma_r", "update_norm", "num_nan_directions", "num_selected")
+OLD_KEYS = {
+    **{k: f"qd/{k}" for k in _OLD_QD_KEYS},
+    **{k: f"ars/{k}" for k in _OLD_ARS_KEYS},
+    "std": "cma/std",
+}
+CMA_PHASE = "cma_es"  # the one phase whose mean_return / max_return were CMA-ES's
+
+
+def upgrade_row(row: dict) -> dict:
+    """A history row (or summary entry) with old metric names mapped to today's; rows
+    already in today's names come back unchanged (a copy). Values are kept as they are."""
+    returns = "cma/" if row.get("phase") == CMA_PHASE else "ars/"
+    out = {}
+    for k, v in row.items():
+        if k in OLD_KEYS:
+            k = OLD_KEYS[k]
+        elif k in ("mean_return", "max_return"):
+            k = returns + k
+        elif k.startswith("extras/"):
+            k = "qd/" + k
+        out[k] = v
+    return out
+
+
+def read_history(run_path: str | os.PathLike) -> list[dict]:
+    """A run's history.csv rows (values as text, "" where a row has no such metric) in
+    today's metric names, whenever the run was written."""
+    with open(Path(run_path) / "history.csv", newline="") as f:
+        return [upgrade_row(r) for r in csv.DictReader(f)]
+
+
+def read_summary(run_path: str | os.PathLike) -> dict:
+    """A run's summary.json, its "final" and "map_elites" rows in today's metric names."""
+    summary = json.loads((Path(run_path) / "summary.json").read_text())
+    for k in ("final", "map_elites"):
+        if isinstance(summary.get(k), dict):
+            summary[k] = upgrade_row(summary[k])
+    return summary
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,7 +286,10 @@ def run_phases(
         restored = run.restore(carry)
         if restored is not None:
             carry, meta = restored
-            pos, rows, evals = tuple(meta["position"]), meta["rows"], meta["evaluations"]
+            pos, evals = tuple(meta["position"]), meta["evaluations"]
+            # Rows of a run from before the namespaced keys: the next history.csv (written
+            # whole, then renamed over the old one) carries every row in today's names.
+            rows = [upgrade_row(r) for r in meta["rows"]]
     total = sum(p.planned_evaluations for p in phases)
     bar = Progress(total, progress)
     done_now, t_call, longest = 0, time.time(), 0.0
@@ -248,8 +312,7 @@ def run_phases(
             rows.append(row)
             run.save(len(rows), carry, {"position": [p_idx, c], "rows": rows, "evaluations": evals})
             run.write_history(rows)
-            best = row.get("max_fitness", "")
-            best = row.get("max_return", "") if best == "" else best
+            best = next((row[k] for k in BEST_KEYS if row.get(k, "") != ""), "")
             bar.update(
                 phase.name,
                 evals,

@@ -79,10 +79,10 @@ def fixed_tg(spec: str, independent: bool = False) -> jax.Array:
 
 def me_row(m: dict) -> dict:
     """A history row from a MAP-Elites chunk's stacked metrics: the last step's
-    scalars, the chunk's evaluations, and type_mean_0..3."""
-    row = {k: v[-1] for k, v in m.items() if k != "type_mean" and jnp.ndim(v) == 1}
+    scalars, the chunk's evaluations, and qd/type_mean_0..3."""
+    row = {k: v[-1] for k, v in m.items() if k != "qd/type_mean" and jnp.ndim(v) == 1}
     row["evaluations"] = jnp.sum(m["evaluations"])
-    row.update({f"type_mean_{i}": m["type_mean"][-1, i] for i in range(terrain.NUM_TYPES)})
+    row.update({f"qd/type_mean_{i}": m["qd/type_mean"][-1, i] for i in range(terrain.NUM_TYPES)})
     return row
 
 
@@ -224,9 +224,9 @@ def cma_scan(
             jax.random.split(k, NUM_CELLS), s, jnp.arange(NUM_CELLS, dtype=jnp.int32)
         )
         return s, {
-            "mean_return": jnp.mean(m["mean_return"]),
-            "max_return": jnp.max(m["max_return"]),
-            "std": jnp.mean(m["std"]),
+            "cma/mean_return": jnp.mean(m["cma/mean_return"]),
+            "cma/max_return": jnp.max(m["cma/max_return"]),
+            "cma/std": jnp.mean(m["cma/std"]),
             "evaluations": evaluations,
         }
 
@@ -372,7 +372,9 @@ def per_cell_ars_iteration(
         jax.random.split(key, NUM_CELLS), states, cells, genotypes
     )
     metrics = {k: jnp.nanmean(v.astype(jnp.float32)) for k, v in m.items()}
-    metrics.update(max_return=jnp.max(m["max_return"]), evaluations=jnp.sum(m["evaluations"]))
+    metrics.update(
+        {"ars/max_return": jnp.max(m["ars/max_return"]), "evaluations": jnp.sum(m["evaluations"])}
+    )
     return states, metrics
 
 

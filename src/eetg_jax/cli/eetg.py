@@ -58,9 +58,9 @@ def main(argv):
                 "run_dir": run_dir,
                 "wall_seconds": s["wall_seconds"],
                 "episodes": s["episodes"],
-                "coverage": me.get("coverage"),
-                "qd_score": me.get("qd_score"),
-                "final_ars_mean_return": s["final"].get("mean_return"),
+                "coverage": me.get("qd/coverage"),
+                "qd_score": me.get("qd/qd_score"),
+                "final_ars_mean_return": s["final"].get("ars/mean_return"),
                 **s.get("evaluation", {}),
             },
             indent=2,
@@ -85,8 +85,8 @@ def figures_line(s: dict) -> str:
 
 def print_figures(run_dir) -> None:
     """Prints figures_line of a finished run (the last line of `make eetg`)."""
-    from pathlib import Path
+    from eetg_jax.run_io import read_summary
 
-    s = json.loads((Path(run_dir) / "summary.json").read_text())
+    s = read_summary(run_dir)
     if "elite_walk" in s:
         print(figures_line(s))

@@ -192,12 +192,12 @@ def ars_update(
     step = config.step_size / (jnp.maximum(b, 1) * sigma_r) * (diff @ deltas)
     finite = jnp.isfinite(returns)
     metrics = {
-        "mean_return": jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.sum(finite),
-        "max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
-        "sigma_r": sigma_r,
-        "update_norm": jnp.linalg.norm(step),
-        "num_nan_directions": jnp.sum(~(finite[:n] & finite[n:])),
-        "num_selected": b,
+        "ars/mean_return": jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.sum(finite),
+        "ars/max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
+        "ars/sigma_r": sigma_r,
+        "ars/update_norm": jnp.linalg.norm(step),
+        "ars/num_nan_directions": jnp.sum(~(finite[:n] & finite[n:])),
+        "ars/num_selected": b,
     }
     return theta + step, metrics
 
@@ -221,8 +221,9 @@ def ars_tell(
       config: ARS settings.
 
     Returns:
-      (state, metrics): mean/max return of the population, sigma_R, update norm,
-      number of NaN directions, number of directions used, evaluations (2N).
+      (state, metrics): under ``ars/`` the mean/max return of the population, sigma_R,
+      update norm, number of NaN directions and of directions used; the generic
+      ``evaluations`` (2N).
     """
     theta, metrics = ars_update(state.policy_params, deltas, returns, config)
     state = ARSState(

@@ -63,14 +63,15 @@ def cma_init(key, es, params, num_genes: int):
 
 def cma_step(key, state, es, params, returns_fn: Callable, decode: Callable):
     """One generation; ``returns_fn(key, decode(u) [pop, D]) -> returns [pop]``
-    (maximised). Returns (state, metrics)."""
+    (maximised). Returns (state, metrics under ``cma/``)."""
     k_ask, k_eval, k_tell = jax.random.split(key, 3)
     u, state = es.ask(k_ask, state, params)
     returns = returns_fn(k_eval, decode(u))
     state, _ = es.tell(k_tell, u, negated_fitness(returns), state, params)
     finite = jnp.isfinite(returns)
     return state, {
-        "mean_return": jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.maximum(jnp.sum(finite), 1),
-        "max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
-        "std": state.std,
+        "cma/mean_return": jnp.sum(jnp.where(finite, returns, 0.0))
+        / jnp.maximum(jnp.sum(finite), 1),
+        "cma/max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
+        "cma/std": state.std,
     }

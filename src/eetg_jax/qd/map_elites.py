@@ -104,21 +104,22 @@ def _metrics(
     fitness: jax.Array,
     extras: dict[str, jax.Array],
 ) -> dict[str, jax.Array]:
-    """qd_metrics plus counters, batch fitness stats and the means of [B] extras."""
+    """qd_metrics plus counters, batch fitness stats and the means of [B] extras, all
+    under ``qd/`` but the generic ``evaluations`` (episodes of this step)."""
     batch = fitness.shape[0]
     finite = jnp.isfinite(fitness)
     extra_means = {
-        f"extras/{k}": jnp.nanmean(jnp.asarray(v, jnp.float32))
+        f"qd/extras/{k}": jnp.nanmean(jnp.asarray(v, jnp.float32))
         for k, v in extras.items()
         if jnp.shape(v) == (batch,)
     }
     return {
         **qd_metrics(state.repertoire, config.qd_offset),
         "evaluations": jnp.int32(evaluations),
-        "total_evaluations": state.total_evaluations,
-        "generation": state.generation,
-        "failed_evaluations": jnp.sum(jnp.isnan(fitness)),
-        "batch_max_fitness": jnp.max(jnp.where(finite, fitness, -jnp.inf)),
+        "qd/total_evaluations": state.total_evaluations,
+        "qd/generation": state.generation,
+        "qd/failed_evaluations": jnp.sum(jnp.isnan(fitness)),
+        "qd/batch_max_fitness": jnp.max(jnp.where(finite, fitness, -jnp.inf)),
         **extra_means,
     }
 

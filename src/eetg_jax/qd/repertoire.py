@@ -106,9 +106,9 @@ def qd_metrics(repertoire: Repertoire, qd_offset: float) -> dict[str, jax.Array]
         elitist insertion.
 
     Returns:
-      ``coverage`` (fraction of filled cells), ``qd_score``, ``max_fitness``
-      (-inf if empty), ``mean_fitness`` (NaN if empty), ``num_filled`` (scalars)
-      and ``type_mean`` [4]: mean elite fitness per environment type (NaN where a
+      ``qd/coverage`` (fraction of filled cells), ``qd/qd_score``, ``qd/max_fitness``
+      (-inf if empty), ``qd/mean_fitness`` (NaN if empty), ``qd/num_filled`` (scalars)
+      and ``qd/type_mean`` [4]: mean elite fitness per environment type (NaN where a
       type has no elite).
     """
     filled, fit = repertoire.filled, repertoire.fitnesses
@@ -117,10 +117,10 @@ def qd_metrics(repertoire: Repertoire, qd_offset: float) -> dict[str, jax.Array]
     type_sum = jnp.sum(jnp.where(per_type, fit.reshape(per_type.shape), 0.0), axis=1)
     type_count = jnp.sum(per_type, axis=1)
     return {
-        "coverage": jnp.mean(filled.astype(jnp.float32)),
-        "num_filled": count,
-        "qd_score": jnp.sum(jnp.where(filled, fit - qd_offset, 0.0)),
-        "max_fitness": jnp.max(jnp.where(filled, fit, -jnp.inf)),
-        "mean_fitness": jnp.sum(jnp.where(filled, fit, 0.0)) / count,
-        "type_mean": jnp.where(type_count > 0, type_sum / type_count, jnp.nan),
+        "qd/coverage": jnp.mean(filled.astype(jnp.float32)),
+        "qd/num_filled": count,
+        "qd/qd_score": jnp.sum(jnp.where(filled, fit - qd_offset, 0.0)),
+        "qd/max_fitness": jnp.max(jnp.where(filled, fit, -jnp.inf)),
+        "qd/mean_fitness": jnp.sum(jnp.where(filled, fit, 0.0)) / count,
+        "qd/type_mean": jnp.where(type_count > 0, type_sum / type_count, jnp.nan),
     }

@@ -1,0 +1,151 @@
+"""EETG gives the numbers it gave before the rebuild of issue 11 (item 6).
+
+tests/data/eetg_tiny_reference.json holds the history rows and the final elite fitnesses
+of a tiny EETG run (MuJoCo C backend: no MJX compile, so the test stays cheap), written
+by the code of commit 797f97c with::
+
+    PYTHONPATH=<that tree>/src python tests/test_reference_numbers.py
+
+Its rows keep the column names of that code; run_io.upgrade_row maps them to today's,
+so the test also checks the mapping that lets old run directories be read. The tolerance
+is relative 1e-6: exact equality may fail across CPUs (vectorised float sums).
+"""
+
+import csv
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from eetg_jax import driver
+from eetg_jax.es import ars
+
+REFERENCE = Path(__file__).parent / "data" / "eetg_tiny_reference.json"
+TIMING = {"wall_seconds"}
+
+
+def tiny_config():
+    cfg = driver.resolve_config(
+        "eetg", "small", overrides=("env.episode_seconds=0.25", "env.backend=c")
+    )
+    me = dataclasses.replace(cfg.me, batch_size=8, init_fraction=0.1)
+    return dataclasses.replace(
+        cfg,
+        me=me,
+        me_chunk=1,
+        tg_episodes=8 + 3 * 8,  # 8 random cells + 3 chunks of 8
+        ars=ars.ARSConfig(num_directions=2, top_directions=1, step_size=0.005, noise_std=0.005),
+        ars_chunk=1,
+        policy_episodes=3 * 4,  # 3 chunks of one iteration
+    )
+
+
+def _history(run_dir: Path) -> list[dict]:
+    """history.csv rows as written (floats; None where a row has no such metric; phase
+    as text), wall times aside."""
+    with open(run_dir / "history.csv", newline="") as f:
+        return [
+            {
+                k: v if k == "phase" else (float(v) if v != "" else None)
+                for k, v in r.items()
+                if k not in TIMING
+            }
+            for r in csv.DictReader(f)
+        ]
+
+
+def numbers(run_dir: Path, **kw) -> dict:
+    """The history rows and the final elite fitnesses (None for an empty cell) of a
+    tiny run trained (or resumed) into run_dir."""
+    out = driver.run_algorithm(
+        "eetg", tiny_config(), str(run_dir), progress=False, evaluate=False, **kw
+    )
+    return {"rows": _history(run_dir), "elite_fitness": out.get("elite_fitness")}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    return numbers(tmp_path_factory.mktemp("reference") / "run")
+
+
+def _close(a, b) -> bool:
+    if a is None or b is None:
+        return a is b
+    if isinstance(a, str) or isinstance(b, str):
+        return a == b
+    if math.isinf(a) or math.isinf(b):
+        return a == b
+    return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12)
+
+
+def test_eetg_tiny_run_matches_the_reference(tiny_run):
+    from eetg_jax.run_io import upgrade_row
+
+    ref = json.loads(REFERENCE.read_text())
+    got = tiny_run
+    assert len(got["rows"]) == len(ref["rows"])
+    for i, (old, new) in enumerate(zip(ref["rows"], got["rows"], strict=True)):
+        old = upgrade_row(old)
+        missing = sorted(set(old) - set(new))
+        assert not missing, f"row {i}: columns {missing} not logged any more"
+        bad = {k: (old[k], new[k]) for k in old if not _close(old[k], new[k])}
+        assert not bad, f"row {i} differs from the reference: {bad}"
+    assert len(got["elite_fitness"]) == len(ref["elite_fitness"])
+    bad = [
+        (c, a, b)
+        for c, (a, b) in enumerate(zip(ref["elite_fitness"], got["elite_fitness"], strict=True))
+        if not _close(a, b)
+    ]
+    assert not bad, f"elite fitnesses differ (cell, reference, now): {bad}"
+
+
+def _old_name(key: str) -> str:
+    """The name a run written before the namespaced keys gives a metric."""
+    for prefix in ("qd/", "ars/", "cma/"):
+        if key.startswith(prefix):
+            return key[len(prefix) :]
+    return key
+
+
+def _make_old(run_dir: Path) -> None:
+    """Rewrites a run directory as the code before the namespaced keys wrote it: the
+    history.csv header and the rows kept in every checkpoint's metadata."""
+    lines = (run_dir / "history.csv").read_text().splitlines(keepends=True)
+    header = ",".join(_old_name(k) for k in lines[0].rstrip("\r\n").split(",")) + "\r\n"
+    (run_dir / "history.csv").write_text(header + "".join(lines[1:]))
+    for meta_file in (run_dir / "checkpoints").glob("*/meta/metadata"):
+        meta = json.loads(meta_file.read_text())
+        meta["rows"] = [{_old_name(k): v for k, v in r.items()} for r in meta["rows"]]
+        meta_file.write_text(json.dumps(meta))
+
+
+def test_an_old_run_is_read_and_resumed_without_loss(tiny_run, tmp_path):
+    """A run killed after 4 of its 6 chunks, with the old metric names on disk: it reads
+    in today's names, and --resume keeps its 4 rows and ends as an uninterrupted run."""
+    from eetg_jax.run_io import read_history
+
+    d = tmp_path / "old"
+    assert numbers(d, stop_after=4)["elite_fitness"] is None  # stopped: no summary yet
+    _make_old(d)
+    old_header = (d / "history.csv").read_text().splitlines()[0].split(",")
+    assert "qd_score" in old_header and "mean_return" in old_header
+    read = read_history(d)
+    assert len(read) == 4 and read[0]["qd/qd_score"] != "" and read[3]["ars/mean_return"] != ""
+    got = numbers(d, resume=True)
+    header = (d / "history.csv").read_text().splitlines()[0].split(",")
+    assert "qd/qd_score" in header and "qd_score" not in header
+    assert got["rows"] == tiny_run["rows"]  # the 4 old rows kept, the 2 new ones appended
+    assert got["elite_fitness"] == tiny_run["elite_fitness"]
+
+
+if __name__ == "__main__":  # writes the reference (run under the tree it records)
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        data = numbers(Path(d) / "run")
+    REFERENCE.parent.mkdir(exist_ok=True)
+    REFERENCE.write_text(json.dumps({"commit": sys.argv[1] if len(sys.argv) > 1 else "", **data}))
+    print(f"wrote {REFERENCE}: {len(data['rows'])} rows")
