@@ -234,7 +234,7 @@ def test_grid_iteration_samples_one_cell_or_one_per_direction():
     from eetg_jax import qd
     from eetg_jax.algorithms import stages
 
-    rep = qd.init_repertoire()
+    rep = qd.init_repertoire(80, 5)
     rep = rep.replace(filled=jnp.ones_like(rep.filled))
     seen = {}
 

@@ -85,7 +85,7 @@ def test_map_elites_improves_the_grid(full_run):
 def test_ars_improves_the_policy(pieces):
     """ARS phase of EETG (ars_scan) on a grid whose non-beam cells hold a plain trot."""
     trot = jnp.asarray(tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot"))
-    rep = qd.init_repertoire().replace(
+    rep = qd.init_repertoire(80, 5).replace(
         genotypes=jnp.tile(trot, (80, 1)), fitnesses=jnp.zeros(80), filled=jnp.arange(80) < 60
     )
     state = ars.ars_init(

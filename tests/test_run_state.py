@@ -17,7 +17,7 @@ def _ars(seed: float) -> ars.ARSState:
 
 
 def _me(seed: float) -> qd.MEState:
-    rep = qd.init_repertoire()
+    rep = qd.init_repertoire(80, 5)
     rep = rep.replace(fitnesses=rep.fitnesses.at[3].set(seed), filled=rep.filled.at[3].set(True))
     return qd.MEState(rep, jnp.int32(2), jnp.int32(40))
 

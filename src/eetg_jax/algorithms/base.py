@@ -138,14 +138,16 @@ class GridConfig:
         if self.me_plan()[0] == 0:
             raise ValueError(
                 f"tg_episodes={self.tg_episodes} holds no MAP-Elites generation: it needs at least "
-                f"{self.me.num_init_cells} initial cells + me.batch_size={self.me.batch_size}"
+                f"{self.me.num_init_cells(NUM_CELLS)} initial cells + "
+                f"me.batch_size={self.me.batch_size}"
                 + (f" per iteration x {self.iterations}" if hasattr(self, "iterations") else "")
                 + "; raise tg_episodes (or --budget-scale) or lower me.batch_size"
             )
 
     def me_plan(self) -> tuple[int, int]:
         """(chunks, steps per chunk) of MAP-Elites inside the TG budget."""
-        steps = max(0, (self.tg_episodes - self.me.num_init_cells) // self.me.batch_size)
+        seeded = self.me.num_init_cells(NUM_CELLS)
+        steps = max(0, (self.tg_episodes - seeded) // self.me.batch_size)
         return chunk_plan(steps, self.me_chunk)
 
     def ars_plan(self) -> tuple[int, int]:

@@ -14,8 +14,8 @@ import dataclasses
 
 from eetg_jax import qd
 from eetg_jax.algorithms import base, stages
+from eetg_jax.algorithms.stages import NUM_CELLS, build_grid
 from eetg_jax.algorithms.stages import GridPieces as Pieces
-from eetg_jax.algorithms.stages import build_grid
 from eetg_jax.algorithms.stages import deploy_grid_run as deploy
 from eetg_jax.algorithms.stages import grid_initial_state as initial_state
 from eetg_jax.run_io import Phase
@@ -35,7 +35,8 @@ class ItrConfig(base.GridConfig):
     with_policy: bool = False
 
     def me_plan(self) -> tuple[int, int]:
-        steps = max(0, (self.tg_episodes - self.me.num_init_cells) // self.me.batch_size)
+        seeded = self.me.num_init_cells(NUM_CELLS)
+        steps = max(0, (self.tg_episodes - seeded) // self.me.batch_size)
         return base.chunk_plan(steps // self.iterations, self.me_chunk)
 
     def ars_plan(self) -> tuple[int, int]:

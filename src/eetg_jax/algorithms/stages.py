@@ -36,6 +36,15 @@ from eetg_jax.networks import PolicyNetwork
 from eetg_jax.run_io import POLICY_OPTIMISATION, TG_OPTIMISATION, Phase
 
 NUM_CELLS = terrain.NUM_CELLS
+# What MAP-Elites searches in EETG: the 4 x 20 environment cells and the TG ranges (the
+# gait gene, decoded by floor, stops just below 4: floor(4) is not a gait).
+TG_GRID = qd.TaskGrid(
+    num_types=terrain.NUM_TYPES,
+    cells_per_type=terrain.NUM_VARIANTS,
+    genotype_low=tuple(tg.TG_LOW.tolist()),
+    genotype_high=tuple(tg.TG_HIGH.tolist()),
+    genotype_max=tuple(tg.TG_HIGH[:-1].tolist()) + (float(tg.GAIT_GENE_MAX),),
+)
 DEPLOY_SEED_OFFSET = 10_000  # deployment key: key(seed + this), apart from training keys
 
 Policy = tuple[jax.Array, Any]  # (flat parameters, normaliser)
@@ -112,10 +121,16 @@ class MapElitesStage:
     ) -> MapElitesStage:
         if not policy_scoring:
             score = scoring.make_tg_scoring_fn(env, noise=noise, mesh=mesh)
-            start = jax.jit(functools.partial(qd.me_init, scoring_fn=score, config=config))
+            start = jax.jit(
+                functools.partial(qd.me_init, scoring_fn=score, config=config, grid=TG_GRID)
+            )
             chunk = jax.jit(
                 functools.partial(
-                    qd.me_scan, scoring_fn=score, config=config, num_steps=steps_per_chunk
+                    qd.me_scan,
+                    scoring_fn=score,
+                    config=config,
+                    grid=TG_GRID,
+                    num_steps=steps_per_chunk,
                 )
             )
             return MapElitesStage(
@@ -128,7 +143,10 @@ class MapElitesStage:
 
         def start_under(key, pp):
             return qd.me_init(
-                key, scoring_fn=lambda k, g, c: score_under(k, g, c, pp), config=config
+                key,
+                scoring_fn=lambda k, g, c: score_under(k, g, c, pp),
+                config=config,
+                grid=TG_GRID,
             )
 
         def chunk_under(key, state, pp):
@@ -137,6 +155,7 @@ class MapElitesStage:
                 state,
                 scoring_fn=lambda k, g, c: score_under(k, g, c, pp),
                 config=config,
+                grid=TG_GRID,
                 num_steps=steps_per_chunk,
             )
 
@@ -144,7 +163,8 @@ class MapElitesStage:
 
     @staticmethod
     def template() -> qd.MEState:
-        return qd.MEState(qd.init_repertoire(), jnp.int32(0), jnp.int32(0))
+        empty = qd.init_repertoire(TG_GRID.num_cells, TG_GRID.genotype_size)
+        return qd.MEState(empty, jnp.int32(0), jnp.int32(0))
 
     def phase(self, name: str, num_chunks: int, policy_of: Callable, first: bool = True) -> Phase:
         """MAP-Elites chunks on ``state.me``; the first phase of a run seeds the grid
@@ -164,7 +184,7 @@ class MapElitesStage:
             start,
             chunk,
             self.steps_per_chunk * self.config.batch_size,
-            start_evaluations=self.config.num_init_cells if first else 0,
+            start_evaluations=self.config.num_init_cells(NUM_CELLS) if first else 0,
         )
 
 
@@ -613,7 +633,7 @@ def grid_mesh(config: GridConfig):
     """The population mesh over ``config.num_devices`` local devices (None for one)."""
     sizes = {
         "me.batch_size": config.me.batch_size,
-        "random init cells": config.me.num_init_cells,
+        "random init cells": config.me.num_init_cells(NUM_CELLS),
         **ars_sizes(config.ars),
     }
     return device_mesh(config.num_devices, sizes)

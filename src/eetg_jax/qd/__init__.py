@@ -1,6 +1,8 @@
-"""Multi-task MAP-Elites over TG genotypes (EETG, paper Sec. III-A)."""
+"""Multi-task MAP-Elites (EETG, paper Sec. III-A) over a TaskGrid of cells and genotypes;
+it imports nothing of the robot (envs/, tg.py)."""
 
 from eetg_jax.qd.emitters import iso_line_dd, sample_filled, select_parents, select_targets
+from eetg_jax.qd.grid import TaskGrid
 from eetg_jax.qd.map_elites import (
     MEConfig,
     MEState,
@@ -17,6 +19,7 @@ __all__ = [
     "MEState",
     "Repertoire",
     "ScoringFn",
+    "TaskGrid",
     "add",
     "init_repertoire",
     "iso_line_dd",

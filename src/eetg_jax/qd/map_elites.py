@@ -1,13 +1,13 @@
-"""Multi-task MAP-Elites over TG genotypes, EETG Alg. 1 (paper Sec. III-A).
+"""Multi-task MAP-Elites, EETG Alg. 1 (paper Sec. III-A), over any ``TaskGrid``.
 
 Pure functions over an ``MEState`` pytree; keys are arguments, never state. The
 caller jits, e.g.::
 
     scan = jax.jit(functools.partial(
-        me_scan, scoring_fn=scoring_fn, config=config, num_steps=K))
+        me_scan, scoring_fn=scoring_fn, config=config, grid=grid, num_steps=K))
     state, metrics = scan(key, state)
 
-Scoring contract: ``scoring_fn(key, genotypes [B, 5], cells [B] int32) ->
+Scoring contract: ``scoring_fn(key, genotypes [B, G], cells [B] int32) ->
 (fitness [B] float32, extras dict)``; each genotype is evaluated in its own target
 cell; a NaN fitness marks a failed evaluation and never enters the grid.
 """
@@ -23,10 +23,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eetg_jax import tg
 from eetg_jax.config import FRACTION, NON_NEGATIVE, Range, check_ranges
-from eetg_jax.envs.a1 import terrain
 from eetg_jax.qd import emitters
+from eetg_jax.qd.grid import TaskGrid
 from eetg_jax.qd.repertoire import Repertoire, add, init_repertoire, qd_metrics
 
 ScoringFn = Callable[[jax.Array, jax.Array, jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
@@ -40,7 +39,7 @@ class MEConfig:
       batch_size: offspring evaluated per step (one scoring_fn call).
       iso_sigma: Iso noise std, fraction of each gene's range.
       line_sigma: LineDD coefficient std.
-      p_same_type: goal-switching probability of keeping the parent's env type.
+      p_same_type: goal-switching probability of keeping the parent's type.
       init_fraction: fraction of the cells seeded with random TGs (paper: 10%).
       qd_offset: fixed value below any possible return, for the QD score. The
         driver must set it below the env's lowest possible episode return.
@@ -67,9 +66,9 @@ class MEConfig:
             },
         )
 
-    @property
-    def num_init_cells(self) -> int:
-        return max(1, round(self.init_fraction * terrain.NUM_CELLS))
+    def num_init_cells(self, num_cells: int) -> int:
+        """Cells seeded at random in a grid of num_cells."""
+        return max(1, round(self.init_fraction * num_cells))
 
 
 @struct.dataclass
@@ -100,6 +99,7 @@ def step_keys(key: jax.Array) -> StepKeys:
 def _metrics(
     state: MEState,
     config: MEConfig,
+    grid: TaskGrid,
     evaluations: int,
     fitness: jax.Array,
     extras: dict[str, jax.Array],
@@ -114,7 +114,7 @@ def _metrics(
         if jnp.shape(v) == (batch,)
     }
     return {
-        **qd_metrics(state.repertoire, config.qd_offset),
+        **qd_metrics(state.repertoire, config.qd_offset, grid.num_types),
         "evaluations": jnp.int32(evaluations),
         "qd/total_evaluations": state.total_evaluations,
         "qd/generation": state.generation,
@@ -125,38 +125,39 @@ def _metrics(
 
 
 def me_init(
-    key: jax.Array, scoring_fn: ScoringFn, config: MEConfig
+    key: jax.Array, scoring_fn: ScoringFn, config: MEConfig, grid: TaskGrid
 ) -> tuple[MEState, dict[str, jax.Array]]:
-    """Random TGs in num_init_cells distinct random cells, inserted whatever their
+    """Random genotypes in num_init_cells distinct random cells, inserted whatever their
     fitness (NaN excepted).
 
     Returns:
       (state, metrics).
     """
     key_cells, key_genotypes, key_scoring = jax.random.split(key, 3)
-    n = config.num_init_cells
-    cells = jax.random.permutation(key_cells, terrain.NUM_CELLS)[:n].astype(jnp.int32)
-    genotypes = tg.random_genotypes(key_genotypes, n)
+    n = config.num_init_cells(grid.num_cells)
+    cells = jax.random.permutation(key_cells, grid.num_cells)[:n].astype(jnp.int32)
+    genotypes = grid.random_genotypes(key_genotypes, n)
     fitness, extras = scoring_fn(key_scoring, genotypes, cells)
-    repertoire = add(init_repertoire(), genotypes, cells, fitness, force=True)
+    empty = init_repertoire(grid.num_cells, grid.genotype_size)
+    repertoire = add(empty, genotypes, cells, fitness, force=True)
     state = MEState(repertoire, jnp.int32(0), jnp.int32(n))
-    return state, _metrics(state, config, n, fitness, extras)
+    return state, _metrics(state, config, grid, n, fitness, extras)
 
 
 def _parents(
-    keys: StepKeys, repertoire: Repertoire, n: int
+    keys: StepKeys, repertoire: Repertoire, n: int, grid: TaskGrid
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Parents x1 [n, 5], their cells [n] and partners x2 [n, 5]; random genotypes
+    """Parents x1 [n, G], their cells [n] and partners x2 [n, G]; random genotypes
     if the grid is empty."""
     x1, cells = emitters.select_parents(keys.parents, repertoire, n)
     x2, _ = emitters.select_parents(keys.partners, repertoire, n)
-    random = tg.random_genotypes(keys.fallback, 2 * n).reshape(2, n, -1)
+    random = grid.random_genotypes(keys.fallback, 2 * n).reshape(2, n, -1)
     empty = ~jnp.any(repertoire.filled)
     return jnp.where(empty, random[0], x1), cells, jnp.where(empty, random[1], x2)
 
 
 def me_step(
-    key: jax.Array, state: MEState, scoring_fn: ScoringFn, config: MEConfig
+    key: jax.Array, state: MEState, scoring_fn: ScoringFn, config: MEConfig, grid: TaskGrid
 ) -> tuple[MEState, dict[str, jax.Array]]:
     """One MAP-Elites generation: SELECT, goal switch, MUTATE, EVALUATE, ADD.
 
@@ -169,16 +170,18 @@ def me_step(
     """
     keys = step_keys(key)
     n = config.batch_size
-    x1, parent_cells, x2 = _parents(keys, state.repertoire, n)
-    targets = emitters.select_targets(keys.targets, parent_cells, config.p_same_type)
-    children = emitters.iso_line_dd(keys.variation, x1, x2, config.iso_sigma, config.line_sigma)
+    x1, parent_cells, x2 = _parents(keys, state.repertoire, n, grid)
+    targets = emitters.select_targets(keys.targets, parent_cells, grid, config.p_same_type)
+    children = emitters.iso_line_dd(
+        keys.variation, x1, x2, config.iso_sigma, config.line_sigma, grid
+    )
     fitness, extras = scoring_fn(keys.scoring, children, targets)
     state = MEState(
         repertoire=add(state.repertoire, children, targets, fitness),
         generation=state.generation + 1,
         total_evaluations=state.total_evaluations + n,
     )
-    return state, _metrics(state, config, n, fitness, extras)
+    return state, _metrics(state, config, grid, n, fitness, extras)
 
 
 def me_scan(
@@ -186,6 +189,7 @@ def me_scan(
     state: MEState,
     scoring_fn: ScoringFn,
     config: MEConfig,
+    grid: TaskGrid,
     num_steps: int,
 ) -> tuple[MEState, dict[str, jax.Array]]:
     """num_steps me_steps in a ``jax.lax.scan``.
@@ -193,7 +197,7 @@ def me_scan(
     Returns:
       (final state, metrics stacked along a leading [num_steps] axis).
     """
-    step = functools.partial(me_step, scoring_fn=scoring_fn, config=config)
+    step = functools.partial(me_step, scoring_fn=scoring_fn, config=config, grid=grid)
 
     def body(carry: MEState, step_key: jax.Array):
         return step(step_key, carry)

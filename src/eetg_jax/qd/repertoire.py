@@ -1,8 +1,9 @@
 """The multi-task MAP-Elites grid of EETG: one elite TG per environment cell.
 
-The cells are environments (``cell = type * 20 + variant``, see ``terrain``), not
-behaviour descriptors (paper Sec. III-A, multi-task MAP-Elites of Mouret & Maguire
-2020). Each cell keeps the genotype with the highest fitness (return) found there.
+The cells are tasks (EETG: environments, ``cell = type * 20 + variant``, see
+``qd.grid``), not behaviour descriptors (paper Sec. III-A, multi-task MAP-Elites of
+Mouret & Maguire 2020). Each cell keeps the genotype with the highest fitness (return)
+found there.
 """
 
 from __future__ import annotations
@@ -11,16 +12,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eetg_jax import tg
-from eetg_jax.envs.a1 import terrain
-
 
 @struct.dataclass
 class Repertoire:
     """The grid of elites.
 
     Attributes:
-      genotypes: [C, 5] elite TG genotype of each cell (zeros where empty).
+      genotypes: [C, G] elite genotype of each cell (zeros where empty).
       fitnesses: [C] elite fitness, -inf where empty.
       filled: [C] bool, whether the cell holds an elite.
     """
@@ -34,10 +32,10 @@ class Repertoire:
         return self.fitnesses.shape[0]
 
 
-def init_repertoire(num_cells: int = terrain.NUM_CELLS) -> Repertoire:
-    """An empty grid of num_cells cells."""
+def init_repertoire(num_cells: int, genotype_size: int) -> Repertoire:
+    """An empty grid of num_cells cells for genotypes of genotype_size genes."""
     return Repertoire(
-        genotypes=jnp.zeros((num_cells, tg.GENOTYPE_SIZE), jnp.float32),
+        genotypes=jnp.zeros((num_cells, genotype_size), jnp.float32),
         fitnesses=jnp.full((num_cells,), -jnp.inf, jnp.float32),
         filled=jnp.zeros((num_cells,), bool),
     )
@@ -73,7 +71,7 @@ def add(
 
     Args:
       repertoire: the grid.
-      genotypes: [B, 5] candidate genotypes.
+      genotypes: [B, G] candidate genotypes.
       cells: [B] int target cell of each candidate (out-of-range rows are dropped).
       fitnesses: [B] fitness of each candidate in its target cell.
       force: insert the batch winners whatever the incumbent's fitness.
@@ -96,7 +94,7 @@ def add(
     )
 
 
-def qd_metrics(repertoire: Repertoire, qd_offset: float) -> dict[str, jax.Array]:
+def qd_metrics(repertoire: Repertoire, qd_offset: float, num_types: int) -> dict[str, jax.Array]:
     """Grid metrics.
 
     Args:
@@ -104,16 +102,17 @@ def qd_metrics(repertoire: Repertoire, qd_offset: float) -> dict[str, jax.Array]
       qd_offset: fixed value below any possible fitness; the QD score adds
         ``fitness - qd_offset`` over filled cells, so it can only grow under
         elitist insertion.
+      num_types: the grid's types (TaskGrid.num_types): its cells in that many rows.
 
     Returns:
       ``qd/coverage`` (fraction of filled cells), ``qd/qd_score``, ``qd/max_fitness``
       (-inf if empty), ``qd/mean_fitness`` (NaN if empty), ``qd/num_filled`` (scalars)
-      and ``qd/type_mean`` [4]: mean elite fitness per environment type (NaN where a
-      type has no elite).
+      and ``qd/type_mean`` [num_types]: mean elite fitness per type (NaN where a type
+      has no elite).
     """
     filled, fit = repertoire.filled, repertoire.fitnesses
     count = jnp.sum(filled)
-    per_type = filled.reshape(terrain.NUM_TYPES, -1)
+    per_type = filled.reshape(num_types, -1)
     type_sum = jnp.sum(jnp.where(per_type, fit.reshape(per_type.shape), 0.0), axis=1)
     type_count = jnp.sum(per_type, axis=1)
     return {
