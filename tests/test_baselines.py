@@ -116,7 +116,7 @@ def test_cma_adapter_maximises_a_quadratic_peak():
     span = jnp.asarray(tg.TG_HIGH - tg.TG_LOW)
 
     def returns_fn(key, genotypes):
-        return -jnp.sum(((genotypes - target) / span) ** 2, axis=-1)
+        return -jnp.sum(((genotypes - target) / span) ** 2, axis=-1), {}
 
     es, params = cma_es.make_cma(
         cma_es.CMAConfig(population_size=8, std_init=0.3), tg.GENOTYPE_SIZE

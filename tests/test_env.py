@@ -64,13 +64,13 @@ def test_same_tg_cell_and_seed_give_the_same_numbers(open_loop):
     assert not np.array_equal(a.ret, c.ret)
 
 
-def test_nan_simulation_is_flagged_with_a_very_low_return(open_loop, env):
+def test_nan_simulation_is_flagged_and_returns_nan(open_loop):
     x = np.tile(TROT, (80, 1))
     x[3, 0] = np.nan
     r = open_loop(x, np.full(80, 10, np.int32))
     assert r.nan[3] and not r.nan[np.arange(80) != 3].any()
-    assert r.ret[3] == env.config.nan_return
-    assert np.all(np.isfinite(r.ret)) and np.isfinite(r.distance_x).all()
+    assert np.isnan(r.ret[3]) and np.isfinite(np.delete(r.ret, 3)).all()
+    assert np.isfinite(r.distance_x).all() and r.distance_x[3] == 0.0
 
 
 @functools.cache

@@ -102,6 +102,13 @@ def test_eetg_tiny_run_matches_the_reference(tiny_run):
     assert not bad, f"elite fitnesses differ (cell, reference, now): {bad}"
 
 
+NEW_COLUMNS = {"nan_episodes"}  # logged since the NaN sentinel went (issue 11.4)
+
+
+def _without_new(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in NEW_COLUMNS} for r in rows]
+
+
 def _old_name(key: str) -> str:
     """The name a run written before the namespaced keys gives a metric."""
     for prefix in ("qd/", "ars/", "cma/"):
@@ -111,20 +118,31 @@ def _old_name(key: str) -> str:
 
 
 def _make_old(run_dir: Path) -> None:
-    """Rewrites a run directory as the code before the namespaced keys wrote it: the
-    history.csv header and the rows kept in every checkpoint's metadata."""
-    lines = (run_dir / "history.csv").read_text().splitlines(keepends=True)
-    header = ",".join(_old_name(k) for k in lines[0].rstrip("\r\n").split(",")) + "\r\n"
-    (run_dir / "history.csv").write_text(header + "".join(lines[1:]))
+    """Rewrites a run directory as the code before the namespaced keys and the NaN
+    return wrote it: the history.csv header, the rows kept in every checkpoint's
+    metadata, and config.json's env.nan_return (a retired key)."""
+    cfg = json.loads((run_dir / "config.json").read_text())
+    cfg["env"]["nan_return"] = -1000.0
+    (run_dir / "config.json").write_text(json.dumps(cfg))
+    with open(run_dir / "history.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    with open(run_dir / "history.csv", "w", newline="") as f:
+        old = [_old_name(k) for k in rows[0] if k not in NEW_COLUMNS]
+        w = csv.DictWriter(f, fieldnames=old)
+        w.writeheader()
+        w.writerows([{_old_name(k): v for k, v in r.items() if k not in NEW_COLUMNS} for r in rows])
     for meta_file in (run_dir / "checkpoints").glob("*/meta/metadata"):
         meta = json.loads(meta_file.read_text())
-        meta["rows"] = [{_old_name(k): v for k, v in r.items()} for r in meta["rows"]]
+        meta["rows"] = [
+            {_old_name(k): v for k, v in r.items() if k not in NEW_COLUMNS} for r in meta["rows"]
+        ]
         meta_file.write_text(json.dumps(meta))
 
 
 def test_an_old_run_is_read_and_resumed_without_loss(tiny_run, tmp_path):
-    """A run killed after 4 of its 6 chunks, with the old metric names on disk: it reads
-    in today's names, and --resume keeps its 4 rows and ends as an uninterrupted run."""
+    """A run killed after 4 of its 6 chunks, with the old metric names and config keys on
+    disk: it reads in today's names, and --resume keeps its 4 rows and ends as an
+    uninterrupted run."""
     from eetg_jax.run_io import read_history
 
     d = tmp_path / "old"
@@ -137,7 +155,9 @@ def test_an_old_run_is_read_and_resumed_without_loss(tiny_run, tmp_path):
     got = numbers(d, resume=True)
     header = (d / "history.csv").read_text().splitlines()[0].split(",")
     assert "qd/qd_score" in header and "qd_score" not in header
-    assert got["rows"] == tiny_run["rows"]  # the 4 old rows kept, the 2 new ones appended
+    # The 4 old rows kept (without the column they never had), the 2 new ones appended.
+    assert [r["nan_episodes"] for r in got["rows"]] == [None] * 4 + [0.0] * 2
+    assert _without_new(got["rows"]) == _without_new(tiny_run["rows"])
     assert got["elite_fitness"] == tiny_run["elite_fitness"]
 
 

@@ -16,6 +16,7 @@ import dataclasses
 import numpy as np
 
 from eetg_jax.envs.a1 import terrain
+from eetg_jax.evaluation import scored_returns
 
 PMTG = ("pmtg_enc", "pmtg_ind")
 LEARNT_TG = ("eetg", "cmaes_pmtg_enc", "cmaes_pmtg_ind")
@@ -33,9 +34,10 @@ class Claim:
 
 
 def type_values(returns: np.ndarray, t: int) -> np.ndarray:
-    """All finite returns of type t (its 20 cells x every replication and seed)."""
+    """All returns of type t (its 20 cells x every replication and seed); a NaN episode
+    is a failure scored evaluation.NAN_EPISODE_RETURN, as in Table I's medians."""
     v = np.asarray(returns)[t * terrain.NUM_VARIANTS : (t + 1) * terrain.NUM_VARIANTS].ravel()
-    return v[np.isfinite(v)]
+    return scored_returns(v)
 
 
 def median_difference_interval(

@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 T = TypeVar("T")
 
@@ -143,6 +143,11 @@ MAX_EPISODE_SECONDS = 600.0
 class EnvConfig:
     """The A1 in PMTG: TG at 60 Hz, IK + PD at 240 Hz."""
 
+    # Keys that earlier versions had, ignored in a saved config.json so that old runs
+    # load and resume (an override naming one is still an unknown key). nan_return: a
+    # NaN simulation now returns NaN, handled by each consumer (rollout.RolloutResult).
+    RETIRED: ClassVar[tuple[str, ...]] = ("nan_return",)
+
     model_xml: str = "scene.xml"
     # Physics backend (docs/benchmarks.md, "MuJoCo C backend"): "mjx" (batched, jitted; the
     # GPU path), "c" (MuJoCo C through mujoco.rollout, CPU threads) or "auto" (c when JAX
@@ -173,7 +178,6 @@ class EnvConfig:
     max_tilt: float = 0.8  # rad of roll or pitch
     spawn_clearance: float = 0.003  # m between the lowest foot and the ground at reset
     env_encoding: bool = False  # add one-hot (type, variant) to the observation (Enc.)
-    nan_return: float = -1000.0  # return reported for a simulation that produced NaN
     reward: RewardConfig = RewardConfig()
 
     def __post_init__(self):
@@ -200,7 +204,6 @@ class EnvConfig:
                 "min_trunk_height": Range(0.0, 1.0),
                 "max_tilt": Range(0.0, math.pi, lo_open=True),
                 "spawn_clearance": Range(0.0, 0.1),
-                "nan_return": Range(),
             },
         )
         if not (
@@ -228,6 +231,8 @@ def _build(cls: type[T], values: dict[str, Any], where: str) -> T:
     fields = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
     for k, v in values.items():
+        if k not in fields and k in getattr(cls, "RETIRED", ()):
+            continue
         if k not in fields:
             raise KeyError(f"unknown config key {where}{k!r}; allowed: {', '.join(sorted(fields))}")
         default = getattr(cls(), k)

@@ -19,7 +19,14 @@ from eetg_jax import report
 from eetg_jax.algorithms import base
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
-from eetg_jax.evaluation import elite_walk_check, per_type_means, per_type_medians, policy_beats_tg
+from eetg_jax.evaluation import (
+    elite_walk_check,
+    nan_counts,
+    per_type_means,
+    per_type_medians,
+    policy_beats_tg,
+    scored_returns,
+)
 from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, read_summary, run_phases
 
 SMALL_BUDGET_SCALE = 2e-4
@@ -147,6 +154,7 @@ def run_algorithm(
         "episodes": {
             **spent,
             "total": sum(spent.values()),
+            "nan": sum(int(r.get("nan_episodes") or 0) for r in rows),  # NaN simulations
             "planned": planned_episodes(phases),
             "budget_tg": cfg.tg_episodes,
             "budget_policy": cfg.policy_episodes,
@@ -251,30 +259,29 @@ def evaluate_run(
         state = restore_state(run_path, cfg, pieces, name)
     reps = replications or cfg.eval_replications
     deployed = algo.deploy(cfg, pieces, state, reps, extras=True)
-    arrays = {
-        "returns": deployed["returns"],
-        "distance_x": deployed["distance_x"],
-        "fell": deployed["fell"],
-    }
+    arrays = {k: deployed[k] for k in ("returns", "distance_x", "fell", "nan")}
     if algo.tg_only_evaluation:  # EETG variants: the elite TGs alone on the same noise draws
         alone = algo.deploy(cfg, pieces, state, reps, with_policy=False, extras=True)
         arrays.update(
             tg_only=alone["returns"],
             tg_only_distance_x=alone["distance_x"],
             tg_only_fell=alone["fell"],
+            tg_only_nan=alone["nan"],
         )
     np.savez(run_path / f"evaluation{tag}.npz", **arrays)
     out = {
         "algorithm": name,
         "replications": reps,
         "median_return": per_type_medians(arrays["returns"]),
-        "mean_return_per_cell": arrays["returns"].mean(axis=1).tolist(),
+        "mean_return_per_cell": scored_returns(arrays["returns"]).mean(axis=1).tolist(),
+        "nan_episodes": nan_counts(arrays["returns"]),  # scored NAN_EPISODE_RETURN above
     }
     out["median_distance_x"] = per_type_medians(arrays["distance_x"])
     out["fall_rate"] = per_type_means(arrays["fell"])
     if "tg_only" in arrays:
         out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
         out["fall_rate_tg_only"] = per_type_means(arrays["tg_only_fell"])
+        out["nan_episodes_tg_only"] = nan_counts(arrays["tg_only"])
     (run_path / f"evaluation{tag}.json").write_text(json.dumps(out, indent=2))
     return {
         k: out[k]
@@ -284,6 +291,7 @@ def evaluate_run(
             "median_return_tg_only",
             "median_distance_x",
             "fall_rate",
+            "nan_episodes",
         )
         if k in out
     }

@@ -1,5 +1,12 @@
 """The paper's evaluation protocol (Sec. IV-A): the final TG(s) and policy(ies) deployed
 in all 80 cells with Gaussian noise on the environment parameter, R replications.
+
+A NaN episode (the simulation diverged, ``rollout.RolloutResult.nan``) is a failure: its
+return stays NaN in the arrays (evaluation.npz also keeps a ``nan`` flag), it counts as a
+fall (``fell`` = 1) that walked 0 m, and wherever returns are ranked or averaged (the
+per-type medians of Table I, the claims' bootstrap, box plots, per-cell means) it scores
+``NAN_EPISODE_RETURN`` = 0: it earned nothing. The number of NaN episodes is reported
+beside the medians (evaluation.json, summary.json), never averaged in silently.
 """
 
 from __future__ import annotations
@@ -15,6 +22,20 @@ from eetg_jax import scoring, sharding
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 
+NAN_EPISODE_RETURN = 0.0  # what a NaN episode scores where returns are ranked or averaged
+
+
+def scored_returns(returns) -> np.ndarray:
+    """Returns with each NaN episode (a failure) scored NAN_EPISODE_RETURN."""
+    r = np.asarray(returns)
+    return np.where(np.isnan(r), NAN_EPISODE_RETURN, r)
+
+
+def nan_counts(returns) -> dict[str, int]:
+    """NaN episodes per environment type of returns [80, K]."""
+    n = np.isnan(np.asarray(returns)).reshape(terrain.NUM_TYPES, -1).sum(axis=1)
+    return {name: int(n[i]) for i, name in enumerate(terrain.ENV_TYPES)}
+
 
 def _spread(rollout_fn, mesh, params_axis=None):
     """rollout_fn with its worlds over the mesh's devices (any batch size: shard_rollout
@@ -26,8 +47,9 @@ class Deployment:
     """Compiled evaluation of one env / policy architecture over fixed-size batches.
 
     ``evaluate(key, genotypes [80, 5], policy_params=None, per_cell=False)`` returns
-    returns [80, R]; with ``extras=True`` a dict of returns, distance_x (m walked along
-    +x) and fell (0/1), each [80, R]. policy_params is ``(flat [P] or [80, P], normalizer)``; per_cell
+    returns [80, R] (NaN for a NaN episode); with ``extras=True`` a dict of returns,
+    distance_x (m walked along +x), fell (0/1: a fall or a NaN episode) and nan (0/1),
+    each [80, R]. policy_params is ``(flat [P] or [80, P], normalizer)``; per_cell
     selects one parameter vector per cell (Ind. baselines). With ``num_devices > 1``
     each batch is spread over that many local devices (padded to a multiple of them).
     """
@@ -60,7 +82,7 @@ class Deployment:
         cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), self.replications)
         tasks, keys = R.cell_batch(cells, key, noise=True)
         genotypes = jnp.asarray(genotypes)
-        out = {"returns": [], "distance_x": [], "fell": []}
+        out = {"returns": [], "distance_x": [], "fell": [], "nan": []}
         for start in range(0, n, self.batch_size):
             idx = jnp.arange(start, start + self.batch_size) % n  # pad the last batch by wrapping
             c = cells[idx]
@@ -73,7 +95,13 @@ class Deployment:
                     flat[c] if per_cell else jnp.broadcast_to(flat, (self.batch_size,) + flat.shape)
                 )
                 res = self._policy(*args, (flat, norm))
-            for k, v in (("returns", res.ret), ("distance_x", res.distance_x), ("fell", res.fell)):
+            fields = (
+                ("returns", res.ret),
+                ("distance_x", res.distance_x),
+                ("fell", res.fell | res.nan),  # a NaN episode is a failure
+                ("nan", res.nan),
+            )
+            for k, v in fields:
                 out[k].append(np.asarray(v, np.float32))
         arrays = {
             k: np.concatenate(v)[:n].reshape(self.replications, terrain.NUM_CELLS).T
@@ -83,8 +111,9 @@ class Deployment:
 
 
 def per_type_medians(returns: np.ndarray) -> dict[str, float]:
-    """Median total reward per environment type over its 20 cells x R replications."""
-    r = returns.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS, -1)
+    """Median total reward per environment type over its 20 cells x R replications; a
+    NaN episode scores NAN_EPISODE_RETURN (see the module docstring)."""
+    r = scored_returns(returns).reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS, -1)
     return {name: float(np.median(r[i])) for i, name in enumerate(terrain.ENV_TYPES)}
 
 

@@ -12,7 +12,7 @@ from eetg_jax import plots
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1 import terrain
-from eetg_jax.evaluation import per_type_medians
+from eetg_jax.evaluation import NAN_EPISODE_RETURN, per_type_medians, scored_returns
 from eetg_jax.run_io import POLICY_OPTIMISATION
 
 
@@ -88,6 +88,13 @@ def write_table(
             + " | ".join(f"{c:.2f}" for c in cols)
             + " |"
         )
+    nan = {n: int(np.isnan(r["returns"]).sum()) for n, r in results.items() if n in ALGORITHMS}
+    if any(nan.values()):  # failures, scored in the medians above: said, not hidden
+        md.append(
+            "\nNaN episodes (the simulation diverged; each counted as a failure with return "
+            f"{NAN_EPISODE_RETURN:g}): "
+            + ", ".join(f"{ALGORITHMS[n].label} {k}" for n, k in nan.items() if k)
+        )
     (out_dir / "table1.csv").write_text("\n".join(lines) + "\n")
     (out_dir / "table1.md").write_text("\n".join(md) + "\n")
 
@@ -102,10 +109,8 @@ def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str)
     )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for t, ax in enumerate(axes):
-        data = [
-            results[n]["returns"][t * terrain.NUM_VARIANTS : (t + 1) * terrain.NUM_VARIANTS].ravel()
-            for n in names
-        ]
+        rows = slice(t * terrain.NUM_VARIANTS, (t + 1) * terrain.NUM_VARIANTS)
+        data = [scored_returns(results[n]["returns"][rows]).ravel() for n in names]
         if data:
             box = ax.boxplot(data, patch_artist=True, showfliers=False)
             for patch, c in zip(box["boxes"], colors):

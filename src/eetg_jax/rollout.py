@@ -23,7 +23,7 @@ PolicyFn = Callable[[Any, jax.Array], jax.Array]
 class RolloutResult(NamedTuple):
     """Per-world episode summaries, each of shape (B,) unless noted."""
 
-    ret: jax.Array  # total reward; cfg.nan_return where the simulation produced NaN
+    ret: jax.Array  # total reward; NaN where the simulation produced NaN (see ``nan``)
     distance_x: jax.Array  # trunk x displacement (m) until the episode ended
     mean_vx: jax.Array  # distance_x / time alive (m/s)
     fell: jax.Array  # bool: ended by a fall
@@ -73,7 +73,7 @@ def summarize(env: A1Env, s, ret, xs, alive, x0, out, keep_obs: bool) -> Rollout
     dist = jnp.where(s.nan > 0, 0.0, xs[-1] - x0)
     nan = s.nan > 0
     return RolloutResult(
-        ret=jnp.where(nan, env.config.nan_return, ret),
+        ret=jnp.where(nan, jnp.nan, ret),  # each consumer handles it (scoring.py, evaluation)
         distance_x=dist,
         mean_vx=dist / jnp.maximum(steps * env.config.ctrl_dt, 1e-6),
         fell=(s.done > 0) & ~nan,

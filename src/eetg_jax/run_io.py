@@ -27,11 +27,13 @@ POLICY_OPTIMISATION = "policy_optimisation"
 PHASE_KINDS = (TG_OPTIMISATION, POLICY_OPTIMISATION)
 
 # Metric keys are namespaced by the component that logs them: qd/ (MAP-Elites), ars/
-# (ARS), cma/ (CMA-ES); phase, chunk, evaluations and wall_seconds are the run's own.
+# (ARS), cma/ (CMA-ES); phase, chunk, evaluations, nan_episodes (the chunk's episodes
+# whose simulation produced NaN) and wall_seconds are the run's own.
 HISTORY_COLUMNS = [
     "phase",
     "chunk",
     "evaluations",
+    "nan_episodes",
     "qd/qd_score",
     "qd/coverage",
     "qd/max_fitness",
@@ -240,7 +242,7 @@ class Progress:
     def __init__(self, total: int, enabled: bool = True):
         self.total, self.enabled = total, enabled
 
-    def update(self, phase: str, done: int, rate: float, best: float) -> None:
+    def update(self, phase: str, done: int, rate: float, best: float, nan: int = 0) -> None:
         if not self.enabled:
             return
         width = 24
@@ -248,6 +250,7 @@ class Progress:
         bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
         sys.stderr.write(
             f"\r[{bar}] {phase:<11} {done:>9}/{self.total} episodes  {rate:8.1f} ep/s  best {best:8.3f}"
+            + (f"  {nan} NaN this chunk" if nan else "")
         )
         sys.stderr.flush()
 
@@ -318,6 +321,7 @@ def run_phases(
                 evals,
                 chunk_evals / max(dt, 1e-9),
                 float(best) if best != "" else float("nan"),
+                int(row.get("nan_episodes") or 0),
             )
             done_now += 1
             longest = max(longest, dt)

@@ -2,7 +2,8 @@
 
 Each ``make_*_fn`` builds a jittable closure over a fixed env (and policy network);
 the per-call inputs (genotypes, cells, policy parameters, keys) are arrays. A failed
-simulation scores NaN: never inserted into a grid, dropped by ARS, worst for CMA-ES.
+simulation scores NaN (rollout.RolloutResult.ret): never inserted into a grid, dropped by
+ARS, worst for CMA-ES.
 """
 
 from __future__ import annotations
@@ -27,10 +28,6 @@ def policy_fn(net: PolicyNetwork):
     return fn
 
 
-def _nan_if_failed(res: R.RolloutResult) -> jax.Array:
-    return jnp.where(res.nan, jnp.nan, res.ret)
-
-
 def make_tg_scoring_fn(env: A1Env, num_steps: int | None = None, noise: bool = False, mesh=None):
     """MAP-Elites scoring: each genotype rolled out open loop in its target cell.
 
@@ -43,7 +40,7 @@ def make_tg_scoring_fn(env: A1Env, num_steps: int | None = None, noise: bool = F
     def scoring_fn(key, genotypes, cells):
         tasks, keys = R.cell_batch(cells, key, noise)
         res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh))
-        return _nan_if_failed(res), {
+        return res.ret, {
             "distance_x": res.distance_x,
             "fell": res.fell.astype(jnp.float32),
         }
@@ -64,7 +61,7 @@ def make_policy_scoring_fn(
     def scoring_fn(key, genotypes, cells, policy_params):
         tasks, keys = R.cell_batch(cells, key, noise)
         res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh), policy_params)
-        return _nan_if_failed(res), {"distance_x": res.distance_x}
+        return res.ret, {"distance_x": res.distance_x}
 
     return scoring_fn
 
@@ -90,6 +87,6 @@ def make_ars_evaluate_fn(
             mesh,
         )
         res = ro(*batch[:4], (batch[4], normalizer))
-        return _nan_if_failed(res), res.obs, res.obs_mask
+        return res.ret, res.obs, res.obs_mask
 
     return evaluate

@@ -55,7 +55,7 @@ def make_trial_fn(player: Player, genotypes, policy_params: Any = None):
         res = ro(
             genotypes[candidate][None], jax.tree.map(one, task), tkey[None], one(candidate), *extra
         )
-        return jnp.where(res.nan[0], jnp.nan, res.ret[0])
+        return res.ret[0]  # NaN for a failed simulation
 
     return trial
 

@@ -44,7 +44,7 @@ class Player:
         ro = self.rollout(policy_params is not None)
         args = (genotypes, tasks, keys, cells) + (() if policy_params is None else (policy_params,))
         res = ro(*args)
-        return jnp.where(res.nan, jnp.nan, res.ret)
+        return res.ret  # NaN where the simulation diverged
 
 
 def _play_pairs(

@@ -48,14 +48,19 @@ TG_GRID = qd.TaskGrid(
 DEPLOY_SEED_OFFSET = 10_000  # deployment key: key(seed + this), apart from training keys
 
 Policy = tuple[jax.Array, Any]  # (flat parameters, normaliser)
+# Per-step counts a chunk's history row sums: episodes, and those whose simulation
+# produced NaN (they score NaN: never in the grid, dropped by ARS, worst for CMA-ES).
+EPISODE_COUNTS = ("evaluations", "nan_episodes")
 
 
 def scan_last(step: Callable, key, state, num_steps: int):
     """num_steps ``step(key, state) -> (state, metrics)`` in one lax.scan; returns
-    (state, the last step's metrics with "evaluations" summed over the steps)."""
+    (state, the last step's metrics with the episode counts "evaluations" and
+    "nan_episodes" summed over the steps)."""
     state, metrics = jax.lax.scan(lambda s, k: step(k, s), state, jax.random.split(key, num_steps))
     last = jax.tree.map(lambda a: a[-1], metrics)
-    last["evaluations"] = jnp.sum(metrics["evaluations"])
+    for k in EPISODE_COUNTS:
+        last[k] = jnp.sum(metrics[k])
     return state, last
 
 
@@ -88,9 +93,10 @@ def fixed_tg(spec: str, independent: bool = False) -> jax.Array:
 
 def me_row(m: dict) -> dict:
     """A history row from a MAP-Elites chunk's stacked metrics: the last step's
-    scalars, the chunk's evaluations, and qd/type_mean_0..3."""
+    scalars, the chunk's evaluations and NaN episodes, and qd/type_mean_0..3."""
     row = {k: v[-1] for k, v in m.items() if k != "qd/type_mean" and jnp.ndim(v) == 1}
     row["evaluations"] = jnp.sum(m["evaluations"])
+    row["nan_episodes"] = jnp.sum(m["qd/failed_evaluations"])
     row.update({f"qd/type_mean_{i}": m["qd/type_mean"][-1, i] for i in range(terrain.NUM_TYPES)})
     return row
 
@@ -197,21 +203,28 @@ def decode_unit(u: jax.Array) -> jax.Array:
 
 
 def _enc_returns_fn(scoring_fn, config: cma_es.CMAConfig):
-    """A candidate's return: its mean over cells_per_candidate uniform cells."""
+    """A candidate's return: its mean over cells_per_candidate uniform cells (NaN, the
+    worst, if any of its rollouts failed)."""
 
     def returns_fn(key, genotypes):
         k_cells, k_score = jax.random.split(key)
         m = config.cells_per_candidate
         cells = jax.random.randint(k_cells, (genotypes.shape[0] * m,), 0, NUM_CELLS)
         fitness, _ = scoring_fn(k_score, jnp.repeat(genotypes, m, axis=0), cells)
-        return jnp.mean(fitness.reshape(-1, m), axis=1)  # NaN if any rollout failed
+        return jnp.mean(fitness.reshape(-1, m), axis=1), _nan_count(fitness)
 
     return returns_fn
 
 
+def _nan_count(fitness: jax.Array) -> dict:
+    return {"nan_episodes": jnp.sum(jnp.isnan(fitness)).astype(jnp.int32)}
+
+
 def _cell_returns_fn(scoring_fn, cell):
     def returns_fn(key, genotypes):
-        return scoring_fn(key, genotypes, jnp.full((genotypes.shape[0],), cell, jnp.int32))[0]
+        cells = jnp.full((genotypes.shape[0],), cell, jnp.int32)
+        fitness = scoring_fn(key, genotypes, cells)[0]
+        return fitness, _nan_count(fitness)
 
     return returns_fn
 
@@ -248,6 +261,7 @@ def cma_scan(
             "cma/max_return": jnp.max(m["cma/max_return"]),
             "cma/std": jnp.mean(m["cma/std"]),
             "evaluations": evaluations,
+            "nan_episodes": jnp.sum(m["nan_episodes"]),
         }
 
     return scan_last(generation, key, state, num_steps)
@@ -392,9 +406,8 @@ def per_cell_ars_iteration(
         jax.random.split(key, NUM_CELLS), states, cells, genotypes
     )
     metrics = {k: jnp.nanmean(v.astype(jnp.float32)) for k, v in m.items()}
-    metrics.update(
-        {"ars/max_return": jnp.max(m["ars/max_return"]), "evaluations": jnp.sum(m["evaluations"])}
-    )
+    metrics.update({"ars/max_return": jnp.max(m["ars/max_return"])})
+    metrics.update({k: jnp.sum(m[k]) for k in EPISODE_COUNTS})
     return states, metrics
 
 

@@ -223,7 +223,7 @@ def ars_tell(
     Returns:
       (state, metrics): under ``ars/`` the mean/max return of the population, sigma_R,
       update norm, number of NaN directions and of directions used; the generic
-      ``evaluations`` (2N).
+      ``evaluations`` (2N) and ``nan_episodes`` (returns that are NaN or infinite).
     """
     theta, metrics = ars_update(state.policy_params, deltas, returns, config)
     state = ARSState(
@@ -231,7 +231,11 @@ def ars_tell(
         normalizer=_update_normalizer(state.normalizer, obs, obs_mask),
         iteration=state.iteration + 1,
     )
-    return state, {**metrics, "evaluations": jnp.int32(2 * config.num_directions)}
+    return state, {
+        **metrics,
+        "evaluations": jnp.int32(2 * config.num_directions),
+        "nan_episodes": jnp.sum(~jnp.isfinite(returns)).astype(jnp.int32),
+    }
 
 
 def ars_step(

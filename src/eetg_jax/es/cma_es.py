@@ -62,11 +62,12 @@ def cma_init(key, es, params, num_genes: int):
 
 
 def cma_step(key, state, es, params, returns_fn: Callable, decode: Callable):
-    """One generation; ``returns_fn(key, decode(u) [pop, D]) -> returns [pop]``
-    (maximised). Returns (state, metrics under ``cma/``)."""
+    """One generation; ``returns_fn(key, decode(u) [pop, D]) -> (returns [pop], extras)``
+    (returns maximised, NaN the worst; extras a dict of scalars, e.g. the NaN episodes
+    behind the returns). Returns (state, metrics: ``cma/`` ones, then the extras)."""
     k_ask, k_eval, k_tell = jax.random.split(key, 3)
     u, state = es.ask(k_ask, state, params)
-    returns = returns_fn(k_eval, decode(u))
+    returns, extras = returns_fn(k_eval, decode(u))
     state, _ = es.tell(k_tell, u, negated_fitness(returns), state, params)
     finite = jnp.isfinite(returns)
     return state, {
@@ -74,4 +75,5 @@ def cma_step(key, state, es, params, returns_fn: Callable, decode: Callable):
         / jnp.maximum(jnp.sum(finite), 1),
         "cma/max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
         "cma/std": state.std,
+        **extras,
     }
