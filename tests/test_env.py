@@ -157,3 +157,32 @@ def test_precursor_reward_preset_and_what_standing_still_earns(env):
         apply_overrides(EnvConfig(), ["reward=nope"])
     with pytest.raises(ValueError, match="reward.form 'box' is not allowed"):
         apply_overrides(EnvConfig(), ["reward.form=box"])
+
+
+def test_observation_hook_records_every_step_and_changes_nothing():
+    """make_rollout(observe=...) stacks the hook's pytree at reset and after each step
+    (render's qpos, bench's clearances) and leaves the episode's numbers as they were."""
+    from eetg_jax import rollout as R
+    from eetg_jax.config import EnvConfig
+    from eetg_jax.envs.a1.env import A1Env
+
+    env = A1Env(EnvConfig(episode_seconds=0.25))
+    cells = jnp.array([10, 75, 30], jnp.int32)
+    tasks, keys = R.cell_batch(cells, jax.random.key(0), noise=True)
+    genotypes = jnp.asarray(np.stack([TROT, TROT, STAND]))
+    plain = R.make_rollout(env)(genotypes, tasks, keys, cells)
+    seen = R.make_rollout(env, observe=lambda s: {"qpos": s.data.qpos, "done": s.done})(
+        genotypes, tasks, keys, cells
+    )
+    for a, b in zip(
+        jax.tree.leaves(plain), jax.tree.leaves(seen._replace(observed=None)), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    qpos, done = np.asarray(seen.observed["qpos"]), np.asarray(seen.observed["done"])
+    assert qpos.shape == (16, 3, 19) and done.shape == (16, 3)  # reset + 15 steps, 3 worlds
+    reset = jax.jit(jax.vmap(env.reset))(genotypes, tasks, keys, cells)
+    np.testing.assert_array_equal(qpos[0], np.asarray(reset.data.qpos))
+    np.testing.assert_allclose(qpos[-1, :, 0] - qpos[0, :, 0], plain.distance_x, atol=1e-6)
+    np.testing.assert_array_equal(done[-1] > 0, np.asarray(plain.fell | plain.nan))
+    with pytest.raises(ValueError, match="observe=.* needs the MJX backend"):
+        R.make_rollout(A1Env(EnvConfig(backend="c")), observe=lambda s: s.data.qpos)

@@ -246,20 +246,18 @@ def _clearance(state) -> tuple[jax.Array, jax.Array]:
 
 
 def make_clearance_rollout(env: A1Env, num_steps: int):
-    """Jitted open-loop episodes that also return, per world, the minimum over control
-    steps of the foot and trunk clearances, plus fell / nan flags."""
+    """Jitted open-loop MJX episodes (``rollout.make_rollout`` with the clearances as its
+    observation hook) that return, per world, the minimum over control steps of the
+    foot and trunk clearances, plus ended (fall or NaN) / nan flags."""
+    ro = R.make_rollout(env, num_steps, observe=_clearance)  # MJX: a C env is refused
 
-    def episode(genotype, task, key, cell):
-        state = env.reset(genotype, task, key, cell)
+    @jax.jit
+    def rollout(genotypes, tasks, keys, cells):
+        res = ro(genotypes, tasks, keys, cells)
+        foot, trunk = (a[1:] for a in res.observed)  # after each step (not the reset)
+        return jnp.min(foot, axis=0), jnp.min(trunk, axis=0), res.fell | res.nan, res.nan
 
-        def body(s, _):
-            s = env.step(s, jnp.zeros(env.action_size))
-            return s, _clearance(s)
-
-        s, (foot, trunk) = jax.lax.scan(body, state, None, length=num_steps)
-        return jnp.min(foot), jnp.min(trunk), s.done > 0, s.nan > 0
-
-    return jax.jit(jax.vmap(episode))
+    return rollout
 
 
 def fall_through_batch(key: jax.Array, batch: int, random_tgs: bool = False):
@@ -285,7 +283,7 @@ def fall_through_batch(key: jax.Array, batch: int, random_tgs: bool = False):
 
 def fall_through(cfg: EnvConfig, iterations: int, args) -> dict[str, Any]:
     """Fall-through rate and steps/s at one solver iteration count."""
-    cfg = dataclasses.replace(cfg, solver_iterations=iterations)
+    cfg = dataclasses.replace(cfg, solver_iterations=iterations, backend="mjx")  # MJX contacts
     env = A1Env(cfg)
     batch = args.fall_batch or max(args.batch_sizes)
     random_tgs = args.fall_random

@@ -11,33 +11,25 @@ import numpy as np
 
 from eetg_jax._setup import require_gl
 from eetg_jax.envs.a1.env import A1Env
-from eetg_jax.rollout import resolve_backend
+from eetg_jax.rollout import make_rollout, resolve_backend
 
 
 def trajectory(
     env: A1Env, genotype, task, key, cell, policy_fn=None, policy_params=None, num_steps=None
 ):
-    """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's hfield data."""
-    num_steps = num_steps or env.config.episode_steps
+    """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's hfield data: one world
+    through ``rollout.make_rollout`` with an observation hook on qpos and done."""
     if resolve_backend(env.config) != "mjx":
         raise ValueError(
             "render draws the MJX physics only; env.backend=c is not supported here "
             "(use --set env.backend=mjx, or rollout --set env.backend=c for C numbers)"
         )
-
-    @jax.jit
-    def run(genotype, task, key, cell, policy_params):
-        s = env.reset(genotype, task, key, cell)
-
-        def body(s, _):
-            a = jnp.zeros(env.action_size) if policy_fn is None else policy_fn(policy_params, s.obs)
-            s = env.step(s, a)
-            return s, (s.data.qpos, s.done)
-
-        _, (qs, done) = jax.lax.scan(body, s, None, length=num_steps)
-        return jnp.concatenate([s.data.qpos[None], qs]), done, s.hfield
-
-    return jax.tree.map(np.asarray, run(genotype, task, key, cell, policy_params))
+    ro = make_rollout(env, num_steps, policy_fn, observe=lambda s: (s.data.qpos, s.done))
+    world = jax.tree.map(lambda a: jnp.asarray(a)[None], (genotype, task, key, cell))  # B = 1
+    res = ro(*world, policy_params)
+    qpos, done = (np.asarray(a[:, 0]) for a in res.observed)
+    hfield = jax.jit(env.spawn)(jnp.asarray(genotype), task, key)[0]  # the world's terrain
+    return qpos, done[1:], np.asarray(hfield)
 
 
 VIDEO_FORMATS = (".mp4", ".gif")

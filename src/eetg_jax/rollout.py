@@ -18,6 +18,8 @@ from eetg_jax.envs.a1.env import A1Env
 
 # policy_fn(params, obs) -> action (16,) in [-1, 1]
 PolicyFn = Callable[[Any, jax.Array], jax.Array]
+# observe(env state) -> pytree of arrays, recorded at reset and after every control step
+ObserveFn = Callable[[Any], Any]
 
 
 class RolloutResult(NamedTuple):
@@ -32,6 +34,7 @@ class RolloutResult(NamedTuple):
     terms: dict  # per reward term, summed over the episode
     obs: jax.Array | None  # (T, B, obs) observations seen by the policy (if asked)
     obs_mask: jax.Array | None  # (T, B) 1 where the observation came from a live world
+    observed: Any = None  # observe's pytree, (T + 1, B, ...): the reset state, then each step
 
 
 def _episode(
@@ -39,6 +42,7 @@ def _episode(
     num_steps: int,
     policy_fn: PolicyFn | None,
     keep_obs: bool,
+    observe: ObserveFn | None,
     genotype: jax.Array,
     task: terrain.EnvTask,
     key: jax.Array,
@@ -57,12 +61,19 @@ def _episode(
         obs = s.obs
         s = env.step(s, action)
         out = (obs, alive) if keep_obs else None
-        return (s, ret + s.reward), (out, s.data.qpos[0], alive)
+        seen = None if observe is None else observe(s)
+        return (s, ret + s.reward), (out, s.data.qpos[0], alive, seen)
 
-    (s, ret), (out, xs, alive) = jax.lax.scan(
+    (s, ret), (out, xs, alive, seen) = jax.lax.scan(
         body, (state, jnp.float32(0.0)), None, length=num_steps
     )
-    return summarize(env, s, ret, xs, alive, x0, out, keep_obs)
+    res = summarize(env, s, ret, xs, alive, x0, out, keep_obs)
+    if observe is None:
+        return res
+    first = observe(state)
+    return res._replace(
+        observed=jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, seen)
+    )
 
 
 def summarize(env: A1Env, s, ret, xs, alive, x0, out, keep_obs: bool) -> RolloutResult:
@@ -91,6 +102,7 @@ def make_rollout(
     policy_fn: PolicyFn | None = None,
     params_axis: Any = None,
     keep_obs: bool = False,
+    observe: ObserveFn | None = None,
 ) -> Callable[..., RolloutResult]:
     """Returns a jitted ``rollout(genotypes, tasks, keys, cells, policy_params)``.
 
@@ -102,6 +114,10 @@ def make_rollout(
         shared, or a pytree of those).
       keep_obs: also return the observations (T, B, obs) and their live mask, e.g. for
         the ARS observation normaliser.
+      observe: ``observe(env_state) -> pytree``, applied to the reset state and to the
+        state after every control step; the result's ``observed`` stacks it time-major,
+        (T + 1, B, ...) (render's qpos per frame, bench's terrain clearances). MJX only:
+        the C backend keeps no env state per step.
 
     The returned function takes genotypes (B, 5), tasks (EnvTask of (B,) arrays),
     terrain keys (B,), nominal cells (B,) and policy_params, and returns a
@@ -109,10 +125,15 @@ def make_rollout(
     """
     num_steps = num_steps or env.config.episode_steps
     if resolve_backend(env.config) == "c":
+        if observe is not None:
+            raise ValueError(
+                "make_rollout(observe=...) needs the MJX backend (env.backend=mjx); the C "
+                "backend keeps no env state per step"
+            )
         from eetg_jax import rollout_c  # the MuJoCo C backend (CPU threads)
 
         return rollout_c.make_rollout(env, num_steps, policy_fn, params_axis, keep_obs)
-    ep = functools.partial(_episode, env, num_steps, policy_fn, keep_obs)
+    ep = functools.partial(_episode, env, num_steps, policy_fn, keep_obs, observe)
     batched = jax.vmap(ep, in_axes=(0, 0, 0, 0, params_axis))
 
     def rollout(genotypes, tasks, keys, cells, policy_params=None):
@@ -121,6 +142,8 @@ def make_rollout(
             res = res._replace(
                 obs=jnp.swapaxes(res.obs, 0, 1), obs_mask=jnp.swapaxes(res.obs_mask, 0, 1)
             )
+        if observe is not None:
+            res = res._replace(observed=jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), res.observed))
         return res
 
     return jax.jit(rollout)
