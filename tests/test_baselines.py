@@ -61,7 +61,7 @@ def test_baseline_spends_exactly_its_budget(name, tmp_path):
     }
     on_disk = json.loads((tmp_path / name / "summary.json").read_text())
     assert on_disk["episodes"]["total"] == ep["total"]
-    assert np.isfinite(summary["final"]["mean_return"])
+    assert np.isfinite(summary["final"]["ars/mean_return"])
 
 
 def test_registry_names_are_table1():
@@ -119,7 +119,7 @@ def test_cma_adapter_maximises_a_quadratic_peak():
     span = jnp.asarray(tg.TG_HIGH - tg.TG_LOW)
 
     def returns_fn(key, genotypes):
-        return -jnp.sum(((genotypes - target) / span) ** 2, axis=-1)
+        return -jnp.sum(((genotypes - target) / span) ** 2, axis=-1), {}
 
     es, params = cma_es.make_cma(
         cma_es.CMAConfig(population_size=8, std_init=0.3), tg.GENOTYPE_SIZE
@@ -133,7 +133,7 @@ def test_cma_adapter_maximises_a_quadratic_peak():
             return cma_es.cma_step(k, s, es, params, returns_fn, stages.decode_unit)
 
         state, m = jax.lax.scan(body, state, jax.random.split(key, 150))
-        return stages.CMAStage.genotype(state), m["max_return"]
+        return stages.CMAStage.genotype(state), m["cma/max_return"]
 
     genotype, best = run(jax.random.key(0))
     np.testing.assert_allclose(np.asarray((genotype - target) / span), 0.0, atol=0.02)

@@ -114,28 +114,28 @@ def _damage_history(path, how):
 
 
 def test_read_history_drops_a_torn_last_line_and_keeps_every_whole_row(tmp_path):
-    from eetg_jax.run_io import history_value, read_history, run_phases
+    from eetg_jax.run_io import history_value, parse_history, run_phases
 
     run = RunDir(tmp_path / "run")
     run_phases(run, _counting_phases(), {"n": jnp.zeros((), jnp.int32)}, 0, False, False)
     path = tmp_path / "run" / "history.csv"
-    rows, note = read_history(path)
+    rows, note = parse_history(path)
     assert note is None and [r["evaluations"] for r in rows] == [4.0, 8.0, 12.0]
     assert history_value(rows[-1], "coverage") == pytest.approx(0.3)  # qd/coverage
     _damage_history(path, "torn")
-    rows, note = read_history(path)
+    rows, note = parse_history(path)
     assert len(rows) == 2 and "dropped a torn last line (line 4); 2 whole rows kept" in note
     _damage_history(path, "corrupt")
     with pytest.raises(ValueError, match=r"history.csv is damaged at line 2"):
-        read_history(path)
+        parse_history(path)
     path.unlink()
     with pytest.raises(FileNotFoundError, match="history.csv is missing"):
-        read_history(path)
+        parse_history(path)
 
 
 @pytest.mark.parametrize("how", ["torn", "corrupt", "missing"])
 def test_resume_rewrites_a_damaged_history_from_the_checkpoint(tmp_path, capsys, how):
-    from eetg_jax.run_io import load_history, read_history, run_phases
+    from eetg_jax.run_io import parse_history, read_history, run_phases
 
     template = {"n": jnp.zeros((), jnp.int32)}
     run = RunDir(tmp_path / "run")
@@ -143,7 +143,7 @@ def test_resume_rewrites_a_damaged_history_from_the_checkpoint(tmp_path, capsys,
     path = tmp_path / "run" / "history.csv"
     before = path.read_bytes()
     _damage_history(path, how)
-    rows = load_history(tmp_path / "run")  # the report's reader: the checkpoint's rows
+    rows = read_history(tmp_path / "run")  # the report's reader: the checkpoint's rows
     assert len(rows) == (1 if how == "torn" else 2)
     capsys.readouterr()
     carry, rows = run_phases(
@@ -151,7 +151,7 @@ def test_resume_rewrites_a_damaged_history_from_the_checkpoint(tmp_path, capsys,
     )
     err = capsys.readouterr().err
     assert "rewrote it from the checkpoint (2 rows)" in err and str(path) in err
-    whole, note = read_history(path)
+    whole, note = parse_history(path)
     assert int(carry["n"]) == 3 and note is None
     assert [r["evaluations"] for r in whole] == [r["evaluations"] for r in rows] == [4, 8, 12]
     kept = list((tmp_path / "run").glob("history.csv.damaged-*"))

@@ -62,7 +62,14 @@ def test_run_directory_contract(full_run):
     ):
         assert (d / name).exists(), name
     header = (d / "history.csv").read_text().splitlines()[0].split(",")
-    for col in ("phase", "evaluations", "qd_score", "coverage", "max_fitness", "mean_return"):
+    for col in (
+        "phase",
+        "evaluations",
+        "qd/qd_score",
+        "qd/coverage",
+        "qd/max_fitness",
+        "ars/mean_return",
+    ):
         assert col in header
     summary = json.loads((d / "summary.json").read_text())
     ep = summary["episodes"]
@@ -79,9 +86,9 @@ def test_run_directory_contract(full_run):
 
 def test_map_elites_improves_the_grid(full_run):
     rows = [r for r in _history(full_run[0]) if r["phase"] == "map_elites"]
-    qd_scores = [float(r["qd_score"]) for r in rows]
+    qd_scores = [float(r["qd/qd_score"]) for r in rows]
     assert qd_scores == sorted(qd_scores) and qd_scores[-1] > qd_scores[0]
-    assert float(rows[-1]["coverage"]) > 0.5
+    assert float(rows[-1]["qd/coverage"]) > 0.5
     rep = full_run[1]["state"].me.repertoire
     assert np.all(np.isfinite(np.asarray(rep.fitnesses)[np.asarray(rep.filled)]))
 
@@ -90,7 +97,7 @@ def test_ars_improves_the_policy(pieces):
     """ARS phase of EETG (ars_scan) on a grid whose non-beam cells hold a plain trot."""
     trot = jnp.asarray(tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot"))
     n = terrain.NUM_CELLS
-    rep = qd.init_repertoire().replace(
+    rep = qd.init_repertoire(n, tg.GENOTYPE_SIZE).replace(
         genotypes=jnp.tile(trot, (n, 1)), fitnesses=jnp.zeros(n), filled=jnp.arange(n) < NON_BEAM
     )
     state = ars.ars_init(
@@ -117,7 +124,7 @@ def test_ars_improves_the_policy(pieces):
     before = float(score(state.policy_params, state.normalizer))  # zero residual = the TG alone
     for c in range(5):
         state, metrics = pieces.policy.chunk(jax.random.key(c), state, rep)
-        assert np.isfinite(float(metrics["mean_return"]))
+        assert np.isfinite(float(metrics["ars/mean_return"]))
     after = float(score(state.policy_params, state.normalizer))
     assert after > before + 0.2, (before, after)
 

@@ -21,8 +21,15 @@ from eetg_jax.algorithms import base
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1.terrain import NUM_CELLS
-from eetg_jax.evaluation import elite_walk_check, per_type_means, per_type_medians, policy_beats_tg
-from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, run_phases
+from eetg_jax.evaluation import (
+    elite_walk_check,
+    nan_counts,
+    per_type_means,
+    per_type_medians,
+    policy_beats_tg,
+    scored_returns,
+)
+from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, read_summary, run_phases
 from eetg_jax.utils import Stages
 
 SMALL_BUDGET_SCALE = 2e-4
@@ -150,6 +157,7 @@ def run_algorithm(
         "episodes": {
             **spent,
             "total": sum(spent.values()),
+            "nan": sum(int(r.get("nan_episodes") or 0) for r in rows),  # NaN simulations
             "planned": planned_episodes(phases),
             "budget_tg": cfg.tg_episodes,
             "budget_policy": cfg.policy_episodes,
@@ -161,7 +169,7 @@ def run_algorithm(
         fitness = np.asarray(state.me.repertoire.fitnesses)
         summary["elite_fitness"] = [float(f) if np.isfinite(f) else None for f in fitness]
         summary["map_elites"] = {
-            **[r for r in rows if r.get("qd_score", "") != ""][-1],
+            **[r for r in rows if r.get("qd/qd_score", "") != ""][-1],
             "generations": int(state.me.generation),
         }
     if evaluate:
@@ -263,11 +271,7 @@ def evaluate_run(
     reps = replications or cfg.eval_replications
     status(f"deploying in 80 cells x {reps} replications (compiles first)")
     deployed = algo.deploy(cfg, pieces, state, reps, extras=True)
-    arrays = {
-        "returns": deployed["returns"],
-        "distance_x": deployed["distance_x"],
-        "fell": deployed["fell"],
-    }
+    arrays = {k: deployed[k] for k in ("returns", "distance_x", "fell", "nan")}
     if algo.tg_only_evaluation:  # EETG variants: the elite TGs alone on the same noise draws
         status(f"the TGs alone, 80 cells x {reps} replications")
         alone = algo.deploy(cfg, pieces, state, reps, with_policy=False, extras=True)
@@ -275,19 +279,22 @@ def evaluate_run(
             tg_only=alone["returns"],
             tg_only_distance_x=alone["distance_x"],
             tg_only_fell=alone["fell"],
+            tg_only_nan=alone["nan"],
         )
     np.savez(run_path / f"evaluation{tag}.npz", **arrays)
     out = {
         "algorithm": name,
         "replications": reps,
         "median_return": per_type_medians(arrays["returns"]),
-        "mean_return_per_cell": arrays["returns"].mean(axis=1).tolist(),
+        "mean_return_per_cell": scored_returns(arrays["returns"]).mean(axis=1).tolist(),
+        "nan_episodes": nan_counts(arrays["returns"]),  # scored NAN_EPISODE_RETURN above
     }
     out["median_distance_x"] = per_type_medians(arrays["distance_x"])
     out["fall_rate"] = per_type_means(arrays["fell"])
     if "tg_only" in arrays:
         out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
         out["fall_rate_tg_only"] = per_type_means(arrays["tg_only_fell"])
+        out["nan_episodes_tg_only"] = nan_counts(arrays["tg_only"])
     (run_path / f"evaluation{tag}.json").write_text(json.dumps(out, indent=2))
     return {
         k: out[k]
@@ -297,6 +304,7 @@ def evaluate_run(
             "median_return_tg_only",
             "median_distance_x",
             "fall_rate",
+            "nan_episodes",
         )
         if k in out
     }
@@ -318,7 +326,7 @@ def collect(
     runs = sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists())
     for i, run in enumerate(runs):
         status(f"{run.name}", i, len(runs))
-        summary = json.loads((run / "summary.json").read_text())
+        summary = read_summary(run)
         name = summary.get("algorithm")
         if name not in ALGORITHMS:
             continue

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from eetg_jax.envs.a1 import terrain
-from eetg_jax.run_io import history_value, load_history
+from eetg_jax.run_io import history_value, read_history
 
 # (key, label, colour map, fixed (lo, hi) or None, format)
 LAYERS = (
@@ -97,7 +97,7 @@ def gather(run_dir, notes: list[str] | None = None) -> dict[str, Any]:
         "run": run,
         "config": config,
         "summary": summary,
-        "rows": load_history(run),
+        "rows": read_history(run),
         "evaluation": ev,
         "values": values,
         "notes": notes,

@@ -28,17 +28,73 @@ TG_OPTIMISATION = "tg_optimisation"
 POLICY_OPTIMISATION = "policy_optimisation"
 PHASE_KINDS = (TG_OPTIMISATION, POLICY_OPTIMISATION)
 
+# Metric keys are namespaced by the component that logs them: qd/ (MAP-Elites), ars/
+# (ARS), cma/ (CMA-ES); phase, chunk, evaluations, nan_episodes (the chunk's episodes
+# whose simulation produced NaN) and wall_seconds are the run's own.
 HISTORY_COLUMNS = [
     "phase",
     "chunk",
     "evaluations",
+    "nan_episodes",
+    "qd/qd_score",
+    "qd/coverage",
+    "qd/max_fitness",
+    "ars/mean_return",
+    "ars/max_return",
+    "wall_seconds",
+]
+BEST_KEYS = ("qd/max_fitness", "ars/max_return", "cma/max_return")  # the progress line's best
+
+# Runs written before the keys were namespaced (history.csv, checkpoint rows,
+# summary.json) name them without a prefix; upgrade_row maps them on read. mean_return,
+# max_return were logged by both ARS and CMA-ES: the phase says which.
+_OLD_QD_KEYS = (
     "qd_score",
     "coverage",
     "max_fitness",
-    "mean_return",
-    "max_return",
-    "wall_seconds",
-]
+    "mean_fitness",
+    "num_filled",
+    "total_evaluations",
+    "generation",
+    "failed_evaluations",
+    "batch_max_fitness",
+    "type_mean_0",
+    "type_mean_1",
+    "type_mean_2",
+    "type_mean_3",
+)
+_OLD_ARS_KEYS = ("sigma_r", "update_norm", "num_nan_directions", "num_selected")
+OLD_KEYS = {
+    **{k: f"qd/{k}" for k in _OLD_QD_KEYS},
+    **{k: f"ars/{k}" for k in _OLD_ARS_KEYS},
+    "std": "cma/std",
+}
+CMA_PHASE = "cma_es"  # the one phase whose mean_return / max_return were CMA-ES's
+
+
+def upgrade_row(row: dict) -> dict:
+    """A history row (or summary entry) with old metric names mapped to today's; rows
+    already in today's names come back unchanged (a copy). Values are kept as they are."""
+    returns = "cma/" if row.get("phase") == CMA_PHASE else "ars/"
+    out = {}
+    for k, v in row.items():
+        if k in OLD_KEYS:
+            k = OLD_KEYS[k]
+        elif k in ("mean_return", "max_return"):
+            k = returns + k
+        elif k.startswith("extras/"):
+            k = "qd/" + k
+        out[k] = v
+    return out
+
+
+def read_summary(run_path: str | os.PathLike) -> dict:
+    """A run's summary.json, its "final" and "map_elites" rows in today's metric names."""
+    summary = json.loads((Path(run_path) / "summary.json").read_text())
+    for k in ("final", "map_elites"):
+        if isinstance(summary.get(k), dict):
+            summary[k] = upgrade_row(summary[k])
+    return summary
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +179,7 @@ class RunDir:
         the checkpoint's rows (the damaged file is kept beside it), with a note on stderr."""
         path = self.path / "history.csv"
         try:
-            note = read_history(path)[1]
+            note = parse_history(path)[1]
         except (FileNotFoundError, ValueError) as e:
             note = str(e)
         if note is None:
@@ -186,8 +242,9 @@ class RunDir:
         self.ckpt.reload()
 
 
-def read_history(path: str | os.PathLike) -> tuple[list[dict], str | None]:
-    """(rows, note) of a history.csv: numbers as floats, "" for empty cells.
+def parse_history(path: str | os.PathLike) -> tuple[list[dict], str | None]:
+    """(rows, note) of a history.csv: numbers as floats, "" for empty cells, metric names
+    in today's form whenever the run was written (``upgrade_row``).
 
     The note is None for a whole file, or says that a torn last line (a run killed while
     writing it) was dropped; every whole row is kept. FileNotFoundError when missing,
@@ -213,18 +270,19 @@ def read_history(path: str | os.PathLike) -> tuple[list[dict], str | None]:
                 raise ValueError(f"{path} is damaged at line {i}")
             note = f"{path}: dropped a torn last line (line {i}); {len(rows)} whole rows kept"
             break
-        rows.append(row)
+        rows.append(upgrade_row(row))
     return rows, note
 
 
-def load_history(run_path: str | os.PathLike) -> list[dict]:
-    """A run's history rows for reading (report), never writing: history.csv, a torn
+def read_history(run_path: str | os.PathLike) -> list[dict]:
+    """A run's history rows in today's metric names, for reading (report, tables), never
+    writing: history.csv, a torn
     last line dropped (note on stderr); a damaged or missing file falls back on the newest
     checkpoint's rows (note on stderr). [] when the run has neither; ValueError naming
     the file when it is damaged and no checkpoint holds the rows."""
     path = Path(run_path) / "history.csv"
     try:
-        rows, note = read_history(path)
+        rows, note = parse_history(path)
     except (FileNotFoundError, ValueError) as e:
         rows, note = None, str(e)
     if rows is not None:
@@ -239,7 +297,7 @@ def load_history(run_path: str | os.PathLike) -> list[dict]:
         for step in sorted(mgr.all_steps(), reverse=True):
             try:
                 meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
-                ckpt_rows = list(meta["meta"]["rows"])
+                ckpt_rows = [upgrade_row(r) for r in meta["meta"]["rows"]]
             except Exception:  # a damaged checkpoint (orbax raises many types): the one before
                 continue
             sys.stderr.write(
@@ -295,10 +353,10 @@ class Progress:
         self.total, self.line = total, StatusLine(enabled)
         self.enabled = self.line.enabled
 
-    def update(self, phase: str, done: int, rate: float, best: float) -> None:
+    def update(self, phase: str, done: int, rate: float, best: float, nan: int = 0) -> None:
         self.line.show(
             f"{bar(done, self.total)} {phase:<11} {done:>9}/{self.total} episodes  "
-            f"{rate:8.1f} ep/s  best {best:8.3f}"
+            f"{rate:8.1f} ep/s  best {best:8.3f}" + (f"  {nan} NaN this chunk" if nan else "")
         )
 
     def close(self) -> None:
@@ -335,7 +393,10 @@ def run_phases(
         restored = run.restore(carry)
         if restored is not None:
             carry, meta = restored
-            pos, rows, evals = tuple(meta["position"]), meta["rows"], meta["evaluations"]
+            pos, evals = tuple(meta["position"]), meta["evaluations"]
+            # Rows of a run from before the namespaced keys: the next history.csv (written
+            # whole, then renamed over the old one) carries every row in today's names.
+            rows = [upgrade_row(r) for r in meta["rows"]]
             run.repair_history(rows)
     total = sum(p.planned_evaluations for p in phases)
     bar = Progress(total, progress)
@@ -359,13 +420,13 @@ def run_phases(
             rows.append(row)
             run.save(len(rows), carry, {"position": [p_idx, c], "rows": rows, "evaluations": evals})
             run.write_history(rows)
-            best = row.get("max_fitness", "")
-            best = row.get("max_return", "") if best == "" else best
+            best = next((row[k] for k in BEST_KEYS if row.get(k, "") != ""), "")
             bar.update(
                 phase.name,
                 evals,
                 chunk_evals / max(dt, 1e-9),
                 float(best) if best != "" else float("nan"),
+                int(row.get("nan_episodes") or 0),
             )
             done_now += 1
             longest = max(longest, dt)

@@ -36,17 +36,31 @@ from eetg_jax.networks import PolicyNetwork
 from eetg_jax.run_io import POLICY_OPTIMISATION, TG_OPTIMISATION, Phase
 
 NUM_CELLS = terrain.NUM_CELLS
+# What MAP-Elites searches in EETG: the 4 x 20 environment cells and the TG ranges (the
+# gait gene, decoded by floor, stops just below 4: floor(4) is not a gait).
+TG_GRID = qd.TaskGrid(
+    num_types=terrain.NUM_TYPES,
+    cells_per_type=terrain.NUM_VARIANTS,
+    genotype_low=tuple(tg.TG_LOW.tolist()),
+    genotype_high=tuple(tg.TG_HIGH.tolist()),
+    genotype_max=tuple(tg.TG_HIGH[:-1].tolist()) + (float(tg.GAIT_GENE_MAX),),
+)
 DEPLOY_SEED_OFFSET = 10_000  # deployment key: key(seed + this), apart from training keys
 
 Policy = tuple[jax.Array, Any]  # (flat parameters, normaliser)
+# Per-step counts a chunk's history row sums: episodes, and those whose simulation
+# produced NaN (they score NaN: never in the grid, dropped by ARS, worst for CMA-ES).
+EPISODE_COUNTS = ("evaluations", "nan_episodes")
 
 
 def scan_last(step: Callable, key, state, num_steps: int):
     """num_steps ``step(key, state) -> (state, metrics)`` in one lax.scan; returns
-    (state, the last step's metrics with "evaluations" summed over the steps)."""
+    (state, the last step's metrics with the episode counts "evaluations" and
+    "nan_episodes" summed over the steps)."""
     state, metrics = jax.lax.scan(lambda s, k: step(k, s), state, jax.random.split(key, num_steps))
     last = jax.tree.map(lambda a: a[-1], metrics)
-    last["evaluations"] = jnp.sum(metrics["evaluations"])
+    for k in EPISODE_COUNTS:
+        last[k] = jnp.sum(metrics[k])
     return state, last
 
 
@@ -79,10 +93,11 @@ def fixed_tg(spec: str, independent: bool = False) -> jax.Array:
 
 def me_row(m: dict) -> dict:
     """A history row from a MAP-Elites chunk's stacked metrics: the last step's
-    scalars, the chunk's evaluations, and type_mean_0..3."""
-    row = {k: v[-1] for k, v in m.items() if k != "type_mean" and jnp.ndim(v) == 1}
+    scalars, the chunk's evaluations and NaN episodes, and qd/type_mean_0..3."""
+    row = {k: v[-1] for k, v in m.items() if k != "qd/type_mean" and jnp.ndim(v) == 1}
     row["evaluations"] = jnp.sum(m["evaluations"])
-    row.update({f"type_mean_{i}": m["type_mean"][-1, i] for i in range(terrain.NUM_TYPES)})
+    row["nan_episodes"] = jnp.sum(m["qd/failed_evaluations"])
+    row.update({f"qd/type_mean_{i}": m["qd/type_mean"][-1, i] for i in range(terrain.NUM_TYPES)})
     return row
 
 
@@ -112,10 +127,16 @@ class MapElitesStage:
     ) -> MapElitesStage:
         if not policy_scoring:
             score = scoring.make_tg_scoring_fn(env, noise=noise, mesh=mesh)
-            start = jax.jit(functools.partial(qd.me_init, scoring_fn=score, config=config))
+            start = jax.jit(
+                functools.partial(qd.me_init, scoring_fn=score, config=config, grid=TG_GRID)
+            )
             chunk = jax.jit(
                 functools.partial(
-                    qd.me_scan, scoring_fn=score, config=config, num_steps=steps_per_chunk
+                    qd.me_scan,
+                    scoring_fn=score,
+                    config=config,
+                    grid=TG_GRID,
+                    num_steps=steps_per_chunk,
                 )
             )
             return MapElitesStage(
@@ -128,7 +149,10 @@ class MapElitesStage:
 
         def start_under(key, pp):
             return qd.me_init(
-                key, scoring_fn=lambda k, g, c: score_under(k, g, c, pp), config=config
+                key,
+                scoring_fn=lambda k, g, c: score_under(k, g, c, pp),
+                config=config,
+                grid=TG_GRID,
             )
 
         def chunk_under(key, state, pp):
@@ -137,6 +161,7 @@ class MapElitesStage:
                 state,
                 scoring_fn=lambda k, g, c: score_under(k, g, c, pp),
                 config=config,
+                grid=TG_GRID,
                 num_steps=steps_per_chunk,
             )
 
@@ -144,7 +169,8 @@ class MapElitesStage:
 
     @staticmethod
     def template() -> qd.MEState:
-        return qd.MEState(qd.init_repertoire(), jnp.int32(0), jnp.int32(0))
+        empty = qd.init_repertoire(TG_GRID.num_cells, TG_GRID.genotype_size)
+        return qd.MEState(empty, jnp.int32(0), jnp.int32(0))
 
     def phase(self, name: str, num_chunks: int, policy_of: Callable, first: bool = True) -> Phase:
         """MAP-Elites chunks on ``state.me``; the first phase of a run seeds the grid
@@ -164,7 +190,7 @@ class MapElitesStage:
             start,
             chunk,
             self.steps_per_chunk * self.config.batch_size,
-            start_evaluations=self.config.num_init_cells if first else 0,
+            start_evaluations=self.config.num_init_cells(NUM_CELLS) if first else 0,
         )
 
 
@@ -177,21 +203,28 @@ def decode_unit(u: jax.Array) -> jax.Array:
 
 
 def _enc_returns_fn(scoring_fn, config: cma_es.CMAConfig):
-    """A candidate's return: its mean over cells_per_candidate uniform cells."""
+    """A candidate's return: its mean over cells_per_candidate uniform cells (NaN, the
+    worst, if any of its rollouts failed)."""
 
     def returns_fn(key, genotypes):
         k_cells, k_score = jax.random.split(key)
         m = config.cells_per_candidate
         cells = jax.random.randint(k_cells, (genotypes.shape[0] * m,), 0, NUM_CELLS)
         fitness, _ = scoring_fn(k_score, jnp.repeat(genotypes, m, axis=0), cells)
-        return jnp.mean(fitness.reshape(-1, m), axis=1)  # NaN if any rollout failed
+        return jnp.mean(fitness.reshape(-1, m), axis=1), _nan_count(fitness)
 
     return returns_fn
 
 
+def _nan_count(fitness: jax.Array) -> dict:
+    return {"nan_episodes": jnp.sum(jnp.isnan(fitness)).astype(jnp.int32)}
+
+
 def _cell_returns_fn(scoring_fn, cell):
     def returns_fn(key, genotypes):
-        return scoring_fn(key, genotypes, jnp.full((genotypes.shape[0],), cell, jnp.int32))[0]
+        cells = jnp.full((genotypes.shape[0],), cell, jnp.int32)
+        fitness = scoring_fn(key, genotypes, cells)[0]
+        return fitness, _nan_count(fitness)
 
     return returns_fn
 
@@ -225,10 +258,11 @@ def cma_scan(
             jax.random.split(k, NUM_CELLS), s, jnp.arange(NUM_CELLS, dtype=jnp.int32)
         )
         return s, {
-            "mean_return": jnp.mean(m["mean_return"]),
-            "max_return": jnp.max(m["max_return"]),
-            "std": jnp.mean(m["std"]),
+            "cma/mean_return": jnp.mean(m["cma/mean_return"]),
+            "cma/max_return": jnp.max(m["cma/max_return"]),
+            "cma/std": jnp.mean(m["cma/std"]),
             "evaluations": evaluations,
+            "nan_episodes": jnp.sum(m["nan_episodes"]),
         }
 
     return scan_last(generation, key, state, num_steps)
@@ -382,7 +416,8 @@ def per_cell_ars_iteration(
         jax.random.split(key, NUM_CELLS), states, cells, genotypes
     )
     metrics = {k: jnp.nanmean(v.astype(jnp.float32)) for k, v in m.items()}
-    metrics.update(max_return=jnp.max(m["max_return"]), evaluations=jnp.sum(m["evaluations"]))
+    metrics.update({"ars/max_return": jnp.max(m["ars/max_return"])})
+    metrics.update({k: jnp.sum(m[k]) for k in EPISODE_COUNTS})
     return states, metrics
 
 
@@ -627,7 +662,7 @@ def grid_mesh(config: GridConfig):
     """The population mesh over ``config.num_devices`` local devices (None for one)."""
     sizes = {
         "me.batch_size": config.me.batch_size,
-        "random init cells": config.me.num_init_cells,
+        "random init cells": config.me.num_init_cells(NUM_CELLS),
         **ars_sizes(config.ars),
     }
     return device_mesh(config.num_devices, sizes)

@@ -193,12 +193,12 @@ def ars_update(
     step = config.step_size / (jnp.maximum(b, 1) * sigma_r) * (diff @ deltas)
     finite = jnp.isfinite(returns)
     metrics = {
-        "mean_return": jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.sum(finite),
-        "max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
-        "sigma_r": sigma_r,
-        "update_norm": jnp.linalg.norm(step),
-        "num_nan_directions": jnp.sum(~(finite[:n] & finite[n:])),
-        "num_selected": b,
+        "ars/mean_return": jnp.sum(jnp.where(finite, returns, 0.0)) / jnp.sum(finite),
+        "ars/max_return": jnp.max(jnp.where(finite, returns, -jnp.inf)),
+        "ars/sigma_r": sigma_r,
+        "ars/update_norm": jnp.linalg.norm(step),
+        "ars/num_nan_directions": jnp.sum(~(finite[:n] & finite[n:])),
+        "ars/num_selected": b,
     }
     return theta + step, metrics
 
@@ -222,8 +222,9 @@ def ars_tell(
       config: ARS settings.
 
     Returns:
-      (state, metrics): mean/max return of the population, sigma_R, update norm,
-      number of NaN directions, number of directions used, evaluations (2N).
+      (state, metrics): under ``ars/`` the mean/max return of the population, sigma_R,
+      update norm, number of NaN directions and of directions used; the generic
+      ``evaluations`` (2N) and ``nan_episodes`` (returns that are NaN or infinite).
     """
     theta, metrics = ars_update(state.policy_params, deltas, returns, config)
     state = ARSState(
@@ -231,7 +232,11 @@ def ars_tell(
         normalizer=_update_normalizer(state.normalizer, obs, obs_mask),
         iteration=state.iteration + 1,
     )
-    return state, {**metrics, "evaluations": jnp.int32(2 * config.num_directions)}
+    return state, {
+        **metrics,
+        "evaluations": jnp.int32(2 * config.num_directions),
+        "nan_episodes": jnp.sum(~jnp.isfinite(returns)).astype(jnp.int32),
+    }
 
 
 def ars_step(
