@@ -89,13 +89,14 @@ def test_every_command_has_help(capsys, command):
 def test_a_tg_budget_without_one_generation_is_an_error(tmp_path):
     from eetg_jax import driver
     from eetg_jax.algorithms import base
+    from eetg_jax.envs.a1.terrain import NUM_CELLS
 
     tg_eps = base.scaled_budget("eetg", 0.004)[0]  # 1536
     me = base.GRID_PAPER["me"]  # 8 initial cells, batches of 4096
     with pytest.raises(
         ValueError,
         match=rf"tg_episodes={tg_eps} holds no MAP-Elites generation: it needs at least "
-        rf"{me.num_init_cells} initial cells \+ me.batch_size={me.batch_size}",
+        rf"{me.num_init_cells(NUM_CELLS)} initial cells \+ me.batch_size={me.batch_size}",
     ):
         driver.resolve_config("eetg", "paper", budget_scale=0.004)
     batch = 128
@@ -103,7 +104,7 @@ def test_a_tg_budget_without_one_generation_is_an_error(tmp_path):
         "eetg", "paper", budget_scale=0.004, overrides=(f"me.batch_size={batch}",)
     )
     # 11 generations fit; whole chunks of me_chunk (4) never go over the budget.
-    generations = (tg_eps - me.num_init_cells) // batch
+    generations = (tg_eps - me.num_init_cells(NUM_CELLS)) // batch
     assert generations >= cfg.me_chunk
     assert cfg.me_plan() == (generations // cfg.me_chunk, cfg.me_chunk)
     bad = dataclasses.replace(cfg, tg_episodes=100)

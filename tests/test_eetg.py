@@ -75,7 +75,7 @@ def test_run_directory_contract(full_run):
     ep = summary["episodes"]
     # CFG's budgets hold whole chunks: the plans spend them exactly.
     (me_n, me_k), (ars_n, ars_k) = CFG.me_plan(), CFG.ars_plan()
-    tg_eps = CFG.me.num_init_cells + me_n * me_k * CFG.me.batch_size
+    tg_eps = CFG.me.num_init_cells(terrain.NUM_CELLS) + me_n * me_k * CFG.me.batch_size
     policy_eps = ars_n * ars_k * 2 * CFG.ars.num_directions
     assert (tg_eps, policy_eps) == (CFG.tg_episodes, CFG.policy_episodes)
     spent = (ep["tg_optimisation"], ep["policy_optimisation"], ep["total"])

@@ -139,22 +139,4 @@ def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
     ]
 
 
-def deploy(
-    cfg: CMAESPMTGConfig,
-    pieces: Pieces,
-    state: CMAPolicyState,
-    replications: int,
-    extras: bool = False,
-):
-    """The paper's protocol on the learnt TG(s) and policy(ies): returns [80, R]."""
-    return stages.deploy_tgs(
-        pieces.env,
-        pieces.policy.net,
-        state,
-        cfg.independent,
-        replications,
-        cfg.eval_batch,
-        cfg.num_devices,
-        cfg.seed,
-        extras,
-    )
+deploy = stages.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]

@@ -115,18 +115,4 @@ def make_phases(cfg: PMTGConfig, pieces: Pieces) -> list[Phase]:
     return [pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)]
 
 
-def deploy(
-    cfg: PMTGConfig, pieces: Pieces, state: TGPolicyState, replications: int, extras: bool = False
-):
-    """The paper's protocol on the final TG(s) and policy(ies): returns [80, R]."""
-    return stages.deploy_tgs(
-        pieces.env,
-        pieces.policy.net,
-        state,
-        cfg.independent,
-        replications,
-        cfg.eval_batch,
-        cfg.num_devices,
-        cfg.seed,
-        extras,
-    )
+deploy = stages.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]

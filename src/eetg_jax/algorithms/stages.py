@@ -703,6 +703,22 @@ def repertoire_of(state: GridPolicyState) -> qd.Repertoire:
     return state.me.repertoire
 
 
+def deploy_tg_run(config, pieces, state, replications: int, extras: bool = False):
+    """A one-TG run's deployment (PMTG, CMAES-PMTG; Enc. or Ind.): the learnt TG(s) with
+    the learnt policy (policies), by the config's evaluation settings: returns [80, R]."""
+    return deploy_tgs(
+        pieces.env,
+        pieces.policy.net,
+        state,
+        config.independent,
+        replications,
+        config.eval_batch,
+        config.num_devices,
+        config.seed,
+        extras,
+    )
+
+
 def deploy_grid_run(
     config: GridConfig,
     pieces: GridPieces,

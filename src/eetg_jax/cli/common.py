@@ -237,6 +237,24 @@ def check_run_dir(run_dir: str, resume: bool, option: str) -> None:
             break
 
 
+def add_evaluation_args(p: argparse.ArgumentParser, whose: str) -> None:
+    """--replications / --num-devices / --backend / --set of evaluate and table;
+    ``whose`` says where the defaults come from ("the run's" or "each run's")."""
+    p.add_argument(
+        "--replications",
+        type=int_in("--replications", 1, 100_000),
+        default=None,
+        help=f"default: {whose} config (small 2, paper 20)",
+    )
+    p.add_argument(
+        "--num-devices",
+        type=int_in("--num-devices", 1, 4096),
+        default=None,
+        help=f"local devices to spread the evaluation over (default: {whose} config)",
+    )
+    add_sim_to_sim_args(p)
+
+
 def add_sim_to_sim_args(p: argparse.ArgumentParser) -> None:
     """--backend / --set of evaluate and table: re-score runs under other physics."""
     p.add_argument(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from eetg_jax.cli.common import Parser, add_sim_to_sim_args, int_in
+from eetg_jax.cli.common import Parser, add_evaluation_args
 
 
 def main(argv):
@@ -20,19 +20,7 @@ def main(argv):
     )
     p.add_argument("--runs-root", default="runs")
     p.add_argument("--results", default="results")
-    p.add_argument(
-        "--replications",
-        type=int_in("--replications", 1, 100_000),
-        default=None,
-        help="default: each run's config (small 2, paper 20)",
-    )
-    p.add_argument(
-        "--num-devices",
-        type=int_in("--num-devices", 1, 4096),
-        default=None,
-        help="local devices for those evaluations (default: each run's config)",
-    )
-    add_sim_to_sim_args(p)
+    add_evaluation_args(p, "each run's")
     args = p.parse_args(argv)
     if not Path(args.runs_root).is_dir():
         p.error(f"--runs-root {args.runs_root!r} is not a directory")
