@@ -67,9 +67,24 @@ def _policy_vs_tg(run: Path, title: str) -> list[str]:
         + (f" ({', '.join(better)})" if better else "")
         + f"; the lowest type under the policy is {min(TYPES, key=lambda t: pol[t])}.",
     ]
-    walk = s.get("elite_walk_check")
+    walk = s.get("elite_walk")
     if walk:
-        out += ["", "Elite walk check: `" + json.dumps(walk, sort_keys=True) + "`."]
+        out += [
+            "",
+            f"Elites rolled out {walk['seconds']:g} s in their own cells: "
+            f"{walk['walking_non_beam']}/{walk['non_beam']} non-beam elites walk >= "
+            f"{walk['min_distance']:g} m; {walk['beams_stayed_on']}/{walk['beams']} beam elites "
+            "stay on the beam.",
+        ]
+    timing = run / "make_eetg.json"
+    if timing.exists():
+        t = _json(timing)
+        out += [
+            "",
+            f"`{t['command']}` took {t['wall_seconds'] / 60:.1f} min in all (training "
+            f"{t['training_wall_seconds']:.0f} s, then the evaluation, `adapt` and `report`) on "
+            f"{t['machine']}.",
+        ]
     return out + _note(run)
 
 

@@ -169,6 +169,7 @@ def test_precursor_reward_preset_and_what_standing_still_earns(env):
         apply_overrides(EnvConfig(), ["reward.form=box"])
 
 
+@pytest.mark.slow
 def test_observation_hook_records_every_step_and_changes_nothing():
     """make_rollout(observe=...) stacks the hook's pytree at reset and after each step
     (render's qpos, bench's clearances) and leaves the episode's numbers as they were."""

@@ -81,6 +81,7 @@ def _close(a, b) -> bool:
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12)
 
 
+@pytest.mark.slow  # a tiny EETG run: about a minute
 def test_eetg_tiny_run_matches_the_reference(tiny_run):
     from eetg_jax.run_io import upgrade_row
 
@@ -139,6 +140,7 @@ def _make_old(run_dir: Path) -> None:
         meta_file.write_text(json.dumps(meta))
 
 
+@pytest.mark.slow  # a tiny EETG run: about a minute
 def test_an_old_run_is_read_and_resumed_without_loss(tiny_run, tmp_path):
     """A run killed after 4 of its 6 chunks, with the old metric names and config keys on
     disk: it reads in today's names, and --resume keeps its 4 rows and ends as an

@@ -77,6 +77,7 @@ def tiny(tmp_path_factory):
     }
 
 
+@pytest.mark.slow  # the tiny run and its 80 clips: about a minute
 def test_the_page_holds_grid_clips_curves_and_evaluation(tiny):
     page = (tiny["run"] / "report.html").read_text()
     assert tiny["info"]["clips"] == 80 and tiny["info"]["evaluation"]
@@ -93,6 +94,7 @@ def test_the_page_holds_grid_clips_curves_and_evaluation(tiny):
     assert "report: [################] 80/80 drawing clips" in tiny["stderr"]  # progress line
 
 
+@pytest.mark.slow  # the tiny run and its 80 clips: about a minute
 def test_a_second_report_reuses_the_clips(tiny):
     first, second = tiny["seconds"]
     assert tiny["info_cached"]["clips"] == 80 and second < max(10.0, first / 3), (first, second)
@@ -100,6 +102,7 @@ def test_a_second_report_reuses_the_clips(tiny):
     assert len(index["files"]) == 80 and index["key"]["policy"] and len(index["tgs"]) == 80
 
 
+@pytest.mark.slow  # the tiny run and its 80 clips: about a minute
 def test_a_run_without_evaluation_says_so(tiny):
     page = tiny["before_evaluation"]
     assert 'id="no-evaluation"' in page and "No evaluation yet" in page
@@ -132,6 +135,7 @@ def _browser(tmp_path, *args):
     _chromium() is None,
     reason="headless Chromium not installed (Debian: apt-get install chromium; .ci/run does it)",
 )
+@pytest.mark.slow  # the tiny run and its 80 clips: about a minute
 def test_the_page_in_headless_chromium(tiny, tmp_path):
     from PIL import Image
 
@@ -180,6 +184,7 @@ def test_a_run_without_repertoire_or_checkpoint_gets_what_it_has(tmp_path):
     assert "TG alone" not in page and "report: writing report.html" in err
 
 
+@pytest.mark.slow  # needs the tiny run
 @pytest.mark.parametrize("how", ["torn", "corrupt", "missing"])
 def test_a_damaged_history_is_recovered_by_report_table_and_resume(tiny, tmp_path, how):
     root = tmp_path / "runs"
