@@ -131,19 +131,15 @@ def _table1(run: Path) -> list[str]:
 
 
 def _long_run(run: Path) -> list[str]:
-    import csv
+    from eetg_jax.run_io import history_value, read_history  # old metric names mapped
 
-    hist = run / "history.csv"
-    if not hist.exists():
+    if not (run / "history.csv").exists():
         return []
     cfg = _json(run / "config.json")
-    rows = list(csv.DictReader(hist.open()))
+    rows = read_history(run)
 
-    def col(row, name):  # history columns were namespaced (qd/, ars/) in session 5
-        for k in (name, f"qd/{name}", f"ars/{name}"):
-            if row.get(k) not in (None, ""):
-                return float(row[k])
-        return float("nan")
+    def col(row, name):
+        return float(history_value(row, name, float("nan")))
 
     budget = cfg["tg_episodes"] + cfg["policy_episodes"]
     done = int(col(rows[-1], "evaluations"))

@@ -321,8 +321,7 @@ def collect(
     total)`` hears of each run (a progress line)."""
     status = status or (lambda *a, **k: None)
     out: dict[str, dict] = {}
-    lengths: dict[str, tuple] = {}  # run -> (episode seconds, reward config)
-    forms: dict[str, str] = {}
+    lengths: dict[str, tuple] = {}  # run -> (episode seconds, reward config as JSON)
     runs = sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists())
     for i, run in enumerate(runs):
         status(f"{run.name}", i, len(runs))
@@ -338,9 +337,8 @@ def collect(
                 status=lambda text, run=run, i=i: status(f"{run.name}: {text}", i, len(runs)),
             )
         env_cfg = json.loads((run / "config.json").read_text()).get("env", {})
-        reward = env_cfg.get("reward", {})
-        lengths[run.name] = (env_cfg.get("episode_seconds"), json.dumps(reward, sort_keys=True))
-        forms[run.name] = reward.get("form", "tent")
+        reward = json.dumps(env_cfg.get("reward", {}), sort_keys=True)
+        lengths[run.name] = (env_cfg.get("episode_seconds"), reward)
         data = np.load(run / "evaluation.npz")
         returns = data["returns"] if "returns" in data else data["policy"]
         entry = out.setdefault(
@@ -363,7 +361,10 @@ def collect(
     if len(set(lengths.values())) > 1:
         # Returns grow with the episode and differ by reward: a table mixing them ranks
         # algorithms by their settings, not their learning.
-        runs = ", ".join(f"{r}: {s} s, reward {forms[r]}" for r, (s, _) in lengths.items())
+        runs = ", ".join(
+            f"{r}: {s} s, reward {json.loads(w).get('form', 'tent')}"
+            for r, (s, w) in lengths.items()
+        )
         raise ValueError(
             f"runs under {runs_root} differ in env.episode_seconds or env.reward ({runs}); "
             "Table I compares equal episodes: train them alike (--set env.episode_seconds=...) "
