@@ -249,3 +249,21 @@ def test_grid_iteration_samples_one_cell_or_one_per_direction():
         stages.grid_ars_iteration(jax.random.key(1), state, rep, evaluate_fn, cfg)
         n = len(set(np.asarray(seen["cells"]).tolist()))
         assert (n == 1) if distinct == 1 else (n >= distinct), (mode, n)
+
+
+def test_one_selected_direction_steps_full_length_whatever_the_returns():
+    """With b = 1, sigma_R = |r+ - r-| / 2, so V2-t steps 2 alpha sign(r+ - r-) delta: a
+    tiny difference moves as far as a large one. That is why no preset ranks 1 direction."""
+    config = ARSConfig(num_directions=1, top_directions=1, step_size=0.1)
+    delta = jnp.array([[0.6, -0.8, 0.0]])
+    for returns in ([5.0, 4.999], [9.0, 1.0]):
+        theta, _ = ars_update(jnp.zeros(3), delta, jnp.array(returns), config)
+        np.testing.assert_allclose(theta, 2 * 0.1 * delta[0], rtol=1e-3)
+
+
+def test_every_preset_ranks_at_least_two_directions():
+    from eetg_jax.algorithms.registry import ALGORITHMS
+
+    for name, algo in ALGORITHMS.items():
+        for preset, cfg in algo.presets().items():
+            assert cfg.ars.top_directions >= 2, (name, preset, cfg.ars)

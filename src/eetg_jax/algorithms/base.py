@@ -58,7 +58,10 @@ def ars_config(num_directions: int) -> ars.ARSConfig:
 
 SMALL_ARS = ars_config(16)  # CPU presets, one policy
 PAPER_ARS = ars_config(4096)  # 8192 rollouts per iteration: the width an H100 needs
-SMALL_IND_ARS = ars_config(2)  # per cell (x 80 cells) in the Ind. baselines
+# Per cell (x 80 cells) in the Ind. baselines. Not 2 directions: with b = 1, sigma_R is
+# |r+ - r-| / 2 and V2-t's step is 2 alpha sign(r+ - r-) delta, full length whatever the
+# returns say; measured, the per-cell policies then collapse (docs/choices.md, "ARS").
+SMALL_IND_ARS = ars_config(4)
 PAPER_IND_ARS = ars_config(32)
 
 

@@ -63,7 +63,7 @@ class PMTGConfig:
 
 def presets(independent: bool) -> dict[str, PMTGConfig]:
     """``small`` (CPU) and ``paper`` (GPU) configurations of PMTG (Enc.) or (Ind.);
-    small Ind. runs per-cell ARS with N=2, b=1 (one iteration = 320 episodes)."""
+    small Ind. runs per-cell ARS with N=4, b=2 (one iteration = 640 episodes)."""
     small = PMTGConfig(
         env=EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=not independent),
         independent=independent,

@@ -20,7 +20,7 @@ def main(argv):
             "(each into <runs-root>/<algo>-<config>-s<seed>/), resumable. "
             f"Small default: --budget-scale {small} (5 s episodes, as every preset; "
             "PMTG/CMAES-PMTG Ind. use "
-            "per-cell ARS with N=2, b=1 and CMA-ES (Ind.) 3 candidates per cell)."
+            "per-cell ARS with N=4, b=2 and CMA-ES (Ind.) 3 candidates per cell)."
         ),
     )
     p.add_argument(
