@@ -41,6 +41,19 @@ def _medians(evaluation: dict, key: str) -> dict | None:
     )
 
 
+def _vs_table(pol: dict, tg: dict) -> list[str]:
+    """Per-type medians, policy beside the TGs alone, and which is above."""
+    out = ["", "| environment | elite TG + policy | elite TG alone |", "|---|---:|---:|"]
+    out += [f"| {t} | {pol[t]:.2f} | {tg[t]:.2f} |" for t in TYPES]
+    better = [t for t in TYPES if pol[t] > tg[t]]
+    return out + [
+        "",
+        f"The policy's median is above the TG alone's on {len(better)}/4 types"
+        + (f" ({', '.join(better)})" if better else "")
+        + f"; the lowest type under the policy is {min(TYPES, key=lambda t: pol[t])}.",
+    ]
+
+
 def _policy_vs_tg(run: Path, title: str) -> list[str]:
     s = _json(run / "summary.json")
     cfg = _json(run / "config.json")
@@ -55,18 +68,7 @@ def _policy_vs_tg(run: Path, title: str) -> list[str]:
         f"({ep['tg_optimisation']:,} TG + {ep['policy_optimisation']:,} policy) in "
         f"{s['wall_seconds']:,.0f} s; median return over 80 cells x {ev['replications']} "
         "noisy replications:",
-        "",
-        "| environment | elite TG + policy | elite TG alone |",
-        "|---|---:|---:|",
-    ]
-    out += [f"| {t} | {pol[t]:.2f} | {tg[t]:.2f} |" for t in TYPES]
-    better = [t for t in TYPES if pol[t] > tg[t]]
-    out += [
-        "",
-        f"The policy's median is above the TG alone's on {len(better)}/4 types"
-        + (f" ({', '.join(better)})" if better else "")
-        + f"; the lowest type under the policy is {min(TYPES, key=lambda t: pol[t])}.",
-    ]
+    ] + _vs_table(pol, tg)
     walk = s.get("elite_walk")
     if walk:
         out += [
@@ -161,6 +163,25 @@ def _long_run(run: Path) -> list[str]:
             f" ARS: {len(ars)} chunks, mean rollout return {col(ars[0], 'mean_return'):.2f} "
             f"(first chunk) -> {col(ars[-1], 'mean_return'):.2f}."
         )
+    # An evaluation of a checkpoint before the end, written beside the run (not as its
+    # evaluation.json, which the finished run writes).
+    for path in sorted(run.glob("interim_evaluation*.json")):
+        ev = _json(path)
+        at = ev["checkpoint"]
+        phase = {"map_elites": "MAP-Elites", "ars": "ARS"}.get(at["phase"], at["phase"])
+        out += [
+            "",
+            f"Interim evaluation of the checkpoint after {at['chunks_done']} of "
+            f"{at['chunks_planned']} {phase} chunks (`{path.name}`, {ev['machine']}): median "
+            f"return over 80 cells x {ev['replications']} noisy replications:",
+        ] + _vs_table(ev["median_return"], ev["median_return_tg_only"])
+        fell, fell_tg = ev.get("fall_rate"), ev.get("fall_rate_tg_only")
+        if fell and fell_tg:
+            out[-1] += (
+                " Fall rate, policy / TG alone: "
+                + ", ".join(f"{t} {fell[t]:.2f} / {fell_tg[t]:.2f}" for t in TYPES)
+                + "."
+            )
     return out + _note(run)
 
 

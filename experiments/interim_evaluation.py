@@ -1,0 +1,60 @@
+"""Evaluates the last checkpoint of an unfinished run, as `evaluate` does (80 cells x R noisy
+replications, the policy and the elite TGs alone on the same draws), without touching the
+run: the evaluation runs on a copy, and one file is written into the run directory,
+`interim_evaluation_<phase>-<chunks done>.json`. The finished run still writes its own
+evaluation.json; experiments/readme_results.py quotes the interim files beside it.
+
+    python experiments/interim_evaluation.py results/eetg-paper-s0 [--replications 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+
+from eetg_jax import driver
+from eetg_jax.run_io import read_history
+from eetg_jax.utils import enable_compile_cache
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--replications", type=int, default=None, help="default: the run's config")
+    p.add_argument("--machine", default=None, help="how to name this machine in the file")
+    args = p.parse_args()
+    enable_compile_cache()
+    rows = read_history(args.run_dir)
+    last = rows[-1]
+    phase = last["phase"]
+    done = sum(1 for r in rows if r["phase"] == phase)
+    planned = driver.load_run_config(args.run_dir)[1]  # its me_plan / ars_plan: chunks
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = Path(tmp) / args.run_dir.name
+        shutil.copytree(args.run_dir, copy)
+        t0 = time.time()
+        driver.evaluate_run(copy, replications=args.replications)
+        wall = time.time() - t0
+        out = json.loads((copy / "evaluation.json").read_text())
+    plans = {"map_elites": planned.me_plan()[0], "ars": planned.ars_plan()[0]}
+    out = {
+        "checkpoint": {"phase": phase, "chunks_done": done, "chunks_planned": plans.get(phase)},
+        "episodes_done": int(last["evaluations"]),
+        "machine": args.machine or f"{jax.devices()[0].device_kind} ({platform.machine()})",
+        "evaluation_seconds": round(wall, 1),
+        **out,
+    }
+    path = args.run_dir / f"interim_evaluation_{phase}-{done}.json"
+    path.write_text(json.dumps(out, indent=2))
+    print(path)
+
+
+if __name__ == "__main__":
+    main()
