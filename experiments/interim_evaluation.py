@@ -43,7 +43,9 @@ def main() -> None:
         driver.evaluate_run(copy, replications=args.replications)
         wall = time.time() - t0
         out = json.loads((copy / "evaluation.json").read_text())
-    plans = {"map_elites": planned.me_plan()[0], "ars": planned.ars_plan()[0]}
+    # Chunks planned for the phase, where the config plans it this way (EETG's does).
+    plan_of = {"map_elites": "me_plan", "ars": "ars_plan"}
+    plans = {ph: getattr(planned, f)()[0] for ph, f in plan_of.items() if hasattr(planned, f)}
     out = {
         "checkpoint": {"phase": phase, "chunks_done": done, "chunks_planned": plans.get(phase)},
         "episodes_done": int(last["evaluations"]),

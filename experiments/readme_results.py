@@ -171,8 +171,9 @@ def _long_run(run: Path) -> list[str]:
         phase = {"map_elites": "MAP-Elites", "ars": "ARS"}.get(at["phase"], at["phase"])
         out += [
             "",
-            f"Interim evaluation of the checkpoint after {at['chunks_done']} of "
-            f"{at['chunks_planned']} {phase} chunks (`{path.name}`, {ev['machine']}): median "
+            f"Interim evaluation of the checkpoint after {at['chunks_done']}"
+            + (f" of {at['chunks_planned']}" if at.get("chunks_planned") else "")
+            + f" {phase} chunks (`{path.name}`, {ev['machine']}): median "
             f"return over 80 cells x {ev['replications']} noisy replications:",
         ] + _vs_table(ev["median_return"], ev["median_return_tg_only"])
         fell, fell_tg = ev.get("fall_rate"), ev.get("fall_rate_tg_only")
