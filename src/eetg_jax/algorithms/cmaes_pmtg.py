@@ -71,7 +71,8 @@ def presets(independent: bool) -> dict[str, CMAESPMTGConfig]:
     """``small`` and ``paper`` configurations of CMAES-PMTG (Enc.) or (Ind.).
 
     Small Ind. uses 3 candidates per cell (240 episodes a generation) so that the
-    default small budget (256 TG episodes) holds one generation.
+    default small budget (256 TG episodes) holds one generation, and one ARS iteration
+    a chunk, as PMTG (Ind.).
     """
     name = "cmaes_pmtg_ind" if independent else "cmaes_pmtg_enc"
     small = CMAESPMTGConfig(
@@ -79,6 +80,7 @@ def presets(independent: bool) -> dict[str, CMAESPMTGConfig]:
         independent=independent,
         cma=CMAConfig(population_size=3 if independent else 4, cells_per_candidate=4),
         ars=base.SMALL_IND_ARS if independent else CMAESPMTGConfig.ars,
+        ars_chunk=1 if independent else CMAESPMTGConfig.ars_chunk,
     )
     tg_eps, pol_eps = base.PAPER_BUDGETS[name]
     paper = dataclasses.replace(

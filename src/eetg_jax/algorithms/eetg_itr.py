@@ -48,8 +48,12 @@ class ItrConfig(base.GridConfig):
 def presets(with_policy: bool) -> dict[str, ItrConfig]:
     """EETG's presets, but a small ME batch of 32 so each of the K=2 iterations gets steps."""
     return {
+        # ARS chunks of 2: each of the K rounds plans whole chunks, and chunks of 4 left
+        # 154 of `make baselines`' 922 policy episodes unspent (14 iterations a round).
         "small": ItrConfig(
-            env=EnvConfig(episode_seconds=base.EPISODE_SECONDS), with_policy=with_policy
+            env=EnvConfig(episode_seconds=base.EPISODE_SECONDS),
+            with_policy=with_policy,
+            ars_chunk=2,
         ),
         "paper": ItrConfig(**base.GRID_PAPER, with_policy=with_policy),
     }

@@ -63,11 +63,14 @@ class PMTGConfig:
 
 def presets(independent: bool) -> dict[str, PMTGConfig]:
     """``small`` (CPU) and ``paper`` (GPU) configurations of PMTG (Enc.) or (Ind.);
-    small Ind. runs per-cell ARS with N=4, b=2 (one iteration = 640 episodes)."""
+    small Ind. runs per-cell ARS with N=4, b=2 (one iteration = 640 episodes), one
+    iteration a chunk: the budget holds few, and whole chunks of 4 would leave up to 3
+    unspent (2,560 of 4,608 episodes at `make baselines`' scale)."""
     small = PMTGConfig(
         env=EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=not independent),
         independent=independent,
         ars=base.SMALL_IND_ARS if independent else PMTGConfig.ars,
+        ars_chunk=1 if independent else PMTGConfig.ars_chunk,
     )
     paper = dataclasses.replace(
         small,
