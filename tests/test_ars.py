@@ -273,15 +273,14 @@ def test_small_presets_spend_nearly_all_their_policy_budget():
     """At `make baselines`' scale, whole ARS chunks leave less than one iteration (or 10 %
     of the budget) unspent: Table I compares algorithms at the paper's budget ratios."""
     from eetg_jax import driver
+    from eetg_jax.algorithms.base import iteration_episodes
     from eetg_jax.algorithms.registry import ALGORITHMS
-    from eetg_jax.envs.a1.terrain import NUM_CELLS
 
     for name in ALGORITHMS:
         for scale in (None, driver.SMALL_BUDGET_SCALE):
             cfg = driver.resolve_config(name, "small", budget_scale=scale)
             chunks, size = cfg.ars_plan()
-            per_iteration = 2 * cfg.ars.num_directions
-            per_iteration *= NUM_CELLS if getattr(cfg, "independent", False) else 1
+            per_iteration = iteration_episodes(cfg.ars, getattr(cfg, "independent", False))
             # EETG Itr.: the plan is of one of its K MAP-Elites/ARS rounds
             spent = chunks * size * per_iteration * getattr(cfg, "iterations", 1)
             assert spent <= cfg.policy_episodes, (name, scale)

@@ -196,10 +196,13 @@ GRID_PAPER: dict[str, Any] = dict(
 def policy_plan(
     policy_episodes: int, config: ars.ARSConfig, independent: bool, chunk: int
 ) -> tuple[int, int]:
-    """(chunks, iterations per chunk) of ARS inside the policy budget; an Ind.
-    iteration costs 80 x 2N episodes (one ARS per cell)."""
-    per_iteration = 2 * config.num_directions * (NUM_CELLS if independent else 1)
-    return chunk_plan(policy_episodes // per_iteration, chunk)
+    """(chunks, iterations per chunk) of ARS inside the policy budget."""
+    return chunk_plan(policy_episodes // iteration_episodes(config, independent), chunk)
+
+
+def iteration_episodes(config: ars.ARSConfig, independent: bool) -> int:
+    """Episodes of one ARS iteration: 2N, or 80 x 2N for Ind. (one ARS per cell)."""
+    return 2 * config.num_directions * (NUM_CELLS if independent else 1)
 
 
 # ------------------------------------------------------------------ run states
