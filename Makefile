@@ -30,13 +30,15 @@ lint: $(DEV_STAMP)
 
 # Two workers, whole files each (session fixtures stay in one process): the suite is
 # mostly single-threaded XLA compiles, so a 2-core machine runs it in about half the time.
+# Files go out heaviest first (tests/conftest.py orders them; no reorder by test count).
 TEST_WORKERS ?= 2
+XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 test: $(STAMP)
-	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+	$(BIN)/python -m pytest tests $(XDIST) $(ARGS)
 
 # The tests not marked slow or multidevice (pyproject.toml), same workers.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile -m "not slow and not multidevice" $(ARGS)
+	$(BIN)/python -m pytest tests $(XDIST) -m "not slow and not multidevice" $(ARGS)
 
 # The run goes to EETG_RUN; its adaptation summary (transfer map + trial and error,
 # issue 15) is printed at the end. ADAPT_ARGS are passed to `adapt`.

@@ -18,6 +18,28 @@ from eetg_jax.utils import enable_compile_cache
 
 enable_compile_cache()
 
+# `make test` hands whole files to 2 workers (--dist loadfile --no-loadscope-reorder), in
+# collection order: the heaviest first, so that both workers end together (longest job
+# first). Cold-cache seconds per file on the 2-core machine (session 7, `--durations=0`);
+# files not listed keep their order after these.
+_COLD_SECONDS = {
+    "test_sharding.py": 422,
+    "test_adapt.py": 364,
+    "test_baselines.py": 329,
+    "test_eetg.py": 287,
+    "test_backend_c.py": 171,
+    "test_env.py": 161,
+    "test_report.py": 102,
+    "test_bench.py": 62,
+    "test_render.py": 40,
+    "test_reference_numbers.py": 40,
+    "test_cli.py": 31,
+}
+
+
+def pytest_collection_modifyitems(items):
+    items.sort(key=lambda item: -_COLD_SECONDS.get(item.path.name, 0))  # stable: files stay whole
+
 
 @pytest.fixture(scope="session")
 def env():

@@ -77,3 +77,29 @@ def test_resume_accepts_a_config_saved_before_keys_were_added(tmp_path):
     run.write_json("config.json", {"algorithm": "pmtg_enc", **saved, "gone": 1})
     with pytest.raises(ValueError, match="not a configuration of 'pmtg_enc'"):
         driver._check_resume(run, "pmtg_enc", current)
+
+
+def test_a_restored_state_reuses_the_compiled_chunk(tmp_path):
+    """A resumed run calls the chunk function compiled for the fresh state: the restored
+    leaves are uncommitted and keep their weak types (keys stay keys). Before, orbax's
+    committed, strongly typed arrays made every chunk function compile again."""
+    fresh = {
+        "ars": _ars(0.5),
+        "key": jax.random.key(4),
+        "weak": jax.lax.broadcast(jnp.asarray(1.0), (3,)),  # weak, like evosax's leaves
+        "strong": jnp.zeros(3),
+    }
+    assert fresh["weak"].weak_type and not fresh["strong"].weak_type
+    chunk = jax.jit(lambda s: jax.tree.map(lambda x: x, s))
+    saved = chunk(fresh)
+    run = RunDir(tmp_path / "run")
+    run.save(1, saved, {"position": [0, 0]})
+    state, _ = RunDir(tmp_path / "run", resume=True).restore(fresh)
+    _same(jax.tree.map(jax.random.key_data, state["key"]), jax.random.key_data(fresh["key"]))
+    _same({**state, "key": None}, {**saved, "key": None})
+    for x, t in zip(jax.tree.leaves(state), jax.tree.leaves(fresh), strict=True):
+        if isinstance(t, jax.Array):  # (the ARS state also holds a Python float)
+            weak = getattr(x, "weak_type", None), getattr(t, "weak_type", None)  # not on keys
+            assert (x.committed, x.dtype, weak[0]) == (False, t.dtype, weak[1])
+    chunk(state)
+    assert chunk._cache_size() == 1

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -217,7 +218,7 @@ class RunDir:
                 out = self.ckpt.restore(step, args=args)
                 if not isinstance(out["meta"], dict):
                     raise ValueError("its metadata is not a JSON object")
-                return out["state"], out["meta"]
+                return jax.tree.map(_as_fresh, out["state"], template), out["meta"]
             except Exception as e:  # orbax raises many types for damaged files
                 reason = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
                 self._set_aside(step)
@@ -361,6 +362,21 @@ class Progress:
 
     def close(self) -> None:
         self.line.close()
+
+
+def _as_fresh(restored: Any, template: Any) -> Any:
+    """A restored leaf in the form of the fresh run's leaf. Orbax hands back arrays
+    committed to a device and strongly typed, while a fresh run's state is uncommitted and
+    partly weakly typed, and jit keys its compiled programs on both: without this a
+    resumed run compiled every chunk function again, twice (the first chunk's inputs are
+    partly committed, its outputs all), and missed the persistent compile cache."""
+    if not isinstance(template, jax.Array) or template.committed:  # e.g. replicated params
+        return restored
+    if jnp.issubdtype(template.dtype, jax.dtypes.prng_key):
+        data = jnp.asarray(np.asarray(jax.random.key_data(restored)))
+        return jax.random.wrap_key_data(data, impl=jax.random.key_impl(template))
+    value = np.asarray(restored)
+    return template.at[...].set(value) if template.weak_type else jnp.asarray(value)
 
 
 def run_phases(
