@@ -23,17 +23,18 @@ enable_compile_cache()
 # first). Cold-cache seconds per file on the 2-core machine (session 7, `--durations=0`);
 # files not listed keep their order after these.
 _COLD_SECONDS = {
-    "test_sharding.py": 422,
-    "test_adapt.py": 364,
-    "test_baselines.py": 329,
-    "test_eetg.py": 287,
-    "test_backend_c.py": 171,
-    "test_env.py": 161,
-    "test_report.py": 102,
-    "test_bench.py": 62,
-    "test_render.py": 40,
-    "test_reference_numbers.py": 40,
-    "test_cli.py": 31,
+    "test_sharding.py": 452,
+    "test_adapt.py": 373,
+    "test_baselines.py": 340,
+    "test_eetg.py": 196,
+    "test_backend_c.py": 187,
+    "test_env.py": 136,
+    "test_report.py": 96,
+    "test_bench.py": 57,
+    "test_reference_numbers.py": 36,
+    "test_render.py": 33,
+    "test_map_elites.py": 28,
+    "test_cli.py": 28,
 }
 
 
