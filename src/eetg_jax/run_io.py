@@ -218,7 +218,6 @@ class RunDir:
                 out = self.ckpt.restore(step, args=args)
                 if not isinstance(out["meta"], dict):
                     raise ValueError("its metadata is not a JSON object")
-                return jax.tree.map(_as_fresh, out["state"], template), out["meta"]
             except Exception as e:  # orbax raises many types for damaged files
                 reason = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
                 self._set_aside(step)
@@ -228,6 +227,9 @@ class RunDir:
                     f"moved to unusable_checkpoints/, "
                     + ("resuming from the one before\n" if step != steps[-1] else "none left\n")
                 )
+                continue
+            # Outside the try: only a damaged checkpoint is set aside.
+            return jax.tree.map(_as_fresh, out["state"], template), out["meta"]
         raise ValueError(
             f"no usable checkpoint in {self.path / 'checkpoints'} (the damaged ones are in "
             f"{self.path / 'unusable_checkpoints'}); start the run again without --resume "
