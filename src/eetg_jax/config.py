@@ -183,6 +183,9 @@ class EnvConfig:
     min_trunk_height: float = 0.12  # m above the terrain (or beam top) under the trunk
     max_tilt: float = 0.8  # rad of roll or pitch
     spawn_clearance: float = 0.003  # m between the lowest foot and the ground at reset
+    # Std (m/s) of a random initial base velocity (x, y, z) drawn from the terrain key:
+    # 0 in training; the contact-fidelity check (fidelity.py) uses it for varied starts.
+    spawn_velocity_noise: float = 0.0
     env_encoding: bool = False  # add one-hot (type, variant) to the observation (Enc.)
     reward: RewardConfig = RewardConfig()
 
@@ -210,6 +213,7 @@ class EnvConfig:
                 "min_trunk_height": Range(0.0, 1.0),
                 "max_tilt": Range(0.0, math.pi, lo_open=True),
                 "spawn_clearance": Range(0.0, 0.1),
+                "spawn_velocity_noise": Range(0.0, 1.0),
             },
         )
         if not (

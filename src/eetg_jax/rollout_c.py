@@ -42,11 +42,17 @@ import numpy as np
 
 from eetg_jax import rollout as R
 from eetg_jax.config import EnvConfig
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import MODELS_DIR, A1Env
 
 TORQUE_LIMIT = 33.5  # N m, the motors' ctrlrange in envs/a1/a1.xml
 C_CALL_STEPS = 4  # physics steps per mujoco.rollout call (one control step)
 T0 = 1.0  # s, the clock every simulate call starts from (nothing in the model reads time)
+# The feet collide with the heightfield's columns as boxes (terrain.column_boxes): MuJoCo
+# C's own heightfield collision makes ghost contacts (issue 21, docs/benchmarks.md).
+# Uneven terrain needs about 175; the rest are parked.
+MAX_BOXES = 256
+RAMP_SIZE = 7  # a world's terrain vector is its hfield_data, then the ramp's pos and quat
 
 
 class QData(NamedTuple):
@@ -74,7 +80,27 @@ def load_c_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[report
             objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,  # pyright: ignore[reportAttributeAccessIssue]
             objname=act.name,
         )
+    # The terrain's columns as boxes, in place of the heightfield (which stays for show).
+    floor = spec.geom("floor")
+    for i in range(MAX_BOXES):
+        spec.worldbody.add_geom(
+            name=f"column{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,  # pyright: ignore[reportAttributeAccessIssue]
+            size=[0.01, 0.01, 0.01],
+            pos=[0.0, 0.0, terrain.RAMP_PARK_Z],
+            contype=floor.contype,
+            conaffinity=floor.conaffinity,
+            condim=floor.condim,
+            solref=floor.solref,
+            solimp=floor.solimp,
+            friction=floor.friction,
+            group=3,  # not drawn
+        )
+    floor.conaffinity = 0
     m = spec.compile()
+    # The boxes move per world after compiling, so the world body's bounding-volume tree
+    # (built at compile time) is stale: no midphase, each foot meets each box's bounds.
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE  # pyright: ignore[reportAttributeAccessIssue]
     m.opt.iterations = config.solver_iterations
     m.opt.ls_iterations = config.ls_iterations
     return m
@@ -97,6 +123,8 @@ class CPhysics:
         self.nthread = default_threads(config)
         self.models: list[mujoco.MjModel] = []  # pyright: ignore[reportAttributeAccessIssue]
         self.fingerprints = np.zeros((0,), np.float64)
+        self.boxes = np.array([self.base.geom(f"column{i}").id for i in range(MAX_BOXES)])
+        self.ramp = self.base.geom("ramp").id
         self.datas = [mujoco.MjData(self.base) for _ in range(max(1, self.nthread))]  # pyright: ignore[reportAttributeAccessIssue]
         self.pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
         self.lock = threading.Lock()
@@ -110,8 +138,22 @@ class CPhysics:
             mujoco.mjtState.mjSTATE_FULLPHYSICS,  # pyright: ignore[reportAttributeAccessIssue]
         )
 
+    def _set_terrain(self, m, world: np.ndarray):
+        """One model's terrain from a world's terrain vector (hfield_data, ramp pose):
+        the column boxes (with their bounding volumes, which the broadphase reads) and
+        the ramp."""
+        hfield = world[:-RAMP_SIZE]
+        m.hfield_data[:] = hfield
+        boxes = terrain.column_boxes(np.asarray(terrain.from_hfield_data(hfield)), MAX_BOXES)
+        m.geom_pos[self.boxes] = boxes[:, :3]
+        m.geom_size[self.boxes] = boxes[:, 3:]
+        m.geom_rbound[self.boxes] = np.linalg.norm(boxes[:, 3:], axis=1)
+        m.geom_aabb[self.boxes] = np.concatenate([np.zeros((MAX_BOXES, 3)), boxes[:, 3:]], 1)
+        m.geom_pos[self.ramp] = world[-RAMP_SIZE:-4]
+        m.geom_quat[self.ramp] = world[-4:]
+
     def _load_terrain(self, hfields: np.ndarray, fingerprints: np.ndarray):
-        """Grows the model pool to the batch and copies each changed heightfield."""
+        """Grows the model pool to the batch and loads each changed terrain."""
         n = hfields.shape[0]
         while len(self.models) < n:
             self.models.append(copy.deepcopy(self.base))
@@ -120,7 +162,7 @@ class CPhysics:
                 [self.fingerprints, np.full(n - self.fingerprints.shape[0], np.nan)]
             )
         for i in np.nonzero(self.fingerprints[:n] != fingerprints)[0]:
-            self.models[i].hfield_data[:] = hfields[i]
+            self._set_terrain(self.models[i], np.asarray(hfields[i], np.float64))
             self.fingerprints[i] = fingerprints[i]
 
     def _rollout(self, models, state0, ctrl, warm0):
@@ -156,8 +198,9 @@ class CPhysics:
         """Runs ``targets.shape[1]`` control steps of ``substeps`` physics steps each.
 
         Args: qpos [B, nq], qvel [B, nv], warm [B, nv] (qacc_warmstart) float64;
-        targets [B, S, 12] joint targets; hfields [B, nhfield]; fingerprints [B] (a world
-        whose fingerprint is unchanged keeps its loaded heightfield); live [B] bool
+        targets [B, S, 12] joint targets; hfields [B, nhfield + 7] terrain vectors
+        (``terrain_vector``); fingerprints [B] (a world whose fingerprint is unchanged
+        keeps its loaded terrain); live [B] bool
         (others are returned unchanged). Returns float64 qpos [B, S, nq], qvel [B, S, nv]
         (NaN from a step with a MuJoCo warning on), tau_sq [B, S] (mean over substeps of
         the summed squared applied torques) and the final warmstart [B, nv].
@@ -269,14 +312,21 @@ def _fingerprint(hfield: jax.Array) -> jax.Array:
     return jnp.sum(hfield * w) + 1e3 * jnp.sum(hfield)
 
 
+def terrain_vector(hfield: jax.Array, task: terrain.EnvTask) -> jax.Array:
+    """A world's terrain for the C side: hfield_data, then the ramp's pos (3) and quat (4)."""
+    pos, quat = terrain.ramp_pose(task)
+    return jnp.concatenate([hfield, pos, quat])
+
+
 def _initial(env: A1Env, genotypes, tasks, keys, cells):
-    """Spawned EnvStates (C data), their hfields, fingerprints and the C state."""
+    """Spawned EnvStates (C data), their terrain vectors, fingerprints and the C state."""
     hfield, phase, feet, qpos = jax.vmap(env.spawn)(genotypes, tasks, keys)
-    qvel = jnp.zeros((qpos.shape[0], env.mj_model.nv), jnp.float32)
+    qvel = jax.vmap(env.initial_qvel)(keys).astype(jnp.float32)
     s = jax.vmap(env.initial_state)(QData(qpos, qvel), hfield, genotypes, tasks, cells, phase, feet)
     zeros = jnp.zeros_like(qvel)
     phys = ((qpos, jnp.zeros_like(qpos)), (qvel, zeros), (zeros, zeros))
-    return s, hfield, jax.vmap(_fingerprint)(hfield), phys
+    world = jax.vmap(terrain_vector)(hfield, tasks)
+    return s, world, jax.vmap(_fingerprint)(world), phys
 
 
 # --------------------------------------------------------------- episodes

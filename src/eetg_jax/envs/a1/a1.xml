@@ -8,9 +8,12 @@
     <default class="hip"><joint axis="0 1 0" range="-1.0471975512 4.18879020479"/></default>
     <default class="knee"><joint axis="0 1 0" range="-2.69653369433 -0.916297857297"/></default>
     <default class="visual"><geom contype="0" conaffinity="0" group="1" density="0" rgba="0.2 0.2 0.25 1"/></default>
-    <!-- Only the feet collide with the terrain: contype 1 vs the floor's conaffinity 1. -->
+    <!-- Only the feet collide with the terrain: contype 1 vs the floor's conaffinity 1.
+         solref 0.01 (the terrain geoms' too) with scene.xml's impratio 5: a robot standing
+         on an 11.5 degree slope creeps < 0.02 m in 5 s (0.08 m at MuJoCo's defaults;
+         docs/choices.md, "Contact"). -->
     <default class="foot"><geom type="sphere" size="0.02" contype="1" conaffinity="0" condim="3"
-      friction="0.8 0.02 0.01" density="0" rgba="0.1 0.1 0.1 1"/></default>
+      friction="0.8 0.02 0.01" solref="0.01 1" density="0" rgba="0.1 0.1 0.1 1"/></default>
   </default>
   <worldbody>
     <body name="trunk" pos="0 0 0.3">

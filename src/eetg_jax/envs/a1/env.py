@@ -18,10 +18,11 @@ from flax import struct
 
 from eetg_jax import tg
 from eetg_jax._setup import quiet_optional_backends
-from eetg_jax.envs.a1 import kinematics, terrain
+from eetg_jax.envs.a1 import contact, kinematics, terrain
 
 with quiet_optional_backends():
     from mujoco import mjx
+contact.install()  # the feet collide with the heightfield's columns (issue 21)
 from eetg_jax.config import EnvConfig
 
 MODELS_DIR = Path(__file__).resolve().parent  # the MJCF is package data beside this file
@@ -103,6 +104,13 @@ class A1Env:
                 f"timestep {self.mj_model.opt.timestep} x substeps {config.substeps} "
                 f"!= ctrl_dt {config.ctrl_dt}"
             )
+        feet = [self.mj_model.geom(f"{leg}_foot") for leg in ("FR", "FL", "RR", "RL")]
+        if max(float(g.size[0]) for g in feet) > contact.FOOT_RADIUS_MAX + 1e-9:
+            raise ValueError(
+                f"foot radius {max(float(g.size[0]) for g in feet)} m is larger than the "
+                f"{contact.FOOT_RADIUS_MAX} m that envs/a1/contact.py reaches"
+            )
+        self.ramp_geom = self.mj_model.geom("ramp").id
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         self._data0 = mjx.make_data(self.mjx_model)
         self._kp = jnp.tile(jnp.asarray(config.kp, jnp.float32), 4)
@@ -124,20 +132,20 @@ class A1Env:
     ) -> EnvState:
         """Spawns the robot standing in its TG's initial pose on the start pad."""
         hfield, phase, feet, qpos = self.spawn(genotype, task, key)
-        data = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
-        data = mjx.forward(self._model(hfield), data)
+        data = self._data0.replace(qpos=qpos, qvel=self.initial_qvel(key))
+        data = mjx.forward(self._model(hfield, task), data)
         return self.initial_state(data, hfield, genotype, task, cell, phase, feet)
 
     def spawn(self, genotype: jax.Array, task: terrain.EnvTask, key: jax.Array):
         """(hfield_data, TG phases (4,), foot targets (4, 3), qpos) of a new episode: the
         TG's initial pose, its lowest foot just above the start pad (shared by backends)."""
-        h = terrain.heights(task, key)
+        h = terrain.contact_heights(task, key)
         hfield = terrain.to_hfield_data(h)
         phase = tg.phase_offsets(genotype)
         feet = self._feet_targets(genotype, phase, jnp.zeros((4, 3)))
         q = kinematics.legs_ik(feet)
         feet_base = kinematics.legs_fk(q)
-        ground = terrain.height_at(h, terrain.START[0], terrain.START[1])
+        ground = terrain.ground_height(h, task, terrain.START[0], terrain.START[1])
         z0 = ground - jnp.min(feet_base[:, 2]) + 0.02 + self.config.spawn_clearance
         qpos = jnp.concatenate(
             [
@@ -148,6 +156,13 @@ class A1Env:
             ]
         )
         return hfield, phase, feet, qpos
+
+    def initial_qvel(self, key: jax.Array) -> jax.Array:
+        """qvel at reset: at rest, or a random base velocity of std
+        ``spawn_velocity_noise`` (m/s) drawn from the world's terrain key."""
+        nv = self.mj_model.nv
+        v = jax.random.normal(jax.random.fold_in(key, 7), (3,)) * self.config.spawn_velocity_noise
+        return jnp.zeros(nv).at[:3].set(v)
 
     def initial_state(self, data, hfield, genotype, task, cell, phase, feet) -> EnvState:
         """The EnvState of a spawned world; ``data`` needs only ``qpos`` / ``qvel``."""
@@ -176,7 +191,7 @@ class A1Env:
         """One 60 Hz control step. A finished world is frozen (its reward is 0)."""
         cfg = self.config
         phase, f_res, feet, q_target = self.control(state.genotype, state.phase, action)
-        model = self._model(state.hfield)
+        model = self._model(state.hfield, state.task)
 
         def substep(data, _):
             q, qd = data.qpos[NQ_BASE:], data.qvel[6:]
@@ -235,8 +250,15 @@ class A1Env:
         return new.replace(obs=jnp.where(nan, 0.0, self._obs(new)))
 
     # --------------------------------------------------------------- helpers
-    def _model(self, hfield: jax.Array) -> mjx.Model:
-        return self.mjx_model.replace(hfield_data=hfield)
+    def _model(self, hfield: jax.Array, task: terrain.EnvTask) -> mjx.Model:
+        """The model of one world: its heightfield and its ramp's pose."""
+        pos, quat = terrain.ramp_pose(task)
+        m = self.mjx_model
+        return m.replace(
+            hfield_data=hfield,
+            geom_pos=m.geom_pos.at[self.ramp_geom].set(pos),
+            geom_quat=m.geom_quat.at[self.ramp_geom].set(quat),
+        )
 
     def _feet_targets(self, genotype, phase, residual):
         """TG foot targets (Eq. 1) plus the policy residuals, in the hip frames (4, 3)."""
@@ -258,7 +280,8 @@ class A1Env:
         )
         h = terrain.from_hfield_data(state.hfield)
         ground = jnp.maximum(
-            terrain.height_at(h, qpos[0], qpos[1]), terrain.support_top(state.task)
+            terrain.ground_height(h, state.task, qpos[0], qpos[1]),
+            terrain.support_top(state.task),
         )
         low = qpos[2] - ground < self.config.min_trunk_height
         return (tilted | low).astype(jnp.float32)

@@ -4,6 +4,16 @@ Cell ``c = type * 20 + variant``; type 0 slope (deg), 1 stairs (step height, m),
 2 uneven (max square height, m), 3 beam (width, m). Each world's terrain is a pure
 function of (type, parameter, key), so a batch of worlds with different cells and noise
 is one ``vmap``. Geometry choices the paper leaves open are in docs/environments.md.
+
+Contact geometry (issue 21, docs/choices.md "Contact"): the heightfield's samples are read
+as flat-topped columns, one per sample (``column_height``), which is exact for the stairs,
+uneven squares and beam (all piecewise flat); a slope's incline is one rotated box per
+world, the ``ramp`` geom (``ramp_pose``), on which the heightfield keeps only the flat start
+pad. Both engines collide the feet with exactly this geometry: MJX through
+``envs/a1/contact.py``, MuJoCo C through boxes built from the same columns
+(``column_boxes``). MuJoCo's own heightfield collision (prisms between samples) made
+ghost contacts with tilted normals on flat ground, and robots flipped on slopes that an
+exact plane held (docs/benchmarks.md, "Contact fidelity").
 """
 
 from __future__ import annotations
@@ -111,10 +121,110 @@ def _beam(param, key, X, Y):
 
 
 def heights(task: EnvTask, key: jax.Array) -> jax.Array:
-    """Terrain heights (NX, NY) in metres at the sample grid XS x YS."""
+    """Terrain heights (NX, NY) in metres at the sample grid XS x YS (a slope's incline
+    included: the terrain as a function, for plots and tests; contact uses
+    ``contact_heights`` and the ramp)."""
     X, Y = jnp.meshgrid(jnp.asarray(XS), jnp.asarray(YS), indexing="ij")
     branches = [lambda p, k, f=f: f(p, k, X, Y) for f in (_slope, _stairs, _uneven, _beam)]
     return jax.lax.switch(task.env_type, branches, task.param, key).astype(jnp.float32)
+
+
+# ------------------------------------------------------------------ contact geometry
+# A slope's incline starts at the pad's last column edge, flush with the pad.
+RAMP_X0 = float(XS[XS <= START_PAD].max() + DX / 2)  # 0.34 m
+RAMP_HALF = (1.6, 0.8, 0.25)  # half sizes (m): 3.2 m along the incline, as wide as the field
+RAMP_PARK_Z = -10.0  # where the ramp waits, far below everything, in worlds that are no slope
+NO_COLUMN = Z_BASE  # column height under a slope's incline (the ramp carries the robot)
+
+
+def contact_heights(task: EnvTask, key: jax.Array) -> jax.Array:
+    """Column heights (NX, NY) the feet collide with: ``heights`` with a slope's incline
+    lowered to the heightfield's floor (the ramp geom stands there instead)."""
+    h = heights(task, key)
+    X = jnp.asarray(XS)[:, None]
+    return jnp.where((task.env_type == 0) & (X > RAMP_X0), NO_COLUMN, h).astype(jnp.float32)
+
+
+def ramp_angle(task: EnvTask) -> jax.Array:
+    """The incline (rad) of a slope world; 0 elsewhere."""
+    return jnp.where(task.env_type == 0, jnp.deg2rad(task.param), 0.0)
+
+
+def ramp_pose(task: EnvTask) -> tuple[jax.Array, jax.Array]:
+    """(pos (3,), quat (4,)) of the ramp box: its top face starts at (RAMP_X0, 0, 0) and
+    rises at the slope's angle; parked at RAMP_PARK_Z in the other worlds."""
+    th = ramp_angle(task)
+    along = jnp.stack([jnp.cos(th), 0.0 * th, jnp.sin(th)])
+    normal = jnp.stack([-jnp.sin(th), 0.0 * th, jnp.cos(th)])
+    pos = jnp.array([RAMP_X0, 0.0, 0.0]) + RAMP_HALF[0] * along - RAMP_HALF[2] * normal
+    pos = jnp.where(task.env_type == 0, pos, jnp.array([RAMP_X0, 0.0, RAMP_PARK_Z]))
+    # a rotation by -th about y takes +x to (cos th, 0, sin th)
+    quat = jnp.stack([jnp.cos(th / 2), 0.0 * th, -jnp.sin(th / 2), 0.0 * th])
+    return pos.astype(jnp.float32), quat.astype(jnp.float32)
+
+
+def column_index(x, y):
+    """(i, j) of the column (sample) under world (x, y): the nearest sample, clipped."""
+    i = jnp.clip(jnp.round((x - X_MIN) / DX), 0, NX - 1).astype(jnp.int32)
+    j = jnp.clip(jnp.round((y - Y_MIN) / DY), 0, NY - 1).astype(jnp.int32)
+    return i, j
+
+
+def column_height(h: jax.Array, x, y) -> jax.Array:
+    """Height of the column under world (x, y) from column heights (NX, NY)."""
+    i, j = column_index(x, y)
+    return h[i, j]
+
+
+def ground_height(h: jax.Array, task: EnvTask, x, y) -> jax.Array:
+    """The contact surface's height under world (x, y): the column there, or the ramp
+    above it (h: ``contact_heights`` of the world, e.g. ``from_hfield_data(hfield)``)."""
+    th = ramp_angle(task)
+    ramp = jnp.where(
+        (task.env_type == 0) & (x > RAMP_X0), (x - RAMP_X0) * jnp.tan(th), -jnp.inf
+    )
+    return jnp.maximum(column_height(h, x, y), ramp)
+
+
+def column_boxes(h: np.ndarray, max_boxes: int) -> np.ndarray:
+    """Column heights (NX, NY) -> boxes [max_boxes, 6] (centre x, y, z, half sizes) that
+    fill the same solid: runs of equal columns merged greedily into rectangles (MuJoCo
+    C has a broadphase, so a few hundred static boxes cost little). Unused rows are
+    1 mm boxes parked at RAMP_PARK_Z (not zero-sized: MuJoCo reads a bounding radius of 0
+    as unbounded). Raises ValueError if the terrain needs more."""
+    h = np.asarray(h, np.float32)
+    done = np.zeros(h.shape, bool)
+    xe = np.concatenate([[X_MIN], (XS[1:] + XS[:-1]) / 2, [X_MAX]])  # column edges
+    ye = np.concatenate([[Y_MIN], (YS[1:] + YS[:-1]) / 2, [Y_MAX]])
+    out = []
+    for i in range(NX):
+        for j in range(NY):
+            if done[i, j]:
+                continue
+            v = h[i, j]
+            j1 = j
+            while j1 + 1 < NY and not done[i, j1 + 1] and h[i, j1 + 1] == v:
+                j1 += 1
+            i1 = i
+            while i1 + 1 < NX and np.all(h[i1 + 1, j : j1 + 1] == v) and not np.any(
+                done[i1 + 1, j : j1 + 1]
+            ):
+                i1 += 1
+            done[i : i1 + 1, j : j1 + 1] = True
+            if v <= Z_BASE + 1e-6:  # the heightfield's floor: nothing to stand on
+                continue
+            x0, x1, y0, y1 = xe[i], xe[i1 + 1], ye[j], ye[j1 + 1]
+            out.append(
+                [(x0 + x1) / 2, (y0 + y1) / 2, (v + Z_BASE) / 2,
+                 (x1 - x0) / 2, (y1 - y0) / 2, (v - Z_BASE) / 2]
+            )
+    if len(out) > max_boxes:
+        raise ValueError(f"terrain needs {len(out)} boxes; the C model holds {max_boxes}")
+    boxes = np.full((max_boxes, 6), 0.001)
+    boxes[:, :3] = [0.0, 0.0, RAMP_PARK_Z]
+    if out:
+        boxes[: len(out)] = out
+    return boxes
 
 
 def to_hfield_data(h: jax.Array) -> jax.Array:
