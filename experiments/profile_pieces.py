@@ -60,7 +60,7 @@ def physics_only(env: A1Env, steps: int, mjx_model=None):
     q_target = jnp.asarray(kinematics.STAND_ANGLES)
 
     def one(state0):
-        model = base.replace(hfield_data=state0.hfield)
+        model = env._model(state0.hfield, state0.task)
 
         def body(d, _):
             tau = kp * (q_target - d.qpos[7:]) - kd * d.qvel[6:]

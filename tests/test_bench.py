@@ -43,22 +43,27 @@ def test_bench_writes_rates_for_mjx_mujoco_c_and_fall_through(tmp_path, capsys):
     assert "physics steps/s" in capsys.readouterr().out
 
 
-def test_surface_lower_bound_is_exact_on_planes_and_below_both_triangulations():
+def test_ground_height_is_the_column_or_the_ramp():
+    import jax
     import jax.numpy as jnp
     import numpy as np
 
     from eetg_jax.envs.a1 import terrain
 
-    X, Y = np.meshgrid(terrain.XS, terrain.YS, indexing="ij")
-    plane = jnp.asarray(0.1 * X - 0.05 * Y)
-    x, y = jnp.float32(0.51), jnp.float32(0.013)
+    bump = jnp.zeros((terrain.NX, terrain.NY)).at[40, 40].set(0.1)  # one raised column
+    flat = terrain.EnvTask(jnp.int32(1), jnp.float32(0.0))
+    inside = terrain.XS[40] + 0.4 * terrain.DX, terrain.YS[40] - 0.4 * terrain.DY
+    outside = terrain.XS[40] + 0.6 * terrain.DX, terrain.YS[40]
+    assert float(terrain.ground_height(bump, flat, *inside)) == np.float32(0.1)
+    assert float(terrain.ground_height(bump, flat, *outside)) == 0.0
+    slope = terrain.EnvTask(jnp.int32(0), jnp.float32(8.0))
+    h = terrain.contact_heights(slope, jax.random.key(0))
+    x = 2.0
     np.testing.assert_allclose(
-        bench.surface_lower_bound(plane, x, y), 0.1 * x - 0.05 * y, atol=1e-6
+        float(terrain.ground_height(h, slope, x, 0.3)),
+        (x - terrain.RAMP_X0) * np.tan(np.deg2rad(8.0)),
+        atol=1e-5,
     )
-    bump = jnp.zeros_like(plane).at[40, 40].set(0.1)  # one raised sample
-    xc, yc = terrain.XS[40] + terrain.DX / 2, terrain.YS[40] + terrain.DY / 2
-    assert float(bench.surface_lower_bound(bump, xc, yc)) == 0.0  # one diagonal misses it
-    assert float(terrain.height_at(bump, xc, yc)) > 0.0
 
 
 def test_clearance_sees_a_foot_through_flat_ground():
@@ -76,7 +81,11 @@ def test_clearance_sees_a_foot_through_flat_ground():
             [jnp.array([0.0, 0.0, trunk_z, 1.0, 0.0, 0.0, 0.0]), kinematics.STAND_ANGLES]
         )
         foot, trunk = bench._clearance(
-            SimpleNamespace(data=SimpleNamespace(qpos=qpos), hfield=hfield)
+            SimpleNamespace(
+                data=SimpleNamespace(qpos=qpos),
+                hfield=hfield,
+                task=terrain.EnvTask(jnp.int32(1), jnp.float32(0.0)),
+            )
         )
         return float(foot), float(trunk)
 

@@ -154,17 +154,19 @@ def c_reference(env: A1Env, args) -> dict[str, Any]:
     genotype = jnp.asarray(tg.parse_tg(STEP_TG if args.tg == "random" else args.tg))
     state = jax.jit(env.reset)(genotype, task, key, jnp.int32(nominal))
     targets = np.asarray(_tg_joint_targets(env, genotype, state.phase, cfg.episode_steps))
-    m = copy.copy(env.mj_model)  # a deep copy; env.mj_model keeps its heightfield
-    m.hfield_data[:] = np.asarray(terrain.to_hfield_data(terrain.heights(task, key)))
+    # The C backend's model (position actuators hold the PD law; the column boxes and the
+    # ramp are the terrain, as in training), this world's terrain loaded into a copy.
+    phys = rollout_c.CPhysics(dataclasses.replace(cfg, c_threads=1))
+    m = copy.deepcopy(phys.base)
+    phys._set_terrain(m, np.asarray(terrain.terrain_vector(state.hfield, task), np.float64))
     d = mujoco.MjData(m)  # pyright: ignore[reportAttributeAccessIssue]
-    kp, kd = np.tile(np.asarray(cfg.kp), 4), np.tile(np.asarray(cfg.kd), 4)
     qpos0 = np.asarray(state.data.qpos, np.float64)
     wall, steps, episodes, dist = 0.0, 0, 0, []
     while steps < args.c_min_steps or episodes == 0:
         mujoco.mj_resetData(m, d)  # pyright: ignore[reportAttributeAccessIssue]
         d.qpos[:] = qpos0
         mujoco.mj_forward(m, d)  # pyright: ignore[reportAttributeAccessIssue]
-        wall += _c_episode(m, d, targets, kp, kd, cfg.substeps)
+        wall += _c_episode(m, d, targets, cfg.substeps)
         steps += targets.shape[0] * cfg.substeps
         episodes += 1
         dist.append(float(d.qpos[0] - qpos0[0]))
@@ -181,16 +183,15 @@ def c_reference(env: A1Env, args) -> dict[str, Any]:
     }
 
 
-def _c_episode(m, d, targets: np.ndarray, kp: np.ndarray, kd: np.ndarray, substeps: int) -> float:
-    """Runs one episode of precomputed joint targets; returns its wall time."""
+def _c_episode(m, d, targets: np.ndarray, substeps: int) -> float:
+    """Runs one episode of precomputed joint targets (the model's position actuators
+    apply the PD law inside mj_step); returns its wall time."""
     import mujoco  # compiled, no type stubs: hence the pyright ignores below
 
-    q, qd = d.qpos[NQ_BASE:], d.qvel[6:]  # views into MjData
     t0 = time.perf_counter()
     for q_target in targets:
-        for _ in range(substeps):
-            d.ctrl[:] = kp * (q_target - q) - kd * qd
-            mujoco.mj_step(m, d)  # pyright: ignore[reportAttributeAccessIssue]
+        d.ctrl[:] = q_target
+        mujoco.mj_step(m, d, substeps)  # pyright: ignore[reportAttributeAccessIssue]
     return time.perf_counter() - t0
 
 
@@ -213,36 +214,14 @@ def _tg_joint_targets(env: A1Env, genotype, phase0, num_steps: int) -> jax.Array
 
 
 # ---------------------------------------------------------------- fall-through
-def surface_lower_bound(h: jax.Array, x: jax.Array, y: jax.Array) -> jax.Array:
-    """Lowest terrain height at (x, y) over both triangulations of the sample cell.
-
-    MuJoCo draws a heightfield as two triangles per sample cell; whichever diagonal it
-    uses, the surface is at or above this value, so a point below it is through the
-    terrain (no false positives from interpolation).
-    """
-    fx = jnp.clip((x - terrain.X_MIN) / terrain.DX, 0.0, terrain.NX - 1.001)
-    fy = jnp.clip((y - terrain.Y_MIN) / terrain.DY, 0.0, terrain.NY - 1.001)
-    i, j = jnp.floor(fx).astype(jnp.int32), jnp.floor(fy).astype(jnp.int32)
-    a, b = fx - i, fy - j
-    h00, h10, h01, h11 = h[i, j], h[i + 1, j], h[i, j + 1], h[i + 1, j + 1]
-    diag_a = jnp.where(
-        a >= b, h00 + a * (h10 - h00) + b * (h11 - h10), h00 + b * (h01 - h00) + a * (h11 - h01)
-    )
-    diag_b = jnp.where(
-        a + b <= 1.0,
-        h00 + a * (h10 - h00) + b * (h01 - h00),
-        h11 + (1 - a) * (h01 - h11) + (1 - b) * (h10 - h11),
-    )
-    return jnp.minimum(diag_a, diag_b)
-
-
 def _clearance(state) -> tuple[jax.Array, jax.Array]:
     """(lowest foot-centre height above the terrain, trunk height above it)."""
     qpos = state.data.qpos
     h = terrain.from_hfield_data(state.hfield)
     feet = qpos[:3] + kinematics.legs_fk(qpos[NQ_BASE:]) @ quat_to_mat(qpos[3:7]).T
-    ground = jax.vmap(lambda p: surface_lower_bound(h, p[0], p[1]))(feet)
-    trunk = qpos[2] - surface_lower_bound(h, qpos[0], qpos[1])
+    # the contact surface the feet collide with: the columns, or a slope's ramp
+    ground = jax.vmap(lambda p: terrain.ground_height(h, state.task, p[0], p[1]))(feet)
+    trunk = qpos[2] - terrain.ground_height(h, state.task, qpos[0], qpos[1])
     return jnp.min(feet[:, 2] - ground), trunk
 
 

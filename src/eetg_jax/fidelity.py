@@ -101,13 +101,15 @@ class Episodes:
 
 
 def run_world(
-    world: World, tg_spec: str, backend: str, solver: str, starts: int, seconds: float,
-    noise: float = 0.05, seed: int = 0, workdir: Path | None = None,
-) -> Episodes:
-    """``starts`` open-loop episodes of ``tg_spec`` in ``world`` on one engine."""
+    world: World, tg_specs: tuple[str, ...], backend: str, solver: str, starts: int,
+    seconds: float, noise: float = 0.05, seed: int = 0, workdir: Path | None = None,
+) -> dict[str, Episodes]:
+    """``starts`` open-loop episodes of each TG in ``world`` on one engine, all in one
+    batched rollout (one compile per world and engine)."""
     iters, ls = SOLVERS[solver]
     workdir = workdir or Path(tempfile.mkdtemp(prefix="eetg-fidelity-"))
-    xml = workdir / f"{abs(hash((world.name, world.env, world.reference, world.gravity_deg)))}.xml"
+    tag = f"{world.env}-{world.reference}-{world.gravity_deg}".replace("=", "_")
+    xml = workdir / f"{tag}.xml"
     if not xml.exists():
         xml.write_text(world_xml(world))
     cfg = EnvConfig(
@@ -119,13 +121,19 @@ def run_world(
         spawn_velocity_noise=noise,
     )
     env = A1Env(cfg)
+    n = starts * len(tg_specs)
     task, cell = terrain.spec_task(world.env)
-    tasks = jax.tree.map(lambda a: jnp.broadcast_to(a, (starts,)), task)
+    tasks = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,)), task)
     keys = jax.random.split(jax.random.key(seed), starts)
-    x = jnp.broadcast_to(jnp.asarray(tg.parse_tg(tg_spec)), (starts, 5))
-    res = R.make_rollout(env)(x, tasks, keys, jnp.full((starts,), cell, jnp.int32))
+    keys = jnp.concatenate([keys] * len(tg_specs))  # the same starts for every TG
+    x = jnp.repeat(jnp.stack([jnp.asarray(tg.parse_tg(t)) for t in tg_specs]), starts, axis=0)
+    res = R.make_rollout(env)(x, tasks, keys, jnp.full((n,), cell, jnp.int32))
     res = jax.tree.map(np.asarray, res)
-    return Episodes(~(res.fell | res.nan), res.distance_x, res.ret)
+    out = {}
+    for i, t in enumerate(tg_specs):
+        sl = slice(i * starts, (i + 1) * starts)
+        out[t] = Episodes(~(res.fell[sl] | res.nan[sl]), res.distance_x[sl], res.ret[sl])
+    return out
 
 
 def summary(e: Episodes) -> dict[str, float]:
@@ -154,16 +162,22 @@ def check(
     tgs=(TROT, STEP), backends=("mjx", "c"), solvers=("training", "converged"),
     starts: int = 12, seconds: float = 5.0, pairs=PAIRS, log=print,
 ) -> list[dict[str, Any]]:
-    """Every pair x TG x engine x solver; one row each with both forms' summaries."""
+    """Every pair x engine x solver x TG; one row each with both forms' summaries."""
     rows, work = [], Path(tempfile.mkdtemp(prefix="eetg-fidelity-"))
-    for tg_spec in tgs:
-        for project, reference in pairs:
-            for solver in solvers:
-                for backend in backends:
-                    row = {"world": project.name, "tg": tg_spec, "engine": backend, "solver": solver}
-                    row["project"] = summary(run_world(project, tg_spec, backend, solver, starts, seconds, workdir=work))
-                    if reference is not None:
-                        row["reference"] = summary(run_world(reference, tg_spec, backend, solver, starts, seconds, workdir=work))
+    for project, reference in pairs:
+        for solver in solvers:
+            for backend in backends:
+                proj = run_world(project, tuple(tgs), backend, solver, starts, seconds, workdir=work)
+                ref = (
+                    run_world(reference, tuple(tgs), backend, solver, starts, seconds, workdir=work)
+                    if reference is not None
+                    else None
+                )
+                for t in tgs:
+                    row = {"world": project.name, "tg": t, "engine": backend, "solver": solver,
+                           "project": summary(proj[t])}
+                    if ref is not None:
+                        row["reference"] = summary(ref[t])
                     rows.append(row)
                     log(format_row(row))
     return rows
@@ -195,4 +209,38 @@ def engine_gaps(rows: list[dict[str, Any]]) -> list[str]:
             continue
         a, b = r["project"]["median_distance"], by[(w, t, s, "c")]["project"]["median_distance"]
         out.append(f"| {w} | `{t}` | {s} | {a:+.3f} | {b:+.3f} | {a - b:+.3f} |")
+    return out
+
+
+def cells_gap(
+    tgs=(TROT, STEP), backends=("mjx", "c"), replications: int = 2, seed: int = 0,
+    solver: str = "training", seconds: float = 5.0,
+) -> dict[str, Any]:
+    """Median return per terrain type over the 80 noisy cells x ``replications`` (the
+    training noise, fresh terrain per replication) of each open-loop TG, per engine, and
+    the MJX-vs-C gap in % of C's median (the issue's goal: within 10 % on every type)."""
+    iters, ls = SOLVERS[solver]
+    cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), replications)
+    tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise=True)
+    out: dict[str, Any] = {"replications": replications, "solver": solver, "medians": {}}
+    for backend in backends:
+        env = A1Env(EnvConfig(backend=backend, solver_iterations=iters, ls_iterations=ls,
+                              episode_seconds=seconds))
+        ro = R.make_rollout(env)
+        for t in tgs:
+            x = jnp.broadcast_to(jnp.asarray(tg.parse_tg(t)), (cells.shape[0], 5))
+            ret = np.asarray(ro(x, tasks, keys, cells).ret)
+            types = np.asarray(cells) // terrain.NUM_VARIANTS
+            out["medians"][f"{backend} {t}"] = {
+                name: float(np.nanmedian(ret[types == i])) for i, name in enumerate(terrain.ENV_TYPES)
+            }
+    if set(backends) >= {"mjx", "c"}:
+        out["gap_percent"] = {
+            t: {
+                k: 100.0 * (out["medians"][f"mjx {t}"][k] - out["medians"][f"c {t}"][k])
+                / abs(out["medians"][f"c {t}"][k])
+                for k in terrain.ENV_TYPES
+            }
+            for t in tgs
+        }
     return out

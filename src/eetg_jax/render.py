@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax._setup import require_gl
+from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.rollout import make_rollout, resolve_backend
 
@@ -17,7 +18,8 @@ from eetg_jax.rollout import make_rollout, resolve_backend
 def trajectory(
     env: A1Env, genotype, task, key, cell, policy_fn=None, policy_params=None, num_steps=None
 ):
-    """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's hfield data: one world
+    """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's terrain vector
+    (``terrain.terrain_vector``: hfield data and ramp pose): one world
     through ``rollout.make_rollout`` with an observation hook on qpos and done."""
     if resolve_backend(env.config) != "mjx":
         raise ValueError(
@@ -29,7 +31,7 @@ def trajectory(
     res = ro(*world, policy_params)
     qpos, done = (np.asarray(a[:, 0]) for a in res.observed)
     hfield = jax.jit(env.spawn)(jnp.asarray(genotype), task, key)[0]  # the world's terrain
-    return qpos, done[1:], np.asarray(hfield)
+    return qpos, done[1:], np.asarray(terrain.terrain_vector(hfield, task))
 
 
 def trajectories(
@@ -44,7 +46,8 @@ def trajectories(
     stride: int = 1,
 ):
     """A batch of worlds in one jitted rollout: qpos [B, F, nq] of every ``stride``-th
-    control step (F = num_steps // stride + 1), done [B, T] and hfield data [B, ...].
+    control step (F = num_steps // stride + 1), done [B, T] and terrain vectors [B, ...]
+    (``terrain.terrain_vector``).
     ``policy_params`` has one set per world (leading axis B) or is None (TGs alone)."""
     num_steps = num_steps or env.config.episode_steps
     if resolve_backend(env.config) != "mjx":
@@ -59,7 +62,8 @@ def trajectories(
             return s, (s.data.qpos, s.done)
 
         _, (qs, done) = jax.lax.scan(body, s, None, length=num_steps)
-        return jnp.concatenate([s.data.qpos[None], qs])[::stride], done, s.hfield
+        world = terrain.terrain_vector(s.hfield, s.task)
+        return jnp.concatenate([s.data.qpos[None], qs])[::stride], done, world
 
     run = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None if policy_params is None else 0)))
     return jax.tree.map(np.asarray, run(genotypes, tasks, keys, cells, policy_params))
@@ -72,8 +76,8 @@ def draw_frames(env: A1Env, qpos, hfield, width: int, height: int) -> list[np.nd
 
 
 def draw_worlds(env: A1Env, qpos, hfields, width: int, height: int, fast: bool = False):
-    """Yields the frames of each world (qpos [B, F, nq], hfield data [B, ...]) from one
-    renderer, each world's heightfield uploaded in turn. ``fast`` drops shadows,
+    """Yields the frames of each world (qpos [B, F, nq], terrain vectors [B, ...]) from
+    one renderer, each world's heightfield uploaded (and ramp posed) in turn. ``fast`` drops shadows,
     reflections and multisampling: about 7x cheaper under software GL (OSMesa)."""
     import mujoco
 
@@ -88,12 +92,13 @@ def draw_worlds(env: A1Env, qpos, hfields, width: int, height: int, fast: bool =
     cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 135.0
     flags = mujoco.mjtRndFlag  # pyright: ignore[reportAttributeAccessIssue]
     off = (flags.mjRND_SHADOW, flags.mjRND_REFLECTION) if fast else ()
-    m.hfield_data[:] = hfields[0]
+    ramp = m.geom("ramp").id
+    terrain.load_terrain_vector(m, hfields[0], ramp)
     try:
         with mujoco.Renderer(m, height=height, width=width) as r:
             for i, (qs, hfield) in enumerate(zip(qpos, hfields, strict=True)):
                 if i:  # the first one went up with the renderer's context
-                    m.hfield_data[:] = hfield
+                    terrain.load_terrain_vector(m, hfield, ramp)
                     r._gl_context.make_current()  # pyright: ignore[reportOptionalMemberAccess]
                     for h in range(m.nhfield):
                         mujoco.mjr_uploadHField(m, r._mjr_context, h)  # pyright: ignore[reportAttributeAccessIssue]

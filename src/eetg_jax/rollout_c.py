@@ -52,7 +52,6 @@ T0 = 1.0  # s, the clock every simulate call starts from (nothing in the model r
 # C's own heightfield collision makes ghost contacts (issue 21, docs/benchmarks.md).
 # Uneven terrain needs about 175; the rest are parked.
 MAX_BOXES = 256
-RAMP_SIZE = 7  # a world's terrain vector is its hfield_data, then the ramp's pos and quat
 
 
 class QData(NamedTuple):
@@ -142,15 +141,13 @@ class CPhysics:
         """One model's terrain from a world's terrain vector (hfield_data, ramp pose):
         the column boxes (with their bounding volumes, which the broadphase reads) and
         the ramp."""
-        hfield = world[:-RAMP_SIZE]
-        m.hfield_data[:] = hfield
-        boxes = terrain.column_boxes(np.asarray(terrain.from_hfield_data(hfield)), MAX_BOXES)
+        terrain.load_terrain_vector(m, world, self.ramp)
+        heights = terrain.from_hfield_data(world[: -terrain.RAMP_SIZE])
+        boxes = terrain.column_boxes(np.asarray(heights), MAX_BOXES)
         m.geom_pos[self.boxes] = boxes[:, :3]
         m.geom_size[self.boxes] = boxes[:, 3:]
         m.geom_rbound[self.boxes] = np.linalg.norm(boxes[:, 3:], axis=1)
         m.geom_aabb[self.boxes] = np.concatenate([np.zeros((MAX_BOXES, 3)), boxes[:, 3:]], 1)
-        m.geom_pos[self.ramp] = world[-RAMP_SIZE:-4]
-        m.geom_quat[self.ramp] = world[-4:]
 
     def _load_terrain(self, hfields: np.ndarray, fingerprints: np.ndarray):
         """Grows the model pool to the batch and loads each changed terrain."""
@@ -199,7 +196,7 @@ class CPhysics:
 
         Args: qpos [B, nq], qvel [B, nv], warm [B, nv] (qacc_warmstart) float64;
         targets [B, S, 12] joint targets; hfields [B, nhfield + 7] terrain vectors
-        (``terrain_vector``); fingerprints [B] (a world whose fingerprint is unchanged
+        (``terrain.terrain_vector``); fingerprints [B] (a world whose fingerprint is unchanged
         keeps its loaded terrain); live [B] bool
         (others are returned unchanged). Returns float64 qpos [B, S, nq], qvel [B, S, nv]
         (NaN from a step with a MuJoCo warning on), tau_sq [B, S] (mean over substeps of
@@ -312,12 +309,6 @@ def _fingerprint(hfield: jax.Array) -> jax.Array:
     return jnp.sum(hfield * w) + 1e3 * jnp.sum(hfield)
 
 
-def terrain_vector(hfield: jax.Array, task: terrain.EnvTask) -> jax.Array:
-    """A world's terrain for the C side: hfield_data, then the ramp's pos (3) and quat (4)."""
-    pos, quat = terrain.ramp_pose(task)
-    return jnp.concatenate([hfield, pos, quat])
-
-
 def _initial(env: A1Env, genotypes, tasks, keys, cells):
     """Spawned EnvStates (C data), their terrain vectors, fingerprints and the C state."""
     hfield, phase, feet, qpos = jax.vmap(env.spawn)(genotypes, tasks, keys)
@@ -325,7 +316,7 @@ def _initial(env: A1Env, genotypes, tasks, keys, cells):
     s = jax.vmap(env.initial_state)(QData(qpos, qvel), hfield, genotypes, tasks, cells, phase, feet)
     zeros = jnp.zeros_like(qvel)
     phys = ((qpos, jnp.zeros_like(qpos)), (qvel, zeros), (zeros, zeros))
-    world = jax.vmap(terrain_vector)(hfield, tasks)
+    world = jax.vmap(terrain.terrain_vector)(hfield, tasks)
     return s, world, jax.vmap(_fingerprint)(world), phys
 
 

@@ -12,7 +12,8 @@ a slope's incline is the separate ramp box):
 
 - the column under the sphere's centre gives one contact, normal straight up;
 - a neighbouring column that is higher gives the exact sphere-box contact with it (its
-  wall or its top edge); equal or lower neighbours give none, so no internal edges.
+  wall or its top edge); equal or lower neighbours give none, and a higher column's
+  sides towards columns as high are no walls, so a flat run has no internal edges.
 
 MuJoCo C collides the feet with boxes built from the same columns
 (``terrain.column_boxes``), so both engines see the same solid. ``install()`` puts the
@@ -43,54 +44,68 @@ def _reach(radius: float, tick: float) -> int:
     return int(np.floor(radius / tick)) + 1
 
 
-@collider(ncon=4)
-def hfield_sphere_columns(h, s, subgrid_size):
-    """Contacts (dist (4,), pos (4, 3), frame (4, 3, 3)) of a sphere with the heightfield
-    ``h`` read as columns; the 4 deepest of the own column and its higher neighbours."""
-    del subgrid_size  # MJX's prism sub-grid; the column reach is computed below
-    # sphere centre in the heightfield frame
-    p = h.mat.T @ (s.pos - h.pos)
-    r = s.size[0]
-    ncol, nrow = h.ncol, h.nrow
-    dx = 2.0 * h.size[0] / (ncol - 1)
-    dy = 2.0 * h.size[1] / (nrow - 1)
-    c0 = jnp.clip(jnp.round((p[0] + h.size[0]) / dx), 0, ncol - 1).astype(jnp.int32)
-    r0 = jnp.clip(jnp.round((p[1] + h.size[1]) / dy), 0, nrow - 1).astype(jnp.int32)
-    top0 = h.data[c0, r0] * h.size[2]
+def column_contacts(p: jax.Array, r: jax.Array, data: jax.Array, size, ncol: int, nrow: int):
+    """(dist (4,), pos (4, 3), normal (4, 3)) in the heightfield frame of a sphere (centre
+    ``p``, radius ``r``) and the columns of ``data`` [ncol, nrow] (MJX's layout, heights
+    in units of ``size[2]``); the 4 deepest of the own column and its higher neighbours."""
+    dx = 2.0 * size[0] / (ncol - 1)
+    dy = 2.0 * size[1] / (nrow - 1)
+    c0 = jnp.clip(jnp.round((p[0] + size[0]) / dx), 0, ncol - 1).astype(jnp.int32)
+    r0 = jnp.clip(jnp.round((p[1] + size[1]) / dy), 0, nrow - 1).astype(jnp.int32)
 
+    def height(c, rr):
+        return data[jnp.clip(c, 0, ncol - 1), jnp.clip(rr, 0, nrow - 1)] * size[2]
+
+    top0 = height(c0, r0)
     # the own column: a face contact, normal up
     dist_own = p[2] - r - top0
-    pos_own = jnp.array([p[0], p[1], top0 + 0.5 * dist_own])
+    pos_own = jnp.stack([p[0], p[1], top0 + 0.5 * dist_own])
 
     # neighbours: the exact distance to each higher column's box (the reach is static:
     # the terrain's sample steps and the largest foot radius, checked by A1Env)
     kx, ky = _reach(FOOT_RADIUS_MAX, terrain.DX), _reach(FOOT_RADIUS_MAX, terrain.DY)
     dc, dr = np.meshgrid(np.arange(-kx, kx + 1), np.arange(-ky, ky + 1), indexing="ij")
     keep = (dc != 0) | (dr != 0)
-    dc, dr = jnp.asarray(dc[keep]), jnp.asarray(dr[keep])
+    far = 10.0
 
     def neighbour(a, b):
         c, rr = c0 + a, r0 + b
         valid = (c >= 0) & (c < ncol) & (rr >= 0) & (rr < nrow)
-        c, rr = jnp.clip(c, 0, ncol - 1), jnp.clip(rr, 0, nrow - 1)
-        top = h.data[c, rr] * h.size[2]
-        xc, yc = dx * c - h.size[0], dy * rr - h.size[1]
-        lo = jnp.array(
-            [jnp.maximum(xc - dx / 2, -h.size[0]), jnp.maximum(yc - dy / 2, -h.size[1]), -h.size[3]]
-        )
-        hi = jnp.array([jnp.minimum(xc + dx / 2, h.size[0]), jnp.minimum(yc + dy / 2, h.size[1]), top])
-        q = jnp.clip(p, lo, hi)  # closest point of the column's box to the centre
+        top = height(c, rr)
+        xc, yc = dx * c - size[0], dy * rr - size[1]
+        # A side whose neighbour is as high is no wall: the box runs on through it, so a
+        # flat run of columns has no internal edges (the owner of the point reports it).
+        lo = jnp.stack([
+            jnp.where(height(c - 1, rr) >= top, -far, xc - dx / 2),
+            jnp.where(height(c, rr - 1) >= top, -far, yc - dy / 2),
+            -size[3] + 0.0 * top,
+        ])
+        hi = jnp.stack([
+            jnp.where(height(c + 1, rr) >= top, far, xc + dx / 2),
+            jnp.where(height(c, rr + 1) >= top, far, yc + dy / 2),
+            top,
+        ])
+        q = jnp.clip(p, lo, hi)  # closest point of the (run of) column(s) to the centre
+        owned = (jnp.abs(q[0] - xc) <= dx / 2 + 1e-7) & (jnp.abs(q[1] - yc) <= dy / 2 + 1e-7)
         n, d = math.normalize_with_norm(p - q)
-        dist = jnp.where(valid & (top > top0 + 1e-6) & (d > 1e-9), d - r, 1.0)
-        return dist, 0.5 * (q + p - n * r), n
+        live = valid & owned & (top > top0 + 1e-6) & (d > 1e-9)
+        return jnp.where(live, d - r, 1.0), 0.5 * (q + p - n * r), n
 
-    dist_n, pos_n, n_n = jax.vmap(neighbour)(dc, dr)
+    dist_n, pos_n, n_n = jax.vmap(neighbour)(jnp.asarray(dc[keep]), jnp.asarray(dr[keep]))
     dist = jnp.concatenate([dist_own[None], dist_n])
     pos = jnp.concatenate([pos_own[None], pos_n])
     n = jnp.concatenate([jnp.array([[0.0, 0.0, 1.0]]), n_n])
     _, idx = jax.lax.top_k(-dist, 4)
-    dist, pos, n = dist[idx], pos[idx], n[idx]
-    # back to the world frame
+    return dist[idx], pos[idx], n[idx]
+
+
+@collider(ncon=4)
+def hfield_sphere_columns(h, s, subgrid_size):
+    """MJX's (heightfield, sphere) collision function: ``column_contacts`` in the world
+    frame, as (dist (4,), pos (4, 3), frame (4, 3, 3))."""
+    del subgrid_size  # MJX's prism sub-grid; the column reach is static (column_contacts)
+    p = h.mat.T @ (s.pos - h.pos)  # the sphere's centre in the heightfield frame
+    dist, pos, n = column_contacts(p, s.size[0], h.data, h.size, h.ncol, h.nrow)
     pos = jax.vmap(lambda x: h.mat @ x + h.pos)(pos)
     n = jax.vmap(lambda x: h.mat @ x)(n)
     return dist, pos, jax.vmap(math.make_frame)(n)

@@ -163,6 +163,23 @@ def ramp_pose(task: EnvTask) -> tuple[jax.Array, jax.Array]:
     return pos.astype(jnp.float32), quat.astype(jnp.float32)
 
 
+RAMP_SIZE = 7  # a terrain vector is a world's hfield_data, then the ramp's pos (3), quat (4)
+
+
+def terrain_vector(hfield: jax.Array, task: EnvTask) -> jax.Array:
+    """One world's whole contact terrain as a flat vector (what the C backend and the
+    renderer load): its hfield_data, then the ramp's pos and quat."""
+    pos, quat = ramp_pose(task)
+    return jnp.concatenate([hfield, pos, quat])
+
+
+def load_terrain_vector(m, world: np.ndarray, ramp_geom: int) -> None:
+    """Writes a terrain vector into an MjModel: hfield_data and the ramp's pose."""
+    m.hfield_data[:] = world[:-RAMP_SIZE]
+    m.geom_pos[ramp_geom] = world[-RAMP_SIZE:-4]
+    m.geom_quat[ramp_geom] = world[-4:]
+
+
 def column_index(x, y):
     """(i, j) of the column (sample) under world (x, y): the nearest sample, clipped."""
     i = jnp.clip(jnp.round((x - X_MIN) / DX), 0, NX - 1).astype(jnp.int32)

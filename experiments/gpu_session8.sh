@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Session 8's device command (issue 21 landed in this tree: column contact + ramp): the
+# throughput of the corrected contact, the fall-through check on 65,536 robots at 1 and 2
+# solver iterations, and the contact-fidelity numbers that are slow on a 2-core CPU (the
+# 80-cell MJX-vs-C medians at the paper's 20 replications; the MJX paired worlds).
+#   END=$(( $(date +%s) + 540 )) bash experiments/gpu_session8.sh     # writes $OUT/*
+set -u
+O=${OUT:-.}
+END=${END:-0}
+P="python3 -m eetg_jax bench"
+step() {
+  local name=$1 lim=$2; shift 2
+  if [ "$END" -gt 0 ]; then
+    local left=$(( END - $(date +%s) ))
+    [ "$left" -lt 45 ] && { echo "== $name skipped: ${left} s left"; return; }
+    [ "$left" -lt "$lim" ] && lim=$left
+  fi
+  echo "== $name (limit $lim s)"; timeout "$lim" "$@" > "$O/$name.log" 2>&1
+  echo "rc=$? $name"; grep -v -i warp "$O/$name.log" | tail -n 30
+}
+step bench 130 $P --batch-sizes 4096,16384 --policy-batch-sizes 8192,16384 --seconds 1 --repeats 3 --json "$O/bench_gpu.json"
+step fall_through 120 $P --rollouts none --no-c --fall-through --fall-random --fall-batch 65536 --solver-iterations 1,2 --seconds 1 --repeats 1 --json "$O/fall_65536.json"
+step cells 100 python3 experiments/contact_fidelity.py --no-pairs --cells 20 --json "$O/fidelity_cells.json"
+step pairs_mjx 300 python3 experiments/contact_fidelity.py --backends mjx --solvers training --json "$O/fidelity_mjx.json"
