@@ -71,3 +71,38 @@ def test_max_contact_points_caps_mjx_contact_slots():
     assert slots(8) == 8
     with pytest.raises(ValueError, match="max_contact_points=17"):
         load_mj_model(EnvConfig(max_contact_points=17))
+
+
+def test_models_dir_is_the_top_level_folder_and_a1_xml_is_its_generators_output(tmp_path):
+    """models/a1/ holds the MJCF, its generator and its facts (one copy, the package data)."""
+    import importlib.util
+    from pathlib import Path
+
+    from eetg_jax.envs.a1.env import MODELS_DIR
+
+    root = Path(__file__).resolve().parents[1]
+    assert MODELS_DIR == root / "models" / "a1"
+    for name in ("a1.xml", "scene.xml", "make_a1.py", "a1_facts.md"):
+        assert (MODELS_DIR / name).is_file(), name
+    spec = importlib.util.spec_from_file_location("make_a1", MODELS_DIR / "make_a1.py")
+    make_a1 = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make_a1)
+    make_a1.main(tmp_path / "a1.xml")
+    assert (tmp_path / "a1.xml").read_text() == (MODELS_DIR / "a1.xml").read_text()
+
+
+def test_pyproject_lists_every_package_and_ships_the_models():
+    """The package list is explicit (the models/ mapping): a package added under src/ must
+    be named there, or a non-editable install would lack it."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    tool = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    found = {
+        ".".join(p.parent.relative_to(root / "src").parts)
+        for p in (root / "src").rglob("__init__.py")
+    }
+    assert set(tool["packages"]) == found | {"eetg_jax.models.a1"}
+    assert tool["package-dir"]["eetg_jax.models.a1"] == "models/a1"
+    assert "*.xml" in tool["package-data"]["eetg_jax.models.a1"]

@@ -9,8 +9,6 @@ physics steps at 240 Hz (the IK of a fixed target is the same at every substep).
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import mujoco  # compiled, no type stubs: hence the pyright ignores below
@@ -18,13 +16,14 @@ from flax import struct
 
 from eetg_jax import tg
 from eetg_jax._setup import quiet_optional_backends
+from eetg_jax.envs import model_dir
 from eetg_jax.envs.a1 import kinematics, terrain
 
 with quiet_optional_backends():
     from mujoco import mjx
 from eetg_jax.config import EnvConfig
 
-MODELS_DIR = Path(__file__).resolve().parent  # the MJCF is package data beside this file
+MODELS_DIR = model_dir("a1")  # models/a1/ (package data: eetg_jax/models/a1/ once installed)
 ACTION_SIZE = 16
 NQ_BASE = 7  # free joint: position (3) + quaternion (4)
 

@@ -1,4 +1,4 @@
-"""Analytic A1 leg kinematics in each hip frame (a1_facts.md section 6).
+"""Analytic A1 leg kinematics in each hip frame (models/a1/a1_facts.md section 6).
 
 Leg order FR FL RR RL; joint angles (abduction, thigh, knee) per leg.
 """
