@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import qd, tg
-from eetg_jax.algorithms import stages
+from eetg_jax.algorithms import tg_stages
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
@@ -31,7 +31,7 @@ def main():
         return (f1 + f2) / 2, e1  # NaN in either draw stays NaN: never inserted
 
     config = qd.MEConfig(batch_size=32, qd_offset=-100.0)
-    grid = stages.TG_GRID  # the 4 x 20 cells and the TG ranges
+    grid = tg_stages.TG_GRID  # the 4 x 20 cells and the TG ranges
     init = functools.partial(qd.me_init, scoring_fn=robust, config=config, grid=grid)
     state, _ = jax.jit(init)(jax.random.key(0))
     scan = jax.jit(

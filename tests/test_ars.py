@@ -232,7 +232,7 @@ def test_spread_ranking_sees_the_perturbation_not_the_cell():
 
 def test_grid_iteration_samples_one_cell_or_one_per_direction():
     from eetg_jax import qd
-    from eetg_jax.algorithms import stages
+    from eetg_jax.algorithms import policy_stages
 
     rep = qd.init_repertoire(80, 5)
     rep = rep.replace(filled=jnp.ones_like(rep.filled))
@@ -246,7 +246,7 @@ def test_grid_iteration_samples_one_cell_or_one_per_direction():
     state = ars_init(jax.random.key(0), 3, 4, ARSConfig(num_directions=16, top_directions=4))
     for mode, distinct in (("iteration", 1), ("direction", 5)):
         cfg = ARSConfig(num_directions=16, top_directions=4, cell_sampling=mode)
-        stages.grid_ars_iteration(jax.random.key(1), state, rep, evaluate_fn, cfg)
+        policy_stages.grid_ars_iteration(jax.random.key(1), state, rep, evaluate_fn, cfg)
         n = len(set(np.asarray(seen["cells"]).tolist()))
         assert (n == 1) if distinct == 1 else (n >= distinct), (mode, n)
 

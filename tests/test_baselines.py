@@ -11,7 +11,7 @@ import pytest
 
 from eetg_jax import driver, report, tg
 from eetg_jax import rollout as R
-from eetg_jax.algorithms import base, pmtg, registry, stages
+from eetg_jax.algorithms import base, pmtg, registry, tg_stages
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.es import ars, cma_es
 from eetg_jax.evaluation import Deployment
@@ -130,10 +130,10 @@ def test_cma_adapter_maximises_a_quadratic_peak():
         state = cma_es.cma_init(key, es, params, tg.GENOTYPE_SIZE)
 
         def body(s, k):
-            return cma_es.cma_step(k, s, es, params, returns_fn, stages.decode_unit)
+            return cma_es.cma_step(k, s, es, params, returns_fn, tg_stages.decode_unit)
 
         state, m = jax.lax.scan(body, state, jax.random.split(key, 150))
-        return stages.CMAStage.genotype(state), m["cma/max_return"]
+        return tg_stages.CMAStage.genotype(state), m["cma/max_return"]
 
     genotype, best = run(jax.random.key(0))
     np.testing.assert_allclose(np.asarray((genotype - target) / span), 0.0, atol=0.02)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from eetg_jax import tg
-from eetg_jax.algorithms.stages import TG_GRID as GRID
+from eetg_jax.algorithms.tg_stages import TG_GRID as GRID
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.qd import (
     MEConfig,

@@ -12,7 +12,7 @@ import pytest
 
 from eetg_jax import claims, config, report, tg
 from eetg_jax import rollout as R
-from eetg_jax.algorithms import pmtg, stages
+from eetg_jax.algorithms import planning, pmtg, tg_stages
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
@@ -119,14 +119,14 @@ def test_history_rows_count_a_chunks_nan_episodes():
     def step(key, s):
         return s + 1, {"ars/mean_return": s * 1.0, "evaluations": 4, "nan_episodes": s % 2}
 
-    _, last = stages.scan_last(step, jax.random.key(0), jnp.int32(0), 5)
+    _, last = planning.scan_last(step, jax.random.key(0), jnp.int32(0), 5)
     assert int(last["nan_episodes"]) == 2 and int(last["evaluations"]) == 20
     m = {  # two MAP-Elites steps' metrics, stacked
         "evaluations": jnp.array([8, 8]),
         "qd/failed_evaluations": jnp.array([3, 1]),
         "qd/type_mean": jnp.zeros((2, 4)),
     }
-    row = stages.me_row(m)
+    row = tg_stages.me_row(m)
     assert int(row["nan_episodes"]) == 4 and int(row["qd/failed_evaluations"]) == 1
 
 

@@ -5,6 +5,8 @@ Run: python models/a1/make_a1.py   (tests/test_model.py checks the committed a1.
 Kept beside the XML so that every number has one visible origin; the XML is committed.
 """
 
+from __future__ import annotations
+
 from pathlib import Path
 
 LEGS = [("FR", +1, -1), ("FL", +1, +1), ("RR", -1, -1), ("RL", -1, +1)]  # name, f, m
@@ -88,8 +90,9 @@ def a1_xml() -> str:
     return xml
 
 
-def main(out: Path = Path(__file__).with_name("a1.xml")) -> None:
-    out.write_text(a1_xml())
+def main(out: Path | None = None) -> None:
+    """Writes a1.xml beside this file (or to ``out``)."""
+    (out or Path(__file__).with_name("a1.xml")).write_text(a1_xml())
 
 
 if __name__ == "__main__":

@@ -22,15 +22,17 @@ import jax
 import jax.numpy as jnp
 
 from eetg_jax import tg
-from eetg_jax.algorithms import base, stages
+from eetg_jax.algorithms import base, deployment, planning
 from eetg_jax.algorithms.base import CMAPolicyState
+from eetg_jax.algorithms.policy_stages import PolicyStage
+from eetg_jax.algorithms.tg_stages import CMAStage, generation_episodes
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import ars
 from eetg_jax.es.cma_es import CMAConfig
 from eetg_jax.run_io import Phase
 
-NUM_CELLS = stages.NUM_CELLS
+NUM_CELLS = planning.NUM_CELLS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,7 +58,7 @@ class CMAESPMTGConfig:
         base.check_run(self)
 
     def generation_episodes(self) -> int:
-        return stages.generation_episodes(self.cma, self.independent)
+        return generation_episodes(self.cma, self.independent)
 
     def cma_plan(self) -> tuple[int, int]:
         """(chunks, generations per chunk) of CMA-ES inside the TG budget."""
@@ -101,8 +103,8 @@ def presets(independent: bool) -> dict[str, CMAESPMTGConfig]:
 @dataclasses.dataclass(frozen=True)
 class Pieces:
     env: A1Env
-    cma: stages.CMAStage
-    policy: stages.PolicyStage
+    cma: CMAStage
+    policy: PolicyStage
 
 
 def build(cfg: CMAESPMTGConfig) -> Pieces:
@@ -112,13 +114,13 @@ def build(cfg: CMAESPMTGConfig) -> Pieces:
         if cfg.independent
         else "cma.population_size x cma.cells_per_candidate"
     )
-    sizes = {**stages.ars_sizes(cfg.ars, cfg.independent), generation: cfg.generation_episodes()}
-    mesh = stages.device_mesh(cfg.num_devices, sizes, cfg.independent)
-    mode = stages.PolicyStage.one_tg_mode(cfg.independent)
-    policy = stages.PolicyStage.build(
+    sizes = {**planning.ars_sizes(cfg.ars, cfg.independent), generation: cfg.generation_episodes()}
+    mesh = planning.device_mesh(cfg.num_devices, sizes, cfg.independent)
+    mode = PolicyStage.one_tg_mode(cfg.independent)
+    policy = PolicyStage.build(
         env, cfg.policy, cfg.ars, mode, cfg.ars_plan()[1], noise=cfg.ars_noise, mesh=mesh
     )
-    cma = stages.CMAStage.build(env, cfg.cma, cfg.independent, cfg.cma_plan()[1], mesh=mesh)
+    cma = CMAStage.build(env, cfg.cma, cfg.independent, cfg.cma_plan()[1], mesh=mesh)
     return Pieces(env, cma, policy)
 
 
@@ -133,7 +135,7 @@ def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
     """CMA-ES over the TG(s), then ARS on the learnt TG(s)."""
 
     def set_tg(state):
-        return stages.CMAStage.genotype(state.cma)
+        return CMAStage.genotype(state.cma)
 
     return [
         pieces.cma.phase(cfg.cma_plan()[0]),
@@ -141,4 +143,4 @@ def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
     ]
 
 
-deploy = stages.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]
+deploy = deployment.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]

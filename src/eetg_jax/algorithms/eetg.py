@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 
-from eetg_jax.algorithms import base, stages
-from eetg_jax.algorithms.stages import GridPieces as Pieces
-from eetg_jax.algorithms.stages import build_grid as build
-from eetg_jax.algorithms.stages import deploy_grid_run as deploy
-from eetg_jax.algorithms.stages import grid_initial_state as initial_state
+from eetg_jax.algorithms import base
+from eetg_jax.algorithms.grid import GridPieces as Pieces
+from eetg_jax.algorithms.grid import build_grid as build
+from eetg_jax.algorithms.grid import deploy_grid_run as deploy
+from eetg_jax.algorithms.grid import grid_initial_state as initial_state
+from eetg_jax.algorithms.grid import repertoire_of
+from eetg_jax.algorithms.policy_stages import policy_of
 from eetg_jax.run_io import Phase
 
 __all__ = ["EETGConfig", "Pieces", "build", "deploy", "initial_state", "make_phases", "presets"]
@@ -34,6 +36,6 @@ def make_phases(config: EETGConfig, pieces: Pieces) -> list[Phase]:
     """MAP-Elites then ARS, as resumable phases for run_io.run_phases."""
     (me_n, _), (ars_n, _) = config.me_plan(), config.ars_plan()
     return [
-        pieces.map_elites.phase("map_elites", me_n, stages.policy_of),
-        pieces.policy.phase("ars", ars_n, stages.repertoire_of),
+        pieces.map_elites.phase("map_elites", me_n, policy_of),
+        pieces.policy.phase("ars", ars_n, repertoire_of),
     ]

@@ -13,11 +13,13 @@ from __future__ import annotations
 import dataclasses
 
 from eetg_jax import qd
-from eetg_jax.algorithms import base, stages
-from eetg_jax.algorithms.stages import NUM_CELLS, build_grid
-from eetg_jax.algorithms.stages import GridPieces as Pieces
-from eetg_jax.algorithms.stages import deploy_grid_run as deploy
-from eetg_jax.algorithms.stages import grid_initial_state as initial_state
+from eetg_jax.algorithms import base
+from eetg_jax.algorithms.grid import GridPieces as Pieces
+from eetg_jax.algorithms.grid import build_grid, repertoire_of
+from eetg_jax.algorithms.grid import deploy_grid_run as deploy
+from eetg_jax.algorithms.grid import grid_initial_state as initial_state
+from eetg_jax.algorithms.planning import NUM_CELLS
+from eetg_jax.algorithms.policy_stages import policy_of
 from eetg_jax.config import EnvConfig
 from eetg_jax.run_io import Phase
 
@@ -70,8 +72,6 @@ def make_phases(cfg: ItrConfig, pieces: Pieces) -> list[Phase]:
     phases = []
     for i in range(cfg.iterations):
         first = i == 0
-        phases.append(
-            pieces.map_elites.phase(f"map_elites_{i + 1}", me_n, stages.policy_of, first=first)
-        )
-        phases.append(pieces.policy.phase(f"ars_{i + 1}", ars_n, stages.repertoire_of, start=first))
+        phases.append(pieces.map_elites.phase(f"map_elites_{i + 1}", me_n, policy_of, first=first))
+        phases.append(pieces.policy.phase(f"ars_{i + 1}", ars_n, repertoire_of, start=first))
     return phases

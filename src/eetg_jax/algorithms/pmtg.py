@@ -19,8 +19,10 @@ from __future__ import annotations
 import dataclasses
 
 from eetg_jax import tg
-from eetg_jax.algorithms import base, stages
+from eetg_jax.algorithms import base, deployment, planning
 from eetg_jax.algorithms.base import TGPolicyState
+from eetg_jax.algorithms.policy_stages import PolicyStage
+from eetg_jax.algorithms.tg_stages import fixed_tg
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import ars
@@ -87,19 +89,19 @@ def presets(independent: bool) -> dict[str, PMTGConfig]:
 @dataclasses.dataclass(frozen=True)
 class Pieces:
     env: A1Env
-    policy: stages.PolicyStage
+    policy: PolicyStage
 
 
 def build(cfg: PMTGConfig) -> Pieces:
     env = A1Env(cfg.env)
-    mesh = stages.device_mesh(
-        cfg.num_devices, stages.ars_sizes(cfg.ars, cfg.independent), cfg.independent
+    mesh = planning.device_mesh(
+        cfg.num_devices, planning.ars_sizes(cfg.ars, cfg.independent), cfg.independent
     )
-    policy = stages.PolicyStage.build(
+    policy = PolicyStage.build(
         env,
         cfg.policy,
         cfg.ars,
-        stages.PolicyStage.one_tg_mode(cfg.independent),
+        PolicyStage.one_tg_mode(cfg.independent),
         cfg.ars_plan()[1],
         noise=cfg.ars_noise,
         mesh=mesh,
@@ -108,14 +110,14 @@ def build(cfg: PMTGConfig) -> Pieces:
 
 
 def initial_state(cfg: PMTGConfig, pieces: Pieces) -> TGPolicyState:
-    return TGPolicyState(tg=stages.fixed_tg(cfg.tg, cfg.independent), ars=pieces.policy.template())
+    return TGPolicyState(tg=fixed_tg(cfg.tg, cfg.independent), ars=pieces.policy.template())
 
 
 def make_phases(cfg: PMTGConfig, pieces: Pieces) -> list[Phase]:
     def set_tg(state):
-        return stages.fixed_tg(cfg.tg, cfg.independent)
+        return fixed_tg(cfg.tg, cfg.independent)
 
     return [pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)]
 
 
-deploy = stages.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]
+deploy = deployment.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]

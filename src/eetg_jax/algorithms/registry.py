@@ -5,7 +5,7 @@ Every algorithm module exposes the same functions over its own frozen config:
 state template), ``make_phases(cfg, pieces) -> [run_io.Phase]`` and ``deploy(cfg,
 pieces, state, replications) -> returns [80, R]``, plus ``presets()``. The driver
 (eetg_jax.driver) runs and evaluates them; a new algorithm is one module composed of
-algorithms/stages.py and one row here.
+algorithms/ (tg_stages, policy_stages, deployment) and one row here.
 """
 
 from __future__ import annotations

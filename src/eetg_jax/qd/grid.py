@@ -1,7 +1,7 @@
 """What multi-task MAP-Elites searches: a grid of tasks (its cells) and a box of genotypes.
 
 The optimiser knows nothing of the robot: the caller builds the grid (EETG's from the
-env's 4 x 20 cells and the TG ranges, ``algorithms/stages.TG_GRID``).
+env's 4 x 20 cells and the TG ranges, ``algorithms/tg_stages.TG_GRID``).
 """
 
 from __future__ import annotations

@@ -1,0 +1,48 @@
+"""How a stage's work is laid out: steps scanned into chunks (``scan_last``), one copy
+per cell (``stack_cells``), and the device mesh a run's rollouts are spread over."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from eetg_jax import sharding
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.es import ars
+
+NUM_CELLS = terrain.NUM_CELLS
+# Per-step counts a chunk's history row sums: episodes, and those whose simulation
+# produced NaN (they score NaN: never in the grid, dropped by ARS, worst for CMA-ES).
+EPISODE_COUNTS = ("evaluations", "nan_episodes")
+
+
+def scan_last(step: Callable, key, state, num_steps: int):
+    """num_steps ``step(key, state) -> (state, metrics)`` in one lax.scan; returns
+    (state, the last step's metrics with the episode counts "evaluations" and
+    "nan_episodes" summed over the steps)."""
+    state, metrics = jax.lax.scan(lambda s, k: step(k, s), state, jax.random.split(key, num_steps))
+    last = jax.tree.map(lambda a: a[-1], metrics)
+    for k in EPISODE_COUNTS:
+        last[k] = jnp.sum(metrics[k])
+    return state, last
+
+
+def stack_cells(tree, n: int = NUM_CELLS):
+    """Every leaf broadcast along a new leading [n] axis (one copy per cell)."""
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), tree)
+
+
+def device_mesh(num_devices: int, sizes: dict[str, int], independent: bool = False):
+    """The mesh a run's rollouts are spread over (None for one device): it must divide
+    every batch in ``sizes``; Ind. runs lay their 80 cells along a "cells" axis."""
+    return sharding.device_mesh(num_devices, sizes, cells=NUM_CELLS if independent else 1)
+
+
+def ars_sizes(config: ars.ARSConfig, independent: bool = False) -> dict[str, int]:
+    """The rollout batch of one ARS iteration, named as the config spells it."""
+    rollouts = 2 * config.num_directions
+    if independent:
+        return {f"{NUM_CELLS} cells x 2 x ars.num_directions": NUM_CELLS * rollouts}
+    return {"2 x ars.num_directions": rollouts}
