@@ -33,27 +33,42 @@ lint: $(DEV_STAMP)
 # Files go out heaviest first (tests/conftest.py orders them; no reorder by test count).
 TEST_WORKERS ?= 2
 XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+# .ci/system-packages installs what the render and report tests need (libosmesa6 or libegl1,
+# chromium) when it is missing and this user can; else those tests skip, saying why.
 test: $(STAMP)
+	@.ci/system-packages gl browser
 	$(BIN)/python -m pytest tests $(XDIST) $(ARGS)
 
 # The tests not marked slow or multidevice (pyproject.toml), same workers.
 test-fast: $(STAMP)
+	@.ci/system-packages gl browser
 	$(BIN)/python -m pytest tests $(XDIST) -m "not slow and not multidevice" $(ARGS)
 
-# The run goes to EETG_RUN; its adaptation summary (transfer map + trial and error,
-# issue 15) is printed at the end. ADAPT_ARGS are passed to `adapt`.
-EETG_RUN ?= runs/eetg-small-s0
+# The run goes to EETG_RUN (default: eetg's own, runs/eetg-<config>-s<seed>, so ARGS="--seed 1"
+# starts another). Typed again, it reuses the finished run of the same options (adapt and report
+# still run, from their caches) or resumes a killed one (eetg --reuse). Then `adapt` (transfer
+# map + trial and error, issue 15; ADAPT_ARGS) and `report` (REPORT_ARGS). Without the GL
+# library of the renderer (which .ci/system-packages installs when it can), report.html has no
+# clips and one line names the package that adds them.
+EETG_RUN ?=
 # The small default: the map over 1 random cell per type (+ each elite in its own cell), policy
 # only, 4 unseen worlds, 5 trials (about 2-3 min on 2 CPU cores); `adapt` alone runs the full 80 x 80 study.
 ADAPT_ARGS ?= --cells-per-type 1 --no-open-loop --trials 5
 # report.html of the run (80 clips in one batched rollout: about 1 min on 2 CPU cores;
 # REPORT_ARGS=--no-video skips them)
 REPORT_ARGS ?=
+EETG := $(BIN)/python -m eetg_jax
 eetg: $(STAMP)
-	$(BIN)/python -m eetg_jax eetg --run-dir $(EETG_RUN) $(ARGS)
-	$(BIN)/python -m eetg_jax adapt $(EETG_RUN) $(ADAPT_ARGS)
-	$(BIN)/python -m eetg_jax report $(EETG_RUN) $(REPORT_ARGS)
-	@$(BIN)/python -c "from eetg_jax.cli.eetg import print_figures; print_figures('$(EETG_RUN)')"
+	@.ci/system-packages gl
+	@set -e; run='$(EETG_RUN)'; \
+	[ -n "$$run" ] || run=$$($(EETG) eetg --print-run-dir $(ARGS)); \
+	echo "$(EETG) eetg --run-dir $$run --reuse $(ARGS)"; \
+	$(EETG) eetg --run-dir "$$run" --reuse $(ARGS); \
+	echo "$(EETG) adapt $$run $(ADAPT_ARGS)"; \
+	$(EETG) adapt "$$run" $(ADAPT_ARGS); \
+	echo "$(EETG) report $$run $(REPORT_ARGS)"; \
+	$(EETG) report "$$run" $(REPORT_ARGS); \
+	$(BIN)/python -c "from eetg_jax.cli.eetg import print_figures; print_figures('$$run')"
 
 baselines: $(STAMP)
 	$(BIN)/python -m eetg_jax baselines $(ARGS)

@@ -1,6 +1,7 @@
 """Shared, session-scoped compiled functions: MJX compiles cost ~10-20 s each on CPU."""
 
 import os
+import shutil
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
@@ -40,6 +41,33 @@ _COLD_SECONDS = {
 
 def pytest_collection_modifyitems(items):
     items.sort(key=lambda item: -_COLD_SECONDS.get(item.path.name, 0))  # stable: files stay whole
+
+
+def missing_system_package(what: str) -> str | None:
+    """Why a test marked ``gl`` (MuJoCo's renderer) or ``browser`` (headless Chromium)
+    cannot run here, or None. `make test` first installs them where it can
+    (.ci/system-packages)."""
+    if what == "gl":
+        from eetg_jax._setup import GLUnavailableError, require_gl
+
+        try:
+            require_gl()
+        except GLUnavailableError as e:
+            return str(e)
+        return None
+    if shutil.which("chromium") or shutil.which("chromium-browser"):
+        return None
+    return "headless Chromium not installed: apt-get install chromium"
+
+
+def pytest_runtest_setup(item):
+    """Tests marked gl / browser skip, saying why, where the system lacks the package;
+    with EETG_REQUIRE_SYSTEM_PACKAGES=1 (.ci/run) they fail instead, so CI runs them all."""
+    for what in ("gl", "browser"):
+        if item.get_closest_marker(what) and (why := missing_system_package(what)):
+            if os.environ.get("EETG_REQUIRE_SYSTEM_PACKAGES") == "1":
+                pytest.fail(f"EETG_REQUIRE_SYSTEM_PACKAGES=1 but {why}")
+            pytest.skip(why)
 
 
 @pytest.fixture(scope="session")

@@ -139,3 +139,32 @@ def test_progress_line_and_its_quiet_off_switch(capsys, tmp_path):
     assert json.loads(out)["clips"] == 0
     code, out, err = _run(capsys, ["report", str(run), "--no-video", "--quiet"])
     assert code == 0 and out == "" and err == ""
+
+
+def test_make_eetg_typed_again_reuses_resumes_or_names_what_differs(capsys, tmp_path):
+    """`make eetg` passes --reuse: a finished run of the same options is kept, a killed one
+    resumes, another configuration in the directory is a one-line error; --seed names
+    another directory (--print-run-dir, what the Makefile asks)."""
+    from eetg_jax import config as cfgmod
+    from eetg_jax import driver
+    from eetg_jax.cli.eetg import reuse
+
+    cfg = driver.resolve_config("eetg", "small", 0)
+    run = tmp_path / "run"
+    assert reuse(str(run), cfg) == "new"
+    run.mkdir()
+    saved = {"algorithm": "eetg", **json.loads(json.dumps(cfgmod.to_dict(cfg)))}
+    (run / "config.json").write_text(json.dumps(saved))
+    assert reuse(str(run), cfg) == "resume"
+    (run / "summary.json").write_text("{}")
+    assert reuse(str(run), cfg) == "finished"
+    code, out, _ = _run(capsys, ["eetg", "--run-dir", str(run), "--reuse"])
+    assert code == 0 and "reused (nothing to train)" in out
+    with pytest.raises(ValueError, match=r"--reuse with a configuration .* in: seed; .*--seed 1"):
+        reuse(str(run), driver.resolve_config("eetg", "small", 1))
+    code, _, err = _run(capsys, ["eetg", "--run-dir", str(run), "--reuse", "--seed", "1"])
+    assert (
+        code == 2 and err.startswith("error: --reuse with a configuration") and err.count("\n") == 1
+    )
+    for argv, want in (([], "runs/eetg-small-s0"), (["--seed", "1"], "runs/eetg-small-s1")):
+        assert _run(capsys, ["eetg", "--print-run-dir", *argv])[1] == want + "\n"

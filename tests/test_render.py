@@ -44,6 +44,7 @@ def _cell_world(cell: int):
 
 
 @pytest.mark.slow
+@pytest.mark.gl
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
 def test_render_writes_frames_that_are_not_blank(env, tmp_path, suffix):
     out = str(tmp_path / f"walk{suffix}")

@@ -78,6 +78,7 @@ def tiny(tmp_path_factory):
 
 
 @pytest.mark.slow  # the tiny run and its 80 clips: about a minute
+@pytest.mark.gl
 def test_the_page_holds_grid_clips_curves_and_evaluation(tiny):
     page = (tiny["run"] / "report.html").read_text()
     assert tiny["info"]["clips"] == 80 and tiny["info"]["evaluation"]
@@ -95,6 +96,7 @@ def test_the_page_holds_grid_clips_curves_and_evaluation(tiny):
 
 
 @pytest.mark.slow  # the tiny run and its 80 clips: about a minute
+@pytest.mark.gl
 def test_a_second_report_reuses_the_clips(tiny):
     first, second = tiny["seconds"]
     assert tiny["info_cached"]["clips"] == 80 and second < max(10.0, first / 3), (first, second)
@@ -108,6 +110,31 @@ def test_a_run_without_evaluation_says_so(tiny):
     assert 'id="no-evaluation"' in page and "No evaluation yet" in page
     assert "No clips (report --no-video)." in page and "data:video" not in page
     assert "fitness of the cell" in page  # the repertoire is there already
+
+
+@pytest.mark.slow  # the tiny run
+def test_without_a_gl_library_the_page_has_no_clips_and_names_the_package(
+    tiny, tmp_path, monkeypatch
+):
+    """`make eetg` on a machine without libOSMesa / EGL: report.html without clips, one
+    line naming the package that adds them, exit status 0."""
+    import ctypes.util
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny["run"], run, ignore=shutil.ignore_patterns("report_media", "report.html"))
+    real = ctypes.util.find_library
+    monkeypatch.setattr(
+        ctypes.util, "find_library", lambda name: None if name in ("OSMesa", "EGL") else real(name)
+    )
+    code, out, err = _cli(["report", str(run), "--no-progress"])
+    assert code == 0, err
+    assert json.loads(out)["clips"] == 0
+    page = (run / "report.html").read_text()
+    assert "data:video" not in page and "No clips: rendering with MUJOCO_GL=" in page
+    assert re.search(r"apt-get install lib(osmesa6|egl1)", page)
+    line = "report: written without clips: rendering with MUJOCO_GL="
+    assert err.startswith(line) and err.count("\n") == 1 and "apt-get install lib" in err, err
+    assert '<table id="evaluation">' in page  # the rest of the page is all there
 
 
 def _chromium():
@@ -131,11 +158,9 @@ def _browser(tmp_path, *args):
     )
 
 
-@pytest.mark.skipif(
-    _chromium() is None,
-    reason="headless Chromium not installed (Debian: apt-get install chromium; .ci/run does it)",
-)
 @pytest.mark.slow  # the tiny run and its 80 clips: about a minute
+@pytest.mark.gl
+@pytest.mark.browser
 def test_the_page_in_headless_chromium(tiny, tmp_path):
     from PIL import Image
 

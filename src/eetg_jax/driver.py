@@ -77,13 +77,19 @@ def spent_episodes(rows: list[dict], phases: list[Phase]) -> dict[str, int]:
 
 
 def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
-    saved_path = run.path / "config.json"
+    check_same_config(run.path, name, cfg_dict)
+
+
+def check_same_config(run_path: Path, name: str, cfg_dict: dict, option: str = "--resume") -> None:
+    """ValueError unless ``run_path/config.json`` (when there is one) is ``name``'s run with
+    the configuration ``cfg_dict`` (``to_dict`` form; the device count may differ)."""
+    saved_path = Path(run_path) / "config.json"
     if not saved_path.exists():
         return
     saved = read_config_json(saved_path)
     if saved.pop("algorithm", name) != name:
         raise ValueError(
-            f"--resume with algorithm {name!r}, but {saved_path} is a different algorithm"
+            f"{option} with algorithm {name!r}, but {saved_path} is a different algorithm"
         )
     # A key added to a config since the run started (e.g. env.reward.form) takes its
     # default, the value the run was trained with: the saved config, completed.
@@ -93,7 +99,7 @@ def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
         )
     except (KeyError, ValueError, TypeError) as e:
         raise ValueError(
-            f"--resume: {saved_path} is not a configuration of {name!r}: {e}"
+            f"{option}: {saved_path} is not a configuration of {name!r}: {e}"
         ) from None
     # The device count may change between sessions: results agree up to SPMD rounding.
     diff = sorted(
@@ -103,7 +109,7 @@ def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
     )
     if diff:
         raise ValueError(
-            f"--resume with a configuration that differs from {saved_path} in: {', '.join(diff)}"
+            f"{option} with a configuration that differs from {saved_path} in: {', '.join(diff)}"
         )
 
 

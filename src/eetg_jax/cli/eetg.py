@@ -3,8 +3,34 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from eetg_jax.cli.common import Parser, add_training_args, check_run_dir
+
+
+def default_run_dir(config: str, seed: int) -> str:
+    return f"runs/eetg-{config}-s{seed}"
+
+
+def reuse(run_dir: str, cfg) -> str:
+    """What ``--reuse`` does with ``run_dir``: "new" (empty or absent: train), "finished"
+    (this configuration's finished run: nothing to train), "resume" (this configuration's
+    killed run). A run of another configuration is a ValueError naming what differs."""
+    from eetg_jax import config as cfgmod
+    from eetg_jax import driver
+
+    p = Path(run_dir)
+    if not (p.is_dir() and (p / "config.json").is_file()):
+        return "new"  # check_run_dir refuses a non-empty directory that is no run
+    cfg_dict = json.loads(json.dumps(cfgmod.to_dict(cfg)))
+    try:
+        driver.check_same_config(p, "eetg", cfg_dict, option="--reuse")
+    except ValueError as e:
+        raise ValueError(
+            f"{e}; start another run with another --seed or --run-dir "
+            '(make eetg ARGS="--seed 1" or EETG_RUN=runs/NAME)'
+        ) from None
+    return "finished" if (p / "summary.json").is_file() else "resume"
 
 
 def main(argv):
@@ -17,11 +43,31 @@ def main(argv):
     p.add_argument(
         "--run-dir", default=None, help="output directory (default runs/eetg-<config>-s<seed>)"
     )
+    p.add_argument(
+        "--reuse",
+        action="store_true",
+        help="a finished run of the same configuration in --run-dir is kept (nothing trained), "
+        "a killed one resumes, any other is an error (make eetg passes it)",
+    )
+    p.add_argument(
+        "--print-run-dir",
+        action="store_true",
+        help="print the run directory these options name and exit (make eetg uses it)",
+    )
     args = p.parse_args(argv)
+    run_dir = args.run_dir or default_run_dir(args.config, args.seed)
+    if args.print_run_dir:
+        print(run_dir)
+        return
     from eetg_jax import driver
 
     cfg = driver.resolve_config("eetg", args.config, args.seed, args.budget_scale, tuple(args.set))
-    run_dir = args.run_dir or f"runs/eetg-{args.config}-s{args.seed}"
+    if args.reuse:
+        found = reuse(run_dir, cfg)
+        if found == "finished":
+            print(f"{run_dir}: the finished run of this configuration, reused (nothing to train)")
+            return
+        args.resume = args.resume or found == "resume"
     check_run_dir(run_dir, args.resume, "--run-dir")
     import jax
 

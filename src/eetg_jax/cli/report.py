@@ -1,10 +1,13 @@
 """``report RUN_DIR``: one self-contained RUN_DIR/report.html (html_report.py) with a
-short clip of each cell's TG (and the run's policy), cached under RUN_DIR/report_media/."""
+short clip of each cell's TG (and the run's policy), cached under RUN_DIR/report_media/.
+Without the OpenGL library the clips need, the page is written without them and one line
+on stderr names the package that adds them."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -75,7 +78,7 @@ def render_clips(run: Path, seconds: float, width: int, height: int, every: int,
     from eetg_jax.envs.a1.env import A1Env
     from eetg_jax.envs.a1.terrain import NUM_CELLS
 
-    require_gl()  # before the compile: a missing GL library is a one-line error
+    require_gl()  # before the compile: without a GL library the page has no clips
     stages.stage("restoring the run")
     cfg, genotypes, params, net, _ = driver.grid_controllers(run)
     env = A1Env(dataclasses.replace(cfg.env, episode_seconds=seconds, backend="mjx"))
@@ -122,30 +125,37 @@ def write_report(
 ) -> dict:
     """Writes RUN_DIR/report.html; returns its path, size and what it holds."""
     from eetg_jax import html_report
+    from eetg_jax._setup import GLUnavailableError
     from eetg_jax.utils import Stages
 
     run = Path(run_dir)
     t0 = time.time()
     data = html_report.gather(run)  # a damaged run is a one-line error before any progress
     with Stages("report", enabled=progress) as stages:
-        clips, tgs, note = {}, None, "Click a cell to play its clip."
+        clips, tgs, note, no_gl = {}, None, "Click a cell to play its clip.", None
         if not video:
             note = "No clips (report --no-video)."
         elif _latest_checkpoint(run) is None:
             note = "No clips: the run has no checkpoint yet."
         else:
-            index = render_clips(run, seconds, width, height, every, stages)
-            clips = {
-                str(c): html_report.data_uri(run / "report_media" / f)
-                for c, f in enumerate(index["files"])
-            }
-            tgs = index["tgs"]
+            try:
+                index = render_clips(run, seconds, width, height, every, stages)
+            except GLUnavailableError as e:  # the page without clips, and one line saying why
+                note, no_gl = f"No clips: {e}.", str(e)
+            else:
+                clips = {
+                    str(c): html_report.data_uri(run / "report_media" / f)
+                    for c, f in enumerate(index["files"])
+                }
+                tgs = index["tgs"]
         stages.stage("writing report.html")
         text = html_report.page(data, clips, tgs, note)
         out = run / "report.html"
         tmp = run / "report.html.tmp"
         tmp.write_text(text)
         tmp.replace(out)
+    if no_gl:  # after the progress line is gone
+        print(f"report: written without clips: {no_gl}", file=sys.stderr)
     return {
         "report": str(out),
         "bytes": out.stat().st_size,
