@@ -1,17 +1,19 @@
-"""Writes the README's "Results" section from the committed files under results/, so that
-no result in the README is typed by hand (tests/test_readme.py checks it is current).
+"""Writes the results of README.md (a short headline table) and of docs/results.md (every
+committed result) from the files under results/, between the markers of each file, so
+that no result is typed by hand (tests/test_readme.py checks both are current).
 
-    python experiments/readme_results.py           # rewrite README.md's section in place
-    python experiments/readme_results.py --check   # exit 1 if README.md is out of date
+    python experiments/readme_results.py           # rewrite both generated blocks in place
+    python experiments/readme_results.py --check   # exit 1 if either is out of date
 
 Each block reads one results directory and says which card, command and budget it holds
 at; a directory that is absent is skipped. A ``NOTE.md`` in a results directory is
-provenance (how the run was made, what it lacks) and is quoted verbatim.
+provenance (how the run was made, what it lacks) and is quoted verbatim in docs/results.md.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -186,7 +188,76 @@ def _long_run(run: Path) -> list[str]:
     return out + _note(run)
 
 
+def _cells(pol: dict, tg: dict) -> str:
+    return " | ".join(f"{pol[t]:.2f} / {tg[t]:.2f}" for t in TYPES)
+
+
+def _card(device: str) -> str:
+    return "this project's 2-core CPU" if device == "cpu" else device
+
+
+def _headline_rows() -> list[str]:
+    """One row per EETG run: where it trained, its episodes, its per-type medians."""
+    rows = []
+    for name, title in (
+        ("eetg-small-s0", "`make eetg` (small preset)"),
+        ("gpu_eetg", "2 % of the paper's budget"),
+    ):
+        run = RESULTS / name
+        if not (run / "summary.json").exists():
+            continue
+        s, cfg = _json(run / "summary.json"), _json(run / "config.json")
+        ev = s.get("evaluation", {})
+        pol, tg = _medians(ev, "median_return"), ev.get("median_return_tg_only")
+        if pol and tg:
+            rows.append(
+                f"| {title}, [`results/{name}`](results/{name}) | {_card(s['device'])} | "
+                f"{s['episodes']['total']:,} of {cfg['tg_episodes'] + cfg['policy_episodes']:,} | "
+                f"{ev['replications']} | {_cells(pol, tg)} |"
+            )
+    run = RESULTS / "eetg-paper-s0"
+    log = run / "log.txt"
+    card = re.search(r" on (.+?): MAP-Elites", log.read_text()) if log.exists() else None
+    for path in sorted(run.glob("interim_evaluation*.json")):
+        ev, cfg = _json(path), _json(run / "config.json")
+        budget = cfg["tg_episodes"] + cfg["policy_episodes"]
+        at = ev["checkpoint"]
+        rows.append(
+            f"| the paper's budget, checkpoint after ARS chunk {at['chunks_done']} of "
+            f"{at['chunks_planned']}, [`results/{run.name}`](results/{run.name}) | "
+            f"{card.group(1) if card else '?'} | {ev['episodes_done']:,} of {budget:,} | "
+            f"{ev['replications']} | "
+            f"{_cells(ev['median_return'], ev['median_return_tg_only'])} |"
+        )
+    return rows
+
+
+def headline() -> str:
+    """README.md's block: the EETG runs in one table."""
+    rows = _headline_rows()
+    if not rows:
+        return "No EETG run is committed under `results/` yet."
+    return "\n".join(
+        [
+            "Median total reward per environment type over the 80 cells x R noisy "
+            "replications (the paper's protocol), **elite TG + the policy / elite TG alone**; "
+            "5 s episodes. Read from `results/` by `experiments/readme_results.py`.",
+            "",
+            "| EETG run | trained on | training episodes (of the budget) | R | slope | stairs "
+            "| uneven | beam |",
+            "|---|---|---:|---:|---:|---:|---:|---:|",
+            *rows,
+            "",
+            "At these budgets the numbers show that everything runs and learns, not a "
+            "reproduction of the paper's Table I. Table I at a common budget, the adaptation "
+            "study, sim-to-sim, throughput and each run's provenance: "
+            "[docs/results.md](docs/results.md).",
+        ]
+    )
+
+
 def section() -> str:
+    """docs/results.md's block: every committed result."""
     blocks: list[list[str]] = [
         [
             "Every number below is read from a committed file under `results/` by "
@@ -230,24 +301,35 @@ def section() -> str:
     return "\n\n".join("\n".join(b) for b in blocks if b)
 
 
-def render(readme: str) -> str:
-    if BEGIN not in readme or END not in readme:
-        raise SystemExit(f"README.md lacks the markers {BEGIN!r} ... {END!r}")
-    head, rest = readme.split(BEGIN, 1)
+def render(text: str, body: str, name: str = "README.md") -> str:
+    """``text`` with the block between its markers replaced by ``body``."""
+    if BEGIN not in text or END not in text:
+        raise SystemExit(f"{name} lacks the markers {BEGIN!r} ... {END!r}")
+    head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    return f"{head}{BEGIN}\n{section()}\n{END}{tail}"
+    return f"{head}{BEGIN}\n{body}\n{END}{tail}"
+
+
+TARGETS = {"README.md": headline, "docs/results.md": section}
+
+
+def rendered() -> dict[Path, tuple[str, str]]:
+    """path -> (its text now, its text with the generated block current)."""
+    out = {}
+    for name, body in TARGETS.items():
+        path = ROOT / name
+        old = path.read_text()
+        out[path] = (old, render(old, body(), name))
+    return out
 
 
 if __name__ == "__main__":
-    path = ROOT / "README.md"
-    old = path.read_text()
-    new = render(old)
+    stale = [p for p, (old, new) in rendered().items() if old != new]
     if "--check" in sys.argv[1:]:
-        if new != old:
-            print(
-                "README.md's results section is out of date: "
-                "run python experiments/readme_results.py"
-            )
+        if stale:
+            names = ", ".join(str(p.relative_to(ROOT)) for p in stale)
+            print(f"{names}: results out of date: run python experiments/readme_results.py")
             sys.exit(1)
     else:
-        path.write_text(new)
+        for path, (_, new) in rendered().items():
+            path.write_text(new)
