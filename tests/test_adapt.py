@@ -248,8 +248,10 @@ def test_adapt_needs_a_finished_repertoire(tmp_path):
 
 @pytest.mark.slow
 def test_cheap_study_over_a_subset_of_cells(tiny_run, tiny_rep):
-    """--cells-per-type 1: a map over 4 cells plus each elite in its own cell, 4 unseen
-    worlds; the priors and choices come from the subset."""
+    """--cells-per-type 1: a map over 4 cells plus each elite in its own cell, unseen
+    worlds in 4 other cells; the priors and choices come from the subset. 20 worlds per
+    cell and 3 trials: the 80 worlds and the trial budget of test_adapt_writes_its_files,
+    so the trial-and-error program compiles once for both (the persistent compile cache)."""
     from eetg_jax.adapt.driver import adapt
 
     types = terrain.NUM_TYPES  # one cell per type
@@ -257,12 +259,21 @@ def test_cheap_study_over_a_subset_of_cells(tiny_run, tiny_rep):
     assert cells.shape == (types,)
     assert np.array_equal(cells // terrain.NUM_VARIANTS, np.arange(types))
     assert np.array_equal(transfer.map_cells(jax.random.key(0), terrain.NUM_VARIANTS), np.arange(K))
-    s = adapt(tiny_run, trials=2, replications=1, cells_per_type=1, open_loop=False, recompute=True)
+    s = adapt(
+        tiny_run,
+        trials=3,
+        replications=1,
+        envs_per_cell=K // types,
+        cells_per_type=1,
+        open_loop=False,
+        recompute=True,
+    )
     saved = np.load(tiny_run / "transfer.npz")
     assert saved["policy"].shape == (K, types, 1) and saved["own_policy"].shape == (K, 1)
     np.testing.assert_allclose(saved["prior_own"], saved["own_policy"][:, 0], rtol=1e-6)
     assert (
-        s["envs"] == types
+        s["envs"] == K
+        and s["env_cells"] == types
         and s["map_cells"] == types
         and set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
     )
