@@ -49,14 +49,19 @@ def _fenced(text: str, lang: str) -> list[str]:
     return re.findall(rf"^```{lang}\n(.*?)^```", text, flags=re.S | re.M)
 
 
-@pytest.mark.slow  # one 80-world rollout compiled (about 20 s on the 2-core CPU)
+@pytest.mark.slow  # an 80-world rollout of 5 s: the compile of conftest's open_loop, cached
 def test_every_python_block_of_the_readme_runs(tmp_path):
+    """Each block as a user runs it, in a fresh process; the suite's compile cache is lent
+    (the README's rollout is the one the session fixtures compile)."""
     blocks = _fenced(README.read_text(), "python")
     assert blocks
+    cache = os.environ.get("EETG_COMPILE_CACHE_DIR", str(ROOT / ".cache" / "jax"))
     env = {
         **os.environ,
         "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),
         "JAX_PLATFORMS": "cpu",
+        "JAX_COMPILATION_CACHE_DIR": cache,
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
     }
     for code in blocks:
         r = subprocess.run(
