@@ -1,6 +1,6 @@
 """A simulation that produced NaN returns NaN, and each consumer says what it does with it
 (issue 11.4): the grid never takes it, ARS gives its direction no weight, CMA-ES ranks it
-worst, the evaluation counts it as a failure scored NAN_EPISODE_RETURN, the history row
+worst, the evaluation counts it as a failure scored its type's lowest return, the history row
 counts it; an old config.json naming the retired env.nan_return still loads."""
 
 import dataclasses
@@ -18,7 +18,6 @@ from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import ars, cma_es
 from eetg_jax.evaluation import (
-    NAN_EPISODE_RETURN,
     Deployment,
     nan_counts,
     per_type_medians,
@@ -61,13 +60,14 @@ def test_deployment_counts_a_nan_episode_as_a_failure(c_env):
 
 def test_medians_claims_and_table_score_nan_as_a_failure(tmp_path):
     rng = np.random.default_rng(0)
-    returns = rng.uniform(1.0, 2.0, (terrain.NUM_CELLS, 3))
+    returns = rng.uniform(-2.0, 2.0, (terrain.NUM_CELLS, 3))  # a fall can score below 0
     returns[:20, :2] = np.nan  # 40 of the 60 slope episodes failed
+    lowest = float(np.nanmin(returns[:20]))  # a failure ranks with the worst real episode
     med = per_type_medians(returns)
-    assert med["slope"] == NAN_EPISODE_RETURN and np.isfinite(list(med.values())).all()
-    np.testing.assert_array_equal(scored_returns(returns)[:20, :2], NAN_EPISODE_RETURN)
-    v = claims.type_values(returns, 0)
-    assert v.size == 60 and np.count_nonzero(v == NAN_EPISODE_RETURN) == 40
+    assert med["slope"] == lowest and np.isfinite(list(med.values())).all()
+    np.testing.assert_array_equal(scored_returns(returns)[:20, :2], lowest)
+    v = claims.type_values(returns[None], 0)
+    assert v.size == 60 and np.count_nonzero(v == lowest) == 40 + 1
     results = {
         "eetg": {
             "returns": returns,

@@ -287,7 +287,7 @@ def evaluate_run(
         "replications": reps,
         "median_return": per_type_medians(arrays["returns"]),
         "mean_return_per_cell": scored_returns(arrays["returns"]).mean(axis=1).tolist(),
-        "nan_episodes": nan_counts(arrays["returns"]),  # scored NAN_EPISODE_RETURN above
+        "nan_episodes": nan_counts(arrays["returns"]),  # scored the type floor above
     }
     out["median_distance_x"] = per_type_medians(arrays["distance_x"])
     out["fall_rate"] = per_type_means(arrays["fell"])
@@ -310,54 +310,13 @@ def evaluate_run(
     }
 
 
-def collect(
-    runs_root: Path,
-    replications: int | None = None,
-    num_devices: int | None = None,
-    status: Callable[..., None] | None = None,
-) -> dict[str, dict]:
-    """Per algorithm: returns [80, R x seeds] and the episodes of its (first) run;
-    finished runs without an evaluation are evaluated first. ``status(text, done,
-    total)`` hears of each run (a progress line)."""
-    status = status or (lambda *a, **k: None)
-    out: dict[str, dict] = {}
-    lengths: dict[str, tuple] = {}  # run -> (episode seconds, reward config as JSON)
-    runs = sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists())
-    for i, run in enumerate(runs):
-        status(f"{run.name}", i, len(runs))
-        summary = read_summary(run)
-        name = summary.get("algorithm")
-        if name not in ALGORITHMS:
-            continue
-        if not (run / "evaluation.npz").exists():
-            evaluate_run(
-                run,
-                replications,
-                num_devices=num_devices,
-                status=lambda text, run=run, i=i: status(f"{run.name}: {text}", i, len(runs)),
-            )
-        env_cfg = json.loads((run / "config.json").read_text()).get("env", {})
-        reward = json.dumps(env_cfg.get("reward", {}), sort_keys=True)
-        lengths[run.name] = (env_cfg.get("episode_seconds"), reward)
-        data = np.load(run / "evaluation.npz")
-        returns = data["returns"] if "returns" in data else data["policy"]
-        entry = out.setdefault(
-            name,
-            {
-                "returns": [],
-                "episodes": summary["episodes"],
-                "seeds": 0,
-                "devices": [],
-                "distance_x": [],
-                "fell": [],
-            },
-        )
-        entry["returns"].append(returns)
-        for k in ("distance_x", "fell"):  # evaluations written before these were kept lack them
-            entry[k].append(data[k] if k in data else np.full_like(returns, np.nan))
-        entry["seeds"] += 1
-        if summary.get("device") and summary["device"] not in entry["devices"]:
-            entry["devices"].append(summary["device"])
+def run_budget_scale(name: str, cfg) -> float:
+    """A run's Table I scale: its configured episodes over the paper's (base.PAPER_BUDGETS)."""
+    return (cfg.tg_episodes + cfg.policy_episodes) / sum(base.PAPER_BUDGETS[name])
+
+
+def _refuse_mixed(runs_root, lengths: dict, scales: dict, seeds: dict) -> None:
+    """One-line errors for runs that cannot share one Table I, naming the runs."""
     if len(set(lengths.values())) > 1:
         # Returns grow with the episode and differ by reward: a table mixing them ranks
         # algorithms by their settings, not their learning.
@@ -370,8 +329,97 @@ def collect(
             "Table I compares equal episodes: train them alike (--set env.episode_seconds=...) "
             "or put them under different --runs-root"
         )
+    ref = next(iter(scales.values()), None)
+    if ref is not None and any(abs(v / ref - 1) > BUDGET_SCALE_RTOL for v in scales.values()):
+        # Table I's ratios between algorithms hold only at one scale of all budgets.
+        runs = ", ".join(f"{r}: x{v:.3g}" for r, v in scales.items())
+        raise ValueError(
+            f"runs under {runs_root} differ in budget scale (episodes over Table I's: {runs}); "
+            "train them with one --budget-scale or put them under different --runs-root"
+        )
+    for (name, seed), runs in seeds.items():
+        if len(runs) > 1:
+            raise ValueError(
+                f"runs {', '.join(runs)} are all {name} seed {seed}: a seed counts once; "
+                "remove the duplicates or give them other --seed values"
+            )
+
+
+BUDGET_SCALE_RTOL = 0.02  # configured budgets round to whole ME batches / ARS iterations
+
+
+def collect(
+    runs_root: Path,
+    replications: int | None = None,
+    num_devices: int | None = None,
+    status: Callable[..., None] | None = None,
+) -> dict[str, dict]:
+    """Per algorithm: returns [80, R x seeds], ``seed_returns`` [seeds, 80, R] (seeds
+    keyed by cfg.seed, in order), ``seed_ids``, the episodes of its first run and
+    ``max_episode_return``; finished runs without an evaluation are evaluated first.
+    Runs of different episode length, reward or budget scale, or two runs of one
+    algorithm and seed, are refused. ``status(text, done, total)`` hears of each run."""
+    status = status or (lambda *a, **k: None)
+    out: dict[str, dict] = {}
+    lengths: dict[str, tuple] = {}  # run -> (episode seconds, reward config as JSON)
+    scales: dict[str, float] = {}
+    seeds: dict[tuple, list[str]] = {}
+    runs = sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists())
+    for i, run in enumerate(runs):
+        status(f"{run.name}", i, len(runs))
+        summary = read_summary(run)
+        name = summary.get("algorithm")
+        if name not in ALGORITHMS:
+            continue
+        env_cfg = json.loads((run / "config.json").read_text()).get("env", {})
+        reward = json.dumps(env_cfg.get("reward", {}), sort_keys=True)
+        lengths[run.name] = (env_cfg.get("episode_seconds"), reward)
+        _, cfg = load_run_config(run)
+        scales[run.name] = run_budget_scale(name, cfg)
+        seeds.setdefault((name, cfg.seed), []).append(run.name)
+        _refuse_mixed(runs_root, lengths, scales, seeds)  # before any evaluation is spent
+        if not (run / "evaluation.npz").exists():
+            evaluate_run(
+                run,
+                replications,
+                num_devices=num_devices,
+                status=lambda text, run=run, i=i: status(f"{run.name}: {text}", i, len(runs)),
+            )
+        data = np.load(run / "evaluation.npz")
+        returns = data["returns"] if "returns" in data else data["policy"]
+        entry = out.setdefault(
+            name,
+            {
+                "returns": [],
+                "episodes": summary["episodes"],
+                "seeds": 0,
+                "seed_ids": [],
+                "devices": [],
+                "distance_x": [],
+                "fell": [],
+                "max_episode_return": cfg.env.max_episode_reward(),
+            },
+        )
+        if entry["returns"] and returns.shape != entry["returns"][0].shape:
+            raise ValueError(
+                f"{run.name}: evaluation has {returns.shape[1]} replications, the other {name} "
+                f"seeds {entry['returns'][0].shape[1]}; re-evaluate them alike "
+                "(evaluate --replications N)"
+            )
+        entry["returns"].append(returns)
+        entry["seed_ids"].append(int(cfg.seed))
+        for k in ("distance_x", "fell"):  # evaluations written before these were kept lack them
+            entry[k].append(data[k] if k in data else np.full_like(returns, np.nan))
+        entry["seeds"] += 1
+        if summary.get("device") and summary["device"] not in entry["devices"]:
+            entry["devices"].append(summary["device"])
     return {
-        k: {**v, **{a: np.concatenate(v[a], axis=1) for a in ("returns", "distance_x", "fell")}}
+        k: {
+            **v,
+            "seed_returns": np.stack([v["returns"][j] for j in np.argsort(v["seed_ids"])]),
+            "seed_ids": sorted(v["seed_ids"]),
+            **{a: np.concatenate(v[a], axis=1) for a in ("returns", "distance_x", "fell")},
+        }
         for k, v in out.items()
     }
 

@@ -5,8 +5,11 @@ A NaN episode (the simulation diverged, ``rollout.RolloutResult.nan``) is a fail
 return stays NaN in the arrays (evaluation.npz also keeps a ``nan`` flag), it counts as a
 fall (``fell`` = 1) that walked 0 m, and wherever returns are ranked or averaged (the
 per-type medians of Table I, the claims' bootstrap, box plots, per-cell means) it scores
-``NAN_EPISODE_RETURN`` = 0: it earned nothing. The number of NaN episodes is reported
-beside the medians (evaluation.json, summary.json), never averaged in silently.
+the lowest finite return observed on its environment type (``type_floor``; over every
+algorithm where a table compares several): a failure ranks with the worst real episode,
+not at 0, which a fall can undercut since returns can be negative. The number of NaN
+episodes is reported beside the medians (evaluation.json, summary.json), never averaged
+in silently.
 """
 
 from __future__ import annotations
@@ -22,13 +25,25 @@ from eetg_jax import scoring, sharding
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 
-NAN_EPISODE_RETURN = 0.0  # what a NaN episode scores where returns are ranked or averaged
+def type_floor(*returns) -> np.ndarray:
+    """[4] the lowest finite return of each type over the given arrays [80, K] (0 for a
+    type with no finite episode: nothing to rank it against)."""
+    out = np.zeros(terrain.NUM_TYPES)
+    for t in range(terrain.NUM_TYPES):
+        rows = slice(t * terrain.NUM_VARIANTS, (t + 1) * terrain.NUM_VARIANTS)
+        v = np.concatenate([np.asarray(r, float)[rows].ravel() for r in returns])
+        v = v[np.isfinite(v)]
+        out[t] = v.min() if v.size else 0.0
+    return out
 
 
-def scored_returns(returns) -> np.ndarray:
-    """Returns with each NaN episode (a failure) scored NAN_EPISODE_RETURN."""
-    r = np.asarray(returns)
-    return np.where(np.isnan(r), NAN_EPISODE_RETURN, r)
+def scored_returns(returns, floor=None) -> np.ndarray:
+    """Returns [80, K] with each NaN episode (a failure) scored its type's ``floor`` [4]
+    (default: type_floor of these returns)."""
+    r = np.asarray(returns, float)
+    floor = type_floor(r) if floor is None else np.asarray(floor, float)
+    per_cell = np.repeat(floor, terrain.NUM_VARIANTS).reshape((-1,) + (1,) * (r.ndim - 1))
+    return np.where(np.isnan(r), per_cell, r)
 
 
 def nan_counts(returns) -> dict[str, int]:
@@ -110,10 +125,10 @@ class Deployment:
         return arrays if extras else arrays["returns"]
 
 
-def per_type_medians(returns: np.ndarray) -> dict[str, float]:
+def per_type_medians(returns: np.ndarray, floor=None) -> dict[str, float]:
     """Median total reward per environment type over its 20 cells x R replications; a
-    NaN episode scores NAN_EPISODE_RETURN (see the module docstring)."""
-    r = scored_returns(returns).reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS, -1)
+    NaN episode scores its type's floor (scored_returns; see the module docstring)."""
+    r = scored_returns(returns, floor).reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS, -1)
     return {name: float(np.median(r[i])) for i, name in enumerate(terrain.ENV_TYPES)}
 
 

@@ -12,7 +12,7 @@ from eetg_jax import plots
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1 import terrain
-from eetg_jax.evaluation import NAN_EPISODE_RETURN, per_type_medians, scored_returns
+from eetg_jax.evaluation import per_type_medians, scored_returns, type_floor
 from eetg_jax.run_io import POLICY_OPTIMISATION
 
 
@@ -69,11 +69,12 @@ def write_table(
         "| Algorithm | TG Opt. | Policy Opt. | Total | " + " | ".join(types + extra) + " |",
         "|" + "---|" * (4 + len(types) + len(extra)),
     ]
+    floor = _table_floor(results)
     for name, algo in ALGORITHMS.items():
         if name not in results:
             continue
         ep = results[name]["episodes"]
-        med = per_type_medians(results[name]["returns"])
+        med = per_type_medians(results[name]["returns"], floor)
         vals = [ep["tg_optimisation"], ep["policy_optimisation"], ep["total"]]
         cols = [med[t] for t in types]
         if reeval:
@@ -91,12 +92,20 @@ def write_table(
     nan = {n: int(np.isnan(r["returns"]).sum()) for n, r in results.items() if n in ALGORITHMS}
     if any(nan.values()):  # failures, scored in the medians above: said, not hidden
         md.append(
-            "\nNaN episodes (the simulation diverged; each counted as a failure with return "
-            f"{NAN_EPISODE_RETURN:g}): "
+            "\nNaN episodes (the simulation diverged; each counted as a failure with the "
+            "lowest return of its type in this table, "
+            + ", ".join(f"{t} {f:.2f}" for t, f in zip(types, floor, strict=True))
+            + "): "
             + ", ".join(f"{ALGORITHMS[n].label} {k}" for n, k in nan.items() if k)
         )
     (out_dir / "table1.csv").write_text("\n".join(lines) + "\n")
     (out_dir / "table1.md").write_text("\n".join(md) + "\n")
+
+
+def _table_floor(results: dict[str, dict]) -> np.ndarray:
+    """What a NaN episode scores per type: the lowest return of the type over every
+    algorithm of the table (evaluation.type_floor)."""
+    return type_floor(*(r["returns"] for n, r in results.items() if n in ALGORITHMS))
 
 
 def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str) -> None:
@@ -108,9 +117,10 @@ def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str)
         1, terrain.NUM_TYPES, figsize=(3.2 * terrain.NUM_TYPES, 3.6), sharey=True
     )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    floor = _table_floor(results)
     for t, ax in enumerate(axes):
         rows = slice(t * terrain.NUM_VARIANTS, (t + 1) * terrain.NUM_VARIANTS)
-        data = [scored_returns(results[n]["returns"][rows]).ravel() for n in names]
+        data = [scored_returns(results[n]["returns"], floor)[rows].ravel() for n in names]
         if data:
             box = ax.boxplot(data, patch_artist=True, showfliers=False)
             # colors is the whole colour cycle (10 by default), longer than the boxes.
@@ -127,19 +137,36 @@ def box_plot(results: dict[str, dict], names: list[str], path: Path, title: str)
     plt.close(fig)
 
 
+def _seed_returns(results: dict[str, dict]) -> dict[str, np.ndarray]:
+    """Per algorithm returns [seeds, 80, R] (driver.collect's ``seed_returns``; a result
+    without it is one seed)."""
+    return {
+        n: np.asarray(r["seed_returns"] if "seed_returns" in r else np.asarray(r["returns"])[None])
+        for n, r in results.items()
+        if n in ALGORITHMS
+    }
+
+
 def write_claims(results: dict[str, dict], out_dir: Path) -> str:
-    """results/claims.{md,json}: the paper's four Table I claims decided from these runs
-    (claims.py), with the budget scale and card they hold at. Returns the markdown."""
+    """results/claims.{md,json}: the paper's four Table I claims decided over seeds
+    (claims.py), the IQM per type with its interval, the budget scale and the card.
+    Returns the markdown."""
     import json
 
     from eetg_jax import claims
 
-    returns = {n: r["returns"] for n, r in results.items()}
-    episodes = {n: int(r["episodes"]["total"]) for n, r in results.items()}
-    seeds = {n: int(r.get("seeds", 1)) for n, r in results.items()}
+    returns = _seed_returns(results)
+    episodes = {n: int(r["episodes"]["total"]) for n, r in results.items() if n in ALGORITHMS}
+    seeds = {n: int(r.shape[0]) for n, r in returns.items()}
     devices = sorted({d for r in results.values() for d in r.get("devices", [])})
-    decided = claims.decide(returns, episodes)
-    md = claims.to_markdown(decided, episodes, seeds, ", ".join(devices) or None)
+    max_return = {float(r["max_episode_return"]) for r in results.values() if "max_episode_return" in r}
+    if len(max_return) > 1:
+        raise ValueError(f"runs differ in their maximum episode return: {sorted(max_return)}")
+    if not max_return:
+        raise ValueError("results carry no max_episode_return (driver.collect sets it)")
+    decided = claims.decide(returns, episodes, max_return.pop())
+    iqms = claims.iqm_table(returns)
+    md = claims.to_markdown(decided, episodes, seeds, ", ".join(devices) or None, iqms)
     (out_dir / "claims.md").write_text(md)
     (out_dir / "claims.json").write_text(
         json.dumps(
@@ -148,12 +175,41 @@ def write_claims(results: dict[str, dict], out_dir: Path) -> str:
                 "devices": devices,
                 "seeds": seeds,
                 "episodes": episodes,
+                "min_seeds": claims.MIN_SEEDS,
                 "claims": [dataclasses.asdict(c) for c in decided],
+                "iqm": {n: {t: list(v) for t, v in row.items()} for n, row in iqms.items()},
             },
             indent=2,
         )
     )
     return md
+
+
+def profile_figure(results: dict[str, dict], path: Path, num_taus: int = 60) -> None:
+    """results/fig_profiles.png: per type, the fraction of episodes with a return above
+    tau for each algorithm (rliable's performance profile), with 95 % two-level bootstrap
+    bands (seeds, then cells)."""
+    import matplotlib.pyplot as plt
+
+    from eetg_jax import claims
+
+    returns = _seed_returns(results)
+    floor = claims.type_floor(returns)
+    fig, axes = plt.subplots(1, terrain.NUM_TYPES, figsize=(3.6 * terrain.NUM_TYPES, 3.4))
+    for t, ax in enumerate(axes):
+        vals = {n: claims.type_values(r, t, floor[t]) for n, r in returns.items()}
+        every = np.concatenate([v.ravel() for v in vals.values()])
+        taus = np.linspace(every.min(), every.max(), num_taus)
+        for n, v in vals.items():
+            point, lo, hi = claims.performance_profile(v, taus, seed=t)
+            (line,) = ax.plot(taus, point, label=ALGORITHMS[n].label)
+            ax.fill_between(taus, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set(title=terrain.ENV_TYPES[t], xlabel="return threshold tau", ylim=(0, 1.02))
+    axes[0].set_ylabel("fraction of episodes > tau")
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def walk_figure(results: dict[str, dict], path: Path) -> None:

@@ -13,9 +13,13 @@ def main(argv):
         description=(
             "Evaluate every finished run under --runs-root lacking an evaluation, then write "
             "results/table1.{md,csv}, results/claims.{md,json} "
-            "(the paper's four claims decided from the numbers), "
-            "results/fig3.png, results/fig4.png and results/fig_walk.png "
-            "(distance walked and fall rate per cell under evaluation, per algorithm)."
+            "(the paper's four claims decided over seeds: a comparison needs >= 3 seeds "
+            "a side; interquartile means with intervals), "
+            "results/fig3.png, results/fig4.png, results/fig_profiles.png (fraction of "
+            "episodes above a return, per algorithm and type, with bootstrap bands) and "
+            "results/fig_walk.png (distance walked and fall rate per cell under evaluation, "
+            "per algorithm). Runs of different episode length, reward or budget scale, and "
+            "two runs of one algorithm and seed, are refused."
         ),
     )
     p.add_argument("--runs-root", default="runs")
@@ -60,6 +64,7 @@ def main(argv):
     report.write_table(results, out, reeval)
     report.box_plot(results, MAIN, out / "fig3.png", "EETG and baselines (Fig. 3)")
     report.box_plot(results, ABLATION, out / "fig4.png", "EETG ablations (Fig. 4)")
+    report.profile_figure(results, out / "fig_profiles.png")
     report.walk_figure(results, out / "fig_walk.png")
     print((out / "table1.md").read_text())
     print(report.write_claims(results, out))
