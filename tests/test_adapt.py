@@ -88,7 +88,7 @@ def test_ite_beats_random_on_simulated_returns():
     true = _smooth_returns(g, jax.random.key(1), n)  # [n, K]
     prior = true.mean(axis=0)  # the prior knows the average environment, not this one
     _, p = _params(prior, amplitude=float(jnp.std(true - prior)), noise=0.05, floor=0.0)
-    cfg = ite.ITEConfig(max_trials=10, alpha=1.0)  # never stop early: compare full curves
+    cfg = ite.ITEConfig(max_trials=10, alpha=10.0)  # never stop early: compare full curves
     keys = jax.random.split(jax.random.key(2), n)
     run = jax.jit(
         jax.vmap(lambda k, t: ite.ite_run(k, p, lambda kk, c: t[c], cfg)[1]["best_return"])
@@ -99,6 +99,120 @@ def test_ite_beats_random_on_simulated_returns():
     gap_rand = np.asarray(jnp.mean(oracle - rand(keys, true), axis=0))
     assert np.all(np.diff(gap_ite) <= 1e-6)  # best-so-far never gets worse
     assert gap_ite[2] < gap_rand[2] and gap_ite[4] < gap_rand[4]
+
+
+def test_no_elite_is_tried_twice():
+    """In a committed run 57 % of the trials re-ran an elite already tried (argmax UCB
+    over all candidates): tried candidates are masked."""
+    g = tg.random_genotypes(jax.random.key(0), K)
+    true = _smooth_returns(g, jax.random.key(1), 8)
+    _, p = _params(true.mean(axis=0), amplitude=1.0, noise=0.05, floor=0.0)
+    cfg = ite.ITEConfig(max_trials=10, alpha=10.0)  # runs all 10
+    run = jax.vmap(lambda k, t: ite.ite_run(k, p, lambda kk, c: t[c], cfg)[1])
+    m = run(jax.random.split(jax.random.key(2), 8), true)
+    assert np.asarray(m["tried"]).all()
+    for cands in np.asarray(m["candidate"]):
+        assert len(set(cands.tolist())) == 10
+    # a single valid elite: tried once, then the search has nothing left and stops
+    valid = np.zeros(K, bool)
+    valid[4] = True
+    _, p1 = _params(jnp.zeros(K), valid=valid)
+    state, m1 = ite.ite_run(jax.random.key(0), p1, lambda k, c: jnp.float32(1.0), cfg)
+    assert np.asarray(m1["tried"]).tolist() == [True] + [False] * 9
+    assert int(state.num_trials) == 1 and bool(state.stopped)
+
+
+def test_the_stopping_rule_stops_above_the_floor():
+    """Stop once best - floor >= alpha (max posterior mean - floor): with all returns
+    negative, alpha still reads as a fraction (unshifted, -1 >= 0.9 x -1 never holds)."""
+    prior = jnp.linspace(-4.0, -1.0, K)  # candidate K - 1 is expected best, at -1
+    _, p = _params(prior, amplitude=0.5, noise=0.05, floor=-5.0)
+    cfg = ite.ITEConfig(max_trials=10, alpha=0.9, kappa=0.0)
+
+    def as_expected(k, c):
+        return prior[c]
+
+    state, m = ite.ite_run(jax.random.key(0), p, as_expected, cfg)
+    assert int(m["candidate"][0]) == K - 1 and int(state.num_trials) == 1 and bool(state.stopped)
+    # the expected best fails (floor): the posterior drops, the search goes on
+    state, m = ite.ite_run(
+        jax.random.key(0), p, lambda k, c: jnp.where(c == K - 1, -5.0, prior[c]), cfg
+    )
+    assert int(state.num_trials) >= 2
+    # the rule itself: best 3.5 above the floor, the top mean 4 above it
+    s = ite.ite_init(p, cfg).replace(best_return=jnp.float32(-1.5), num_trials=jnp.int32(1))
+    assert bool(ite.should_stop(s, p, cfg.__class__(alpha=0.85))) is True
+    assert bool(ite.should_stop(s, p, cfg.__class__(alpha=0.9))) is False
+
+
+def _matern52(x1, x2, amplitude, scale):
+    r = np.linalg.norm(x1[:, None] - x2[None], axis=-1) / scale
+    return amplitude**2 * (1 + np.sqrt(5) * r + 5 * r**2 / 3) * np.exp(-np.sqrt(5) * r)
+
+
+def test_gp_posterior_equals_the_closed_form():
+    """GP regression on the residual y - prior (Rasmussen & Williams, Eq. 2.23-2.24):
+    mean = prior + K*x (Kxx + s^2 I)^-1 (y - prior_x), var = a^2 - diag(K*x (..)^-1 Kx*)."""
+    amp, noise, scale = 1.3, 0.2, 0.5
+    prior = np.linspace(0.0, 2.0, K).astype(np.float32)
+    g, p = _params(prior, amplitude=amp, noise=noise)
+    cfg = ite.ITEConfig(max_trials=6, lengthscale=scale)
+    tried = jnp.array([3, 40, 77, -1, -1, -1], jnp.int32)
+    obs = jnp.array([1.5, -0.5, 2.5, 0.0, 0.0, 0.0], jnp.float32)
+    mean, std = ite.posterior(tried, obs, p, cfg)
+    f = np.asarray(p.features, np.float64)
+    seen = [3, 40, 77]
+    kxx = _matern52(f[seen], f[seen], amp, scale) + noise**2 * np.eye(3)
+    ksx = _matern52(f, f[seen], amp, scale)
+    resid = np.asarray(obs[:3], np.float64) - prior[seen]
+    ref_mean = prior + ksx @ np.linalg.solve(kxx, resid)
+    ref_var = amp**2 - np.einsum("ij,ji->i", ksx, np.linalg.solve(kxx, ksx.T))
+    np.testing.assert_allclose(np.asarray(mean), ref_mean, atol=2e-4)
+    # the variance is a^2 minus a near-equal term: float32 keeps it to ~1e-3 of a^2
+    np.testing.assert_allclose(np.asarray(std) ** 2, ref_var, atol=1e-3 * amp**2)
+
+
+def _table_study(m=48, seed=0):
+    """Returns of every elite in m worlds (a table as transfer.world_returns gives),
+    12 worlds per type, and everything the comparison needs."""
+    rng = np.random.default_rng(seed)
+    g = tg.random_genotypes(jax.random.key(seed), K)
+    table = np.asarray(_smooth_returns(g, jax.random.key(seed + 1), m)) + 1.0
+    table[0, 5] = np.nan  # a failed episode counts as the floor
+    cells = np.repeat(np.arange(terrain.NUM_TYPES) * terrain.NUM_VARIANTS, m // terrain.NUM_TYPES)
+    _, p = _params(table.mean(axis=0), amplitude=1.0, noise=0.05, floor=0.0)
+    choices = np.stack(
+        [cells, rng.integers(0, K, m), np.full(m, int(np.nanargmax(table.mean(0))))]
+    ).astype(np.int32)
+    return table, cells, p, choices
+
+
+def test_percent_of_the_hindsight_oracle_is_at_most_100():
+    table, cells, p, choices = _table_study()
+    cfg = ite.ITEConfig(max_trials=10)
+    out = compare.make_adaptation(cfg)(jax.random.key(0), p, jnp.asarray(table), choices)
+    res = {k: np.asarray(v) for k, v in out.items()}
+    assert np.all(res["ite"] <= res["hindsight"][:, None] + 1e-6)
+    assert np.all(res["random"] <= res["hindsight"][:, None] + 1e-6)
+    np.testing.assert_allclose(res["hindsight"], np.nanmax(table, axis=1), rtol=1e-6)
+    pct = compare.percent_of_oracle(cells // terrain.NUM_VARIANTS, res, num_resamples=200)
+    for row in pct.values():
+        for method in compare.METHODS:
+            point, lo, hi = row[method]
+            assert point.shape == (10,) and np.all(point <= 100 + 1e-6)
+            assert np.all(hi <= 100 + 1e-6) and np.all(lo <= point + 1e-6)
+    g = compare.goal(pct)
+    assert g["met"] in (True, False) and isinstance(g["reasons"], list)
+    assert compare.goal({t: {"ite": (np.ones(3),) * 3} for t in pct})["met"] is None
+
+
+def test_gp_noise_is_measured_from_three_replications():
+    rng = np.random.default_rng(0)
+    t = rng.normal(0.0, 0.7, (K, 4, 5)) + np.arange(4)[None, :, None]
+    amp, noise, floor = transfer.gp_scales(t, np.zeros(K), np.ones(K, bool))
+    assert noise == pytest.approx(0.7, rel=0.1) and floor == pytest.approx(t.min())
+    with pytest.raises(ValueError, match=r"1 replication\(s\).*allowed >= 3"):
+        transfer.gp_scales(t[..., :1], np.zeros(K), np.ones(K, bool))
 
 
 def test_priors_and_fixed_choices_from_a_map():
@@ -112,7 +226,7 @@ def test_priors_and_fixed_choices_from_a_map():
     assert transfer.prior_mean(t, "type")[3] == pytest.approx(((v - 1) * 5 + 10) / v)
     cells = np.array([0, 25, 79])
     ch = compare.fixed_choices(t, np.ones(K, bool), cells)
-    assert ch["oracle"].tolist() == [0, 25, 79] and ch["type_oracle"][0] == 3
+    assert ch["cell_elite"].tolist() == [0, 25, 79] and ch["type_oracle"][0] == 3
     assert ch["best_average"][0] == 3
     with pytest.raises(ValueError, match="unknown prior"):
         transfer.prior_mean(t, "nearest")
@@ -183,7 +297,7 @@ def _fake_map(rep, path):
     command then reuses it, and only the trial-and-error episodes run."""
     rng = np.random.default_rng(0)
     f = np.nan_to_num(rep.fitness, nan=0.0)
-    t = (f[:, None] + rng.normal(0, 0.3, (K, K)))[..., None].astype(np.float32)
+    t = (f[:, None, None] + rng.normal(0, 0.3, (K, K, 3))).astype(np.float32)
     np.savez(
         path / "transfer.npz",
         policy=t,
@@ -200,16 +314,20 @@ def test_adapt_writes_its_files(tiny_run, tiny_rep):
     from eetg_jax.adapt.driver import adapt
 
     _fake_map(tiny_rep[0], tiny_run)
-    s = adapt(tiny_run, trials=3, replications=1)
+    s = adapt(tiny_run, trials=3, replications=3)
     for name in ("adaptation.md", "adaptation.csv", "adaptation.png", "adaptation.json"):
         assert (tiny_run / name).exists()
-    assert set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
+    assert set(s["pct_of_hindsight"]) == set(terrain.ENV_TYPES)
     res = np.load(tiny_run / "adaptation.npz")
     assert res["ite"].shape == (K, 3) and np.all(np.isfinite(res["ite"]))
     assert np.all(np.diff(res["ite"], axis=1) >= 0)
+    assert np.all(res["ite"] <= res["hindsight"][:, None]) and res["world_returns"].shape == (K, K)
     # the first trial is the candidate with the highest prior upper bound, the same everywhere
     assert len(set(res["ite_candidate"][:, 0].tolist())) == 1
-    assert "% of the cell oracle" in (tiny_run / "adaptation.md").read_text()
+    md = (tiny_run / "adaptation.md").read_text()
+    assert "% of the hindsight oracle" in md and "k=3" in md and "not measured" in md
+    assert s["gp"]["noise"] == pytest.approx(np.sqrt(np.mean(np.var(
+        np.load(tiny_run / "transfer.npz")["policy"], axis=-1, ddof=1))), rel=1e-3)
 
 
 def _cli(*args):
@@ -225,7 +343,8 @@ def _cli(*args):
     "args, message",
     [
         (["--trials", "0"], "argument --trials: 0 out of range; allowed: 1.."),
-        (["--replications", "-1"], "argument --replications: -1 out of range; allowed: 1.."),
+        (["--replications", "-1"], "argument --replications: -1 out of range; allowed: 3.."),
+        (["--replications", "1"], "argument --replications: 1 out of range; allowed: 3.."),
         (["--prior", "nearest"], "invalid choice"),
         (["--bogus"], "unrecognized arguments"),
     ],
@@ -257,13 +376,13 @@ def test_cheap_study_over_a_subset_of_cells(tiny_run, tiny_rep):
     assert cells.shape == (types,)
     assert np.array_equal(cells // terrain.NUM_VARIANTS, np.arange(types))
     assert np.array_equal(transfer.map_cells(jax.random.key(0), terrain.NUM_VARIANTS), np.arange(K))
-    s = adapt(tiny_run, trials=2, replications=1, cells_per_type=1, open_loop=False, recompute=True)
+    s = adapt(tiny_run, trials=2, replications=3, cells_per_type=1, open_loop=False, recompute=True)
     saved = np.load(tiny_run / "transfer.npz")
-    assert saved["policy"].shape == (K, types, 1) and saved["own_policy"].shape == (K, 1)
-    np.testing.assert_allclose(saved["prior_own"], saved["own_policy"][:, 0], rtol=1e-6)
+    assert saved["policy"].shape == (K, types, 3) and saved["own_policy"].shape == (K, 3)
+    np.testing.assert_allclose(saved["prior_own"], saved["own_policy"].mean(axis=1), rtol=1e-5)
     assert (
         s["envs"] == types
         and s["map_cells"] == types
-        and set(s["pct_of_oracle"]) == set(terrain.ENV_TYPES)
+        and set(s["pct_of_hindsight"]) == set(terrain.ENV_TYPES)
     )
     assert f"in {types} random cells" in (tiny_run / "adaptation.md").read_text()

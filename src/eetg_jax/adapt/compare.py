@@ -1,18 +1,22 @@
 """Trial and error on unseen environments, against the choices that know more or less.
 
 An unseen environment is a cell drawn with the evaluation noise on its parameter and a
-fresh terrain key; the searcher is not told the cell. On the same environments:
+fresh terrain key; the searcher is not told the cell. Every elite is played once in
+every unseen world (transfer.world_returns): an episode is deterministic given its world,
+so that table holds what any trial there returns, and every method below reads it:
 
-* ``oracle``: the cell's own elite (the paper's deployment assumption);
+* ``hindsight``: the best elite of the map on that world (the true oracle: no method
+  that picks among the elites can beat it, so every % of it is <= 100);
+* ``cell_elite``: the world's cell's own elite (the paper's deployment assumption);
 * ``type_oracle``: knows the type, takes the elite best on average over its cells;
-* ``best_average``: the one elite best on average over all 80 cells;
-* ``random``: distinct random elites, the best after k trials;
-* ``ite``: GP-UCB trial and error (ite.py), the best after k trials.
+* ``best_average``: the one elite best on average over all the map's cells;
+* ``random``: distinct random elites, the best within k trials;
+* ``ite``: GP-UCB trial and error (ite.py), the best within k trials.
+
+Trials are distinct episodes: neither search runs an elite twice in one world.
 """
 
 from __future__ import annotations
-
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -20,11 +24,15 @@ import numpy as np
 
 from eetg_jax import rollout as R
 from eetg_jax.adapt import ite
-from eetg_jax.adapt.transfer import Player, mean_map
+from eetg_jax.adapt.transfer import mean_map
 from eetg_jax.envs.a1 import terrain
 
-FIXED = ("oracle", "type_oracle", "best_average")
+FIXED = ("cell_elite", "type_oracle", "best_average")
 SEARCHES = ("ite", "random")
+METHODS = SEARCHES + FIXED
+GOAL_PCT = 90.0
+GOAL_TRIALS = 5
+LEVEL = 0.95
 
 
 def unseen_envs(key, envs_per_cell: int, cells=None):
@@ -40,29 +48,6 @@ def unseen_envs(key, envs_per_cell: int, cells=None):
     return cells, (tasks, keys)
 
 
-def make_trial_fn(player: Player, genotypes, policy_params: Any = None):
-    """``trial(key, env, candidate) -> return``: one episode of elite ``candidate`` in one
-    world ``env = (task, terrain key)``. The nominal cell handed to the env is the
-    candidate's own (EETG's observation does not read it), never the true one."""
-    ro = player.rollout(policy_params is not None)
-    genotypes = jnp.asarray(genotypes, jnp.float32)
-    extra = () if policy_params is None else (policy_params,)
-
-    def trial(key, env, candidate):
-        del key  # the world is fixed by env: trying the same elite twice gives its return again
-        task, tkey = env
-
-        def one(a):
-            return jnp.asarray(a)[None]
-
-        res = ro(
-            genotypes[candidate][None], jax.tree.map(one, task), tkey[None], one(candidate), *extra
-        )
-        return res.ret[0]  # NaN for a failed simulation
-
-    return trial
-
-
 def fixed_choices(
     t: np.ndarray, valid: np.ndarray, cells: np.ndarray, map_cells=None
 ) -> dict[str, np.ndarray]:
@@ -75,68 +60,120 @@ def fixed_choices(
     by_type = np.stack([m[:, col_type == k].mean(axis=1) for k in range(terrain.NUM_TYPES)], axis=1)
     types = cells // v
     return {
-        "oracle": cells.astype(np.int32),
+        "cell_elite": cells.astype(np.int32),
         "type_oracle": np.argmax(by_type, axis=0)[types].astype(np.int32),
         "best_average": np.full(cells.shape, np.argmax(m.mean(axis=1)), np.int32),
     }
 
 
-def make_adaptation(trial_fn, config: ite.ITEConfig):
-    """Jitted ``adaptation(key, params, envs, choices [3, M]) -> dict`` over M worlds:
-    "ite" [M, N] best after k trials (plus "ite_tried" [M, N], "ite_candidate"),
-    "random" [M, N], and the fixed baselines' returns [M] (NaN -> floor)."""
+def make_adaptation(config: ite.ITEConfig):
+    """Jitted ``adaptation(key, params, table [M, K], choices [3, M]) -> dict`` over M
+    worlds, ``table`` = transfer.world_returns: "ite" [M, N] best within k trials (plus
+    "ite_tried" [M, N], "ite_candidate"), "random" [M, N], the fixed baselines' returns
+    [M] and "hindsight" [M] (NaN -> floor everywhere)."""
 
-    def one_env(key, params, env, choices):
-        k_ite, k_rand, k_fix = jax.random.split(key, 3)
+    def one_env(key, params, row, choices):
+        k_ite, k_rand = jax.random.split(key)
+        row = jnp.where(jnp.isfinite(row), row, params.floor)
 
-        def fn(k, c):
-            return trial_fn(k, env, c)
+        def fn(_, c):
+            return row[c]  # the world's episode of elite c
 
-        state, m = ite.ite_run(k_ite, params, fn, config)
+        _, m = ite.ite_run(k_ite, params, fn, config)
         rand, _ = ite.random_run(k_rand, params, fn, config.max_trials)
-        fixed = jax.vmap(fn)(jax.random.split(k_fix, len(FIXED)), choices)
-        fixed = jnp.where(jnp.isfinite(fixed), fixed, params.floor)
         out = {
             "ite": m["best_return"],
             "ite_tried": m["tried"],
             "ite_candidate": m["candidate"],
             "random": rand,
+            "hindsight": jnp.max(jnp.where(params.valid, row, -jnp.inf)),
         }
-        return {**out, **{name: fixed[i] for i, name in enumerate(FIXED)}}
+        return {**out, **{name: row[choices[i]] for i, name in enumerate(FIXED)}}
 
-    def adaptation(key, params, envs, choices):
-        n = choices.shape[1]
+    def adaptation(key, params, table, choices):
+        n = table.shape[0]
         return jax.vmap(one_env, in_axes=(0, None, 0, 1))(
-            jax.random.split(key, n), params, envs, choices
+            jax.random.split(key, n), params, table, choices
         )
 
     return jax.jit(adaptation)
 
 
-def percent_of_oracle(
-    types: np.ndarray, results: dict[str, np.ndarray]
-) -> dict[str, dict[str, np.ndarray]]:
-    """Per type: 100 x median(method) / median(oracle); a search gives one value per k.
+def curves(results: dict[str, np.ndarray], num_trials: int) -> dict[str, np.ndarray]:
+    """Every method as [M, N]: the best within k trials (a fixed choice: the same at
+    every k)."""
+    out = {m: np.asarray(results[m], float) for m in SEARCHES}
+    for m in FIXED:
+        out[m] = np.repeat(np.asarray(results[m], float)[:, None], num_trials, axis=1)
+    return out
 
-    NaN where the oracle's median is not positive (a ratio would mean nothing)."""
+
+def _pct(values: np.ndarray, oracle: np.ndarray) -> np.ndarray:
+    """100 x median(values) / median(oracle) over the worlds axis (-2 of values [.., M,
+    N], -1 of oracle [.., M]); NaN where the oracle's median is not positive."""
+    ref = np.median(oracle, axis=-1)[..., None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(ref > 0, 100.0 * np.median(values, axis=-2) / ref, np.nan)
+
+
+def percent_of_oracle(
+    types: np.ndarray,
+    results: dict[str, np.ndarray],
+    num_resamples: int = 2000,
+    seed: int = 0,
+) -> dict[str, dict]:
+    """Per type and method: 100 x median(method) / median(hindsight) after k = 1..N
+    trials, (point [N], lower [N], upper [N]) with a bootstrap over the type's worlds
+    (the same draws for every method, so their intervals pair), plus the bootstrap draws
+    [B, N] per method ("draws") for difference intervals."""
+    n = np.asarray(results["ite"]).shape[1]
+    cur = curves(results, n)
+    hind = np.asarray(results["hindsight"], float)
+    rng = np.random.default_rng(seed)
     out = {}
     for k, name in enumerate(terrain.ENV_TYPES):
-        sel = types == k
-        ref = float(np.median(results["oracle"][sel]))
-        row = {}
-        for method in SEARCHES + FIXED:
-            med = np.median(results[method][sel], axis=0)
-            row[method] = (
-                np.where(ref > 0, 100.0 * med / ref, np.nan)
-                if ref > 0
-                else np.full(np.shape(med), np.nan)
-            )
-        row["oracle_median"] = np.float64(ref)
+        sel = np.flatnonzero(types == k)
+        idx = sel[rng.integers(0, sel.size, (num_resamples, sel.size))]
+        row: dict = {"hindsight_median": float(np.median(hind[sel])), "draws": {}}
+        for method, c in cur.items():
+            draws = _pct(c[idx], hind[idx])  # [B, N]
+            lo, hi = np.nanquantile(draws, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0)
+            row[method] = (_pct(c[sel], hind[sel]), lo, hi)
+            row["draws"][method] = draws
         out[name] = row
     return out
 
 
-def trials_to(pct_curve: np.ndarray, level: float = 90.0) -> int | None:
+def difference(row: dict, a: str, b: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pct(a) - pct(b), lower, upper), each [N], from one type's paired draws."""
+    d = row["draws"][a] - row["draws"][b]
+    lo, hi = np.nanquantile(d, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0)
+    return row[a][0] - row[b][0], lo, hi
+
+
+def goal(pct: dict, ks=(1, 2, 3, 5)) -> dict:
+    """The goal, against the hindsight oracle: ITE >= 90 % within 5 trials on every type,
+    and above best-on-average and random at every k <= 5 (the interval of the difference
+    above 0). Returns {"met": bool | None, "reasons": [str]} (None: fewer than 5 trials)."""
+    n = len(next(iter(pct.values()))["ite"][0])
+    if n < GOAL_TRIALS:
+        return {"met": None, "reasons": [f"needs --trials >= {GOAL_TRIALS}, ran {n}"]}
+    reasons = []
+    for name, row in pct.items():
+        p = row["ite"][0][GOAL_TRIALS - 1]
+        if not (np.isfinite(p) and p >= GOAL_PCT):
+            reasons.append(f"{name}: ITE at k={GOAL_TRIALS} is {p:.0f} % (< {GOAL_PCT:.0f})")
+        for other in ("best_average", "random"):
+            _, lo, _ = difference(row, "ite", other)
+            below = [k for k in ks if k <= n and not lo[k - 1] > 0]
+            if below:
+                reasons.append(
+                    f"{name}: ITE not above {other} with an interval at k={below}"
+                )
+    return {"met": not reasons, "reasons": reasons}
+
+
+def trials_to(pct_curve: np.ndarray, level: float = GOAL_PCT) -> int | None:
     """First k (1-based) with pct >= level, None if never within the budget."""
     hit = np.where(np.asarray(pct_curve) >= level)[0]
     return int(hit[0]) + 1 if hit.size else None

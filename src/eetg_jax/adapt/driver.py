@@ -27,9 +27,10 @@ def parser() -> argparse.ArgumentParser:
         description=(
             "Intelligent Trial and Error over a finished EETG run's repertoire: "
             "the 80 x 80 transfer map (RUN_DIR/transfer.npz, transfer.png), "
-            "then GP-UCB trial and error on unseen noisy environments "
-            "against the cell oracle, type oracle, best-on-average and random elites "
-            "(RUN_DIR/adaptation.{md,csv,png})."
+            "then GP-UCB trial and error on unseen noisy environments, "
+            "as % of the hindsight oracle (the best elite on each world), against the "
+            "cell's own elite, the type oracle, best-on-average and random elites "
+            "(RUN_DIR/adaptation.{md,csv,png,json,npz})."
         ),
     )
     p.add_argument("run_dir", type=run_dir_arg)
@@ -38,9 +39,10 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--replications",
-        type=positive_int("--replications"),
-        default=1,
-        help="replications R of the transfer map (reused from transfer.npz when equal)",
+        type=int_in("--replications", transfer.MIN_REPLICATIONS, 100_000),
+        default=transfer.MIN_REPLICATIONS,
+        help="replications R of the transfer map (reused from transfer.npz when equal); "
+        "the GP noise is their spread",
     )
     p.add_argument(
         "--envs-per-cell",
@@ -64,7 +66,8 @@ def parser() -> argparse.ArgumentParser:
         "--alpha",
         type=float_in("--alpha", 0.0, 1.0),
         default=ite.ITEConfig.alpha,
-        help="stop when the best return reaches this fraction of the highest UCB (above the floor)",
+        help="stop when the best return reaches this fraction of the highest posterior mean "
+        "(both above the floor, the lowest return of the map)",
     )
     p.add_argument(
         "--lengthscale",
@@ -174,7 +177,7 @@ def load_or_make_maps(
 def adapt(
     run_dir,
     trials: int = 10,
-    replications: int = 1,
+    replications: int = transfer.MIN_REPLICATIONS,
     envs_per_cell: int = 1,
     prior: str = "own",
     kappa: float = ite.ITEConfig.kappa,
@@ -194,6 +197,11 @@ def adapt(
             f"trials, replications and envs-per-cell must be > 0 (got {trials}, {replications}, "
             f"{envs_per_cell})"
         )
+    if replications < transfer.MIN_REPLICATIONS:
+        raise ValueError(
+            f"replications {replications}: the GP noise is measured from the transfer map's "
+            f"replications; allowed: >= {transfer.MIN_REPLICATIONS}"
+        )
     if prior not in transfer.PRIORS:
         raise ValueError(f"unknown prior {prior!r}; allowed: {', '.join(transfer.PRIORS)}")
     run = Path(run_dir)
@@ -207,6 +215,11 @@ def adapt(
     cfg = ite.ITEConfig(max_trials=trials, kappa=kappa, alpha=alpha, lengthscale=lengthscale)
     pmean = maps[f"prior_{prior}"]
     valid = rep.filled & np.isfinite(pmean)
+    if trials > int(valid.sum()):
+        raise ValueError(
+            f"trials {trials}: a search never tries an elite twice; allowed: <= {int(valid.sum())} "
+            "(the filled elites)"
+        )
     amp, noise, floor = transfer.gp_scales(maps["policy"], np.nan_to_num(pmean), valid)
     params = ite.make_params(
         rep.genotypes, np.where(valid, pmean, floor), valid, amp, noise, floor, cfg
@@ -220,14 +233,18 @@ def adapt(
         jax.random.key(seed + 30_000), envs_per_cell, env_cells
     )  # never the map's worlds
     choices = compare.fixed_choices(maps["policy"], valid, np.asarray(cells), maps["cells"])
-    fn = compare.make_adaptation(
-        compare.make_trial_fn(player, rep.genotypes, rep.policy_params), cfg
+    status(
+        f"every elite in {cells.shape[0]} unseen worlds ({cells.shape[0] * terrain.NUM_CELLS} "
+        "episodes: the trials' returns and the hindsight oracle)"
     )
-    status(f"trial and error in {cells.shape[0]} unseen environments, up to {trials} trials")
-    out = fn(
+    table = transfer.world_returns(
+        player, rep.genotypes, envs, rep.policy_params, batch_size=rep.eval_batch
+    )
+    status(f"trial and error in {cells.shape[0]} unseen worlds, up to {trials} trials")
+    out = compare.make_adaptation(cfg)(
         jax.random.key(seed + 40_000),
         params,
-        envs,
+        jnp.asarray(table),
         jnp.asarray(np.stack([choices[k] for k in compare.FIXED])),
     )
     results = {k: np.asarray(v) for k, v in out.items()}
@@ -242,11 +259,16 @@ def adapt(
         "replications": int(maps["policy"].shape[-1]),
         "device": jax.devices()[0].device_kind,
         "mean_trials": float(results["ite_tried"].sum(axis=1).mean()),
+        "noise": noise,
+        "alpha": alpha,
     }
     report.write_csv(pct, run / "adaptation.csv")
     (run / "adaptation.md").write_text(report.markdown(pct, info))
     report.plot_adaptation(pct, run / "adaptation.png")
-    np.savez(run / "adaptation.npz", cells=np.asarray(cells), **results)  # pyright: ignore[reportArgumentType]
+    np.savez(  # pyright: ignore[reportArgumentType]
+        run / "adaptation.npz", cells=np.asarray(cells), world_returns=table, **results
+    )
+    g = compare.goal(pct)
     summary = {
         "gp": {
             "amplitude": amp,
@@ -257,8 +279,16 @@ def adapt(
             "lengthscale": lengthscale,
         },
         **info,
-        "pct_of_oracle": {
-            t: {m: np.round(np.atleast_1d(v), 1).tolist() for m, v in r.items()}
+        "goal": g,
+        "pct_of_hindsight": {
+            t: {
+                m: {
+                    part: np.round(v, 1).tolist()
+                    for part, v in zip(("point", "lower", "upper"), r[m], strict=True)
+                }
+                for m in compare.METHODS
+            }
+            | {"hindsight_median": r["hindsight_median"]}
             for t, r in pct.items()
         },
     }

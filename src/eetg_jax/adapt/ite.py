@@ -3,7 +3,11 @@ can adapt like animals"; M-BOA of Chatzilygeroudis et al. 2018 for the prior).
 
 The paper's stated limitation (Sec. V) is that deployment is told which TG of the set to
 use. Here the robot is not told its environment: it tries elites one episode at a time,
-choosing the next by GP-UCB over the K candidates. The GP models the residual of the
+choosing the next by GP-UCB over the K candidates it has not tried yet (the world is
+fixed, so a second episode of the same elite would only repeat its return). It stops as
+Cully et al. do (limbo's MaxPredictedValue): once the best observed return reaches alpha
+times the highest posterior mean, both measured above the floor (a failed episode's
+return), so alpha is a fraction whatever the sign of the returns. The GP models the residual of the
 observed return from a prior mean per candidate (from the transfer map), with a
 Matern-5/2 kernel over the normalised TG parameters (tinygp). Everything is a fixed-shape
 pytree, so one environment's procedure is a ``lax.scan`` of ``ite_step`` and many unseen
@@ -21,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 from tinygp import GaussianProcess, kernels
+from tinygp.kernels.distance import L2Distance
 
 from eetg_jax import tg
 
@@ -39,7 +44,7 @@ class ITEConfig:
     Attributes:
       max_trials: N, the trial budget (episodes) per environment.
       kappa: UCB exploration weight, ucb = mu + kappa * sigma.
-      alpha: stop once (best - floor) >= alpha * (max ucb - floor).
+      alpha: stop once (best - floor) >= alpha * (max posterior mean - floor).
       lengthscale: Matern-5/2 length scale in normalised TG units (each continuous
         gene spans [0, 1]; two different gaits are ``gait_distance`` apart).
       gait_distance: kernel distance between two elites that differ only in gait.
@@ -119,7 +124,11 @@ def posterior(tried, observed, params: ITEParams, config: ITEConfig) -> tuple[ja
     noise variance."""
     seen = tried >= 0
     idx = jnp.maximum(tried, 0)
-    kernel = params.amplitude**2 * kernels.Matern52(scale=config.lengthscale)
+    # L2: tinygp's stationary kernels default to the L1 distance, under which two gaits
+    # would be sqrt(2) x gait_distance apart (tg_features scales for Euclidean).
+    kernel = params.amplitude**2 * kernels.Matern52(
+        scale=config.lengthscale, distance=L2Distance()
+    )
     diag = jnp.where(seen, params.noise**2, _UNSEEN_VARIANCE * params.amplitude**2)
     gp = GaussianProcess(kernel, params.features[idx], diag=diag)
     resid = jnp.where(seen, observed - params.prior[idx], 0.0)
@@ -128,8 +137,24 @@ def posterior(tried, observed, params: ITEParams, config: ITEConfig) -> tuple[ja
 
 
 def ucb(state: ITEState, params: ITEParams, config: ITEConfig) -> jax.Array:
-    """Upper confidence bounds (K,); -inf for invalid candidates."""
-    return jnp.where(params.valid, state.mean + config.kappa * state.std, -jnp.inf)
+    """Upper confidence bounds (K,); -inf for invalid and already tried candidates."""
+    open_ = params.valid & ~tried_mask(state.tried, params.valid.shape[0])
+    return jnp.where(open_, state.mean + config.kappa * state.std, -jnp.inf)
+
+
+def tried_mask(tried: jax.Array, k: int) -> jax.Array:
+    """(K,) bool: candidates among the trials so far (slots of -1 mark none)."""
+    slot = jnp.where(tried >= 0, tried, k)  # -1 would wrap to the last candidate: send it out
+    return jnp.zeros((k,), bool).at[slot].set(True, mode="drop")
+
+
+def should_stop(state: ITEState, params: ITEParams, config: ITEConfig) -> jax.Array:
+    """Cully et al.'s stop (limbo MaxPredictedValue) on the scale above the floor, or the
+    budget spent, or no untried candidate left."""
+    top = jnp.max(jnp.where(params.valid, state.mean, -jnp.inf))
+    reached = state.best_return - params.floor >= config.alpha * (top - params.floor)
+    exhausted = ~jnp.any(jnp.isfinite(ucb(state, params, config)))
+    return reached | (state.num_trials >= config.max_trials) | exhausted
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -150,7 +175,7 @@ def ite_init(params: ITEParams, config: ITEConfig) -> ITEState:
 
 @functools.partial(jax.jit, static_argnames=("config",))
 def ite_select(state: ITEState, params: ITEParams, config: ITEConfig) -> jax.Array:
-    """The next candidate: argmax UCB (GP-UCB)."""
+    """The next candidate: argmax UCB (GP-UCB) over the untried ones."""
     return jnp.argmax(ucb(state, params, config)).astype(jnp.int32)
 
 
@@ -177,10 +202,8 @@ def ite_tell(
         mean,
         std,
     )
-    top = jnp.max(ucb(new, params, config))
     new = new.replace(  # pyright: ignore[reportAttributeAccessIssue]  # flax adds replace at runtime, untyped
-        stopped=(new.best_return - params.floor >= config.alpha * (top - params.floor))
-        | (new.num_trials >= config.max_trials)
+        stopped=should_stop(new, params, config)
     )
     return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, state)
 
@@ -207,9 +230,9 @@ def ite_step(key, state: ITEState, trial_fn: TrialFn, params: ITEParams, config:
 def ite_run(key, params: ITEParams, trial_fn: TrialFn, config: ITEConfig):
     """config.max_trials ite_steps in one lax.scan; returns (state, per-trial metrics).
 
-    After the search stops the remaining steps change nothing (their episodes still run:
-    a vmapped batch has one shape), so metrics["best_return"][k-1] is the return after
-    k trials."""
+    After the search stops the remaining steps change nothing (a vmapped batch has one
+    shape; metrics["tried"] says which steps ran an episode), so
+    metrics["best_return"][k-1] is the best return within a budget of k trials."""
 
     def body(s, k):
         return ite_step(k, s, trial_fn, params, config)

@@ -7,34 +7,43 @@ from pathlib import Path
 
 import numpy as np
 
-from eetg_jax.adapt.compare import FIXED, SEARCHES, trials_to
+from eetg_jax.adapt.compare import GOAL_PCT, GOAL_TRIALS, METHODS, goal
 from eetg_jax.envs.a1 import terrain
 
 LABELS = {
     "ite": "ITE (GP-UCB)",
     "random": "random elite",
-    "oracle": "cell oracle",
+    "cell_elite": "cell's own elite",
     "type_oracle": "type oracle",
     "best_average": "best on average",
 }
+KS = (1, 2, 3, 5, 10)
 
 
 def _fmt(x) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.0f}"
 
 
+def _cell(point, lo, hi, k) -> str:
+    return f"{_fmt(point[k - 1])} [{_fmt(lo[k - 1])}, {_fmt(hi[k - 1])}]"
+
+
 def write_csv(pct: dict, path: Path) -> None:
+    """One row per type, method and k: % of the hindsight oracle with its interval."""
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["type", "method", "trials", "pct_of_oracle", "oracle_median"])
+        w.writerow(
+            ["type", "method", "trials", "pct_of_hindsight", "lower", "upper", "hindsight_median"]
+        )
         for name, row in pct.items():
-            for method in SEARCHES:
-                for k, v in enumerate(row[method], 1):
-                    w.writerow([name, method, k, f"{v:.2f}", f"{row['oracle_median']:.4f}"])
-            for method in FIXED:
-                w.writerow(
-                    [name, method, 1, f"{float(row[method]):.2f}", f"{row['oracle_median']:.4f}"]
-                )
+            for method in METHODS:
+                point, lo, hi = row[method]
+                for k in range(1, len(point) + 1):
+                    w.writerow(
+                        [name, method, k]
+                        + [f"{v[k - 1]:.2f}" for v in (point, lo, hi)]
+                        + [f"{row['hindsight_median']:.4f}"]
+                    )
 
 
 def _worlds(info: dict) -> str:
@@ -43,49 +52,49 @@ def _worlds(info: dict) -> str:
     return f"in {info['env_cells']} random cells, {info['env_cells'] // terrain.NUM_TYPES} per type"
 
 
-def markdown(pct: dict, info: dict, ks=(1, 2, 3, 5, 10)) -> str:
-    """The summary table: % of the oracle's median return per type, and trials to 90 %."""
-    n = len(next(iter(pct.values()))["ite"])
+def markdown(pct: dict, info: dict, ks=KS) -> str:
+    """Per type, every method at the same k: % of the hindsight oracle's median return
+    with its 95 % interval over worlds; then the goal, decided against that oracle."""
+    n = len(next(iter(pct.values()))["ite"][0])
     ks = [k for k in ks if k <= n]
     lines = [
         f"# Trial and error on unseen environments ({info['run']})",
         "",
         f"{info['envs']} unseen worlds ({_worlds(info)}, noisy parameter, fresh "
-        f"terrain), up to {n} trials (one episode each); prior `{info['prior']}`, "
-        f"transfer map over {info.get('map_cells', terrain.NUM_CELLS)} cells "
-        f"with {info['replications']} replication(s); "
-        f"{info['device']}.",
+        f"terrain), up to {n} trials (one episode each, never the same elite twice); "
+        f"prior `{info['prior']}`, transfer map over "
+        f"{info.get('map_cells', terrain.NUM_CELLS)} cells with {info['replications']} "
+        f"replications (GP noise {info['noise']:.3g} measured from them); {info['device']}.",
         "",
-        "% of the cell oracle's median return, per type (ITE and random: best after k trials).",
-        "",
-        "| type | oracle median | "
-        + " | ".join(f"ITE k={k}" for k in ks)
-        + " | ITE trials to 90 % | "
-        + " | ".join(f"random k={k}" for k in (1, 5) if k <= n)
-        + " | type oracle | best on average |",
-        "|" + "---|" * (4 + len(ks) + len([k for k in (1, 5) if k <= n]) + 1),
+        "% of the hindsight oracle's median return (the best elite of the map on each world, "
+        "the same episode), per type, with 95 % bootstrap intervals over the type's worlds. "
+        "ITE and random: the best within k trials; the fixed choices are the same at every k.",
     ]
     for name, row in pct.items():
-        t90 = trials_to(row["ite"])
-        lines.append(
-            f"| {name} | {row['oracle_median']:.3f} | "
-            + " | ".join(_fmt(row["ite"][k - 1]) for k in ks)
-            + f" | {t90 if t90 else f'> {n}'} | "
-            + " | ".join(_fmt(row["random"][k - 1]) for k in (1, 5) if k <= n)
-            + f" | {_fmt(float(row['type_oracle']))} | {_fmt(float(row['best_average']))} |"
-        )
-    if n >= 5:
-        goal = (
-            "met"
-            if all(np.isfinite(r["ite"][4]) and r["ite"][4] >= 90 for r in pct.values())
-            else "not met"
-        )
-    else:
-        goal = f"not measured (needs --trials >= 5, ran {n})"
+        lines += [
+            "",
+            f"**{name}** (hindsight oracle median {row['hindsight_median']:.3f})",
+            "",
+            "| method | " + " | ".join(f"k={k}" for k in ks) + " |",
+            "|---|" + "---|" * len(ks),
+        ]
+        for method in METHODS:
+            lines.append(
+                f"| {LABELS[method]} | "
+                + " | ".join(_cell(*row[method], k) for k in ks)
+                + " |"
+            )
+    g = goal(pct)
+    verdict = {True: "met", False: "not met", None: "not measured"}[g["met"]]
     lines += [
         "",
-        f"Goal (>= 90 % of the oracle's median within 5 trials on every type): {goal}. "
-        f"Mean trials run by ITE before it stopped: {info['mean_trials']:.1f}.",
+        f"Goal (against the hindsight oracle: ITE >= {GOAL_PCT:.0f} % within {GOAL_TRIALS} "
+        "trials on every type, and above best-on-average and random at every k <= "
+        f"{GOAL_TRIALS} with intervals that say so): **{verdict}**"
+        + (": " + "; ".join(g["reasons"]) if g["reasons"] else "")
+        + ".",
+        f"ITE ran {info['mean_trials']:.1f} distinct episodes per world on average before "
+        f"it stopped (alpha {info['alpha']:g}; at most {n}).",
     ]
     return "\n".join(lines) + "\n"
 
@@ -98,19 +107,14 @@ def plot_adaptation(pct: dict, path: Path) -> None:
 
     fig, axes = plt.subplots(1, len(pct), figsize=(4 * len(pct), 3.2), sharey=True)
     for ax, (name, row) in zip(axes, pct.items(), strict=True):
-        k = np.arange(1, len(row["ite"]) + 1)
-        for method, style in (("ite", "o-"), ("random", "s--")):
-            ax.plot(k, row[method], style, label=LABELS[method])
-        for method, style in (("type_oracle", ":"), ("best_average", "-.")):
-            ax.axhline(
-                float(row[method]),
-                ls=style,
-                color="gray" if method == "type_oracle" else "k",
-                label=LABELS[method],
-            )
-        ax.axhline(90, color="r", lw=0.8, label="90 % of oracle")
+        k = np.arange(1, len(row["ite"][0]) + 1)
+        for method, style in zip(METHODS, ("o-", "s--", "^:", "v:", "-."), strict=True):
+            point, lo, hi = row[method]
+            (line,) = ax.plot(k, point, style, label=LABELS[method])
+            ax.fill_between(k, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
+        ax.axhline(GOAL_PCT, color="r", lw=0.8, label=f"{GOAL_PCT:.0f} % of hindsight")
         ax.set(title=name, xlabel="trials k", xticks=k)
-    axes[0].set_ylabel("% of oracle median return")
+    axes[0].set_ylabel("% of hindsight oracle median")
     axes[-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=100)

@@ -9,6 +9,7 @@ best-on-average baselines.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import jax
@@ -132,6 +133,32 @@ def own_cell_returns(
     return ret.reshape(replications, terrain.NUM_CELLS).T
 
 
+def world_returns(
+    player: Player, genotypes, envs, policy_params: Any = None, batch_size: int = 320
+) -> np.ndarray:
+    """[M, K]: every elite in every world ``envs = (tasks [M], terrain keys [M])``, one
+    deterministic episode each: the returns a trial of that elite there gives (the
+    trials, the baselines and the hindsight oracle all read this one table). The nominal
+    cell handed to the env is the elite's own (EETG's observation does not read it),
+    never the world's."""
+    genotypes = jnp.asarray(genotypes, jnp.float32)
+    tasks, keys = envs
+    m, k = keys.shape[0], genotypes.shape[0]
+    idx = jnp.arange(m * k)
+    world, elite = idx // k, (idx % k).astype(jnp.int32)
+    ret = _play_pairs(
+        player,
+        genotypes,
+        elite,
+        elite,  # the cell argument: the candidate's own
+        jax.tree.map(lambda a: a[world], tasks),
+        keys[world],
+        policy_params,
+        min(batch_size, m * k),
+    )
+    return ret.reshape(m, k)
+
+
 def map_cells(key, per_type: int) -> np.ndarray:
     """[4 x per_type] cells, sorted: per_type distinct random variants of each type (all
     80 for per_type >= 20)."""
@@ -173,16 +200,28 @@ def prior_mean(t: np.ndarray, kind: str = "own", cells=None, own=None) -> np.nda
         return np.array([np.nanmean(m[i, col_type == typ[i]]) for i in range(m.shape[0])])
 
 
+MIN_REPLICATIONS = 3  # the GP noise is the spread between replications: 2 hardly measure it
+
+
 def gp_scales(t: np.ndarray, prior: np.ndarray, valid: np.ndarray) -> tuple[float, float, float]:
-    """(amplitude, noise, floor) read off the map: the residual's spread over all cells,
-    the spread between replications, and the lowest return seen."""
+    """(amplitude, noise, floor) read off the map T [E, C, R]: the residual's spread over
+    all cells, the spread between the map's R >= MIN_REPLICATIONS replications (measured,
+    floored at 1e-3 x amplitude only to keep the GP solve well conditioned), and the
+    lowest return seen."""
+    if t.shape[-1] < MIN_REPLICATIONS:
+        raise ValueError(
+            f"the transfer map has {t.shape[-1]} replication(s); the GP noise is measured from "
+            f"them: allowed >= {MIN_REPLICATIONS} (adapt --replications)"
+        )
     m = mean_map(t)[valid]
     resid = m - prior[valid][:, None]
     amplitude = float(np.nanstd(resid)) if np.isfinite(resid).any() else 1.0
     amplitude = max(amplitude, 1e-3)
-    reps = t[valid]
-    within = float(np.sqrt(np.nanmean(np.nanvar(reps, axis=-1)))) if reps.shape[-1] > 1 else 0.0
-    noise = max(within, 0.1 * amplitude)
+    with warnings.catch_warnings():  # a (elite, cell) with < 2 finite episodes: NaN, skipped
+        warnings.simplefilter("ignore", RuntimeWarning)
+        var = np.nanvar(t[valid], axis=-1, ddof=1)
+    within = float(np.sqrt(np.nanmean(var))) if np.isfinite(var).any() else 0.0
+    noise = max(within, 1e-3 * amplitude)
     finite = t[np.isfinite(t)]
     floor = float(finite.min()) if finite.size else 0.0
     return amplitude, noise, floor
