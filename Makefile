@@ -44,7 +44,8 @@ test-fast: $(STAMP)
 # issue 15) is printed at the end. ADAPT_ARGS are passed to `adapt`.
 EETG_RUN ?= runs/eetg-small-s0
 # The small default: the map over 1 random cell per type (+ each elite in its own cell), policy
-# only, 4 unseen worlds, 5 trials (about 2-3 min on 2 CPU cores); `adapt` alone runs the full 80 x 80 study.
+# only, 3 replications (the GP noise is their spread), every elite in 4 unseen worlds (the
+# hindsight oracle), 5 trials: 1,520 episodes; `adapt` alone runs the full 80 x 80 study.
 ADAPT_ARGS ?= --cells-per-type 1 --no-open-loop --trials 5
 # report.html of the run (80 clips in one batched rollout: about 1 min on 2 CPU cores;
 # REPORT_ARGS=--no-video skips them)

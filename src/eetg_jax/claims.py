@@ -67,9 +67,8 @@ def iqm(v: np.ndarray) -> np.ndarray:
 
 def type_floor(returns: dict[str, np.ndarray]) -> np.ndarray:
     """[4] the lowest finite return of each type over all algorithms (returns [S, 80, R])."""
-    return evaluation.type_floor(
-        *(np.moveaxis(np.asarray(r, float), 0, 1).reshape(terrain.NUM_CELLS, -1) for r in returns.values())
-    )
+    cells_first = (np.moveaxis(np.asarray(r, float), 0, 1) for r in returns.values())
+    return evaluation.type_floor(*(r.reshape(terrain.NUM_CELLS, -1) for r in cells_first))
 
 
 def type_values(returns: np.ndarray, t: int, floor: float | None = None) -> np.ndarray:
@@ -77,7 +76,9 @@ def type_values(returns: np.ndarray, t: int, floor: float | None = None) -> np.n
     a NaN episode scores ``floor`` (default: the lowest finite return of the type here)."""
     r = np.asarray(returns, float)
     if r.ndim != 3 or r.shape[1] != terrain.NUM_CELLS:
-        raise ValueError(f"returns must be [seeds, {terrain.NUM_CELLS}, replications], got {r.shape}")
+        raise ValueError(
+            f"returns must be [seeds, {terrain.NUM_CELLS}, replications], got {r.shape}"
+        )
     v = r[:, t * terrain.NUM_VARIANTS : (t + 1) * terrain.NUM_VARIANTS]
     if floor is None:
         finite = v[np.isfinite(v)]
@@ -186,7 +187,8 @@ def _pairs_claim(key, text, returns, winners, losers, floor) -> Claim:
 
 def _equivalence_claim(returns, episodes, floor, delta: float) -> Claim:
     """(c): on every type the interval of median(EETG) - median(CMAES-PMTG Ind.) has its
-    lower bound above -delta, with EETG's episodes about a fifth of the other's (MAX_EPISODE_RATIO)."""
+    lower bound above -delta, with EETG's episodes about a fifth of the other's
+    (MAX_EPISODE_RATIO)."""
     text = (
         "EETG is slightly better than or equivalent to CMAES-PMTG (Ind.) on every type "
         "with about a fifth of its episodes"

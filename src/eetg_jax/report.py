@@ -159,7 +159,9 @@ def write_claims(results: dict[str, dict], out_dir: Path) -> str:
     episodes = {n: int(r["episodes"]["total"]) for n, r in results.items() if n in ALGORITHMS}
     seeds = {n: int(r.shape[0]) for n, r in returns.items()}
     devices = sorted({d for r in results.values() for d in r.get("devices", [])})
-    max_return = {float(r["max_episode_return"]) for r in results.values() if "max_episode_return" in r}
+    max_return = {
+        float(r["max_episode_return"]) for r in results.values() if "max_episode_return" in r
+    }
     if len(max_return) > 1:
         raise ValueError(f"runs differ in their maximum episode return: {sorted(max_return)}")
     if not max_return:

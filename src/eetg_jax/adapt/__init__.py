@@ -13,7 +13,9 @@ from eetg_jax.adapt.ite import (
     make_params,
     posterior,
     random_run,
+    should_stop,
     tg_features,
+    tried_mask,
 )
 
 __all__ = [
@@ -28,5 +30,7 @@ __all__ = [
     "make_params",
     "posterior",
     "random_run",
+    "should_stop",
     "tg_features",
+    "tried_mask",
 ]

@@ -18,6 +18,8 @@ Trials are distinct episodes: neither search runs an elite twice in one world.
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -108,6 +110,14 @@ def curves(results: dict[str, np.ndarray], num_trials: int) -> dict[str, np.ndar
     return out
 
 
+def _quantiles(draws: np.ndarray) -> np.ndarray:
+    """The interval of draws [B, N] per column; NaN where every draw is NaN (an oracle
+    median <= 0 gives no ratio)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanquantile(draws, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0)
+
+
 def _pct(values: np.ndarray, oracle: np.ndarray) -> np.ndarray:
     """100 x median(values) / median(oracle) over the worlds axis (-2 of values [.., M,
     N], -1 of oracle [.., M]); NaN where the oracle's median is not positive."""
@@ -137,7 +147,7 @@ def percent_of_oracle(
         row: dict = {"hindsight_median": float(np.median(hind[sel])), "draws": {}}
         for method, c in cur.items():
             draws = _pct(c[idx], hind[idx])  # [B, N]
-            lo, hi = np.nanquantile(draws, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0)
+            lo, hi = _quantiles(draws)
             row[method] = (_pct(c[sel], hind[sel]), lo, hi)
             row["draws"][method] = draws
         out[name] = row
@@ -146,8 +156,7 @@ def percent_of_oracle(
 
 def difference(row: dict, a: str, b: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(pct(a) - pct(b), lower, upper), each [N], from one type's paired draws."""
-    d = row["draws"][a] - row["draws"][b]
-    lo, hi = np.nanquantile(d, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0)
+    lo, hi = _quantiles(row["draws"][a] - row["draws"][b])
     return row[a][0] - row[b][0], lo, hi
 
 

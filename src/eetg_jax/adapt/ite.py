@@ -202,9 +202,8 @@ def ite_tell(
         mean,
         std,
     )
-    new = new.replace(  # pyright: ignore[reportAttributeAccessIssue]  # flax adds replace at runtime, untyped
-        stopped=should_stop(new, params, config)
-    )
+    stopped = should_stop(new, params, config)
+    new = new.replace(stopped=stopped)  # pyright: ignore[reportAttributeAccessIssue]  # flax adds replace at runtime
     return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, state)
 
 
