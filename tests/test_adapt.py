@@ -326,8 +326,9 @@ def test_adapt_writes_its_files(tiny_run, tiny_rep):
     assert len(set(res["ite_candidate"][:, 0].tolist())) == 1
     md = (tiny_run / "adaptation.md").read_text()
     assert "% of the hindsight oracle" in md and "k=3" in md and "not measured" in md
-    assert s["gp"]["noise"] == pytest.approx(np.sqrt(np.mean(np.var(
-        np.load(tiny_run / "transfer.npz")["policy"], axis=-1, ddof=1))), rel=1e-3)
+    t = np.load(tiny_run / "transfer.npz")["policy"][tiny_rep[0].filled]  # the filled elites
+    measured = np.sqrt(np.mean(np.var(t, axis=-1, ddof=1)))  # the spread of 3 replications
+    assert s["gp"]["noise"] == pytest.approx(measured, rel=1e-3)
 
 
 def _cli(*args):
