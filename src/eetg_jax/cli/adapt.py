@@ -22,9 +22,10 @@ def parser() -> argparse.ArgumentParser:
         description=(
             "Intelligent Trial and Error over a finished EETG run's repertoire: "
             "the 80 x 80 transfer map (RUN_DIR/transfer.npz, transfer.png), "
-            "then GP-UCB trial and error on unseen noisy environments "
-            "against the cell oracle, type oracle, best-on-average and random elites "
-            "(RUN_DIR/adaptation.{md,csv,png})."
+            "then GP-UCB trial and error on unseen noisy environments, "
+            "as % of the hindsight oracle (the best elite on each world), against the "
+            "cell's own elite, the type oracle, best-on-average and random elites "
+            "(RUN_DIR/adaptation.{md,csv,png,json,npz})."
         ),
     )
     p.add_argument("run_dir", type=run_dir_arg)
@@ -33,9 +34,10 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--replications",
-        type=positive_int("--replications"),
-        default=1,
-        help="replications R of the transfer map (reused from transfer.npz when equal)",
+        type=int_in("--replications", transfer.MIN_REPLICATIONS, 100_000),
+        default=transfer.MIN_REPLICATIONS,
+        help="replications R of the transfer map (reused from transfer.npz when equal); "
+        "the GP noise is their spread",
     )
     p.add_argument(
         "--envs-per-cell",
@@ -59,7 +61,8 @@ def parser() -> argparse.ArgumentParser:
         "--alpha",
         type=float_in("--alpha", 0.0, 1.0),
         default=ite.ITEConfig.alpha,
-        help="stop when the best return reaches this fraction of the highest UCB (above the floor)",
+        help="stop when the best return reaches this fraction of the highest posterior mean "
+        "(both above the floor, the lowest return of the map)",
     )
     p.add_argument(
         "--lengthscale",
