@@ -19,6 +19,6 @@ step() {
   echo "rc=$? $name"; grep -v -i warp "$O/$name.log" | tail -n 30
 }
 step bench 130 $P --batch-sizes 4096,16384 --policy-batch-sizes 8192,16384 --seconds 1 --repeats 3 --json "$O/bench_gpu.json"
-step fall_through 120 $P --rollouts none --no-c --fall-through --fall-random --fall-batch 65536 --solver-iterations 1,2 --seconds 1 --repeats 1 --json "$O/fall_65536.json"
+step fall_through 150 $P --rollouts none --no-c --fall-through --fall-random --fall-batch 65536 --solver-iterations 1,2,4 --seconds 1 --repeats 1 --json "$O/fall_65536.json"
 step cells 100 python3 experiments/contact_fidelity.py --no-pairs --cells 20 --json "$O/fidelity_cells.json"
 step pairs_mjx 300 python3 experiments/contact_fidelity.py --backends mjx --solvers training --json "$O/fidelity_mjx.json"
