@@ -121,3 +121,65 @@ def test_the_ramp_is_the_slope():
         h = np.asarray(terrain.contact_heights(task, jax.random.key(0)))
         assert np.all(h[terrain.XS <= terrain.RAMP_X0] == 0.0)  # the pad
         assert np.all(h[terrain.XS > terrain.RAMP_X0] == terrain.Z_BASE)  # the ramp's place
+
+
+def test_c_poses_the_ramp_it_collides_with():
+    """MuJoCo C compiled the parked ramp as sharing the world's frame; after posing it per
+    world its rotation must still follow (the C backend's slopes stood on it)."""
+    import copy
+
+    from eetg_jax import rollout_c
+    from eetg_jax.config import EnvConfig
+
+    phys = rollout_c.CPhysics(EnvConfig(backend="c", c_threads=1))
+    task = terrain.EnvTask(jnp.int32(0), jnp.float32(-11.5))
+    world = terrain.terrain_vector(terrain.to_hfield_data(terrain.contact_heights(task, jax.random.key(0))), task)
+    m = copy.deepcopy(phys.base)
+    phys._set_terrain(m, np.asarray(world, np.float64))
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    want = np.zeros(9)
+    mujoco.mju_quat2Mat(want, np.asarray(terrain.ramp_pose(task)[1], np.float64))
+    np.testing.assert_allclose(d.geom_xmat[phys.ramp], want, atol=1e-6)
+
+
+# --------------------------------------------------------------- robots (slow)
+from eetg_jax import fidelity as F  # noqa: E402
+
+TILT = F.World("incline -11.5 as gravity", "stairs=0", None, -11.5)
+
+
+@pytest.fixture(scope="module")
+def tilt_c():
+    # small start velocities (0.01 m/s): the slide measured is the contact's, not the push's
+    return F.run_world(TILT, (F.STAND, F.STEP), "c", "training", 3, 5.0, noise=0.01)
+
+
+@pytest.mark.slow
+def test_standing_on_an_11_5_degree_incline_holds_in_both_engines(tilt_c):
+    """Gravity tilted by 11.5 degrees over flat columns is an 11.5 degree incline. The
+    feet must hold (friction 1 > tan 11.5 = 0.2): MuJoCo's default contact softness let a
+    standing robot creep 0.08 m downhill in 5 s; the goal is < 0.02 m."""
+    mjx = F.run_world(TILT, (F.STAND, F.STEP), "mjx", "training", 3, 5.0, noise=0.01)
+    for e in (tilt_c, mjx):
+        stand = e[F.STAND]
+        assert stand.upright.all()
+        assert np.max(np.abs(stand.distance)) < 0.02, stand.distance
+    # the engines agree on the stepping trot down the incline (the same starts)
+    np.testing.assert_allclose(
+        np.median(mjx[F.STEP].distance), np.median(tilt_c[F.STEP].distance), atol=0.03, rtol=0.1
+    )
+
+
+@pytest.mark.slow
+def test_trot_on_flat_columns_matches_the_exact_plane_in_c(tilt_c):
+    flat = F.run_world(F.World("flat", "stairs=0"), (F.TROT, F.STEP), "c", "training", 4, 2.0)
+    plane = F.run_world(F.World("flat", "stairs=0", "plane"), (F.TROT, F.STEP), "c", "training", 4, 2.0)
+    for t in (F.TROT, F.STEP):
+        assert flat[t].upright.mean() == plane[t].upright.mean()
+        np.testing.assert_allclose(flat[t].distance, plane[t].distance, atol=0.005)
+    plane_tilt = F.run_world(
+        F.World("plane", "stairs=0", "plane", -11.5), (F.STAND, F.STEP), "c", "training", 3, 5.0,
+        noise=0.01,
+    )
+    np.testing.assert_allclose(plane_tilt[F.STAND].distance, tilt_c[F.STAND].distance, atol=0.005)

@@ -5,11 +5,11 @@
      slope's incline is the ramp box, posed per world (terrain.ramp_pose). -->
 <mujoco model="a1_terrain">
   <include file="a1.xml"/>
-  <!-- Solver chosen by measurement (docs/model.md): Newton, 2 iterations, 4 line-search
-       iterations, no Euler damping, 240 Hz. -->
+  <!-- Solver chosen by measurement (docs/model.md, docs/choices.md "Contact"): Newton,
+       3 iterations, 6 line-search iterations, no Euler damping, 240 Hz. -->
   <!-- impratio 5: friction rows 5x stiffer than normal ones, with solref 0.01 on the feet
        and terrain, so a standing robot does not creep downhill (docs/choices.md). -->
-  <option timestep="0.004166666666666667" iterations="2" ls_iterations="4" integrator="Euler"
+  <option timestep="0.004166666666666667" iterations="3" ls_iterations="6" integrator="Euler"
     impratio="5">
     <flag eulerdamp="disable"/>
   </option>

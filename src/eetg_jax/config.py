@@ -161,8 +161,10 @@ class EnvConfig:
     backend: str = "mjx"
     c_threads: int = 0
     # Contact solver (docs/model.md: chosen by the fall-through rate first, speed second).
-    solver_iterations: int = 2
-    ls_iterations: int = 4
+    # 3 / 6 since issue 21: with the stiffer friction (impratio 5, solref 0.01) 2 / 4 is not
+    # converged enough for MJX and MuJoCo C to agree; 3 / 6 agrees (docs/choices.md).
+    solver_iterations: int = 3
+    ls_iterations: int = 6
     # MJX makes 4 contact slots per foot on a heightfield (16 slots: 64 of the 76 constraint
     # rows); > 0 keeps only the deepest N (MJX's max_contact_points), a solver-size lever
     # (docs/benchmarks.md: 8 lets feet sink to the fall-through tolerance; default all).

@@ -30,7 +30,10 @@ from eetg_jax.envs.a1.env import MODELS_DIR, A1Env
 TROT = "swing=0.08,lift=0.05,gait=trot"  # the fast trot: sensitive to contact
 STEP = "swing=0.04,lift=0.04,gait=trot"  # a slower stepping trot
 STAND = "swing=0,lift=0,gait=trot"  # standing still
-SOLVERS = {"training": (2, 4), "converged": (50, 50)}
+SOLVERS = {
+    "training": (EnvConfig.solver_iterations, EnvConfig.ls_iterations),
+    "converged": (50, 50),
+}
 
 
 class World(NamedTuple):

@@ -43,7 +43,7 @@ import numpy as np
 from eetg_jax import rollout as R
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1 import terrain
-from eetg_jax.envs.a1.env import MODELS_DIR, A1Env
+from eetg_jax.envs.a1.env import MODELS_DIR, A1Env, free_ramp
 
 TORQUE_LIMIT = 33.5  # N m, the motors' ctrlrange in envs/a1/a1.xml
 C_CALL_STEPS = 4  # physics steps per mujoco.rollout call (one control step)
@@ -102,6 +102,7 @@ def load_c_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[report
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE  # pyright: ignore[reportAttributeAccessIssue]
     m.opt.iterations = config.solver_iterations
     m.opt.ls_iterations = config.ls_iterations
+    free_ramp(m)
     return m
 
 

@@ -66,7 +66,15 @@ def load_mj_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[repor
         m = mujoco.MjModel.from_xml_path(str(path))  # pyright: ignore[reportAttributeAccessIssue]
     m.opt.iterations = config.solver_iterations
     m.opt.ls_iterations = config.ls_iterations
+    free_ramp(m)
     return m
+
+
+def free_ramp(m) -> None:
+    """The ramp is posed per world after compiling; MuJoCo C compiled it as sharing the
+    world's rotation (geom_sameframe, its quat was the identity) and would ignore its
+    new quat. MJX does not read the flag; C and the renderer do."""
+    m.geom_sameframe[m.geom("ramp").id] = 0  # mjSAMEFRAME_NONE
 
 
 def quat_to_rpy(q: jax.Array) -> jax.Array:
