@@ -1,8 +1,10 @@
-"""EETG gives the numbers it gave before the rebuild of issue 11 (item 6).
+"""EETG gives the numbers it gave when the reference was written (refactors must not
+change them).
 
 tests/data/eetg_tiny_reference.json holds the history rows and the final elite fitnesses
-of a tiny EETG run (MuJoCo C backend: no MJX compile, so the test stays cheap), written
-by the code of commit 797f97c with::
+of a tiny EETG run (MuJoCo C backend: no MJX compile, so the test stays cheap). First
+written by the code of commit 797f97c (before the rebuild of issue 11); rewritten for the
+corrected contact of issue 21 (the commit is in the file's "commit" field), with::
 
     PYTHONPATH=<that tree>/src python tests/test_reference_numbers.py
 
