@@ -5,6 +5,9 @@ run: the evaluation runs on a copy, and one file is written into the run directo
 evaluation.json; experiments/readme_results.py quotes the interim files beside it.
 
     python experiments/interim_evaluation.py results/eetg-paper-s0 [--replications 20]
+
+``--set KEY=VALUE`` re-scores under other settings (e.g. ``env.backend=c``, the solver)
+and adds them to the file's name, so the run's own interim evaluation stays.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from pathlib import Path
 import jax
 
 from eetg_jax import driver
+from eetg_jax.config import apply_overrides
 from eetg_jax.run_io import read_history
 from eetg_jax.utils import enable_compile_cache
 
@@ -29,6 +33,7 @@ def main() -> None:
     p.add_argument("run_dir", type=Path)
     p.add_argument("--replications", type=int, default=None, help="default: the run's config")
     p.add_argument("--machine", default=None, help="how to name this machine in the file")
+    p.add_argument("--set", action="append", default=[], help="config override KEY=VALUE")
     args = p.parse_args()
     enable_compile_cache()
     rows = read_history(args.run_dir)
@@ -36,11 +41,13 @@ def main() -> None:
     phase = last["phase"]
     done = sum(1 for r in rows if r["phase"] == phase)
     planned = driver.load_run_config(args.run_dir)[1]  # its me_plan / ars_plan: chunks
+    cfg = apply_overrides(planned, args.set) if args.set else None
+    tag = "".join("_" + s.replace("env.", "").replace("=", "-") for s in args.set)
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / args.run_dir.name
         shutil.copytree(args.run_dir, copy)
         t0 = time.time()
-        driver.evaluate_run(copy, replications=args.replications)
+        driver.evaluate_run(copy, replications=args.replications, cfg=cfg)
         wall = time.time() - t0
         out = json.loads((copy / "evaluation.json").read_text())
     # Chunks planned for the phase, where the config plans it this way (EETG's does).
@@ -51,9 +58,12 @@ def main() -> None:
         "episodes_done": int(last["evaluations"]),
         "machine": args.machine or f"{jax.devices()[0].device_kind} ({platform.machine()})",
         "evaluation_seconds": round(wall, 1),
+        "overrides": args.set,
+        # made by this tree's contact, whatever the run was trained on (issue 21)
+        "contact": "columns + ramp (issue 21)",
         **out,
     }
-    path = args.run_dir / f"interim_evaluation_{phase}-{done}.json"
+    path = args.run_dir / f"interim_evaluation_{phase}-{done}{tag}.json"
     path.write_text(json.dumps(out, indent=2))
     print(path)
 

@@ -196,6 +196,15 @@ def _card(device: str) -> str:
     return "this project's 2-core CPU" if device == "cpu" else device
 
 
+OLD_CONTACT = "Made with the old contact"  # the mark issue 21 put in NOTE.md
+
+
+def _old(run: Path) -> str:
+    """' (old contact)' for a run whose NOTE.md says it predates issue 21's contact."""
+    note = run / "NOTE.md"
+    return " (old contact)" if note.exists() and OLD_CONTACT in note.read_text() else ""
+
+
 def _headline_rows() -> list[str]:
     """One row per EETG run: where it trained, its episodes, its per-type medians."""
     rows = []
@@ -211,7 +220,7 @@ def _headline_rows() -> list[str]:
         pol, tg = _medians(ev, "median_return"), ev.get("median_return_tg_only")
         if pol and tg:
             rows.append(
-                f"| {title}, [`results/{name}`](results/{name}) | {_card(s['device'])} | "
+                f"| {title}{_old(run)}, [`results/{name}`](results/{name}) | {_card(s['device'])} | "
                 f"{s['episodes']['total']:,} of {cfg['tg_episodes'] + cfg['policy_episodes']:,} | "
                 f"{ev['replications']} | {_cells(pol, tg)} |"
             )
@@ -222,9 +231,15 @@ def _headline_rows() -> list[str]:
         ev, cfg = _json(path), _json(run / "config.json")
         budget = cfg["tg_episodes"] + cfg["policy_episodes"]
         at = ev["checkpoint"]
+        scored = (
+            f" (trained on the old contact, re-scored on the corrected one: "
+            f"{', '.join(ev.get('overrides', [])) or 'its own settings'})"
+            if ev.get("contact")
+            else _old(run)
+        )
         rows.append(
             f"| the paper's budget, checkpoint after ARS chunk {at['chunks_done']} of "
-            f"{at['chunks_planned']}, [`results/{run.name}`](results/{run.name}) | "
+            f"{at['chunks_planned']}{scored}, [`results/{run.name}`](results/{run.name}) | "
             f"{card.group(1) if card else '?'} | {ev['episodes_done']:,} of {budget:,} | "
             f"{ev['replications']} | "
             f"{_cells(ev['median_return'], ev['median_return_tg_only'])} |"
@@ -249,7 +264,9 @@ def headline() -> str:
             *rows,
             "",
             "At these budgets the numbers show that everything runs and learns, not a "
-            "reproduction of the paper's Table I. Table I at a common budget, the adaptation "
+            "reproduction of the paper's Table I. Runs marked (old contact) were made before "
+            "issue 21 corrected the foot-terrain contact (docs/choices.md, \"Contact\"); "
+            "they are not numbers of the current code. Table I at a common budget, the adaptation "
             "study, sim-to-sim, throughput and each run's provenance: "
             "[docs/results.md](docs/results.md).",
         ]
