@@ -76,7 +76,7 @@ CASES = [
     (["rollout", "--seed", "-1"], "--seed: -1 out of range"),
     (["rollout", "--set", "solver_iterations=0"], "env.solver_iterations=0 out of range"),
     (["rollout", "--set", "ls_iterations=-3"], "env.ls_iterations=-3 out of range"),
-    (["rollout", "--set", "max_contact_points=17"], "env.max_contact_points=17 out of range"),
+    (["rollout", "--set", "max_contact_points=21"], "env.max_contact_points=21 out of range"),
     (["rollout", "--set", "substeps=2.5"], "substeps=2.5 is not an integer"),
     (["rollout", "--set", "kp=5"], "kp=5 must be a list"),
     (["rollout", "--set", "kp=[1,-2,3]"], "env.kp=(1.0, -2.0, 3.0) out of range"),

@@ -59,7 +59,8 @@ def test_only_feet_collide():
     colliding = [
         m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]
     ]
-    assert sorted(colliding) == sorted(["floor", "FR_foot", "FL_foot", "RR_foot", "RL_foot"])
+    # the terrain: the heightfield (as columns) and a slope's ramp
+    assert sorted(colliding) == sorted(["floor", "ramp", "FR_foot", "FL_foot", "RR_foot", "RL_foot"])
 
 
 def test_max_contact_points_caps_mjx_contact_slots():
@@ -67,10 +68,10 @@ def test_max_contact_points_caps_mjx_contact_slots():
         d = mjx.make_data(mjx.put_model(load_mj_model(EnvConfig(max_contact_points=n)), impl="jax"))
         return d._impl.contact.dist.shape[0]
 
-    assert slots(0) == 16  # 4 feet x 4 heightfield contact slots
+    assert slots(0) == 20  # 4 feet x (4 column contact slots + 1 on the ramp)
     assert slots(8) == 8
-    with pytest.raises(ValueError, match="max_contact_points=17"):
-        load_mj_model(EnvConfig(max_contact_points=17))
+    with pytest.raises(ValueError, match="max_contact_points=21"):
+        load_mj_model(EnvConfig(max_contact_points=21))
 
 
 def test_models_dir_is_the_top_level_folder_and_a1_xml_is_its_generators_output(tmp_path):

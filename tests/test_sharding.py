@@ -97,10 +97,11 @@ def two_device_run():
     return json.loads(line[len("RESULT ") :])
 
 
-def _close(a, b, tol=1e-6):
+def _close(a, b, tol=1e-5):
     """Equal to ``tol`` (absolute and relative). The SPMD-compiled program rounds a few
     float32 ulps differently from the one-device one (measured: returns of ~1 differ by
-    <= 7e-7 after 15 steps; worlds never interact)."""
+    <= 7e-7 after 15 steps with the old contact, 1.6e-6 with issue 21's stiffer one; worlds
+    never interact)."""
     if isinstance(a, dict):
         assert a.keys() == b.keys()
         for k in a:
@@ -313,9 +314,11 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
         next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[len("RESULT ") :]
     )
     assert out["devices"] == 2
-    # CMAES-PMTG (Enc.): the same CMA-ES path (discrete: identical), ARS to rounding.
+    # CMAES-PMTG (Enc.): the same CMA-ES path (its mean and TG to float32 rounding since
+    # issue 21's contact), ARS to rounding.
     one, two = out["cmaes_pmtg_enc/1"], out["cmaes_pmtg_enc/2"]
-    assert two["cma_mean"] == one["cma_mean"] and two["tg"] == one["tg"]
+    np.testing.assert_allclose(two["tg"], one["tg"], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(two["cma_mean"], one["cma_mean"], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(two["params"], one["params"], rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(two["obs_mean"], one["obs_mean"], rtol=1e-3, atol=1e-4)
     # PMTG (Ind.) and the evaluation, per cell: in a few cells contact dynamics amplify

@@ -165,8 +165,8 @@ class EnvConfig:
     # converged enough for MJX and MuJoCo C to agree; 3 / 6 agrees (docs/choices.md).
     solver_iterations: int = 3
     ls_iterations: int = 6
-    # MJX makes 4 contact slots per foot on a heightfield (16 slots: 64 of the 76 constraint
-    # rows); > 0 keeps only the deepest N (MJX's max_contact_points), a solver-size lever
+    # MJX makes 4 contact slots per foot on the heightfield's columns and 1 on the ramp (20
+    # slots); > 0 keeps only the deepest N (MJX's max_contact_points), a solver-size lever
     # (docs/benchmarks.md: 8 lets feet sink to the fall-through tolerance; default all).
     max_contact_points: int = 0
     episode_seconds: float = 5.0
@@ -203,7 +203,7 @@ class EnvConfig:
                 "c_threads": Range(0, 4096),
                 "solver_iterations": Range(1, 1000),
                 "ls_iterations": Range(1, 1000),
-                "max_contact_points": Range(0, 16),
+                "max_contact_points": Range(0, 20),
                 "ctrl_dt": Range(0.0, 1.0, lo_open=True),
                 "substeps": Range(1, 100),
                 "substep_unroll": Range(1, 100),

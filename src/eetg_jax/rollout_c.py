@@ -2,8 +2,10 @@
 
 ``EnvConfig.backend = "c"`` (or "auto" on a CPU) sends every rollout here. One MjModel
 per world carries that world's heightfield; ``mujoco.rollout`` steps them on a pool of
-C threads (``EnvConfig.c_threads``, 0 = the machine's cores). Everything that is not
-physics is the MJX path's own JAX code: ``A1Env.spawn`` (terrain, TG pose, spawn
+C threads (``EnvConfig.c_threads``, 0 = the machine's cores). The feet collide with that
+heightfield's columns as boxes and with the slope's ramp, the geometry MJX's column
+contact sees (envs/a1/contact.py, issue 21). Everything that is not physics is the MJX
+path's own JAX code: ``A1Env.spawn`` (terrain, TG pose, spawn
 height), ``A1Env.control`` (TG + residuals + IK), ``A1Env.finish_step`` (the five reward
 terms, termination, NaN flag, observation) and ``rollout.summarize``.
 
@@ -62,8 +64,10 @@ class QData(NamedTuple):
 
 
 def load_c_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[reportAttributeAccessIssue]
-    """The env's model with the PD law as position actuators (see the module docstring)
-    and one actuatorfrc sensor per joint; solver settings from the config."""
+    """The env's model with the PD law as position actuators (see the module docstring),
+    one actuatorfrc sensor per joint and the terrain's columns as MAX_BOXES boxes (posed
+    per world by ``CPhysics``; the heightfield itself out of contact); solver settings
+    from the config."""
     spec = mujoco.MjSpec.from_file(str(MODELS_DIR / config.model_xml))  # pyright: ignore[reportAttributeAccessIssue]
     kp, kd = np.tile(config.kp, 4), np.tile(config.kd, 4)
     for i, act in enumerate(spec.actuators):

@@ -36,7 +36,7 @@ with quiet_optional_backends():
     from mujoco.mjx._src.types import GeomType
 
 
-FOOT_RADIUS_MAX = 0.02  # m: the A1's foot spheres (envs/a1/a1.xml); A1Env checks it
+FOOT_RADIUS_MAX = 0.02  # m: the A1's foot spheres (models/a1/a1.xml); A1Env checks it
 
 
 def _reach(radius: float, tick: float) -> int:

@@ -26,6 +26,7 @@ from eetg_jax.config import EnvConfig
 
 MODELS_DIR = model_dir("a1")  # models/a1/ (package data: eetg_jax/models/a1/ once installed)
 ACTION_SIZE = 16
+CONTACT_SLOTS = 20  # MJX's contacts: 4 per foot on the heightfield's columns, 1 on the ramp
 NQ_BASE = 7  # free joint: position (3) + quaternion (4)
 
 
@@ -55,9 +56,10 @@ def load_mj_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[repor
         raise FileNotFoundError(f"model file {path} not found")
     n = config.max_contact_points
     if n:
-        if not 0 < n <= 16:
+        if not 0 < n <= CONTACT_SLOTS:
             raise ValueError(
-                f"max_contact_points={n}: allowed 0 (all 16 slots: 4 feet x 4) or 1..16"
+                f"max_contact_points={n}: allowed 0 (all {CONTACT_SLOTS} slots: 4 feet x 4 on "
+                f"the columns + 4 x 1 on the ramp) or 1..{CONTACT_SLOTS}"
             )
         spec = mujoco.MjSpec.from_file(str(path))  # pyright: ignore[reportAttributeAccessIssue]
         spec.add_numeric(name="max_contact_points", data=[float(n)])
