@@ -11,18 +11,7 @@ END=${END:-0}
 O=${OUT:-.}
 P="python3 -m eetg_jax bench"
 FT="--fall-through --fall-random --fall-batch 65536"
-step() {
-  local name=$1 lim=$2; shift 2
-  if [ "$END" -gt 0 ]; then
-    local left=$(( END - $(date +%s) ))
-    [ "$left" -lt 45 ] && { echo "== $name skipped: ${left} s left"; return; }
-    [ "$left" -lt "$lim" ] && lim=$left
-  fi
-  echo "== $name (limit $lim s)"; timeout "$lim" "$@" > "$O/$name.log" 2>&1
-  echo "rc=$? $name"; grep -v -i warp "$O/$name.log" | tail -n 16
-  # TAR: a tarball of $O after every step, so a command cut short still returns what ran
-  if [ -n "${TAR:-}" ]; then tar czf "$TAR" -C "$(dirname "$O")" "$(basename "$O")"; fi
-}
+source "$(dirname "$0")/gpu_step.sh"
 step widths 120 $P --batch-sizes 16384 --policy-batch-sizes 8192,16384 --seconds 1 --repeats 3 --json "$O/bench_widths.json"
 step fall_through 110 $P --rollouts none --no-c $FT --solver-iterations 1,2 --seconds 1 --repeats 1 --json "$O/fall_65536.json"
 step max_batch 110 $P --rollouts none --no-c --batch-sizes 32768 --seconds 0.1 --find-max-batch --json "$O/max_batch.json"

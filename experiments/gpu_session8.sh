@@ -8,17 +8,9 @@ set -u
 O=${OUT:-.}
 END=${END:-0}
 P="python3 -m eetg_jax bench"
-step() {
-  local name=$1 lim=$2; shift 2
-  if [ "$END" -gt 0 ]; then
-    local left=$(( END - $(date +%s) ))
-    [ "$left" -lt 45 ] && { echo "== $name skipped: ${left} s left"; return; }
-    [ "$left" -lt "$lim" ] && lim=$left
-  fi
-  echo "== $name (limit $lim s)"; timeout "$lim" "$@" > "$O/$name.log" 2>&1
-  echo "rc=$? $name"; grep -v -i warp "$O/$name.log" | tail -n 30
-}
-step bench 130 $P --batch-sizes 4096,16384 --policy-batch-sizes 8192,16384 --seconds 1 --repeats 3 --json "$O/bench_gpu.json"
+TAIL=30
+source "$(dirname "$0")/gpu_step.sh"
+step bench 130 $P --backends mjx --no-c --batch-sizes 4096,16384 --policy-batch-sizes 8192,16384 --seconds 1 --repeats 3 --json "$O/bench_gpu.json"
 step fall_through 150 $P --rollouts none --no-c --fall-through --fall-random --fall-batch 65536 --solver-iterations 1,2,4 --seconds 1 --repeats 1 --json "$O/fall_65536.json"
 step cells 100 python3 experiments/contact_fidelity.py --no-pairs --cells 20 --json "$O/fidelity_cells.json"
 step pairs_mjx 300 python3 experiments/contact_fidelity.py --backends mjx --solvers training --json "$O/fidelity_mjx.json"

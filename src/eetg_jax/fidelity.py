@@ -48,13 +48,19 @@ class World(NamedTuple):
     gravity_deg: float = 0.0  # gravity tilted towards -x by this angle (a downhill incline)
 
 
-def _box(spec, lo, hi, like) -> None:
+def _geom_like(spec, like, geom_type):
+    """A new world geom with ``like``'s contact settings (the floor's)."""
     g = spec.worldbody.add_geom()
-    g.type = mujoco.mjtGeom.mjGEOM_BOX  # pyright: ignore[reportAttributeAccessIssue]
-    g.size = [(h - lo_) / 2 for lo_, h in zip(lo, hi, strict=True)]
-    g.pos = [(h + lo_) / 2 for lo_, h in zip(lo, hi, strict=True)]
+    g.type = geom_type
     for a in ("contype", "conaffinity", "condim", "solref", "solimp", "friction"):
         setattr(g, a, getattr(like, a))
+    return g
+
+
+def _box(spec, lo, hi, like) -> None:
+    g = _geom_like(spec, like, mujoco.mjtGeom.mjGEOM_BOX)  # pyright: ignore[reportAttributeAccessIssue]
+    g.size = [(h - lo_) / 2 for lo_, h in zip(lo, hi, strict=True)]
+    g.pos = [(h + lo_) / 2 for lo_, h in zip(lo, hi, strict=True)]
 
 
 def world_xml(world: World, base_xml: str = "scene.xml") -> str:
@@ -72,11 +78,8 @@ def world_xml(world: World, base_xml: str = "scene.xml") -> str:
     if world.reference == "plane":
         if (t, p) not in ((1, 0.0), (2, 0.0)):
             raise ValueError(f"a plane stands for flat ground (stairs=0), not {world.env!r}")
-        g = spec.worldbody.add_geom()
-        g.type = mujoco.mjtGeom.mjGEOM_PLANE  # pyright: ignore[reportAttributeAccessIssue]
+        g = _geom_like(spec, floor, mujoco.mjtGeom.mjGEOM_PLANE)  # pyright: ignore[reportAttributeAccessIssue]
         g.size = [10.0, 10.0, 0.1]
-        for a in ("contype", "conaffinity", "condim", "solref", "solimp", "friction"):
-            setattr(g, a, getattr(floor, a))
     elif world.reference == "stairs" and t == 1:
         _box(spec, (terrain.X_MIN, terrain.Y_MIN, bottom), (terrain.START_PAD, terrain.Y_MAX, 0.0), floor)
         x, n = terrain.START_PAD, 1

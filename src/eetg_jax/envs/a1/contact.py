@@ -78,7 +78,7 @@ def column_contacts(p: jax.Array, r: jax.Array, data: jax.Array, size, ncol: int
         lo = jnp.stack([
             jnp.where(height(c - 1, rr) >= top, -far, xc - dx / 2),
             jnp.where(height(c, rr - 1) >= top, -far, yc - dy / 2),
-            -size[3] + 0.0 * top,
+            jnp.full_like(top, -size[3]),
         ])
         hi = jnp.stack([
             jnp.where(height(c + 1, rr) >= top, far, xc + dx / 2),

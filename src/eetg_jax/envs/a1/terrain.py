@@ -205,32 +205,25 @@ def ground_height(h: jax.Array, task: EnvTask, x, y) -> jax.Array:
 
 def column_boxes(h: np.ndarray, max_boxes: int) -> np.ndarray:
     """Column heights (NX, NY) -> boxes [max_boxes, 6] (centre x, y, z, half sizes) that
-    fill the same solid: runs of equal columns merged greedily into rectangles (MuJoCo
-    C has a broadphase, so a few hundred static boxes cost little). Unused rows are
-    1 mm boxes parked at RAMP_PARK_Z (not zero-sized: MuJoCo reads a bounding radius of 0
-    as unbounded). Raises ValueError if the terrain needs more."""
+    fill the same solid: each run of equal columns along y is one box, and consecutive x
+    rows that are equal share theirs (MuJoCo C has a broadphase, so a few hundred static
+    boxes cost little; numpy run lengths, as the C backend loads terrain per world). Unused
+    rows are 1 mm boxes parked at RAMP_PARK_Z (not zero-sized: MuJoCo reads a bounding
+    radius of 0 as unbounded). Raises ValueError if the terrain needs more."""
     h = np.asarray(h, np.float32)
-    done = np.zeros(h.shape, bool)
     xe = np.concatenate([[X_MIN], (XS[1:] + XS[:-1]) / 2, [X_MAX]])  # column edges
     ye = np.concatenate([[Y_MIN], (YS[1:] + YS[:-1]) / 2, [Y_MAX]])
+    new_row = np.concatenate([[True], np.any(h[1:] != h[:-1], axis=1)])
+    i0s = np.flatnonzero(new_row)
     out = []
-    for i in range(NX):
-        for j in range(NY):
-            if done[i, j]:
-                continue
-            v = h[i, j]
-            j1 = j
-            while j1 + 1 < NY and not done[i, j1 + 1] and h[i, j1 + 1] == v:
-                j1 += 1
-            i1 = i
-            while i1 + 1 < NX and np.all(h[i1 + 1, j : j1 + 1] == v) and not np.any(
-                done[i1 + 1, j : j1 + 1]
-            ):
-                i1 += 1
-            done[i : i1 + 1, j : j1 + 1] = True
+    for i0, i1 in zip(i0s, np.append(i0s[1:], NX), strict=True):
+        row = h[i0]
+        j0s = np.concatenate([[0], np.flatnonzero(row[1:] != row[:-1]) + 1])
+        for j0, j1 in zip(j0s, np.append(j0s[1:], NY), strict=True):
+            v = row[j0]  # float32, as the box sizes have always been computed
             if v <= Z_BASE + 1e-6:  # the heightfield's floor: nothing to stand on
                 continue
-            x0, x1, y0, y1 = xe[i], xe[i1 + 1], ye[j], ye[j1 + 1]
+            x0, x1, y0, y1 = xe[i0], xe[i1], ye[j0], ye[j1]
             out.append(
                 [(x0 + x1) / 2, (y0 + y1) / 2, (v + Z_BASE) / 2,
                  (x1 - x0) / 2, (y1 - y0) / 2, (v - Z_BASE) / 2]
