@@ -205,11 +205,37 @@ def _old(run: Path) -> str:
     return " (old contact)" if note.exists() and OLD_CONTACT in note.read_text() else ""
 
 
+def _small_seeds() -> list[Path]:
+    """results/eetg-small-s<seed>: `make eetg` over seeds (issue 21 item 3)."""
+    runs = [r for r in RESULTS.glob("eetg-small-s*") if (r / "summary.json").exists()]
+    return sorted(runs, key=lambda r: int(r.name[len("eetg-small-s") :]))
+
+
+def _small_seed_line() -> list[str]:
+    """Over the small preset's seeds on the current contact: on how many seeds the policy's
+    median is above the TG alone's on every type, and per type."""
+    runs = [r for r in _small_seeds() if not _old(r)]
+    if not runs:
+        return []
+    evs = [_json(r / "summary.json")["evaluation"] for r in runs]
+    above = [
+        {t for t in TYPES if _medians(e, "median_return")[t] > e["median_return_tg_only"][t]}
+        for e in evs
+    ]
+    per_type = ", ".join(f"{t} {sum(t in a for a in above)}/{len(runs)}" for t in TYPES)
+    return [
+        "",
+        f"`make eetg` over {len(runs)} seeds: the policy's median is above the TG alone's on "
+        f"every type in {sum(len(a) == 4 for a in above)} of {len(runs)} seeds (per type: "
+        f"{per_type}); at this budget that is a check that the pipeline learns, not a claim.",
+    ]
+
+
 def _headline_rows() -> list[str]:
     """One row per EETG run: where it trained, its episodes, its per-type medians."""
     rows = []
     for name, title in (
-        ("eetg-small-s0", "`make eetg` (small preset)"),
+        *((run.name, f"`make eetg` (small preset), seed {run.name[12:]}") for run in _small_seeds()),
         ("gpu_eetg", "2 % of the paper's budget"),
     ):
         run = RESULTS / name
@@ -262,6 +288,7 @@ def headline() -> str:
             "| uneven | beam |",
             "|---|---|---:|---:|---:|---:|---:|---:|",
             *rows,
+            *_small_seed_line(),
             "",
             "At these budgets the numbers show that everything runs and learns, not a "
             "reproduction of the paper's Table I. Runs marked (old contact) were made before "
@@ -285,7 +312,7 @@ def section() -> str:
     if (RESULTS / "bench_gpu.json").exists():
         blocks.append(_throughput(RESULTS / "bench_gpu.json"))
     for name, title in (
-        ("eetg-small-s0", "`make eetg`, the small preset, on CPU"),
+        *((r.name, f"`make eetg`, the small preset, seed {r.name[12:]}") for r in _small_seeds()),
         ("eetg-cpu5s", "EETG on CPU, the longest CPU run with a checkpoint"),
         ("gpu_eetg", "EETG at 2 % of the paper budget"),
         ("eetg-paper-s0", "EETG at the paper's full budget"),

@@ -227,7 +227,30 @@ def test_cell_controller_is_what_the_run_deploys(full_run):
         np.testing.assert_array_equal(np.asarray(genotype), expected[cell])
         np.testing.assert_array_equal(np.asarray(flat), np.asarray(ars_state.policy_params))
         np.testing.assert_array_equal(np.asarray(norm.mean), np.asarray(ars_state.normalizer.mean))
-        assert net.num_params == flat.shape[0] and cfg == CFG
+        # the run saved the engine "auto" resolved to here (MuJoCo C on this CPU)
+        assert net.num_params == flat.shape[0] and cfg == driver.resolved_backend(CFG)
+        assert CFG.env.backend == "auto" and cfg.env.backend == "c"
+
+
+def test_auto_backend_keeps_the_engine_a_run_was_made_with(tmp_path):
+    """env.backend=auto resolves to MuJoCo C on a CPU for a new run, and to the saved
+    engine for an existing one (a run made in MJX, e.g. on a GPU or before auto was the
+    default, resumes in MJX); the resume check accepts auto against either."""
+    from eetg_jax import config as cfgmod
+    from eetg_jax import driver
+
+    assert driver.resolved_backend(CFG).env.backend == "c"
+    assert driver.resolved_backend(dataclasses.replace(CFG, num_devices=2)).env.backend == "mjx"
+    made = dataclasses.replace(CFG, env=dataclasses.replace(CFG.env, backend="mjx"))
+    (tmp_path / "config.json").write_text(
+        json.dumps({"algorithm": "eetg", **cfgmod.to_dict(made)})
+    )
+    assert driver.resolved_backend(CFG, tmp_path) == made
+    auto = json.loads(json.dumps(cfgmod.to_dict(CFG)))
+    driver.check_same_config(tmp_path, "eetg", auto)  # auto matches the saved mjx
+    c = json.loads(json.dumps(cfgmod.to_dict(driver.resolved_backend(CFG))))
+    with pytest.raises(ValueError, match="differs from .* in: env"):
+        driver.check_same_config(tmp_path, "eetg", c)  # an explicit other engine does not
 
 
 def test_elite_walk_check_figures(full_run, pieces):

@@ -177,7 +177,7 @@ def test_observation_hook_records_every_step_and_changes_nothing():
     from eetg_jax.config import EnvConfig
     from eetg_jax.envs.a1.env import A1Env
 
-    env = A1Env(EnvConfig(episode_seconds=0.25))
+    env = A1Env(EnvConfig(episode_seconds=0.25, backend="mjx"))  # the hook's own engine
     cells = jnp.array([10, 75, 30], jnp.int32)
     tasks, keys = R.cell_batch(cells, jax.random.key(0), noise=True)
     genotypes = jnp.asarray(np.stack([TROT, TROT, STAND]))

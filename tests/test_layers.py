@@ -1,14 +1,11 @@
 """The import graph of src/eetg_jax (read from the source, nothing imported): commands only
-call down, and no two modules import each other except the one circle left to the backend
-change (rollout.py <-> rollout_c.py)."""
+call down, and no two modules import each other (the backend choice and what both backends
+share live below both, in episode.py)."""
 
 import ast
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src"
-# rollout.py picks the backend and rollout_c.py reuses rollout's pieces: the backend choice
-# is to move below both (issue 23 item 5, with the backend change).
-KNOWN_CIRCLES = {frozenset({"eetg_jax.rollout", "eetg_jax.rollout_c"})}
 
 
 def _module(path: Path) -> str:
@@ -42,7 +39,7 @@ def test_only_the_entry_point_imports_the_commands():
     assert up == {("eetg_jax.__main__", "eetg_jax.cli")}
 
 
-def test_no_import_circles_but_the_known_one():
+def test_no_import_circles():
     graph = _graph()
     circles = set()
 
@@ -61,4 +58,4 @@ def test_no_import_circles_but_the_known_one():
         for c in circles
         if not any(a != b and b.startswith(a + ".") for a in c for b in c) or len(c) > 2
     }
-    assert circles <= KNOWN_CIRCLES, sorted(map(sorted, circles - KNOWN_CIRCLES))
+    assert not circles, sorted(map(sorted, circles))

@@ -22,7 +22,7 @@ from eetg_jax import rollout as R, sharding, tg
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1.env import A1Env
 
-env = A1Env(EnvConfig(episode_seconds=0.25))  # 15 control steps
+env = A1Env(EnvConfig(episode_seconds=0.25, backend="mjx"))  # 15 control steps; SPMD is MJX
 ro = R.make_rollout(env)
 cells = jnp.array([5, 27, 41, 58, 66, 79], jnp.int32)
 tasks, keys = R.cell_batch(cells, jax.random.key(3), noise=True)

@@ -156,9 +156,11 @@ class EnvConfig:
 
     model_xml: str = "scene.xml"
     # Physics backend (docs/benchmarks.md, "MuJoCo C backend"): "mjx" (batched, jitted; the
-    # GPU path), "c" (MuJoCo C through mujoco.rollout, CPU threads) or "auto" (c when JAX
-    # runs on the CPU, mjx otherwise). c_threads: C threads, 0 = the machine's cores.
-    backend: str = "mjx"
+    # GPU path), "c" (MuJoCo C through mujoco.rollout, CPU threads) or "auto": c when JAX
+    # runs on the CPU (4-7x faster there), mjx otherwise and where only MJX can
+    # (episode.resolve_backend). A run saves the engine it resolved to, so a resumed run
+    # keeps its physics on any machine. c_threads: C threads, 0 = the machine's cores.
+    backend: str = "auto"
     c_threads: int = 0
     # Contact solver (docs/model.md: chosen by the fall-through rate first, speed second).
     # 3 / 6 since issue 21: with the stiffer friction (impratio 5, solref 0.01) 2 / 4 is not

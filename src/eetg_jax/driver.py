@@ -21,6 +21,7 @@ from eetg_jax.algorithms import base
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1.terrain import NUM_CELLS
+from eetg_jax.episode import concrete
 from eetg_jax.evaluation import (
     elite_walk_check,
     nan_counts,
@@ -101,6 +102,9 @@ def check_same_config(run_path: Path, name: str, cfg_dict: dict, option: str = "
         raise ValueError(
             f"{option}: {saved_path} is not a configuration of {name!r}: {e}"
         ) from None
+    # env.backend "auto" continues with the engine the run was made with (resolved_backend).
+    if cfg_dict.get("env", {}).get("backend") == "auto" and "backend" in saved.get("env", {}):
+        cfg_dict = {**cfg_dict, "env": {**cfg_dict["env"], "backend": saved["env"]["backend"]}}
     # The device count may change between sessions: results agree up to SPMD rounding.
     diff = sorted(
         k
@@ -111,6 +115,20 @@ def check_same_config(run_path: Path, name: str, cfg_dict: dict, option: str = "
         raise ValueError(
             f"{option} with a configuration that differs from {saved_path} in: {', '.join(diff)}"
         )
+
+
+def resolved_backend(cfg, run_path: str | Path | None = None):
+    """``cfg`` with ``env.backend`` "auto" made concrete, so that a run's config.json names
+    the engine it was made with: the engine of the run at ``run_path`` when it has a
+    config.json (a resumed run keeps its physics on any machine), else the one
+    ``episode.resolve_backend`` picks here for ``cfg.num_devices``."""
+    if cfg.env.backend != "auto":
+        return cfg
+    saved = Path(run_path) / "config.json" if run_path is not None else None
+    if saved is not None and saved.is_file():
+        backend = read_config_json(saved).get("env", {}).get("backend", "mjx")
+        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend=backend))
+    return dataclasses.replace(cfg, env=concrete(cfg.env, getattr(cfg, "num_devices", 1)))
 
 
 def run_algorithm(
@@ -134,6 +152,7 @@ def run_algorithm(
     if hasattr(cfg, "validate"):
         cfg.validate()
     algo = ALGORITHMS[name]
+    cfg = resolved_backend(cfg, run_dir if resume else None)
     run = RunDir(run_dir, resume=resume)
     cfg_dict = json.loads(json.dumps(cfgmod.to_dict(cfg)))
     if resume:

@@ -21,10 +21,10 @@ def trajectory(
     """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's terrain vector
     (``terrain.terrain_vector``: hfield data and ramp pose): one world
     through ``rollout.make_rollout`` with an observation hook on qpos and done."""
-    if resolve_backend(env.config) != "mjx":
+    if resolve_backend(env.config, observe=True) != "mjx":
         raise ValueError(
             "render draws the MJX physics only; env.backend=c is not supported here "
-            "(use --set env.backend=mjx, or rollout --set env.backend=c for C numbers)"
+            "(use --set env.backend=mjx or auto, or rollout --set env.backend=c for C numbers)"
         )
     ro = make_rollout(env, num_steps, policy_fn, observe=lambda s: (s.data.qpos, s.done))
     world = jax.tree.map(lambda a: jnp.asarray(a)[None], (genotype, task, key, cell))  # B = 1
@@ -50,8 +50,8 @@ def trajectories(
     (``terrain.terrain_vector``).
     ``policy_params`` has one set per world (leading axis B) or is None (TGs alone)."""
     num_steps = num_steps or env.config.episode_steps
-    if resolve_backend(env.config) != "mjx":
-        raise ValueError("trajectories draws the MJX physics only (env.backend=mjx)")
+    if resolve_backend(env.config, observe=True) != "mjx":
+        raise ValueError("trajectories draws the MJX physics only (env.backend=mjx or auto)")
 
     def one(genotype, task, key, cell, params):
         s = env.reset(genotype, task, key, cell)

@@ -8,33 +8,24 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
+from eetg_jax import rollout_c  # the MuJoCo C backend (CPU threads)
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 
-# policy_fn(params, obs) -> action (16,) in [-1, 1]
-PolicyFn = Callable[[Any, jax.Array], jax.Array]
-# observe(env state) -> pytree of arrays, recorded at reset and after every control step
-ObserveFn = Callable[[Any], Any]
-
-
-class RolloutResult(NamedTuple):
-    """Per-world episode summaries, each of shape (B,) unless noted."""
-
-    ret: jax.Array  # total reward; NaN where the simulation produced NaN (see ``nan``)
-    distance_x: jax.Array  # trunk x displacement (m) until the episode ended
-    mean_vx: jax.Array  # distance_x / time alive (m/s)
-    fell: jax.Array  # bool: ended by a fall
-    nan: jax.Array  # bool: ended by NaN / divergence
-    steps: jax.Array  # int: control steps alive
-    terms: dict  # per reward term, summed over the episode
-    obs: jax.Array | None  # (T, B, obs) observations seen by the policy (if asked)
-    obs_mask: jax.Array | None  # (T, B) 1 where the observation came from a live world
-    observed: Any = None  # observe's pytree, (T + 1, B, ...): the reset state, then each step
+# Re-exported: rollout.RolloutResult etc. are the public names (episode.py is below both
+# backends, so neither imports the other's module).
+from eetg_jax.episode import (  # noqa: F401
+    ObserveFn,
+    PolicyFn,
+    RolloutResult,
+    resolve_backend,
+    summarize,
+)
 
 
 def _episode(
@@ -76,26 +67,6 @@ def _episode(
     )
 
 
-def summarize(env: A1Env, s, ret, xs, alive, x0, out, keep_obs: bool) -> RolloutResult:
-    """RolloutResult of one world from its last state, return, trunk x per step (T,),
-    live mask (T,), initial x and (obs, mask) per step; shared by both backends."""
-    steps = jnp.sum(alive).astype(jnp.int32)
-    # Distance until the last live step (a fallen world's frozen position is kept anyway).
-    dist = jnp.where(s.nan > 0, 0.0, xs[-1] - x0)
-    nan = s.nan > 0
-    return RolloutResult(
-        ret=jnp.where(nan, jnp.nan, ret),  # each consumer handles it (scoring.py, evaluation)
-        distance_x=dist,
-        mean_vx=dist / jnp.maximum(steps * env.config.ctrl_dt, 1e-6),
-        fell=(s.done > 0) & ~nan,
-        nan=nan,
-        steps=steps,
-        terms=s.metrics,
-        obs=out[0] if keep_obs else None,
-        obs_mask=out[1] if keep_obs else None,
-    )
-
-
 def make_rollout(
     env: A1Env,
     num_steps: int | None = None,
@@ -124,14 +95,12 @@ def make_rollout(
     RolloutResult whose observation axis is time-major.
     """
     num_steps = num_steps or env.config.episode_steps
-    if resolve_backend(env.config) == "c":
+    if resolve_backend(env.config, observe=observe is not None) == "c":
         if observe is not None:
             raise ValueError(
-                "make_rollout(observe=...) needs the MJX backend (env.backend=mjx); the C "
-                "backend keeps no env state per step"
+                "make_rollout(observe=...) needs the MJX backend (env.backend=mjx or auto); "
+                "the C backend keeps no env state per step"
             )
-        from eetg_jax import rollout_c  # the MuJoCo C backend (CPU threads)
-
         return rollout_c.make_rollout(env, num_steps, policy_fn, params_axis, keep_obs)
     ep = functools.partial(_episode, env, num_steps, policy_fn, keep_obs, observe)
     batched = jax.vmap(ep, in_axes=(0, 0, 0, 0, params_axis))
@@ -148,14 +117,6 @@ def make_rollout(
         return res
 
     return jax.jit(rollout)
-
-
-def resolve_backend(config) -> str:
-    """ "mjx" or "c" for ``config.backend`` (validated by EnvConfig); "auto" is c when JAX
-    runs on the CPU (the faster one there, docs/benchmarks.md) and mjx on an accelerator."""
-    if config.backend == "auto":
-        return "c" if jax.default_backend() == "cpu" else "mjx"
-    return config.backend
 
 
 def cell_batch(cells: jax.Array, key: jax.Array, noise: bool):

@@ -7,7 +7,7 @@ heightfield's columns as boxes and with the slope's ramp, the geometry MJX's col
 contact sees (envs/a1/contact.py, issue 21). Everything that is not physics is the MJX
 path's own JAX code: ``A1Env.spawn`` (terrain, TG pose, spawn
 height), ``A1Env.control`` (TG + residuals + IK), ``A1Env.finish_step`` (the five reward
-terms, termination, NaN flag, observation) and ``rollout.summarize``.
+terms, termination, NaN flag, observation) and ``episode.summarize``.
 
 The PD law: the MJX path computes tau = kp (q* - q) - kd qd at every 240 Hz substep and
 applies it through motors clipped to +-33.5 N m. Here each motor becomes a MuJoCo
@@ -42,7 +42,7 @@ import mujoco  # compiled, no type stubs: hence the pyright ignores below
 import mujoco.rollout
 import numpy as np
 
-from eetg_jax import rollout as R
+from eetg_jax import episode
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import MODELS_DIR, A1Env, free_ramp
@@ -415,7 +415,7 @@ def make_rollout(
     policy_fn: Callable[[Any, jax.Array], jax.Array] | None = None,
     params_axis: Any = None,
     keep_obs: bool = False,
-) -> Callable[..., R.RolloutResult]:
+) -> Callable[..., episode.RolloutResult]:
     """``rollout.make_rollout``'s contract on the MuJoCo C backend (same arguments, same
     jitted ``rollout(genotypes, tasks, keys, cells, policy_params=None)``, same
     RolloutResult with time-major observations)."""
@@ -450,7 +450,7 @@ def make_rollout(
         x0 = s0.data.qpos[:, 0]
         # Per world: time-major (T, B) scan outputs to (B, T) for summarize's vmap.
         out_b = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), out) if keep_obs else None
-        res = jax.vmap(functools.partial(R.summarize, env, keep_obs=keep_obs))(
+        res = jax.vmap(functools.partial(episode.summarize, env, keep_obs=keep_obs))(
             s, ret, jnp.swapaxes(xs, 0, 1), jnp.swapaxes(alive, 0, 1), x0, out_b
         )
         if keep_obs:

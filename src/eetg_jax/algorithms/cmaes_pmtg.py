@@ -21,7 +21,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from eetg_jax import tg
+from eetg_jax import episode, tg
 from eetg_jax.algorithms import base, deployment, planning
 from eetg_jax.algorithms.base import CMAPolicyState
 from eetg_jax.algorithms.policy_stages import PolicyStage
@@ -108,7 +108,7 @@ class Pieces:
 
 
 def build(cfg: CMAESPMTGConfig) -> Pieces:
-    env = A1Env(cfg.env)
+    env = A1Env(episode.concrete(cfg.env, cfg.num_devices))
     generation = (
         f"{NUM_CELLS} cells x cma.population_size"
         if cfg.independent

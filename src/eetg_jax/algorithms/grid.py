@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from eetg_jax import qd
+from eetg_jax import episode, qd
 from eetg_jax.algorithms.base import GridConfig, GridPolicyState
 from eetg_jax.algorithms.deployment import deploy_grid
 from eetg_jax.algorithms.planning import NUM_CELLS, ars_sizes, device_mesh
@@ -39,7 +39,7 @@ def grid_mesh(config: GridConfig):
 def build_grid(config: GridConfig, policy_scoring: bool = False) -> GridPieces:
     """MAP-Elites and the shared-policy ARS of a grid run; ``policy_scoring``:
     MAP-Elites scores TGs under the current policy (EETG Itr.+Policy)."""
-    env = A1Env(config.env)
+    env = A1Env(episode.concrete(config.env, config.num_devices))
     mesh = grid_mesh(config)
     policy = PolicyStage.build(
         env,

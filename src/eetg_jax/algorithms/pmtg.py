@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from eetg_jax import tg
+from eetg_jax import episode, tg
 from eetg_jax.algorithms import base, deployment, planning
 from eetg_jax.algorithms.base import TGPolicyState
 from eetg_jax.algorithms.policy_stages import PolicyStage
@@ -93,7 +93,7 @@ class Pieces:
 
 
 def build(cfg: PMTGConfig) -> Pieces:
-    env = A1Env(cfg.env)
+    env = A1Env(episode.concrete(cfg.env, cfg.num_devices))
     mesh = planning.device_mesh(
         cfg.num_devices, planning.ars_sizes(cfg.ars, cfg.independent), cfg.independent
     )

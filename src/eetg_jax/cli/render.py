@@ -65,9 +65,10 @@ def main(argv):
         from eetg_jax.envs.a1.env import A1Env
 
         cfg, genotype, params, net = driver.cell_controller(args.run, int(cells[0]))
-        env = A1Env(
-            apply_overrides(dataclasses.replace(cfg.env, episode_seconds=args.seconds), args.set)
-        )
+        # The clip is drawn from MJX physics (the renderer needs the state of every step),
+        # also for a run trained in MuJoCo C: "auto" picks MJX here.
+        base = dataclasses.replace(cfg.env, episode_seconds=args.seconds, backend="auto")
+        env = A1Env(apply_overrides(base, args.set))
         x = genotype[None]
         if args.no_policy:
             params = None
