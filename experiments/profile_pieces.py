@@ -55,12 +55,15 @@ def batch_inputs(batch, seed=0):
 
 def physics_only(env: A1Env, steps: int, mjx_model=None):
     """PD toward the standing pose + mjx.step, per-world hfield; nothing else."""
-    base = env.mjx_model if mjx_model is None else mjx_model
     kp, kd = jnp.tile(jnp.asarray(env.config.kp), 4), jnp.tile(jnp.asarray(env.config.kd), 4)
     q_target = jnp.asarray(kinematics.STAND_ANGLES)
 
     def one(state0):
         model = env._model(state0.hfield, state0.task)
+        if mjx_model is not None:  # e.g. contacts off: that model, with this world's terrain
+            model = mjx_model.replace(
+                hfield_data=model.hfield_data, geom_pos=model.geom_pos, geom_quat=model.geom_quat
+            )
 
         def body(d, _):
             tau = kp * (q_target - d.qpos[7:]) - kd * d.qvel[6:]

@@ -235,7 +235,10 @@ def _headline_rows() -> list[str]:
     """One row per EETG run: where it trained, its episodes, its per-type medians."""
     rows = []
     for name, title in (
-        *((run.name, f"`make eetg` (small preset), seed {run.name[12:]}") for run in _small_seeds()),
+        *(
+            (run.name, f"`make eetg` (small preset), seed {run.name[12:]}")
+            for run in _small_seeds()
+        ),
         ("gpu_eetg", "2 % of the paper's budget"),
     ):
         run = RESULTS / name
@@ -246,7 +249,8 @@ def _headline_rows() -> list[str]:
         pol, tg = _medians(ev, "median_return"), ev.get("median_return_tg_only")
         if pol and tg:
             rows.append(
-                f"| {title}{_old(run)}, [`results/{name}`](results/{name}) | {_card(s['device'])} | "
+                f"| {title}{_old(run)}, [`results/{name}`](results/{name}) | "
+                f"{_card(s['device'])} | "
                 f"{s['episodes']['total']:,} of {cfg['tg_episodes'] + cfg['policy_episodes']:,} | "
                 f"{ev['replications']} | {_cells(pol, tg)} |"
             )
@@ -292,7 +296,7 @@ def headline() -> str:
             "",
             "At these budgets the numbers show that everything runs and learns, not a "
             "reproduction of the paper's Table I. Runs marked (old contact) were made before "
-            "issue 21 corrected the foot-terrain contact (docs/choices.md, \"Contact\"); "
+            'issue 21 corrected the foot-terrain contact (docs/choices.md, "Contact"); '
             "they are not numbers of the current code. Table I at a common budget, the adaptation "
             "study, sim-to-sim, throughput and each run's provenance: "
             "[docs/results.md](docs/results.md).",

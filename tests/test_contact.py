@@ -17,7 +17,9 @@ SPHERE_XML = f"""
   <asset><hfield name="t" nrow="{terrain.NY}" ncol="{terrain.NX}" size="2.0 0.8 2.5 0.1"/></asset>
   <worldbody>
     <geom name="floor" type="hfield" hfield="t" pos="1.0 0 -1.5" contype="0" conaffinity="1"/>
-    <body><freejoint/><geom name="ball" type="sphere" size="0.02" contype="1" conaffinity="0"/></body>
+    <body>
+      <freejoint/><geom name="ball" type="sphere" size="0.02" contype="1" conaffinity="0"/>
+    </body>
   </worldbody>
 </mujoco>"""
 
@@ -133,7 +135,9 @@ def test_c_poses_the_ramp_it_collides_with():
 
     phys = rollout_c.CPhysics(EnvConfig(backend="c", c_threads=1))
     task = terrain.EnvTask(jnp.int32(0), jnp.float32(-11.5))
-    world = terrain.terrain_vector(terrain.to_hfield_data(terrain.contact_heights(task, jax.random.key(0))), task)
+    world = terrain.terrain_vector(
+        terrain.to_hfield_data(terrain.contact_heights(task, jax.random.key(0))), task
+    )
     m = copy.deepcopy(phys.base)
     phys._set_terrain(m, np.asarray(world, np.float64))
     d = mujoco.MjData(m)
@@ -174,12 +178,19 @@ def test_standing_on_an_11_5_degree_incline_holds_in_both_engines(tilt_c):
 @pytest.mark.slow
 def test_trot_on_flat_columns_matches_the_exact_plane_in_c(tilt_c):
     flat = F.run_world(F.World("flat", "stairs=0"), (F.TROT, F.STEP), "c", "training", 4, 2.0)
-    plane = F.run_world(F.World("flat", "stairs=0", "plane"), (F.TROT, F.STEP), "c", "training", 4, 2.0)
+    plane = F.run_world(
+        F.World("flat", "stairs=0", "plane"), (F.TROT, F.STEP), "c", "training", 4, 2.0
+    )
     for t in (F.TROT, F.STEP):
         assert flat[t].upright.mean() == plane[t].upright.mean()
         np.testing.assert_allclose(flat[t].distance, plane[t].distance, atol=0.005)
     plane_tilt = F.run_world(
-        F.World("plane", "stairs=0", "plane", -11.5), (F.STAND, F.STEP), "c", "training", 3, 5.0,
+        F.World("plane", "stairs=0", "plane", -11.5),
+        (F.STAND, F.STEP),
+        "c",
+        "training",
+        3,
+        5.0,
         noise=0.01,
     )
     np.testing.assert_allclose(plane_tilt[F.STAND].distance, tilt_c[F.STAND].distance, atol=0.005)

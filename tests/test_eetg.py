@@ -242,15 +242,20 @@ def test_auto_backend_keeps_the_engine_a_run_was_made_with(tmp_path):
     assert driver.resolved_backend(CFG).env.backend == "c"
     assert driver.resolved_backend(dataclasses.replace(CFG, num_devices=2)).env.backend == "mjx"
     made = dataclasses.replace(CFG, env=dataclasses.replace(CFG.env, backend="mjx"))
-    (tmp_path / "config.json").write_text(
-        json.dumps({"algorithm": "eetg", **cfgmod.to_dict(made)})
-    )
+    (tmp_path / "config.json").write_text(json.dumps({"algorithm": "eetg", **cfgmod.to_dict(made)}))
     assert driver.resolved_backend(CFG, tmp_path) == made
     auto = json.loads(json.dumps(cfgmod.to_dict(CFG)))
     driver.check_same_config(tmp_path, "eetg", auto)  # auto matches the saved mjx
     c = json.loads(json.dumps(cfgmod.to_dict(driver.resolved_backend(CFG))))
     with pytest.raises(ValueError, match="differs from .* in: env"):
         driver.check_same_config(tmp_path, "eetg", c)  # an explicit other engine does not
+    c_on_two = dataclasses.replace(
+        CFG, num_devices=2, env=dataclasses.replace(CFG.env, backend="c")
+    )
+    with pytest.raises(
+        ValueError, match="env.backend=c with num_devices=2: .* use env.backend=mjx"
+    ):
+        eetg.build(c_on_two)
 
 
 def test_elite_walk_check_figures(full_run, pieces):

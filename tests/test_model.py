@@ -60,7 +60,9 @@ def test_only_feet_collide():
         m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]
     ]
     # the terrain: the heightfield (as columns) and a slope's ramp
-    assert sorted(colliding) == sorted(["floor", "ramp", "FR_foot", "FL_foot", "RR_foot", "RL_foot"])
+    assert sorted(colliding) == sorted(
+        ["floor", "ramp", "FR_foot", "FL_foot", "RR_foot", "RL_foot"]
+    )
 
 
 def test_max_contact_points_caps_mjx_contact_slots():

@@ -164,7 +164,7 @@ from eetg_jax.algorithms import base, eetg
 from eetg_jax.config import EnvConfig
 
 cfg = eetg.EETGConfig(
-    env=EnvConfig(episode_seconds=0.25),
+    env=EnvConfig(episode_seconds=0.25, backend="mjx"),  # both device counts in MJX (SPMD)
     me=qd.MEConfig(batch_size=8, qd_offset=-100.0),
     ars=base.ars_config(2),
     tg_episodes=8 + 2 * 8,
@@ -257,7 +257,8 @@ root = sys.argv[1]
 out, cfgs = {"devices": jax.device_count()}, {}
 for name, sets in TINY.items():
     for n in (1, 2):
-        sets_n = ("env.episode_seconds=0.25", f"num_devices={n}") + sets  # as --set on the CLI
+        # as --set on the CLI; MJX on both (auto would pick MuJoCo C for one device)
+        sets_n = ("env.episode_seconds=0.25", "env.backend=mjx", f"num_devices={n}") + sets
         cfg = cfgs[name, n] = driver.resolve_config(name, "small", overrides=sets_n)
         carry = driver.run_algorithm(
             name, cfg, f"{root}/{name}-{n}", progress=False, evaluate=False

@@ -209,7 +209,8 @@ def _equivalence_claim(returns, episodes, floor, delta: float) -> Claim:
             "c",
             text,
             _verdict(oks),
-            head + f"untestable (seeds {_seeds_txt(returns, (a, b))}, needs >= {MIN_SEEDS}); "
+            head
+            + f"untestable (seeds {_seeds_txt(returns, (a, b))}, needs >= {MIN_SEEDS}); "
             + budget,
         )
     lows = []

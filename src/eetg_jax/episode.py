@@ -70,7 +70,14 @@ def resolve_backend(config, num_devices: int = 1, observe: bool = False) -> str:
 
 def concrete(config, num_devices: int = 1):
     """``config`` (an EnvConfig) with ``backend`` "auto" replaced by the engine
-    ``resolve_backend`` picks for ``num_devices``: what an algorithm builds its env with."""
+    ``resolve_backend`` picks for ``num_devices``: what an algorithm builds its env with.
+    An explicit "c" with several devices is a ValueError: MuJoCo C runs on CPU threads,
+    and its callback under SPMD deadlocks the devices' collectives."""
+    if config.backend == "c" and num_devices > 1:
+        raise ValueError(
+            f"env.backend=c with num_devices={num_devices}: the C backend runs on CPU threads "
+            "(env.c_threads), not on devices; use env.backend=mjx or auto for several devices"
+        )
     if config.backend != "auto":
         return config
     return dataclasses.replace(config, backend=resolve_backend(config, num_devices))

@@ -25,6 +25,7 @@ from eetg_jax import scoring, sharding
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 
+
 def type_floor(*returns) -> np.ndarray:
     """[4] the lowest finite return of each type over the given arrays [80, K] (0 for a
     type with no finite episode: nothing to rank it against)."""

@@ -81,7 +81,12 @@ def world_xml(world: World, base_xml: str = "scene.xml") -> str:
         g = _geom_like(spec, floor, mujoco.mjtGeom.mjGEOM_PLANE)  # pyright: ignore[reportAttributeAccessIssue]
         g.size = [10.0, 10.0, 0.1]
     elif world.reference == "stairs" and t == 1:
-        _box(spec, (terrain.X_MIN, terrain.Y_MIN, bottom), (terrain.START_PAD, terrain.Y_MAX, 0.0), floor)
+        _box(
+            spec,
+            (terrain.X_MIN, terrain.Y_MIN, bottom),
+            (terrain.START_PAD, terrain.Y_MAX, 0.0),
+            floor,
+        )
         x, n = terrain.START_PAD, 1
         while x < terrain.X_MAX:
             x1 = min(x + terrain.STAIR_TREAD, terrain.X_MAX)
@@ -89,7 +94,12 @@ def world_xml(world: World, base_xml: str = "scene.xml") -> str:
             x, n = x1, n + 1
     elif world.reference == "beam" and t == 3:
         _box(spec, (terrain.X_MIN, -p / 2, bottom), (terrain.X_MAX, p / 2, 0.0), floor)
-        _box(spec, (terrain.X_MIN, terrain.Y_MIN, bottom), (terrain.X_MAX, terrain.Y_MAX, -terrain.BEAM_DROP), floor)
+        _box(
+            spec,
+            (terrain.X_MIN, terrain.Y_MIN, bottom),
+            (terrain.X_MAX, terrain.Y_MAX, -terrain.BEAM_DROP),
+            floor,
+        )
     else:
         raise ValueError(f"no reference {world.reference!r} for {world.env!r}")
     floor.conaffinity = 0
@@ -107,8 +117,15 @@ class Episodes:
 
 
 def run_world(
-    world: World, tg_specs: tuple[str, ...], backend: str, solver: str, starts: int,
-    seconds: float, noise: float = 0.05, seed: int = 0, workdir: Path | None = None,
+    world: World,
+    tg_specs: tuple[str, ...],
+    backend: str,
+    solver: str,
+    starts: int,
+    seconds: float,
+    noise: float = 0.05,
+    seed: int = 0,
+    workdir: Path | None = None,
 ) -> dict[str, Episodes]:
     """``starts`` open-loop episodes of each TG in ``world`` on one engine, all in one
     batched rollout (one compile per world and engine)."""
@@ -154,8 +171,14 @@ def summary(e: Episodes) -> dict[str, float]:
 # rows (a slope's pad + ramp is exact by construction; MJX against C is what they show).
 PAIRS: tuple[tuple[World, World | None], ...] = (
     (World("flat", "stairs=0"), World("flat", "stairs=0", "plane")),
-    (World("flat, gravity 5 deg", "stairs=0", None, 5.0), World("flat, gravity 5 deg", "stairs=0", "plane", 5.0)),
-    (World("flat, gravity -11.5 deg", "stairs=0", None, -11.5), World("flat, gravity -11.5 deg", "stairs=0", "plane", -11.5)),
+    (
+        World("flat, gravity 5 deg", "stairs=0", None, 5.0),
+        World("flat, gravity 5 deg", "stairs=0", "plane", 5.0),
+    ),
+    (
+        World("flat, gravity -11.5 deg", "stairs=0", None, -11.5),
+        World("flat, gravity -11.5 deg", "stairs=0", "plane", -11.5),
+    ),
     (World("stairs up 0.1", "stairs=0.1"), World("stairs up 0.1", "stairs=0.1", "stairs")),
     (World("stairs down 0.1", "stairs=-0.1"), World("stairs down 0.1", "stairs=-0.1", "stairs")),
     (World("beam 0.4", "beam=0.4"), World("beam 0.4", "beam=0.4", "beam")),
@@ -165,23 +188,35 @@ PAIRS: tuple[tuple[World, World | None], ...] = (
 
 
 def check(
-    tgs=(TROT, STEP), backends=("mjx", "c"), solvers=("training", "converged"),
-    starts: int = 12, seconds: float = 5.0, pairs=PAIRS, log=print,
+    tgs=(TROT, STEP),
+    backends=("mjx", "c"),
+    solvers=("training", "converged"),
+    starts: int = 12,
+    seconds: float = 5.0,
+    pairs=PAIRS,
+    log=print,
 ) -> list[dict[str, Any]]:
     """Every pair x engine x solver x TG; one row each with both forms' summaries."""
     rows, work = [], Path(tempfile.mkdtemp(prefix="eetg-fidelity-"))
     for project, reference in pairs:
         for solver in solvers:
             for backend in backends:
-                proj = run_world(project, tuple(tgs), backend, solver, starts, seconds, workdir=work)
+                proj = run_world(
+                    project, tuple(tgs), backend, solver, starts, seconds, workdir=work
+                )
                 ref = (
                     run_world(reference, tuple(tgs), backend, solver, starts, seconds, workdir=work)
                     if reference is not None
                     else None
                 )
                 for t in tgs:
-                    row = {"world": project.name, "tg": t, "engine": backend, "solver": solver,
-                           "project": summary(proj[t])}
+                    row = {
+                        "world": project.name,
+                        "tg": t,
+                        "engine": backend,
+                        "solver": solver,
+                        "project": summary(proj[t]),
+                    }
                     if ref is not None:
                         row["reference"] = summary(ref[t])
                     rows.append(row)
@@ -191,9 +226,7 @@ def check(
 
 def format_row(row: dict[str, Any]) -> str:
     p, r = row["project"], row.get("reference")
-    ref = (
-        f"{r['upright']:.2f} / {r['median_distance']:+.3f}" if r else "(exact by construction)"
-    )
+    ref = f"{r['upright']:.2f} / {r['median_distance']:+.3f}" if r else "(exact by construction)"
     return (
         f"| {row['world']} | `{row['tg']}` | {row['engine']} | {row['solver']} | "
         f"{p['upright']:.2f} / {p['median_distance']:+.3f} | {ref} |"
@@ -219,8 +252,12 @@ def engine_gaps(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def cells_gap(
-    tgs=(TROT, STEP), backends=("mjx", "c"), replications: int = 2, seed: int = 0,
-    solver: str = "training", seconds: float = 5.0,
+    tgs=(TROT, STEP),
+    backends=("mjx", "c"),
+    replications: int = 2,
+    seed: int = 0,
+    solver: str = "training",
+    seconds: float = 5.0,
 ) -> dict[str, Any]:
     """Median return per terrain type over the 80 noisy cells x ``replications`` (the
     training noise, fresh terrain per replication) of each open-loop TG, per engine, and
@@ -230,20 +267,25 @@ def cells_gap(
     tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise=True)
     out: dict[str, Any] = {"replications": replications, "solver": solver, "medians": {}}
     for backend in backends:
-        env = A1Env(EnvConfig(backend=backend, solver_iterations=iters, ls_iterations=ls,
-                              episode_seconds=seconds))
+        env = A1Env(
+            EnvConfig(
+                backend=backend, solver_iterations=iters, ls_iterations=ls, episode_seconds=seconds
+            )
+        )
         ro = R.make_rollout(env)
         for t in tgs:
             x = jnp.broadcast_to(jnp.asarray(tg.parse_tg(t)), (cells.shape[0], 5))
             ret = np.asarray(ro(x, tasks, keys, cells).ret)
             types = np.asarray(cells) // terrain.NUM_VARIANTS
             out["medians"][f"{backend} {t}"] = {
-                name: float(np.nanmedian(ret[types == i])) for i, name in enumerate(terrain.ENV_TYPES)
+                name: float(np.nanmedian(ret[types == i]))
+                for i, name in enumerate(terrain.ENV_TYPES)
             }
     if set(backends) >= {"mjx", "c"}:
         out["gap_percent"] = {
             t: {
-                k: 100.0 * (out["medians"][f"mjx {t}"][k] - out["medians"][f"c {t}"][k])
+                k: 100.0
+                * (out["medians"][f"mjx {t}"][k] - out["medians"][f"c {t}"][k])
                 / abs(out["medians"][f"c {t}"][k])
                 for k in terrain.ENV_TYPES
             }

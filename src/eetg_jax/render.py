@@ -77,8 +77,8 @@ def draw_frames(env: A1Env, qpos, hfield, width: int, height: int) -> list[np.nd
 
 def draw_worlds(env: A1Env, qpos, hfields, width: int, height: int, fast: bool = False):
     """Yields the frames of each world (qpos [B, F, nq], terrain vectors [B, ...]) from
-    one renderer, each world's heightfield uploaded (and ramp posed) in turn. ``fast`` drops shadows,
-    reflections and multisampling: about 7x cheaper under software GL (OSMesa)."""
+    one renderer, each world's heightfield uploaded (and ramp posed) in turn. ``fast`` drops
+    shadows, reflections and multisampling: about 7x cheaper under software GL (OSMesa)."""
     import mujoco
 
     m = env.mj_model

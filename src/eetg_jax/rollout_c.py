@@ -147,7 +147,8 @@ class CPhysics:
         the column boxes (with their bounding volumes, which the broadphase reads) and
         the ramp."""
         terrain.load_terrain_vector(m, world, self.ramp)
-        heights = terrain.from_hfield_data(world[: -terrain.RAMP_SIZE])
+        # numpy in, numpy out (the same arithmetic as the jax.Array it is typed for)
+        heights = terrain.from_hfield_data(world[: -terrain.RAMP_SIZE])  # pyright: ignore
         boxes = terrain.column_boxes(np.asarray(heights), MAX_BOXES)
         m.geom_pos[self.boxes] = boxes[:, :3]
         m.geom_size[self.boxes] = boxes[:, 3:]

@@ -176,9 +176,7 @@ def goal(pct: dict, ks=(1, 2, 3, 5)) -> dict:
             _, lo, _ = difference(row, "ite", other)
             below = [k for k in ks if k <= n and not lo[k - 1] > 0]
             if below:
-                reasons.append(
-                    f"{name}: ITE not above {other} with an interval at k={below}"
-                )
+                reasons.append(f"{name}: ITE not above {other} with an interval at k={below}")
     return {"met": not reasons, "reasons": reasons}
 
 

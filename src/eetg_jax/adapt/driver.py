@@ -184,9 +184,8 @@ def adapt(
     report.write_csv(pct, run / "adaptation.csv")
     (run / "adaptation.md").write_text(report.markdown(pct, info))
     report.plot_adaptation(pct, run / "adaptation.png")
-    np.savez(  # pyright: ignore[reportArgumentType]
-        run / "adaptation.npz", cells=np.asarray(cells), world_returns=table, **results
-    )
+    arrays = {"cells": np.asarray(cells), "world_returns": table, **results}
+    np.savez(run / "adaptation.npz", **arrays)  # pyright: ignore[reportArgumentType]
     g = compare.goal(pct)
     summary = {
         "gp": {

@@ -126,9 +126,7 @@ def posterior(tried, observed, params: ITEParams, config: ITEConfig) -> tuple[ja
     idx = jnp.maximum(tried, 0)
     # L2: tinygp's stationary kernels default to the L1 distance, under which two gaits
     # would be sqrt(2) x gait_distance apart (tg_features scales for Euclidean).
-    kernel = params.amplitude**2 * kernels.Matern52(
-        scale=config.lengthscale, distance=L2Distance()
-    )
+    kernel = params.amplitude**2 * kernels.Matern52(scale=config.lengthscale, distance=L2Distance())
     diag = jnp.where(seen, params.noise**2, _UNSEEN_VARIANCE * params.amplitude**2)
     gp = GaussianProcess(kernel, params.features[idx], diag=diag)
     resid = jnp.where(seen, observed - params.prior[idx], 0.0)

@@ -24,7 +24,8 @@ def _fmt(x) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.0f}"
 
 
-def _cell(point, lo, hi, k) -> str:
+def _cell(band, k) -> str:
+    point, lo, hi = band  # per k: the point estimate and its interval
     return f"{_fmt(point[k - 1])} [{_fmt(lo[k - 1])}, {_fmt(hi[k - 1])}]"
 
 
@@ -80,9 +81,7 @@ def markdown(pct: dict, info: dict, ks=KS) -> str:
         ]
         for method in METHODS:
             lines.append(
-                f"| {LABELS[method]} | "
-                + " | ".join(_cell(*row[method], k) for k in ks)
-                + " |"
+                f"| {LABELS[method]} | " + " | ".join(_cell(row[method], k) for k in ks) + " |"
             )
     g = goal(pct)
     verdict = {True: "met", False: "not met", None: "not measured"}[g["met"]]

@@ -75,16 +75,20 @@ def column_contacts(p: jax.Array, r: jax.Array, data: jax.Array, size, ncol: int
         xc, yc = dx * c - size[0], dy * rr - size[1]
         # A side whose neighbour is as high is no wall: the box runs on through it, so a
         # flat run of columns has no internal edges (the owner of the point reports it).
-        lo = jnp.stack([
-            jnp.where(height(c - 1, rr) >= top, -far, xc - dx / 2),
-            jnp.where(height(c, rr - 1) >= top, -far, yc - dy / 2),
-            jnp.full_like(top, -size[3]),
-        ])
-        hi = jnp.stack([
-            jnp.where(height(c + 1, rr) >= top, far, xc + dx / 2),
-            jnp.where(height(c, rr + 1) >= top, far, yc + dy / 2),
-            top,
-        ])
+        lo = jnp.stack(
+            [
+                jnp.where(height(c - 1, rr) >= top, -far, xc - dx / 2),
+                jnp.where(height(c, rr - 1) >= top, -far, yc - dy / 2),
+                jnp.full_like(top, -size[3]),
+            ]
+        )
+        hi = jnp.stack(
+            [
+                jnp.where(height(c + 1, rr) >= top, far, xc + dx / 2),
+                jnp.where(height(c, rr + 1) >= top, far, yc + dy / 2),
+                top,
+            ]
+        )
         q = jnp.clip(p, lo, hi)  # closest point of the (run of) column(s) to the centre
         owned = (jnp.abs(q[0] - xc) <= dx / 2 + 1e-7) & (jnp.abs(q[1] - yc) <= dy / 2 + 1e-7)
         n, d = math.normalize_with_norm(p - q)

@@ -16,13 +16,13 @@ from flax import struct
 
 from eetg_jax import tg
 from eetg_jax._setup import quiet_optional_backends
+from eetg_jax.config import EnvConfig
 from eetg_jax.envs import model_dir
 from eetg_jax.envs.a1 import contact, kinematics, terrain
 
 with quiet_optional_backends():
     from mujoco import mjx
 contact.install()  # the feet collide with the heightfield's columns (issue 21)
-from eetg_jax.config import EnvConfig
 
 MODELS_DIR = model_dir("a1")  # models/a1/ (package data: eetg_jax/models/a1/ once installed)
 ACTION_SIZE = 16

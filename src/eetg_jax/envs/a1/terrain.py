@@ -197,9 +197,7 @@ def ground_height(h: jax.Array, task: EnvTask, x, y) -> jax.Array:
     """The contact surface's height under world (x, y): the column there, or the ramp
     above it (h: ``contact_heights`` of the world, e.g. ``from_hfield_data(hfield)``)."""
     th = ramp_angle(task)
-    ramp = jnp.where(
-        (task.env_type == 0) & (x > RAMP_X0), (x - RAMP_X0) * jnp.tan(th), -jnp.inf
-    )
+    ramp = jnp.where((task.env_type == 0) & (x > RAMP_X0), (x - RAMP_X0) * jnp.tan(th), -jnp.inf)
     return jnp.maximum(column_height(h, x, y), ramp)
 
 
@@ -225,8 +223,14 @@ def column_boxes(h: np.ndarray, max_boxes: int) -> np.ndarray:
                 continue
             x0, x1, y0, y1 = xe[i0], xe[i1], ye[j0], ye[j1]
             out.append(
-                [(x0 + x1) / 2, (y0 + y1) / 2, (v + Z_BASE) / 2,
-                 (x1 - x0) / 2, (y1 - y0) / 2, (v - Z_BASE) / 2]
+                [
+                    (x0 + x1) / 2,
+                    (y0 + y1) / 2,
+                    (v + Z_BASE) / 2,
+                    (x1 - x0) / 2,
+                    (y1 - y0) / 2,
+                    (v - Z_BASE) / 2,
+                ]
             )
     if len(out) > max_boxes:
         raise ValueError(f"terrain needs {len(out)} boxes; the C model holds {max_boxes}")
