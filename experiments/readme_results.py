@@ -227,7 +227,8 @@ def _small_seed_line() -> list[str]:
         "",
         f"`make eetg` over {len(runs)} seeds: the policy's median is above the TG alone's on "
         f"every type in {sum(len(a) == 4 for a in above)} of {len(runs)} seeds (per type: "
-        f"{per_type}); at this budget that is a check that the pipeline learns, not a claim.",
+        f"{per_type}). Small single runs with R = 2 replications: no claim either way "
+        "(claims are decided over seeds by `make table`, docs/results.md).",
     ]
 
 

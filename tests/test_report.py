@@ -32,6 +32,9 @@ TINY = (
     "eval_batch=80",
 )
 SETS = [a for s in TINY for a in ("--set", s)]
+# 0.5 s clips (the default is 2 s): the same pipeline at a quarter of the rollout and drawing;
+# every report of a copied run passes it too, so the cached clips match.
+CLIP = ["--seconds", "0.5"]
 
 
 def _cli(argv):
@@ -62,10 +65,10 @@ def tiny(tmp_path_factory):
     before = (run / "report.html").read_text()
     _ok(["evaluate", str(run), "--quiet"])
     t0 = time.time()
-    out, err = _ok(["report", str(run)])
+    out, err = _ok(["report", str(run), *CLIP])
     first = time.time() - t0
     t0 = time.time()
-    out2, _ = _ok(["report", str(run)])
+    out2, _ = _ok(["report", str(run), *CLIP])
     return {
         "root": root,
         "run": run,
@@ -224,7 +227,7 @@ def test_a_damaged_history_is_recovered_by_report_table_and_resume(tiny, tmp_pat
         path.write_bytes(head + b"\n\xff\xfe not a row\n" + rest)
     else:
         path.unlink()
-    _, err = _ok(["report", str(run), "--no-progress"])
+    _, err = _ok(["report", str(run), "--no-progress", *CLIP])
     assert f"warning: {path}" in err and "Traceback" not in err
     if how != "torn":  # the rows come from the checkpoint
         assert "using the 4 rows of checkpoint 4" in err
