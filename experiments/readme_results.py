@@ -263,8 +263,8 @@ def _headline_rows() -> list[str]:
         budget = cfg["tg_episodes"] + cfg["policy_episodes"]
         at = ev["checkpoint"]
         scored = (
-            f" (trained on the old contact, re-scored on the corrected one: "
-            f"{', '.join(ev.get('overrides', [])) or 'its own settings'})"
+            f" (trained on the old contact, re-scored on the corrected one on "
+            f"{_card(ev['machine'])}: {', '.join(ev.get('overrides', [])) or 'its own settings'})"
             if ev.get("contact")
             else _old(run)
         )
