@@ -4,6 +4,18 @@ import os
 import shutil
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The suite compiles far more than it runs (small batches, short horizons): LLVM at -O0
+# without its expensive passes compiles MJX about a third faster on this CPU (session 9,
+# docs/benchmarks.md); numbers are compared with tolerances that float32 rounding meets.
+os.environ["XLA_FLAGS"] = " ".join(
+    dict.fromkeys(  # added once: subprocess tests extend this environment
+        [
+            *os.environ.get("XLA_FLAGS", "").split(),
+            "--xla_backend_optimization_level=0",
+            "--xla_llvm_disable_expensive_passes=true",
+        ]
+    )
+)
 
 import jax
 import jax.numpy as jnp

@@ -244,6 +244,12 @@ def test_auto_backend_keeps_the_engine_a_run_was_made_with(tmp_path):
     made = dataclasses.replace(CFG, env=dataclasses.replace(CFG.env, backend="mjx"))
     (tmp_path / "config.json").write_text(json.dumps({"algorithm": "eetg", **cfgmod.to_dict(made)}))
     assert driver.resolved_backend(CFG, tmp_path) == made
+    old = json.loads((tmp_path / "config.json").read_text())
+    del old["env"]["backend"]  # a run saved before env.backend existed was made in MJX
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "config.json").write_text(json.dumps(old))
+    assert driver.resolved_backend(CFG, tmp_path / "old") == made
+    assert driver.load_run_config(tmp_path / "old")[1] == made
     auto = json.loads(json.dumps(cfgmod.to_dict(CFG)))
     driver.check_same_config(tmp_path, "eetg", auto)  # auto matches the saved mjx
     c = json.loads(json.dumps(cfgmod.to_dict(driver.resolved_backend(CFG))))

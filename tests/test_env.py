@@ -170,14 +170,16 @@ def test_precursor_reward_preset_and_what_standing_still_earns(env):
 
 
 @pytest.mark.slow
-def test_observation_hook_records_every_step_and_changes_nothing():
+@pytest.mark.parametrize("backend", ["mjx", "c"])
+def test_observation_hook_records_every_step_and_changes_nothing(backend):
     """make_rollout(observe=...) stacks the hook's pytree at reset and after each step
-    (render's qpos, bench's clearances) and leaves the episode's numbers as they were."""
+    (render's qpos, bench's clearances) and leaves the episode's numbers as they were, in
+    either engine (the clips of a run show the physics it trained in)."""
     from eetg_jax import rollout as R
     from eetg_jax.config import EnvConfig
     from eetg_jax.envs.a1.env import A1Env
 
-    env = A1Env(EnvConfig(episode_seconds=0.25, backend="mjx"))  # the hook's own engine
+    env = A1Env(EnvConfig(episode_seconds=0.25, backend=backend))
     cells = jnp.array([10, 75, 30], jnp.int32)
     tasks, keys = R.cell_batch(cells, jax.random.key(0), noise=True)
     genotypes = jnp.asarray(np.stack([TROT, TROT, STAND]))
@@ -195,5 +197,6 @@ def test_observation_hook_records_every_step_and_changes_nothing():
     np.testing.assert_array_equal(qpos[0], np.asarray(reset.data.qpos))
     np.testing.assert_allclose(qpos[-1, :, 0] - qpos[0, :, 0], plain.distance_x, atol=1e-6)
     np.testing.assert_array_equal(done[-1] > 0, np.asarray(plain.fell | plain.nan))
-    with pytest.raises(ValueError, match="observe=.* needs the MJX backend"):
-        R.make_rollout(A1Env(EnvConfig(backend="c")), observe=lambda s: s.data.qpos)
+    if backend == "c":  # the C state is qpos and qvel: a hook reading more is told so
+        with pytest.raises(ValueError, match="read 'xpos': on env.backend=c .* qpos and qvel"):
+            R.make_rollout(env, observe=lambda s: s.data.xpos)(genotypes, tasks, keys, cells)

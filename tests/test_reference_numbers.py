@@ -10,13 +10,17 @@ corrected contact of issue 21 (the commit is in the file's "commit" field), with
 
 Its rows keep the column names of that code; run_io.upgrade_row maps them to today's,
 so the test also checks the mapping that lets old run directories be read. The tolerance
-is relative 1e-6: exact equality may fail across CPUs (vectorised float sums).
+is relative 1e-6: exact equality may fail across CPUs (vectorised float sums). The run is
+compiled as users compile it, in a subprocess without the suite's -O0 (conftest.py), which
+rounds differently (measured: up to 5e-5 relative after a few chunks).
 """
 
 import csv
 import dataclasses
 import json
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -70,7 +74,29 @@ def numbers(run_dir: Path, **kw) -> dict:
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
+    """The tiny run in this process (the suite's compile flags)."""
     return numbers(tmp_path_factory.mktemp("reference") / "run")
+
+
+SUITE_ONLY_FLAGS = ("--xla_backend_optimization_level", "--xla_llvm_disable_expensive_passes")
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    """The tiny run compiled as a user's is: a subprocess without conftest.py's flags."""
+    out = tmp_path_factory.mktemp("reference") / "numbers.json"
+    flags = [
+        f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(SUITE_ONLY_FLAGS)
+    ]
+    proc = subprocess.run(
+        [sys.executable, __file__, "--numbers", str(out)],
+        env={**os.environ, "XLA_FLAGS": " ".join(flags)},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(out.read_text())
 
 
 def _close(a, b) -> bool:
@@ -84,11 +110,11 @@ def _close(a, b) -> bool:
 
 
 @pytest.mark.slow  # a tiny EETG run: about a minute
-def test_eetg_tiny_run_matches_the_reference(tiny_run):
+def test_eetg_tiny_run_matches_the_reference(reference_run):
     from eetg_jax.run_io import upgrade_row
 
     ref = json.loads(REFERENCE.read_text())
-    got = tiny_run
+    got = reference_run
     assert len(got["rows"]) == len(ref["rows"])
     for i, (old, new) in enumerate(zip(ref["rows"], got["rows"], strict=True)):
         old = upgrade_row(old)
@@ -165,11 +191,19 @@ def test_an_old_run_is_read_and_resumed_without_loss(tiny_run, tmp_path):
     assert got["elite_fitness"] == tiny_run["elite_fitness"]
 
 
-if __name__ == "__main__":  # writes the reference (run under the tree it records)
+if __name__ == "__main__":
+    # `python tests/test_reference_numbers.py [COMMIT]` writes the reference (run it under
+    # the tree it records); `--numbers PATH` writes this tree's numbers there (the test).
     import tempfile
 
+    from eetg_jax.utils import enable_compile_cache
+
+    enable_compile_cache()
     with tempfile.TemporaryDirectory() as d:
         data = numbers(Path(d) / "run")
+    if sys.argv[1:2] == ["--numbers"]:
+        Path(sys.argv[2]).write_text(json.dumps(data))
+        sys.exit(0)
     REFERENCE.parent.mkdir(exist_ok=True)
     REFERENCE.write_text(json.dumps({"commit": sys.argv[1] if len(sys.argv) > 1 else "", **data}))
     print(f"wrote {REFERENCE}: {len(data['rows'])} rows")

@@ -16,8 +16,7 @@ import pytest
 from eetg_jax import cli
 
 # 15-step episodes, 2 MAP-Elites chunks of 8, 2 ARS iterations of 4 rollouts, 1 replication;
-# trained and evaluated on the MuJoCo C backend (no MJX physics to compile: the clips are
-# MJX, whatever the run's backend).
+# trained, evaluated and drawn on the MuJoCo C backend (no MJX physics to compile).
 TINY = (
     "env.backend=c",
     "env.episode_seconds=0.25",

@@ -126,8 +126,9 @@ def resolved_backend(cfg, run_path: str | Path | None = None):
         return cfg
     saved = Path(run_path) / "config.json" if run_path is not None else None
     if saved is not None and saved.is_file():
-        backend = read_config_json(saved).get("env", {}).get("backend", "mjx")
-        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend=backend))
+        backend = read_config_json(saved).get("env", {}).get("backend", "auto")
+        if backend != "auto":
+            return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend=backend))
     return dataclasses.replace(cfg, env=concrete(cfg.env, getattr(cfg, "num_devices", 1)))
 
 
@@ -237,6 +238,9 @@ def read_config_json(path: Path) -> dict:
         raise ValueError(
             f"{path} is damaged (not a JSON object); restore it, or train the run again"
         )
+    env = saved.get("env")
+    if isinstance(env, dict) and "backend" not in env:
+        env["backend"] = "mjx"  # saved before env.backend existed: MJX was the only engine
     return saved
 
 

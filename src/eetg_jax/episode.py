@@ -52,18 +52,17 @@ def summarize(env, s, ret, xs, alive, x0, out, keep_obs: bool) -> RolloutResult:
     )
 
 
-def resolve_backend(config, num_devices: int = 1, observe: bool = False) -> str:
+def resolve_backend(config, num_devices: int = 1) -> str:
     """ "mjx" or "c" for ``config.backend`` (an EnvConfig, validated there).
 
     "auto" (the default) is the faster engine that can do the job: MuJoCo C when JAX runs
     on the CPU (4-7x there, docs/benchmarks.md), MJX on an accelerator, and MJX wherever
-    only MJX can: SPMD over several devices (``num_devices > 1``), an ``observe`` hook
-    (the C backend keeps no env state per step: render, bench's clearance) and
+    only MJX can: SPMD over several devices (``num_devices > 1``) and
     ``reward.form='qd_pmtg'`` (the C physics returns sum tau^2 only). An explicit "c" that
     cannot do the job is refused where it is used, with the reason."""
     if config.backend != "auto":
         return config.backend
-    if jax.default_backend() != "cpu" or num_devices > 1 or observe:
+    if jax.default_backend() != "cpu" or num_devices > 1:
         return "mjx"
     return "c" if config.reward.form == "tent" else "mjx"
 

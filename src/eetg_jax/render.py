@@ -1,4 +1,5 @@
-"""Videos of a rollout with MuJoCo's renderer (not jitted; the physics is MJX)."""
+"""Videos of a rollout with MuJoCo's renderer (not jitted), the physics the env's own
+(``env.backend``: MJX or MuJoCo C)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import numpy as np
 from eetg_jax._setup import require_gl
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
-from eetg_jax.rollout import make_rollout, resolve_backend
+from eetg_jax.rollout import make_rollout
 
 
 def trajectory(
@@ -21,11 +22,6 @@ def trajectory(
     """qpos (T+1, nq) at 60 Hz, done flags (T,) and the world's terrain vector
     (``terrain.terrain_vector``: hfield data and ramp pose): one world
     through ``rollout.make_rollout`` with an observation hook on qpos and done."""
-    if resolve_backend(env.config, observe=True) != "mjx":
-        raise ValueError(
-            "render draws the MJX physics only; env.backend=c is not supported here "
-            "(use --set env.backend=mjx or auto, or rollout --set env.backend=c for C numbers)"
-        )
     ro = make_rollout(env, num_steps, policy_fn, observe=lambda s: (s.data.qpos, s.done))
     world = jax.tree.map(lambda a: jnp.asarray(a)[None], (genotype, task, key, cell))  # B = 1
     res = ro(*world, policy_params)
@@ -45,28 +41,23 @@ def trajectories(
     num_steps: int | None = None,
     stride: int = 1,
 ):
-    """A batch of worlds in one jitted rollout: qpos [B, F, nq] of every ``stride``-th
-    control step (F = num_steps // stride + 1), done [B, T] and terrain vectors [B, ...]
-    (``terrain.terrain_vector``).
+    """A batch of worlds in one jitted rollout, in the env's own physics (MJX or MuJoCo C:
+    a run's clips show the engine it was trained in): qpos [B, F, nq] of every
+    ``stride``-th control step (F = num_steps // stride + 1), done [B, T] and terrain
+    vectors [B, ...] (``terrain.terrain_vector``).
     ``policy_params`` has one set per world (leading axis B) or is None (TGs alone)."""
-    num_steps = num_steps or env.config.episode_steps
-    if resolve_backend(env.config, observe=True) != "mjx":
-        raise ValueError("trajectories draws the MJX physics only (env.backend=mjx or auto)")
-
-    def one(genotype, task, key, cell, params):
-        s = env.reset(genotype, task, key, cell)
-
-        def body(s, _):
-            a = jnp.zeros(env.action_size) if policy_fn is None else policy_fn(params, s.obs)
-            s = env.step(s, a)
-            return s, (s.data.qpos, s.done)
-
-        _, (qs, done) = jax.lax.scan(body, s, None, length=num_steps)
-        world = terrain.terrain_vector(s.hfield, s.task)
-        return jnp.concatenate([s.data.qpos[None], qs])[::stride], done, world
-
-    run = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None if policy_params is None else 0)))
-    return jax.tree.map(np.asarray, run(genotypes, tasks, keys, cells, policy_params))
+    ro = make_rollout(
+        env,
+        num_steps,
+        policy_fn,
+        params_axis=None if policy_params is None else 0,
+        observe=lambda s: (s.data.qpos, s.done),
+    )
+    res = ro(genotypes, tasks, keys, cells, policy_params)
+    qpos, done = (np.swapaxes(np.asarray(a), 0, 1) for a in res.observed)  # (B, T + 1, ...)
+    hfield = jax.jit(jax.vmap(env.spawn))(genotypes, tasks, keys)[0]  # the worlds' terrain
+    worlds = jax.vmap(terrain.terrain_vector)(hfield, tasks)
+    return qpos[:, ::stride], done[:, 1:], np.asarray(worlds)
 
 
 def draw_frames(env: A1Env, qpos, hfield, width: int, height: int) -> list[np.ndarray]:

@@ -87,21 +87,16 @@ def make_rollout(
         the ARS observation normaliser.
       observe: ``observe(env_state) -> pytree``, applied to the reset state and to the
         state after every control step; the result's ``observed`` stacks it time-major,
-        (T + 1, B, ...) (render's qpos per frame, bench's terrain clearances). MJX only:
-        the C backend keeps no env state per step.
+        (T + 1, B, ...) (render's qpos per frame, bench's terrain clearances). On the C
+        backend the state's ``data`` holds ``qpos`` and ``qvel`` only.
 
     The returned function takes genotypes (B, 5), tasks (EnvTask of (B,) arrays),
     terrain keys (B,), nominal cells (B,) and policy_params, and returns a
     RolloutResult whose observation axis is time-major.
     """
     num_steps = num_steps or env.config.episode_steps
-    if resolve_backend(env.config, observe=observe is not None) == "c":
-        if observe is not None:
-            raise ValueError(
-                "make_rollout(observe=...) needs the MJX backend (env.backend=mjx or auto); "
-                "the C backend keeps no env state per step"
-            )
-        return rollout_c.make_rollout(env, num_steps, policy_fn, params_axis, keep_obs)
+    if resolve_backend(env.config) == "c":
+        return rollout_c.make_rollout(env, num_steps, policy_fn, params_axis, keep_obs, observe)
     ep = functools.partial(_episode, env, num_steps, policy_fn, keep_obs, observe)
     batched = jax.vmap(ep, in_axes=(0, 0, 0, 0, params_axis))
 

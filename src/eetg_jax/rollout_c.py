@@ -334,7 +334,7 @@ def segment_length(num_steps: int, longest: int = 15) -> int:
 
 
 def _open_loop(
-    env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, genotypes, tasks, keys, cells
+    env: A1Env, phys: CPhysics, num_steps: int, keep_obs: bool, look, genotypes, tasks, keys, cells
 ):
     """Open-loop TG episodes: joint targets for the whole episode in one vectorised call,
     then C calls of ``segment_length`` control steps (live worlds only), each followed by
@@ -355,7 +355,8 @@ def _open_loop(
         q, v, tau, phase, fr, ft = xs
         obs, alive = s.obs, 1.0 - s.done
         s = jax.vmap(env.finish_step)(s, QData(q, v), phase, fr, ft, tau)
-        return (s, ret + s.reward), ((obs, alive) if keep_obs else None, s.data.qpos[:, 0], alive)
+        out = ((obs, alive) if keep_obs else None, s.data.qpos[:, 0], alive, look(s))
+        return (s, ret + s.reward), out
 
     def segment(carry, xs):
         s, c_state, ret = carry
@@ -378,6 +379,7 @@ def _closed_loop(
     phys: CPhysics,
     num_steps: int,
     keep_obs: bool,
+    look,
     policy_fn,
     params_axis,
     genotypes,
@@ -403,11 +405,12 @@ def _closed_loop(
             (obs, alive) if keep_obs else None,
             s.data.qpos[:, 0],
             alive,
+            look(s),
         )
 
     init = (s0, state, jnp.zeros(genotypes.shape[0]))
-    (s, _, ret), (out, xs, alive) = jax.lax.scan(body, init, None, length=num_steps)
-    return s0, s, ret, out, xs, alive
+    (s, _, ret), (out, xs, alive, seen) = jax.lax.scan(body, init, None, length=num_steps)
+    return s0, s, ret, out, xs, alive, seen
 
 
 def make_rollout(
@@ -416,10 +419,13 @@ def make_rollout(
     policy_fn: Callable[[Any, jax.Array], jax.Array] | None = None,
     params_axis: Any = None,
     keep_obs: bool = False,
+    observe: episode.ObserveFn | None = None,
 ) -> Callable[..., episode.RolloutResult]:
     """``rollout.make_rollout``'s contract on the MuJoCo C backend (same arguments, same
     jitted ``rollout(genotypes, tasks, keys, cells, policy_params=None)``, same
-    RolloutResult with time-major observations)."""
+    RolloutResult with time-major observations). ``observe`` sees the env state of each
+    world, whose ``data`` holds ``qpos`` and ``qvel`` only (QData: the C state is not
+    mjx.Data); a hook reading more is a ValueError naming the field."""
     if env.config.reward.form != "tent":
         # the C physics returns sum tau^2 only; the precursor's reward needs sum |tau|
         raise ValueError(
@@ -429,17 +435,29 @@ def make_rollout(
     num_steps = num_steps or env.config.episode_steps
     phys = physics_for(env.config)
 
+    def look(s):
+        if observe is None:
+            return None
+        try:
+            return jax.vmap(observe)(s)
+        except AttributeError as e:
+            raise ValueError(
+                f"make_rollout(observe=...) read {e.name!r}: on env.backend=c the env state's "
+                "data holds qpos and qvel only; use env.backend=mjx for other fields"
+            ) from None
+
     def rollout(genotypes, tasks, keys, cells, policy_params=None):
         if policy_fn is None:
-            s0, s, ret, out, xs, alive = _open_loop(
-                env, phys, num_steps, keep_obs, genotypes, tasks, keys, cells
+            s0, s, ret, out, xs, alive, seen = _open_loop(
+                env, phys, num_steps, keep_obs, look, genotypes, tasks, keys, cells
             )
         else:
-            s0, s, ret, out, xs, alive = _closed_loop(
+            s0, s, ret, out, xs, alive, seen = _closed_loop(
                 env,
                 phys,
                 num_steps,
                 keep_obs,
+                look,
                 policy_fn,
                 params_axis,
                 genotypes,
@@ -457,6 +475,10 @@ def make_rollout(
         if keep_obs:
             assert out is not None  # the scans returned (obs, alive) per step
             res = res._replace(obs=out[0], obs_mask=out[1])
+        if observe is not None:  # time-major (T + 1, B, ...): the reset state, then each step
+            res = res._replace(
+                observed=jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), look(s0), seen)
+            )
         return res
 
     return jax.jit(rollout)

@@ -65,9 +65,7 @@ def main(argv):
         from eetg_jax.envs.a1.env import A1Env
 
         cfg, genotype, params, net = driver.cell_controller(args.run, int(cells[0]))
-        # The clip is drawn from MJX physics (the renderer needs the state of every step),
-        # also for a run trained in MuJoCo C: "auto" picks MJX here.
-        base = dataclasses.replace(cfg.env, episode_seconds=args.seconds, backend="auto")
+        base = dataclasses.replace(cfg.env, episode_seconds=args.seconds)  # the run's engine
         env = A1Env(apply_overrides(base, args.set))
         x = genotype[None]
         if args.no_policy:

@@ -81,7 +81,8 @@ def render_clips(run: Path, seconds: float, width: int, height: int, every: int,
     require_gl()  # before the compile: without a GL library the page has no clips
     stages.stage("restoring the run")
     cfg, genotypes, params, net, _ = driver.grid_controllers(run)
-    env = A1Env(dataclasses.replace(cfg.env, episode_seconds=seconds, backend="mjx"))
+    # the run's own engine (config.json names it): the clips show the physics it trained in
+    env = A1Env(dataclasses.replace(cfg.env, episode_seconds=seconds))
     cells = jax.numpy.arange(NUM_CELLS, dtype=jax.numpy.int32)
     tasks, keys = R.cell_batch(cells, jax.random.key(cfg.seed), noise=False)
     stages.stage(f"rolling out the {NUM_CELLS} clips (one batched rollout; compiles first)")
