@@ -205,10 +205,16 @@ def _old(run: Path) -> str:
     return " (old contact)" if note.exists() and OLD_CONTACT in note.read_text() else ""
 
 
+SMALL = "eetg-small-s"  # results/eetg-small-s<seed>: `make eetg` over seeds (issue 21 item 3)
+
+
+def _seed(run: Path) -> str:
+    return run.name[len(SMALL) :]
+
+
 def _small_seeds() -> list[Path]:
-    """results/eetg-small-s<seed>: `make eetg` over seeds (issue 21 item 3)."""
-    runs = [r for r in RESULTS.glob("eetg-small-s*") if (r / "summary.json").exists()]
-    return sorted(runs, key=lambda r: int(r.name[len("eetg-small-s") :]))
+    runs = [r for r in RESULTS.glob(f"{SMALL}*") if (r / "summary.json").exists()]
+    return sorted(runs, key=lambda r: int(_seed(r)))
 
 
 def _small_seed_line() -> list[str]:
@@ -236,10 +242,7 @@ def _headline_rows() -> list[str]:
     """One row per EETG run: where it trained, its episodes, its per-type medians."""
     rows = []
     for name, title in (
-        *(
-            (run.name, f"`make eetg` (small preset), seed {run.name[12:]}")
-            for run in _small_seeds()
-        ),
+        *((run.name, f"`make eetg` (small preset), seed {_seed(run)}") for run in _small_seeds()),
         ("gpu_eetg", "2 % of the paper's budget"),
     ):
         run = RESULTS / name
@@ -317,7 +320,7 @@ def section() -> str:
     if (RESULTS / "bench_gpu.json").exists():
         blocks.append(_throughput(RESULTS / "bench_gpu.json"))
     for name, title in (
-        *((r.name, f"`make eetg`, the small preset, seed {r.name[12:]}") for r in _small_seeds()),
+        *((r.name, f"`make eetg`, the small preset, seed {_seed(r)}") for r in _small_seeds()),
         ("eetg-cpu5s", "EETG on CPU, the longest CPU run with a checkpoint"),
         ("gpu_eetg", "EETG at 2 % of the paper budget"),
         ("eetg-paper-s0", "EETG at the paper's full budget"),
