@@ -233,9 +233,40 @@ def _small_seed_line() -> list[str]:
         "",
         f"`make eetg` over {len(runs)} seeds: the policy's median is above the TG alone's on "
         f"every type in {sum(len(a) == 4 for a in above)} of {len(runs)} seeds (per type: "
-        f"{per_type}). Small single runs with R = 2 replications: no claim either way "
-        "(claims are decided over seeds by `make table`, docs/results.md).",
+        f"{per_type}). {_policy_gain_intervals(runs)}",
     ]
+
+
+def _policy_gain_intervals(runs: list[Path]) -> str:
+    """Policy minus TG alone per type over the seeds' evaluations: the median difference
+    and its 95 % two-level bootstrap interval (seeds, then cells: claims.py's)."""
+    import numpy as np
+
+    from eetg_jax import claims
+
+    if len(runs) < claims.MIN_SEEDS:
+        return f"Fewer than {claims.MIN_SEEDS} seeds: no interval."
+    evs = [np.load(r / "evaluation.npz") for r in runs]
+    pol = np.stack([e["returns"] for e in evs])
+    alone = np.stack([e["tg_only"] for e in evs])
+    floor = claims.type_floor({"policy": pol, "alone": alone})
+    parts = []
+    for t, name in enumerate(TYPES):
+        d, lo, hi = claims.difference_interval(
+            claims.type_values(pol, t, floor[t]),
+            claims.type_values(alone, t, floor[t]),
+            seed=t,
+            same_cells=True,  # one model with and without its policy, same noise draws
+        )
+        word = {"win": "above", "loss": "below", "tie": "no difference"}[claims._outcome(lo, hi)]
+        parts.append(f"{name} {d:+.2f} [{lo:+.2f}, {hi:+.2f}] ({word})")
+    reps = int(pol.shape[2])
+    return (
+        "Policy minus TG alone, the difference of medians over the seeds' cells with its 95 % "
+        f"bootstrap interval (seeds, then cells, both drawn alike; R = {reps}): "
+        + "; ".join(parts)
+        + "."
+    )
 
 
 def _headline_rows() -> list[str]:

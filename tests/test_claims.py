@@ -123,6 +123,23 @@ def test_seed_spread_widens_the_interval():
     assert hi_s - lo_s > 3 * (hi_t - lo_t)
 
 
+def test_same_cells_sees_a_gain_that_cell_spread_hides():
+    """One model with and without its policy, on the same cells and noise draws: a gain of
+    0.5 in every cell, under a cell-to-cell spread of 5, is a win when both are drawn
+    alike, a tie when drawn apart; differences that cancel between cells stay a tie."""
+    rng = np.random.default_rng(1)
+    alone = 5.0 * rng.standard_normal((3, 20, 1)) + 0.1 * rng.standard_normal((3, 20, 2))
+    _, lo, hi = claims.difference_interval(alone + 0.5, alone, paired=True)
+    assert lo < 0 < hi
+    d, lo, _ = claims.difference_interval(alone + 0.5, alone, same_cells=True)
+    assert lo > 0 and d == pytest.approx(0.5, abs=0.1)
+    mixed = alone + np.where(rng.random((3, 20, 1)) < 0.5, 1.0, -1.0)
+    _, lo, hi = claims.difference_interval(mixed, alone, same_cells=True)
+    assert lo < 0 < hi
+    with pytest.raises(ValueError, match="equal shapes"):
+        claims.difference_interval(alone, alone[:, :, :1], same_cells=True)
+
+
 def test_nan_scores_the_lowest_return_of_its_type():
     r = _clear()
     r["pmtg_enc"] = r["pmtg_enc"] - 30.0  # negative returns: 0 would outrank a real fall

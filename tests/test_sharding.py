@@ -226,7 +226,7 @@ from eetg_jax.utils import enable_compile_cache
 
 enable_compile_cache()
 import jax
-from eetg_jax import driver
+from eetg_jax import driver, sim_to_sim
 from eetg_jax.algorithms import registry
 
 # Tiny budgets on 15-step episodes: PMTG (Ind.) one ARS iteration of 80 cells x 2
@@ -278,6 +278,9 @@ driver.evaluate_run(run)
 out["eval/2"] = np.load(f"{run}/evaluation.npz")["returns"].tolist()
 driver.evaluate_run(run, cfg=dataclasses.replace(cfgs["pmtg_ind", 2], num_devices=1))
 out["eval/1"] = np.load(f"{run}/evaluation.npz")["returns"].tolist()
+# Sim-to-sim in MuJoCo C of the 2-device run: C runs on CPU threads, so on one device.
+c = sim_to_sim.reevaluate(run, "c", [])
+out["c/2"] = [c["median_return"], c["median_return_reevaluated"]]
 errors = []
 for name, sets in (
     ("cmaes_pmtg_ind", ("num_devices=2",)),  # 80 cells x 3 candidates split, 3 would not
@@ -331,6 +334,11 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
         _close_in_most_cells(two[k], one[k], err=k)
     # The same checkpoint, 2 vs 1 devices.
     _close_in_most_cells(out["eval/2"], out["eval/1"], err="evaluation")
+    # Re-scored in MuJoCo C (num_devices=2 saved, run on one): the same policy, scored
+    # close to MJX's per-type medians (the engines agree within 10 % since issue 21).
+    mjx_med, c_med = out["c/2"]
+    for t, m in mjx_med.items():
+        assert np.isfinite(c_med[t]) and abs(c_med[t] - m) <= 0.2 * abs(m) + 0.05, (t, m, c_med)
     sharded_over = [
         one["sharded_over"],
         two["sharded_over"],

@@ -86,13 +86,15 @@ def type_values(returns: np.ndarray, t: int, floor: float | None = None) -> np.n
     return np.where(np.isnan(v), floor, v)
 
 
-def resample(v: np.ndarray, rng: np.random.Generator, num: int, seeds=None) -> np.ndarray:
+def resample(
+    v: np.ndarray, rng: np.random.Generator, num: int, seeds=None, cells=None
+) -> np.ndarray:
     """[num, S x 20 x R] two-level bootstrap draws of v [S, 20, R]: seeds with replacement
     (or the given seed draws [num, S], to pair two types of one algorithm), then cells
-    with replacement within each drawn seed."""
+    with replacement within each drawn seed (or the given cell draws [num, S, 20])."""
     s, c, _ = v.shape
     si = rng.integers(0, s, (num, s)) if seeds is None else seeds
-    ci = rng.integers(0, c, (num, s, c))
+    ci = rng.integers(0, c, (num, s, c)) if cells is None else cells
     return v[si[:, :, None], ci].reshape(num, -1)
 
 
@@ -112,16 +114,23 @@ def difference_interval(
     seed: int = 0,
     paired: bool = False,
     num: int = NUM_RESAMPLES,
+    same_cells: bool = False,
 ) -> tuple[float, float, float]:
     """(stat(a) - stat(b), lower, upper) for a, b [S, 20, R]. ``paired``: a and b are two
-    types of the same seeds, drawn with the same seed indices."""
+    types of the same seeds, drawn with the same seed indices. ``same_cells``: a and b are
+    the same seeds, cells and noise draws (one model with and without its policy), drawn
+    with the same seed and cell indices."""
     rng = np.random.default_rng(seed)
-    sa = None
-    if paired:
+    sa = ca = None
+    if paired or same_cells:
         if a.shape[0] != b.shape[0]:
             raise ValueError(f"paired needs the same seeds, got {a.shape[0]} and {b.shape[0]}")
         sa = rng.integers(0, a.shape[0], (num, a.shape[0]))
-    d = stat(resample(a, rng, num, sa)) - stat(resample(b, rng, num, sa))
+    if same_cells:
+        if a.shape != b.shape:
+            raise ValueError(f"same_cells needs equal shapes, got {a.shape} and {b.shape}")
+        ca = rng.integers(0, a.shape[1], (num, a.shape[0], a.shape[1]))
+    d = stat(resample(a, rng, num, sa, ca)) - stat(resample(b, rng, num, sa, ca))
     lo, hi = np.quantile(d, [(1 - LEVEL) / 2, (1 + LEVEL) / 2])
     point = stat(a.reshape(1, -1))[0] - stat(b.reshape(1, -1))[0]
     return float(point), float(lo), float(hi)

@@ -10,6 +10,7 @@ per-type medians and the gap (re-evaluated - original) per type.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -47,6 +48,10 @@ def reevaluate(
     name, saved = driver.load_run_config(run_path)
     sets = settings(backend, overrides)
     cfg = cfgmod.apply_overrides(saved, sets)
+    if cfg.env.backend == "c" and cfg.num_devices > 1:
+        # MuJoCo C runs on CPU threads, not devices: a run trained on several devices is
+        # re-scored in C on one (its checkpoint restores there, as evaluate_run allows).
+        cfg = dataclasses.replace(cfg, num_devices=1)
     if not (run_path / "evaluation.npz").exists():
         driver.evaluate_run(run_path, replications)
     base = np.load(run_path / "evaluation.npz")
