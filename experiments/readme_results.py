@@ -240,8 +240,9 @@ def _small_seed_line() -> list[str]:
 
 
 def _policy_gain_intervals(runs: list[Path]) -> str:
-    """Policy minus TG alone per type over the seeds' evaluations: the median difference
-    and its 95 % two-level bootstrap interval (seeds, then cells: claims.py's)."""
+    """Policy minus TG alone per type over the seeds' evaluations: the difference of medians
+    and its 95 % two-level bootstrap interval (claims.py's: seeds, then cells, drawn alike
+    for both since they share cells and noise draws)."""
     import numpy as np
 
     from eetg_jax import claims
@@ -260,7 +261,7 @@ def _policy_gain_intervals(runs: list[Path]) -> str:
             seed=t,
             same_cells=True,  # one model with and without its policy, same noise draws
         )
-        word = {"win": "above", "loss": "below", "tie": "no difference"}[claims._outcome(lo, hi)]
+        word = "above" if lo > 0 else "below" if hi < 0 else "no difference"
         parts.append(f"{name} {d:+.2f} [{lo:+.2f}, {hi:+.2f}] ({word})")
     reps = int(pol.shape[2])
     return (
