@@ -272,6 +272,30 @@ def _policy_gain_intervals(runs: list[Path]) -> str:
     )
 
 
+def _claims_lines() -> list[str]:
+    """The paper's four claims as decided over seeds (claims.json of a `table` output
+    directory under results/), with the budget and the devices they hold at."""
+    out = []
+    for path in sorted(RESULTS.glob("*/claims.json")):
+        c = _json(path)
+        seeds = "/".join(map(str, sorted(set(c["seeds"].values()))))
+        line = (
+            f"Table I's four claims (paper Sec. IV-B), decided by `make table` over {seeds} "
+            f"seeds an algorithm at Table I x {c['budget_scale']:.2g} (devices: "
+            f"{', '.join(c['devices'])}; [`results/{path.parent.name}`]"
+            f"(results/{path.parent.name})): "
+            + ", ".join(f"({k['key']}) {k['verdict']}" for k in c["claims"])
+            + "."
+        )
+        if c["budget_scale"] < 0.02:  # below the smallest Table I run of the GPU campaign
+            line += (
+                " Below 2 % of the paper's budgets these verdicts show the comparison runs "
+                "and is decided over seeds, not what the paper's budgets give."
+            )
+        out += ["", line]
+    return out
+
+
 def _headline_rows() -> list[str]:
     """One row per EETG run: where it trained, its episodes, its per-type medians."""
     rows = []
@@ -331,6 +355,7 @@ def headline() -> str:
             "|---|---|---:|---:|---:|---:|---:|---:|",
             *rows,
             *_small_seed_line(),
+            *_claims_lines(),
             "",
             "At these budgets the numbers show that everything runs and learns, not a "
             "reproduction of the paper's Table I. Runs marked (old contact) were made before "
