@@ -6,7 +6,8 @@
 # next lease continues them. Usage (device machine):
 #   SCALE=0.05 SEED=0 MINUTES=8 bash experiments/gpu_table1.sh
 #   ALGOS="pmtg_ind cmaes_pmtg_ind" TAG=ind SCALE=0.05 bash experiments/gpu_table1.sh  # a subset
-# Locally afterwards: tar xzf runs_<tag>.tgz -C results && python -m eetg_jax table --runs-root results/<root>
+# Locally afterwards: tar xzf runs_<tag>.tgz -C results && git add results/table1_x<scale>, then
+# python -m eetg_jax table --runs-root results/table1_x<scale> --results results/table1_x<scale>
 set -u
 SCALE=${SCALE:-0.05}
 SEED=${SEED:-0}
@@ -14,7 +15,9 @@ ME_BATCH=${ME_BATCH:-}  # empty: the preset's (a budget that holds no generation
 ALGOS=${ALGOS:-eetg pmtg_enc pmtg_ind cmaes_pmtg_enc cmaes_pmtg_ind eetg_itr eetg_itr_policy}
 TAG=${TAG:-table1_x${SCALE}_s${SEED}}
 MINUTES=${MINUTES:-8}
-ROOT=${ROOT:-results/$TAG}
+# One root for every seed of a scale (run directories are <algo>-paper-s<seed>), so that
+# `table --runs-root results/table1_x<scale>` decides the claims over the seeds.
+ROOT=${ROOT:-results/table1_x${SCALE}}
 mkdir -p "$ROOT" "${OUT:-.}/logs"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # seven processes share the card
 pids=()
