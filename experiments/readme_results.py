@@ -240,9 +240,10 @@ def _small_seed_line() -> list[str]:
 
 
 def _policy_gain_intervals(runs: list[Path]) -> str:
-    """Policy minus TG alone per type over the seeds' evaluations: the difference of medians
-    and its 95 % two-level bootstrap interval (claims.py's: seeds, then cells, drawn alike
-    for both since they share cells and noise draws)."""
+    """Policy minus TG alone per type over the seeds' evaluations: the mean over seeds of the
+    per-seed difference of medians, its 95 % paired t-interval over seeds (claims.py: one
+    model with and without its policy, the same cells and noise draws), the verdict, and
+    the seeds at which the observed difference would be decided (claims.seeds_needed)."""
     import numpy as np
 
     from eetg_jax import claims
@@ -255,20 +256,18 @@ def _policy_gain_intervals(runs: list[Path]) -> str:
     floor = claims.type_floor({"policy": pol, "alone": alone})
     parts = []
     for t, name in enumerate(TYPES):
-        d, lo, hi = claims.difference_interval(
-            claims.type_values(pol, t, floor[t]),
-            claims.type_values(alone, t, floor[t]),
-            seed=t,
-            same_cells=True,  # one model with and without its policy, same noise draws
-        )
-        word = "above" if lo > 0 else "below" if hi < 0 else "no difference"
-        parts.append(f"{name} {d:+.2f} [{lo:+.2f}, {hi:+.2f}] ({word})")
+        a, b = claims.type_values(pol, t, floor[t]), claims.type_values(alone, t, floor[t])
+        d, lo, hi = claims.difference_interval(a, b, same_cells=True)
+        word = {"win": "above", "loss": "below", "tie": "undecided"}[claims.outcome(lo, hi)]
+        n = claims.seeds_needed(claims.seed_statistics(a), claims.seed_statistics(b), True)
+        need = f"{n} seeds" if n is not None else f"> {claims.MAX_SEEDS} seeds"
+        parts.append(f"{name} {d:+.2f} [{lo:+.2f}, {hi:+.2f}] ({word}; decided at {need})")
     reps = int(pol.shape[2])
     return (
-        "Policy minus TG alone, the difference of medians over the seeds' cells with its 95 % "
-        f"bootstrap interval (seeds, then cells, both drawn alike; R = {reps}): "
-        + "; ".join(parts)
-        + "."
+        "Policy minus TG alone, the per-seed difference of medians averaged over seeds with "
+        f"its 95 % paired t-interval over the {len(runs)} seeds (the same cells and noise "
+        f"draws; R = {reps}), and the seeds at which that difference, with the observed "
+        "seed spread, would be decided: " + "; ".join(parts) + "."
     )
 
 
@@ -284,8 +283,12 @@ def _claims_lines() -> list[str]:
             f"seeds an algorithm at Table I x {c['budget_scale']:.2g} (devices: "
             f"{', '.join(c['devices'])}; [`results/{path.parent.name}`]"
             f"(results/{path.parent.name})): "
-            + ", ".join(f"({k['key']}) {k['verdict']}" for k in c["claims"])
-            + "."
+            + ", ".join(
+                f"({k['key']}{', non-inferiority' if k['key'] == 'c' else ''}) {k['verdict']}"
+                for k in c["claims"]
+            )
+            + " (agrees: the 95 % intervals over seeds show the claim; contradicts: they show "
+            "its opposite; undecided: neither)."
         )
         if c["budget_scale"] < 0.02:  # below the smallest Table I run of the GPU campaign
             line += (

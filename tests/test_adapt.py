@@ -202,8 +202,37 @@ def test_percent_of_the_hindsight_oracle_is_at_most_100():
             assert point.shape == (10,) and np.all(point <= 100 + 1e-6)
             assert np.all(hi <= 100 + 1e-6) and np.all(lo <= point + 1e-6)
     g = compare.goal(pct)
-    assert g["met"] in (True, False) and isinstance(g["reasons"], list)
+    assert g["met"] is (not g["reasons"])  # met exactly when nothing falls short
     assert compare.goal({t: {"ite": (np.ones(3),) * 3} for t in pct})["met"] is None
+
+
+def _goal_row(ite_pct, gap, n=5, b=50):
+    """One type's percent_of_oracle row: ITE at ite_pct every k, best-on-average and random
+    ``gap`` points below, each method's draws that value +- 1 (paired)."""
+    jitter = np.linspace(-1.0, 1.0, b)[:, None] * np.ones((1, n))
+    row = {"draws": {}}
+    for method, value in (("ite", ite_pct), ("best_average", ite_pct - gap)):
+        row[method] = (np.full(n, value), np.full(n, value - 1), np.full(n, value + 1))
+        row["draws"][method] = value + jitter
+    row["random"], row["draws"]["random"] = row["best_average"], row["draws"]["best_average"]
+    return row
+
+
+def test_the_goal_has_known_answers():
+    """>= 90 % of the oracle at k = 5 on every type and above both others: met; a type at
+    80 %, or a type where ITE does not beat the others, names that type."""
+    ok = {t: _goal_row(95.0, 10.0) for t in terrain.ENV_TYPES}
+    assert compare.goal(ok) == {"met": True, "reasons": []}
+    low = dict(ok, beam=_goal_row(80.0, 10.0))
+    g = compare.goal(low)
+    assert g["met"] is False and g["reasons"] == ["beam: ITE at k=5 is 80 % (< 90)"]
+    tied = dict(ok, stairs=_goal_row(95.0, 0.0))
+    g = compare.goal(tied)
+    assert g["met"] is False
+    assert g["reasons"] == [
+        "stairs: ITE not above best_average with an interval at k=[1, 2, 3, 5]",
+        "stairs: ITE not above random with an interval at k=[1, 2, 3, 5]",
+    ]
 
 
 def test_gp_noise_is_measured_from_three_replications():

@@ -1,18 +1,23 @@
 """The Table I claims are decided over seeds (synthetic returns with known answers)."""
 
+import importlib.util
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from eetg_jax import claims
 from eetg_jax.algorithms.base import PAPER_BUDGETS
 from eetg_jax.envs.a1 import terrain
 
 MAX_RETURN = 100.0  # claim (c)'s delta = 4.0
-DELTA = claims.EQUIVALENCE_FRACTION * MAX_RETURN
+DELTA = claims.NON_INFERIORITY_FRACTION * MAX_RETURN
 # Table I's episodes (TG + policy budgets).
 EPISODES = {n: sum(PAPER_BUDGETS[n]) for n in ("eetg", "cmaes_pmtg_ind")}
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _returns(per_type, seeds=5, seed_sd=0.2, noise=0.5, reps=4, seed=0):
@@ -44,30 +49,57 @@ def test_a_clear_difference_is_decided():
     assert _verdicts(_clear()) == dict.fromkeys("abcd", "agrees")
 
 
-def test_no_real_difference_does_not_agree():
-    """Every algorithm the same: (a), (b) refuted; (c) with seeds too spread to show
-    equivalence within delta (a tie is not a pass); (d) with no beam effect refuted."""
-    same = {n: _returns([15] * 4, seed_sd=3.0, seed=i) for i, n in enumerate(claims.MAIN)}
-    v = _verdicts(same)
-    assert v["a"] == v["b"] == v["d"] == "disagrees"
-    assert v["c"] != "agrees"
-    # with no seed spread, the same returns are equivalent: (c) agrees on its numbers
-    tight = {n: _returns([15] * 4, seed_sd=0.0, seed=i) for i, n in enumerate(claims.MAIN)}
-    assert _verdicts(tight)["c"] == "agrees"
+def test_the_same_returns_are_undecided_not_contradicted():
+    """Every algorithm (and every type) the very same returns: every difference is 0 with a
+    seed spread around it, so no interval shows a claim or its opposite."""
+    one = _returns([15] * 4, seed_sd=0.0) + np.array([-6.0, -3, 0, 3, 6])[:, None, None]
+    one[:, 60:] = one[:, :20]  # the beam the same cells as the slope
+    # (c): an interval of 0 +- t(8) x 3 = 6.9 is wider than delta = 4: no margin shown
+    same = dict.fromkeys(claims.MAIN, one)
+    c = {x.key: x for x in claims.decide(same, EPISODES, MAX_RETURN)}
+    assert {k: x.verdict for k, x in c.items()} == dict.fromkeys("abcd", "undecided")
+    assert "eetg vs pmtg_enc: tie/tie/tie/tie (undecided)" in c["a"].detail
+    assert "eetg: tie/tie/tie" in c["d"].detail
 
 
-def test_no_real_difference_rarely_passes_b():
-    """Over many null data sets, "each pair wins on 3 of 4 types" almost never passes
-    (wins > losses passed about a quarter of the time)."""
-    passed = 0
-    for s in range(10):
-        same = {
-            n: _returns([15] * 4, seeds=3, seed_sd=0.3, noise=1.0, reps=2, seed=100 * s + i)
-            for i, n in enumerate(claims.SET_OF_TG + claims.SINGLE_TG)
-        }
-        res = claims.decide(same, EPISODES, MAX_RETURN)[1]
-        passed += res.verdict == "agrees"
-    assert passed == 0
+def test_the_opposite_shown_contradicts():
+    """Both PMTGs clearly above the learnt TGs: (a) and (b) are contradicted, not just
+    undecided; a type below the beam contradicts (d)."""
+    r = _clear()
+    r["pmtg_enc"], r["pmtg_ind"] = (_returns([30, 30, 30, 12], seed=20 + i) for i in range(2))
+    r["eetg"] = _returns([20, 20, 8, 10], seed=30)  # uneven below the beam
+    v = _verdicts(r)
+    assert v["a"] == v["b"] == v["d"] == "contradicts"
+    d = claims.decide(r, EPISODES, MAX_RETURN)[3]
+    assert "eetg: win/win/loss" in d.detail
+
+
+def test_three_of_four_types_known_answers():
+    """A pair agrees with 3 wins, contradicts with 2 losses, else is undecided; a claim is
+    contradicted by one contradicting pair, untestable before undecided."""
+    w, lo, t = "win", "loss", "tie"
+    assert claims.pair_verdict([w, w, w, t]) == "agrees"
+    assert claims.pair_verdict([w, w, w, lo]) == "agrees"
+    assert claims.pair_verdict([w, w, t, t]) == "undecided"
+    assert claims.pair_verdict([w, t, lo, t]) == "undecided"
+    assert claims.pair_verdict([w, w, lo, lo]) == "contradicts"
+    assert claims.pair_verdict(["untestable"] * 4) == "untestable"
+    assert claims.combine(["agrees", "undecided", "contradicts"]) == "contradicts"
+    assert claims.combine(["agrees", "undecided", "untestable"]) == "untestable"
+    assert claims.combine(["agrees", "undecided"]) == "undecided"
+    assert claims.combine(["agrees", "agrees"]) == "agrees"
+    with pytest.raises(ValueError, match=r"unknown verdict\(s\) \['disagrees'\]: allowed"):
+        claims.combine(["disagrees"])
+    # through decide: EETG wins on 3 types and ties the beam vs both PMTGs
+    r = _clear()
+    for n in claims.PMTG:
+        r[n] = _returns([14, 14, 14, 10], seed=40 + claims.PMTG.index(n))
+    c = claims.decide(r, EPISODES, MAX_RETURN)[0]
+    assert c.verdict == "agrees" and "eetg vs pmtg_enc: win/win/win/tie (agrees)" in c.detail
+    # ... and on 2 types only
+    r["eetg"] = _returns([20, 20, 14, 10], seed=41)
+    c = claims.decide(r, EPISODES, MAX_RETURN)[0]
+    assert c.verdict == "undecided" and "eetg vs pmtg_ind: win/win/tie/tie (undecided)" in c.detail
 
 
 def test_one_seed_is_untestable():
@@ -76,21 +108,56 @@ def test_one_seed_is_untestable():
     assert v == dict.fromkeys("abcd", "untestable")
     c = {x.key: x for x in claims.decide(one, EPISODES, MAX_RETURN)}
     assert "untestable (seeds eetg 1, pmtg_enc 1)" in c["a"].detail
-    # too many episodes refutes (c) whatever the seeds
+    # too many episodes contradicts (c) whatever the seeds
     five_times = dict.fromkeys(EPISODES, EPISODES["cmaes_pmtg_ind"])
-    assert _verdicts(one, five_times)["c"] == "disagrees"
+    assert _verdicts(one, five_times)["c"] == "contradicts"
     assert claims.compare(one, "eetg", "pmtg_enc") == ["untestable"] * 4
 
 
-def test_equivalence_at_both_sides_of_delta():
+def test_two_seeds_are_untestable_three_are_not():
+    """The boundary: 2 seeds give an interval (1 degree of freedom) but no claim; 3 decide
+    the clear case; 1 seed has no interval at all."""
+    assert _verdicts(_clear(seeds=2)) == dict.fromkeys("abcd", "untestable")
+    assert _verdicts(_clear(seeds=3)) == dict.fromkeys("abcd", "agrees")
+    mixed = dict(_clear(seeds=3), pmtg_ind=_clear(seeds=2)["pmtg_ind"])
+    assert claims.compare(mixed, "eetg", "pmtg_ind") == ["untestable"] * 4
+    assert claims.compare(mixed, "eetg", "pmtg_enc") == ["win"] * 4
+    two = _clear(seeds=2)["eetg"]
+    d, lo, hi = claims.difference_interval(two, two - 1.0)
+    assert d == pytest.approx(1.0) and lo < hi
+    with pytest.raises(ValueError, match=r"the first side has 1 seed\(s\): .* needs >= 2"):
+        claims.difference_interval(two[:1], two)
+    with pytest.raises(ValueError, match=r"paired needs the same seeds, got 2 and 3"):
+        claims.difference_interval(two, _clear(seeds=3)["eetg"], paired=True)
+
+
+def test_claim_d_needs_every_main_algorithm():
+    only = {"eetg": _clear()["eetg"]}
+    d = claims.decide(only, EPISODES, MAX_RETURN)[3]
+    assert d.verdict == "untestable"
+    assert d.detail == "no runs of pmtg_enc, pmtg_ind, cmaes_pmtg_enc, cmaes_pmtg_ind"
+
+
+def test_c_is_a_non_inferiority_test():
+    """(c) agrees when the interval of EETG - CMAES-PMTG (Ind.) lies above -delta (EETG far
+    better passes: not an equivalence test), contradicts when it lies below -delta, and is
+    undecided when it straddles -delta."""
     base = {n: r for n, r in _clear().items() if n in ("eetg", "cmaes_pmtg_ind")}
-    for shift, verdict in ((-0.8 * DELTA, "agrees"), (-1.2 * DELTA, "disagrees")):
+    cases = ((-0.8 * DELTA, "agrees"), (10 * DELTA, "agrees"), (-1.2 * DELTA, "contradicts"))
+    for shift, verdict in cases:
         r = dict(base, eetg=base["cmaes_pmtg_ind"] + shift)
         c = claims.decide(r, EPISODES, MAX_RETURN)[2]
-        assert c.verdict == verdict, c.detail
-        assert f"delta = {DELTA:.4g}" in c.detail
-    # the paper's ratio (0.205) passes, a bit more does not
-    for eetg_eps, verdict in ((205, "agrees"), (215, "disagrees")):
+        assert c.verdict == verdict, (shift, c.detail)
+        assert f"non-inferiority test, margin delta = {DELTA:.4g}" in c.detail
+    offsets = np.array([-6.0, -3, 0, 3, 6])[:, None, None]  # Welch half-width ~5.9 > delta
+    spread = dict(base, eetg=base["cmaes_pmtg_ind"] + offsets)
+    c = claims.decide(spread, EPISODES, MAX_RETURN)[2]
+    assert c.verdict == "undecided", c.detail
+    assert claims.non_inferiority_verdict(-1.0, 5.0, 2.0) == "agrees"
+    assert claims.non_inferiority_verdict(-3.0, 5.0, 2.0) == "undecided"
+    assert claims.non_inferiority_verdict(-9.0, -2.5, 2.0) == "contradicts"
+    # the paper's ratio (0.205) passes, a bit more contradicts
+    for eetg_eps, verdict in ((205, "agrees"), (215, "contradicts")):
         ep = {"eetg": eetg_eps, "cmaes_pmtg_ind": 1000}
         assert claims.decide(base, ep, MAX_RETURN)[2].verdict == verdict
 
@@ -100,7 +167,7 @@ def test_beam_lowest_needs_an_interval_not_an_argmin():
     # PMTG (Enc.)'s beam a hair below its other types: the argmin says beam, the test not
     r["pmtg_enc"] = _returns([14, 14, 14, 13.95], seed=9)
     d = claims.decide(r, EPISODES, MAX_RETURN)[3]
-    assert d.verdict == "disagrees" and "pmtg_enc: tie/tie/tie" in d.detail
+    assert d.verdict == "undecided" and "pmtg_enc: tie/tie/tie" in d.detail
 
 
 def test_within_noise_is_a_tie_not_a_win():
@@ -123,21 +190,76 @@ def test_seed_spread_widens_the_interval():
     assert hi_s - lo_s > 3 * (hi_t - lo_t)
 
 
-def test_same_cells_sees_a_gain_that_cell_spread_hides():
+def test_same_cells_sees_a_gain_that_seed_spread_hides():
     """One model with and without its policy, on the same cells and noise draws: a gain of
-    0.5 in every cell, under a cell-to-cell spread of 5, is a win when both are drawn
-    alike, a tie when drawn apart; differences that cancel between cells stay a tie."""
+    0.5 in every cell, under a seed-to-seed spread of 5, is a win paired by seed and a tie
+    unpaired (Welch); gains of +1, -1 and 0 in the three seeds stay a tie."""
     rng = np.random.default_rng(1)
-    alone = 5.0 * rng.standard_normal((3, 20, 1)) + 0.1 * rng.standard_normal((3, 20, 2))
-    _, lo, hi = claims.difference_interval(alone + 0.5, alone, paired=True)
+    cells = rng.standard_normal((1, 20, 1))
+    alone = 5.0 * rng.standard_normal((3, 1, 1)) + cells + 0.1 * rng.standard_normal((3, 20, 2))
+    _, lo, hi = claims.difference_interval(alone + 0.5, alone)
     assert lo < 0 < hi
-    d, lo, _ = claims.difference_interval(alone + 0.5, alone, same_cells=True)
-    assert lo > 0 and d == pytest.approx(0.5, abs=0.1)
-    mixed = alone + np.where(rng.random((3, 20, 1)) < 0.5, 1.0, -1.0)
-    _, lo, hi = claims.difference_interval(mixed, alone, same_cells=True)
-    assert lo < 0 < hi
+    d, lo, hi = claims.difference_interval(alone + 0.5, alone, same_cells=True)
+    assert (d, lo, hi) == pytest.approx((0.5, 0.5, 0.5))
+    mixed = alone + np.array([1.0, -1.0, 0.0])[:, None, None]
+    d, lo, hi = claims.difference_interval(mixed, alone, same_cells=True)
+    half = stats.t.ppf(0.975, 2) * 1.0 / np.sqrt(3)  # per-seed gains' SD is 1
+    assert (d, lo, hi) == pytest.approx((0.0, -half, half))
     with pytest.raises(ValueError, match="equal shapes"):
         claims.difference_interval(alone, alone[:, :, :1], same_cells=True)
+
+
+def test_welch_interval_known_answer():
+    """Welch's interval by hand: seeds 1, 2, 3 against 0, 0, 3, 5 (variances 1 and 6)."""
+    va, vb = 1.0, 6.0
+    se = np.sqrt(va / 3 + vb / 4)
+    df = se**4 / ((va / 3) ** 2 / 2 + (vb / 4) ** 2 / 3)
+    half = stats.t.ppf(0.975, df) * se
+    got = claims.welch_interval(np.array([1.0, 2, 3]), np.array([0.0, 0, 3, 5]))
+    assert got == pytest.approx((0.0, -half, half))
+    assert claims.welch_df(va, vb, 3, 4) == pytest.approx(df)
+
+
+def _calibration():
+    spec = importlib.util.spec_from_file_location(
+        "interval_calibration", ROOT / "experiments" / "interval_calibration.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_intervals_keep_their_error_rate_at_3_and_5_seeds():
+    """Issue 30's null and power simulation (experiments/interval_calibration.py): two
+    algorithms of one distribution (seed SD 2, cell-by-seed 0.5, episode noise 0.5, the same
+    cells, R = 2) are decided on <= 7 % of 1,000 types at 3 and at 5 seeds (the percentile
+    bootstrap decided 16 % at 3); a gap of twice the seed SD is a win on >= 70 % at 5."""
+    cal = _calibration()
+    rates = {
+        (s, gap): cal.decided_rate(cal.welch, s, gap, 1000, seed=10 * s + int(gap))
+        for s in (3, 5)
+        for gap in (0.0, 2 * cal.SEED_SD)
+    }
+    assert rates[3, 0.0] <= 0.07 and rates[5, 0.0] <= 0.07, rates
+    assert rates[5, 4.0] >= 0.70, rates
+
+
+def test_seeds_needed_known_answers():
+    """The fewest seeds a side at which the observed difference would be decided: a gap of
+    1 under per-seed SDs of 1 (Welch) needs the n with t(df) sqrt(2 / n) < 1."""
+    a, b = np.array([0.0, 1.0, 2.0]) + 1.0, np.array([0.0, 1.0, 2.0])
+    n = claims.seeds_needed(a, b)
+    assert stats.t.ppf(0.975, 2 * n - 2) * np.sqrt(2 / n) < 1
+    assert stats.t.ppf(0.975, 2 * n - 4) * np.sqrt(2 / (n - 1)) >= 1
+    assert n == 9  # t(16) x 0.471 = 0.999
+    assert claims.seeds_needed(a, b, paired=True) == claims.MIN_SEEDS  # differences all 1
+    assert claims.seeds_needed(b, b) is None  # no difference is never decided
+    assert claims.seeds_needed(b + 30, b) == claims.MIN_SEEDS
+    # non-inferiority: a difference of -1 with margin 1 is never decided, with margin 3 is
+    assert claims.seeds_needed(b - 1, b, margin=1.0) is None
+    assert claims.seeds_needed(b - 1, b, margin=3.0) == claims.seeds_needed(b + 2, b)
+    with pytest.raises(ValueError, match=r"has 1 seed\(s\)"):
+        claims.seeds_needed(b[:1], b)
 
 
 def test_nan_scores_the_lowest_return_of_its_type():
@@ -165,9 +287,17 @@ def test_iqm_and_profile():
     v = claims.type_values(_clear()["eetg"], 0)
     m, lo, hi = claims.interval(v, claims.iqm)
     assert lo < m < hi and abs(m - 20) < 0.5
-    taus = np.array([0.0, 20.0, 40.0])
-    point, lo, hi = claims.performance_profile(v, taus)
-    assert point[0] == 1.0 and point[2] == 0.0 and lo[1] <= point[1] <= hi[1]
+    # per seed, 40 % / 50 % / 60 % of the episodes above 1: mean 0.5, SD 0.1 over seeds
+    p = np.zeros((3, 20, 2))
+    for s, k in enumerate((16, 20, 24)):
+        p[s].flat[:k] = 2.0
+    point, lo, hi = claims.performance_profile(p, np.array([-1.0, 1.0, 3.0]))
+    half = stats.t.ppf(0.975, 2) * 0.1 / np.sqrt(3)
+    np.testing.assert_allclose(point, [1.0, 0.5, 0.0])
+    np.testing.assert_allclose(lo, [1.0, 0.5 - half, 0.0])
+    np.testing.assert_allclose(hi, [1.0, 0.5 + half, 0.0])
+    point, lo, _ = claims.performance_profile(p[:1], np.array([1.0]))
+    assert point[0] == 0.4 and np.isnan(lo[0])  # one seed: no band
 
 
 def _results(returns, scale=0.01):
@@ -193,8 +323,16 @@ def test_table_writes_the_claims_iqm_and_profiles(tmp_path):
     assert [c["verdict"] for c in saved["claims"]] == ["agrees"] * 4
     assert saved["budget_scale"] == 0.01 and saved["min_seeds"] == 3
     assert set(saved["iqm"]["eetg"]) == set(terrain.ENV_TYPES)
+    assert [r["claim"] for r in saved["seeds_needed"]] == list("aaaaaabbbbcddddd")
+    c = saved["seeds_needed"][10]
+    assert c["comparison"] == "eetg - cmaes_pmtg_ind" and c["types"] == list(terrain.ENV_TYPES)
+    assert saved["seeds_needed"][0]["seeds"] == [claims.MIN_SEEDS] * 4  # a clear gap
+    assert re.search(r"\| \(a\) \| eetg - pmtg_enc \| \+[56]\.\d\d: 3 \|", md)
     report.profile_figure(_results(_clear(seeds=2)), tmp_path / "fig_profiles.png")
-    assert (tmp_path / "fig_profiles.png").stat().st_size > 0
+    import matplotlib.image
+
+    img = matplotlib.image.imread(tmp_path / "fig_profiles.png")
+    assert img.shape[:2] == (374, 1584)  # 4 panels of 3.6 x 3.4 in at 110 dpi
 
 
 def _write_run(root, name, seed, overrides=(), returns=None):

@@ -1,18 +1,27 @@
 """The paper's four Table I claims (Sec. IV-B), decided from evaluation returns over seeds.
 
 Seeds are the unit of replication: one trained model per seed, so a comparison of two
-algorithms is about the spread between seeds, not between the episodes of one model.
-Every interval here is a two-level percentile bootstrap (seeds with replacement, then the
-20 cells of the type within each drawn seed, each cell with all its replications): the
-stratified bootstrap of rliable (Agarwal et al. 2021, "Deep RL at the edge of the
-statistical precipice") with seeds as runs and cells as tasks, one type at a time. rliable
-itself is not used: it brings arch, pandas and seaborn for what is ~20 lines of numpy here
-(docs/choices.md, "Claims").
+algorithms is about the spread between seeds, not between the episodes of one model. The
+statistic of one seed is the median (or IQM) of its 20 cells x R replications of a type
+(``seed_statistics``); an algorithm's value is the mean of its seeds' statistics, and every
+interval is a 95 % t-interval over seeds (issue 30, docs/choices.md "Claims"):
+- two algorithms (``difference_interval``): Welch's interval over the two sets of per-seed
+  statistics. Every algorithm is evaluated on the same 80 cells, so the cells are paired:
+  they are held fixed, never resampled, and their spread does not enter the interval;
+- two types of one model, or one model with and without its policy (``paired=True`` /
+  ``same_cells=True``: the same seeds, and the same cells and noise draws): a paired
+  t-interval over the per-seed differences, n - 1 degrees of freedom.
+A percentile bootstrap over 3 seeds decided 16 % of null types at a nominal 5 %; Welch's
+interval decides about 5 % at 3 and 5 seeds and still finds a gap of twice the seed SD
+(experiments/interval_calibration.py; tests/test_claims.py runs the simulation).
 
-A comparison with fewer than ``MIN_SEEDS`` seeds on either side is "untestable"; a claim
-that needs an untestable comparison (and is not already refuted by a testable one) is
-"untestable" too, never "agrees". Per type, A beats B when the 95 % interval of
-median(A) - median(B) lies above 0 ("win"), below 0 is a "loss", else a "tie".
+A comparison with fewer than ``MIN_SEEDS`` seeds on either side is "untestable". A claim
+"agrees" when its intervals show it, "contradicts" when they show its opposite, is
+"undecided" when they show neither, and "untestable" when a comparison it needs is (unless
+a testable part already contradicts it). Per type, A beats B when the interval of the
+difference lies above 0 ("win"), below 0 is a "loss", else a "tie". ``seeds_needed`` gives
+the number of seeds at which an observed difference, with the observed seed spread, would
+be decided.
 
 A NaN episode (diverged simulation) scores the lowest return seen on its type over every
 algorithm of the table (``type_floor``), never 0: returns can be negative.
@@ -38,21 +47,22 @@ PAPER_TOTAL_EPISODES = {"eetg": 4_992_000, "cmaes_pmtg_ind": 24_320_000}
 
 MIN_SEEDS = 3  # fewer seeds cannot tell two algorithms from two trained models
 MIN_TYPES = 3  # of 4: the paper's own Table I has EETG under both PMTGs on the beam
-EQUIVALENCE_FRACTION = 0.04  # claim (c): delta = 4 % of the maximum episode return
+NON_INFERIORITY_FRACTION = 0.04  # claim (c): margin delta = 4 % of the maximum episode return
 # Claim (c), "five times less samples": the paper's own budgets give 4,992,000 /
 # 24,320,000 = 0.205 (4.9 times), so "a fifth" is read to its rounding, not as 0.200.
 MAX_EPISODE_RATIO = 0.21
 LEVEL = 0.95
-NUM_RESAMPLES = 2000
+MAX_SEEDS = 100  # seeds_needed looks no further
+VERDICTS = ("agrees", "contradicts", "undecided", "untestable")
 
-Statistic = Callable[[np.ndarray], np.ndarray]  # [B, n] -> [B]
+Statistic = Callable[[np.ndarray], np.ndarray]  # [S, n] -> [S]
 
 
 @dataclasses.dataclass(frozen=True)
 class Claim:
     key: str
     text: str
-    verdict: str  # "agrees", "disagrees" or "untestable"
+    verdict: str  # one of VERDICTS
     detail: str
 
 
@@ -86,57 +96,101 @@ def type_values(returns: np.ndarray, t: int, floor: float | None = None) -> np.n
     return np.where(np.isnan(v), floor, v)
 
 
-def resample(
-    v: np.ndarray, rng: np.random.Generator, num: int, seeds=None, cells=None
-) -> np.ndarray:
-    """[num, S x 20 x R] two-level bootstrap draws of v [S, 20, R]: seeds with replacement
-    (or the given seed draws [num, S], to pair two types of one algorithm), then cells
-    with replacement within each drawn seed (or the given cell draws [num, S, 20])."""
-    s, c, _ = v.shape
-    si = rng.integers(0, s, (num, s)) if seeds is None else seeds
-    ci = rng.integers(0, c, (num, s, c)) if cells is None else cells
-    return v[si[:, :, None], ci].reshape(num, -1)
+def seed_statistics(v: np.ndarray, stat: Statistic = median) -> np.ndarray:
+    """[S] the statistic of each seed's cells x replications, v [S, cells, R]."""
+    v = np.asarray(v, float)
+    if v.ndim != 3:
+        raise ValueError(f"values must be [seeds, cells, replications], got shape {v.shape}")
+    return stat(v.reshape(v.shape[0], -1))
 
 
-def interval(
-    v: np.ndarray, stat: Statistic = median, seed: int = 0, num: int = NUM_RESAMPLES
-) -> tuple[float, float, float]:
-    """(stat, lower, upper): the statistic of the pooled v [S, 20, R] and its interval."""
-    d = stat(resample(v, np.random.default_rng(seed), num))
-    lo, hi = np.quantile(d, [(1 - LEVEL) / 2, (1 + LEVEL) / 2])
-    return float(stat(v.reshape(1, -1))[0]), float(lo), float(hi)
+def _check_seeds(n: int, what: str) -> None:
+    if n < 2:
+        raise ValueError(f"{what} has {n} seed(s): an interval over seeds needs >= 2")
+
+
+def _t_interval(point: float, se: float, df: float) -> tuple[float, float, float]:
+    half = float(stats.t.ppf((1 + LEVEL) / 2, df)) * se
+    return float(point), float(point - half), float(point + half)
+
+
+def mean_interval(m: np.ndarray) -> tuple[float, float, float]:
+    """(mean, lower, upper): the t-interval of the mean of per-seed statistics m [S]."""
+    m = np.asarray(m, float)
+    _check_seeds(m.size, "the statistic")
+    return _t_interval(m.mean(), m.std(ddof=1) / np.sqrt(m.size), m.size - 1)
+
+
+def welch_df(var_a: float, var_b: float, n: int, m: int) -> float:
+    """Welch-Satterthwaite degrees of freedom of the two sample variances (n, m seeds)."""
+    qa, qb = var_a / n, var_b / m
+    if qa + qb == 0:
+        return float(n + m - 2)
+    return (qa + qb) ** 2 / (qa**2 / (n - 1) + qb**2 / (m - 1))
+
+
+def welch_interval(ma: np.ndarray, mb: np.ndarray) -> tuple[float, float, float]:
+    """(mean(ma) - mean(mb), lower, upper): Welch's t-interval, ma [n], mb [m]."""
+    ma, mb = np.asarray(ma, float), np.asarray(mb, float)
+    _check_seeds(ma.size, "the first side")
+    _check_seeds(mb.size, "the second side")
+    va, vb = ma.var(ddof=1), mb.var(ddof=1)
+    se = np.sqrt(va / ma.size + vb / mb.size)
+    return _t_interval(ma.mean() - mb.mean(), se, welch_df(va, vb, ma.size, mb.size))
+
+
+def interval(v: np.ndarray, stat: Statistic = median) -> tuple[float, float, float]:
+    """(stat, lower, upper) of v [S, 20, R]: the mean of the per-seed statistics and its
+    t-interval over seeds (needs >= 2 seeds)."""
+    return mean_interval(seed_statistics(v, stat))
 
 
 def difference_interval(
     a: np.ndarray,
     b: np.ndarray,
     stat: Statistic = median,
-    seed: int = 0,
     paired: bool = False,
-    num: int = NUM_RESAMPLES,
     same_cells: bool = False,
 ) -> tuple[float, float, float]:
-    """(stat(a) - stat(b), lower, upper) for a, b [S, 20, R]. ``paired``: a and b are two
-    types of the same seeds, drawn with the same seed indices. ``same_cells``: a and b are
-    the same seeds, cells and noise draws (one model with and without its policy), drawn
-    with the same seed and cell indices."""
-    rng = np.random.default_rng(seed)
-    sa = ca = None
+    """(stat(a) - stat(b), lower, upper) for a, b [S, 20, R], each the mean of its per-seed
+    statistics. Unpaired: Welch's interval over seeds (the cells are the same for both and
+    held fixed). ``paired``: a and b are two types of the same seeds; ``same_cells``: the
+    same seeds, cells and noise draws (one model with and without its policy); either is a
+    paired t-interval over the per-seed differences."""
     if paired or same_cells:
         if a.shape[0] != b.shape[0]:
             raise ValueError(f"paired needs the same seeds, got {a.shape[0]} and {b.shape[0]}")
-        sa = rng.integers(0, a.shape[0], (num, a.shape[0]))
-    if same_cells:
-        if a.shape != b.shape:
+        if same_cells and a.shape != b.shape:
             raise ValueError(f"same_cells needs equal shapes, got {a.shape} and {b.shape}")
-        ca = rng.integers(0, a.shape[1], (num, a.shape[0], a.shape[1]))
-    d = stat(resample(a, rng, num, sa, ca)) - stat(resample(b, rng, num, sa, ca))
-    lo, hi = np.quantile(d, [(1 - LEVEL) / 2, (1 + LEVEL) / 2])
-    point = stat(a.reshape(1, -1))[0] - stat(b.reshape(1, -1))[0]
-    return float(point), float(lo), float(hi)
+        return mean_interval(seed_statistics(a, stat) - seed_statistics(b, stat))
+    return welch_interval(seed_statistics(a, stat), seed_statistics(b, stat))
 
 
-def _outcome(lo: float, hi: float) -> str:
+def seeds_needed(
+    ma: np.ndarray, mb: np.ndarray, paired: bool = False, margin: float = 0.0
+) -> int | None:
+    """The fewest seeds a side (>= MIN_SEEDS) at which the observed difference of the
+    per-seed statistics ma, mb [S], with their observed spread, would be decided: its
+    interval clear of ``-margin`` (0 for a win or loss; claim (c)'s -delta). None when
+    not within MAX_SEEDS (a difference of 0 never is)."""
+    ma, mb = np.asarray(ma, float), np.asarray(mb, float)
+    _check_seeds(min(ma.size, mb.size), "seeds_needed's input")
+    if paired:
+        d = ma - mb
+        va, vb = d.var(ddof=1), 0.0
+    else:
+        d = ma.mean() - mb.mean()
+        va, vb = ma.var(ddof=1), mb.var(ddof=1)
+    dist, var = abs(np.mean(d) + margin), va + vb
+    for n in range(MIN_SEEDS, MAX_SEEDS + 1):
+        df = n - 1 if paired else welch_df(va, vb, n, n)
+        if stats.t.ppf((1 + LEVEL) / 2, df) * np.sqrt(var / n) < dist:
+            return n
+    return None
+
+
+def outcome(lo: float, hi: float) -> str:
+    """"win" when the interval lies above 0, "loss" below, else "tie"."""
     return "win" if lo > 0 else "loss" if hi < 0 else "tie"
 
 
@@ -148,17 +202,32 @@ def compare(returns: dict[str, np.ndarray], a: str, b: str, floor=None) -> list[
     out = []
     for t in range(terrain.NUM_TYPES):
         _, lo, hi = difference_interval(
-            type_values(returns[a], t, floor[t]), type_values(returns[b], t, floor[t]), seed=t
+            type_values(returns[a], t, floor[t]), type_values(returns[b], t, floor[t])
         )
-        out.append(_outcome(lo, hi))
+        out.append(outcome(lo, hi))
     return out
 
 
-def _verdict(parts_ok: list[bool | None]) -> str:
-    """A conjunction: refuted by any testable part, else untestable if any part is."""
-    if any(p is False for p in parts_ok):
-        return "disagrees"
-    return "untestable" if any(p is None for p in parts_ok) else "agrees"
+def combine(parts: list[str]) -> str:
+    """A conjunction of verdicts: contradicted by any part; else untestable if any part
+    is, else undecided if any part is, else agrees."""
+    bad = sorted(set(parts) - set(VERDICTS))
+    if bad:
+        raise ValueError(f"unknown verdict(s) {bad}: allowed are {', '.join(VERDICTS)}")
+    for v in ("contradicts", "untestable", "undecided"):
+        if v in parts:
+            return v
+    return "agrees"
+
+
+def pair_verdict(outcomes: list[str]) -> str:
+    """"A beats B on >= MIN_TYPES of 4 types": agrees with that many wins, contradicts
+    with more losses than the other types can spare, else undecided."""
+    if "untestable" in outcomes:
+        return "untestable"
+    if outcomes.count("win") >= MIN_TYPES:
+        return "agrees"
+    return "contradicts" if outcomes.count("loss") > len(outcomes) - MIN_TYPES else "undecided"
 
 
 def _seeds_txt(returns, names) -> str:
@@ -174,30 +243,36 @@ def _pairs_claim(key, text, returns, winners, losers, floor) -> Claim:
     missing = _missing(returns, winners + losers)
     if missing:
         return Claim(key, text, "untestable", f"no runs of {', '.join(missing)}")
-    parts, oks = [], []
+    parts, verdicts = [], []
     for w in winners:
         for lo in losers:
             res = compare(returns, w, lo, floor)
+            verdicts.append(pair_verdict(res))
             if "untestable" in res:
-                oks.append(None)
                 parts.append(f"{w} vs {lo}: untestable (seeds {_seeds_txt(returns, (w, lo))})")
-                continue
-            wins = res.count("win")
-            oks.append(wins >= MIN_TYPES)
-            parts.append(f"{w} vs {lo}: {'/'.join(res)} ({wins} wins)")
+            else:
+                parts.append(f"{w} vs {lo}: {'/'.join(res)} ({verdicts[-1]})")
     return Claim(
         key,
         text,
-        _verdict(oks),
+        combine(verdicts),
         f"each pair must win on >= {MIN_TYPES} of 4 types (slope/stairs/uneven/beam), "
-        f"each comparison needs >= {MIN_SEEDS} seeds a side: " + "; ".join(parts),
+        f"contradicted by >= {terrain.NUM_TYPES - MIN_TYPES + 1} losses; each comparison "
+        f"needs >= {MIN_SEEDS} seeds a side: " + "; ".join(parts),
     )
 
 
-def _equivalence_claim(returns, episodes, floor, delta: float) -> Claim:
-    """(c): on every type the interval of median(EETG) - median(CMAES-PMTG Ind.) has its
-    lower bound above -delta, with EETG's episodes about a fifth of the other's
-    (MAX_EPISODE_RATIO)."""
+def non_inferiority_verdict(lo: float, hi: float, delta: float) -> str:
+    """A non-inferiority test with margin delta: agrees when the interval of A - B lies
+    above -delta, contradicts when it lies below -delta, else undecided. A tie at 0 with
+    an interval wider than delta is undecided, however good A's point estimate."""
+    return "agrees" if lo > -delta else "contradicts" if hi < -delta else "undecided"
+
+
+def _non_inferiority_claim(returns, episodes, floor, delta: float) -> Claim:
+    """(c) as a non-inferiority test: on every type the interval of median(EETG) -
+    median(CMAES-PMTG Ind.) lies above -delta (``non_inferiority_verdict``), with EETG's
+    episodes about a fifth of the other's (MAX_EPISODE_RATIO)."""
     text = (
         "EETG is slightly better than or equivalent to CMAES-PMTG (Ind.) on every type "
         "with about a fifth of its episodes"
@@ -211,65 +286,71 @@ def _equivalence_claim(returns, episodes, floor, delta: float) -> Claim:
         f"episodes {episodes[a]:,} / {episodes[b]:,} = {ratio:.3f} "
         f"(must be <= {MAX_EPISODE_RATIO}; the paper's is 0.205)"
     )
-    head = f"delta = {delta:.4g} ({EQUIVALENCE_FRACTION:.0%} of the maximum episode return); "
+    head = (
+        f"non-inferiority test, margin delta = {delta:.4g} ({NON_INFERIORITY_FRACTION:.0%} of "
+        "the maximum episode return); "
+    )
+    ratio_ok = "agrees" if ratio <= MAX_EPISODE_RATIO else "contradicts"
     if min(returns[a].shape[0], returns[b].shape[0]) < MIN_SEEDS:
-        oks = [None, ratio <= MAX_EPISODE_RATIO]
         return Claim(
             "c",
             text,
-            _verdict(oks),
+            combine(["untestable", ratio_ok]),
             head
             + f"untestable (seeds {_seeds_txt(returns, (a, b))}, needs >= {MIN_SEEDS}); "
             + budget,
         )
-    lows = []
-    for t in range(terrain.NUM_TYPES):
-        _, lo, _ = difference_interval(
-            type_values(returns[a], t, floor[t]), type_values(returns[b], t, floor[t]), seed=t
+    ivs = [
+        difference_interval(
+            type_values(returns[a], t, floor[t]), type_values(returns[b], t, floor[t])
         )
-        lows.append(lo)
-    oks = [lo > -delta for lo in lows] + [ratio <= MAX_EPISODE_RATIO]
+        for t in range(terrain.NUM_TYPES)
+    ]
+    verdicts = [non_inferiority_verdict(lo, hi, delta) for _, lo, hi in ivs]
     return Claim(
         "c",
         text,
-        _verdict(oks),
+        combine(verdicts + [ratio_ok]),
         head
-        + "lower bound of EETG - CMAES-PMTG (Ind.) per type (must be > -delta): "
-        + ", ".join(f"{n} {lo:.3g}" for n, lo in zip(terrain.ENV_TYPES, lows, strict=True))
+        + "interval of EETG - CMAES-PMTG (Ind.) per type (agrees above -delta, contradicts "
+        "below): "
+        + ", ".join(
+            f"{n} [{lo:.3g}, {hi:.3g}] ({v})"
+            for n, (_, lo, hi), v in zip(terrain.ENV_TYPES, ivs, verdicts, strict=True)
+        )
         + "; "
         + budget,
     )
 
 
 def _beam_claim(returns, floor) -> Claim:
-    """(d): for every algorithm, median(type) - median(beam) has its interval above 0 for
-    each other type (the two types paired by seed)."""
+    """(d): for every Table I algorithm (all of MAIN, else untestable), median(type) -
+    median(beam) has its interval above 0 for each other type (paired by seed)."""
     text = "All algorithms perform worst on the balance beam"
-    names = [n for n in MAIN if n in returns]
-    if not names:
-        return Claim("d", text, "untestable", "no runs of the Table I algorithms")
+    missing = _missing(returns, MAIN)
+    if missing:
+        return Claim("d", text, "untestable", f"no runs of {', '.join(missing)}")
     beam = terrain.NUM_TYPES - 1
-    parts, oks = [], []
-    for n in names:
+    parts, verdicts = [], []
+    for n in MAIN:
         if returns[n].shape[0] < MIN_SEEDS:
-            oks.append(None)
+            verdicts.append("untestable")
             parts.append(f"{n}: untestable ({returns[n].shape[0]} seed(s))")
             continue
         b = type_values(returns[n], beam, floor[beam])
-        res = []
-        for t in range(beam):
-            _, lo, hi = difference_interval(
-                type_values(returns[n], t, floor[t]), b, seed=t, paired=True
-            )
-            res.append(_outcome(lo, hi))
-        oks.append(all(r == "win" for r in res))
+        res = [
+            outcome(*difference_interval(type_values(returns[n], t, floor[t]), b, paired=True)[1:])
+            for t in range(beam)
+        ]
+        wins = res.count("win") == beam
+        verdicts.append("agrees" if wins else "contradicts" if "loss" in res else "undecided")
         parts.append(f"{n}: " + "/".join(res))
     return Claim(
         "d",
         text,
-        _verdict(oks),
+        combine(verdicts),
         "per algorithm, slope/stairs/uneven each above the beam (interval of the median "
-        "difference above 0): " + "; ".join(parts),
+        "difference above 0; a type below the beam contradicts): " + "; ".join(parts),
     )
 
 
@@ -277,7 +358,7 @@ def decide(
     returns: dict[str, np.ndarray], episodes: dict[str, int], max_episode_return: float
 ) -> list[Claim]:
     """The four claims from returns [seeds, 80, R] per algorithm, total training episodes
-    per algorithm and the maximum episode return (claim (c)'s delta)."""
+    per algorithm and the maximum episode return (claim (c)'s margin)."""
     if not max_episode_return > 0:
         raise ValueError(f"max_episode_return must be > 0, got {max_episode_return!r}")
     floor = type_floor(returns)
@@ -299,34 +380,74 @@ def decide(
             list(SINGLE_TG),
             floor,
         ),
-        _equivalence_claim(returns, episodes, floor, EQUIVALENCE_FRACTION * max_episode_return),
+        _non_inferiority_claim(
+            returns, episodes, floor, NON_INFERIORITY_FRACTION * max_episode_return
+        ),
         _beam_claim(returns, floor),
     ]
 
 
-def iqm_table(returns: dict[str, np.ndarray]) -> dict[str, dict[str, tuple[float, float, float]]]:
-    """Per algorithm and type: (IQM, lower, upper) over the two-level bootstrap."""
+def comparisons(returns: dict[str, np.ndarray]) -> list[tuple[str, str, str, bool]]:
+    """(claim key, a, b, paired) of every comparison the claims make that the runs hold:
+    algorithm pairs of (a), (b), (c), and each main algorithm's type-minus-beam of (d)
+    (a "beam" b, paired by seed)."""
+    pairs = [("a", w, lo) for w in LEARNT_TG for lo in PMTG]
+    pairs += [("b", w, lo) for w in SET_OF_TG for lo in SINGLE_TG]
+    pairs += [("c", "eetg", "cmaes_pmtg_ind")]
+    out = [(k, a, b, False) for k, a, b in pairs if a in returns and b in returns]
+    return out + [("d", n, "beam", True) for n in MAIN if n in returns]
+
+
+def seeds_table(
+    returns: dict[str, np.ndarray], delta: float
+) -> list[tuple[str, str, list[tuple[float, int | None]]]]:
+    """Per comparison of ``comparisons``: (claim key, "a - b", [(observed difference,
+    seeds_needed)] per type; for (d) the three non-beam types). (c) is decided against
+    -delta (non-inferiority), the others against 0. Needs >= 2 seeds a side."""
     floor = type_floor(returns)
-    return {
-        n: {
-            name: interval(type_values(r, t, floor[t]), iqm, seed=t)
-            for t, name in enumerate(terrain.ENV_TYPES)
-        }
-        for n, r in returns.items()
-    }
+    beam = terrain.NUM_TYPES - 1
+    rows = []
+    for key, a, b, paired in comparisons(returns):
+        cells = []
+        for t in range(beam if paired else terrain.NUM_TYPES):
+            ma = seed_statistics(type_values(returns[a], t, floor[t]))
+            other = (beam, a) if paired else (t, b)
+            mb = seed_statistics(type_values(returns[other[1]], other[0], floor[other[0]]))
+            margin = delta if key == "c" else 0.0
+            cells.append((float(ma.mean() - mb.mean()), seeds_needed(ma, mb, paired, margin)))
+        rows.append((key, f"{a} - {b}", cells))
+    return rows
+
+
+def iqm_table(returns: dict[str, np.ndarray]) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per algorithm and type: (IQM, lower, upper), the mean of the per-seed IQMs and its
+    t-interval over seeds (NaN bounds with one seed)."""
+    floor = type_floor(returns)
+    out = {}
+    for n, r in returns.items():
+        row = {}
+        for t, name in enumerate(terrain.ENV_TYPES):
+            v = type_values(r, t, floor[t])
+            one = (float(iqm(v.ravel())), np.nan, np.nan)
+            row[name] = interval(v, iqm) if r.shape[0] >= 2 else one
+        out[n] = row
+    return out
 
 
 def performance_profile(
-    v: np.ndarray, taus: np.ndarray, seed: int = 0, num: int = 500
+    v: np.ndarray, taus: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(fraction of episodes with return > tau, lower, upper), each [T], for v [S, 20, R]
-    (rliable's run-score profile over episodes, bands from the two-level bootstrap)."""
-    draws = np.sort(resample(v, np.random.default_rng(seed), num), axis=1)
-    n = draws.shape[1]
-    above = 1.0 - np.stack([np.searchsorted(d, taus, side="right") for d in draws]) / n
-    lo, hi = np.quantile(above, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0)
-    point = np.mean(v.reshape(-1)[:, None] > taus[None], axis=0)
-    return point, lo, hi
+    """(fraction of episodes with return > tau, lower, upper), each [T], for v [S, 20, R]:
+    rliable's run-score profile, the mean over seeds of each seed's fraction, with its
+    t-interval over seeds clipped to [0, 1] (NaN bands with one seed)."""
+    flat = np.asarray(v, float).reshape(v.shape[0], -1)
+    above = np.mean(flat[:, :, None] > np.asarray(taus)[None, None], axis=1)  # [S, T]
+    point = above.mean(axis=0)
+    if above.shape[0] < 2:
+        return point, np.full_like(point, np.nan), np.full_like(point, np.nan)
+    half = stats.t.ppf((1 + LEVEL) / 2, above.shape[0] - 1) * above.std(axis=0, ddof=1)
+    half = half / np.sqrt(above.shape[0])
+    return point, np.clip(point - half, 0, 1), np.clip(point + half, 0, 1)
 
 
 def budget_scale(episodes: dict[str, int]) -> float | None:
@@ -343,7 +464,9 @@ def to_markdown(
     seeds: dict[str, int],
     device: str | None,
     iqms: dict | None = None,
+    needed: list | None = None,
 ) -> str:
+    """claims.md: the verdicts, the IQM table and ``seeds_table``'s rows (``needed``)."""
     scale = budget_scale(episodes)
     head = (
         f"Claims of the paper (Sec. IV-B) decided from these runs: budget Table I x {scale:.4g}"
@@ -353,9 +476,11 @@ def to_markdown(
     seed_txt = ", ".join(f"{k} {v}" for k, v in sorted(seeds.items()))
     lines = [
         head + (f", card {device}" if device else "") + f"; seeds per algorithm: {seed_txt}.",
-        f"Tests: {LEVEL:.0%} two-level bootstrap intervals (seeds, then cells within a seed) "
-        f"of median differences per type; a comparison needs >= {MIN_SEEDS} seeds a side, "
-        "else it is untestable.",
+        f"Tests: {LEVEL:.0%} t-intervals over seeds of the difference of per-seed medians per "
+        "type (Welch's between algorithms, the cells held fixed: every algorithm sees the same "
+        f"80; paired by seed between two types of one algorithm); a comparison needs >= "
+        f"{MIN_SEEDS} seeds a side, else it is untestable. Verdicts: agrees (the intervals show "
+        "the claim), contradicts (they show its opposite), undecided (neither), untestable.",
         "",
         "| claim | verdict | detail |",
         "|---|---|---|",
@@ -364,8 +489,8 @@ def to_markdown(
     if iqms:
         lines += [
             "",
-            f"Interquartile mean of the returns per type ({LEVEL:.0%} two-level bootstrap "
-            "interval):",
+            f"Interquartile mean of the returns per type, the mean of the per-seed IQMs "
+            f"({LEVEL:.0%} t-interval over seeds):",
             "",
             "| algorithm | " + " | ".join(terrain.ENV_TYPES) + " |",
             "|---|" + "---|" * terrain.NUM_TYPES,
@@ -376,4 +501,30 @@ def to_markdown(
                 + " | ".join(f"{m:.2f} [{lo:.2f}, {hi:.2f}]" for m, lo, hi in row.values())
                 + " |"
             )
+    if needed:
+        lines += ["", *seeds_markdown(needed)]
     return "\n".join(lines) + "\n"
+
+
+def _needed_txt(d: float, n: int | None) -> str:
+    return f"{d:+.2f}: {n if n is not None else f'> {MAX_SEEDS}'}"
+
+
+def seeds_markdown(needed: list) -> list[str]:
+    """``seeds_table``'s rows as a markdown table."""
+    return [
+        "Seeds a side at which each observed difference, with the observed seed spread, "
+        "would be decided (`claims.seeds_needed`; (c) against -delta, the rest against 0; "
+        "(d) is each type minus the beam, paired by seed): observed difference: seeds.",
+        "",
+        "| claim | comparison | " + " | ".join(terrain.ENV_TYPES) + " |",
+        "|---|---|" + "---|" * terrain.NUM_TYPES,
+        *(
+            f"| ({k}) | {name} | "
+            + " | ".join(
+                [_needed_txt(d, n) for d, n in cells] + ["-"] * (terrain.NUM_TYPES - len(cells))
+            )
+            + " |"
+            for k, name, cells in needed
+        ),
+    ]

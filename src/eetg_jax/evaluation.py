@@ -4,7 +4,7 @@ in all 80 cells with Gaussian noise on the environment parameter, R replications
 A NaN episode (the simulation diverged, ``rollout.RolloutResult.nan``) is a failure: its
 return stays NaN in the arrays (evaluation.npz also keeps a ``nan`` flag), it counts as a
 fall (``fell`` = 1) that walked 0 m, and wherever returns are ranked or averaged (the
-per-type medians of Table I, the claims' bootstrap, box plots, per-cell means) it scores
+per-type medians of Table I, the claims' intervals, box plots, per-cell means) it scores
 the lowest finite return observed on its environment type (``type_floor``; over every
 algorithm where a table compares several): a failure ranks with the worst real episode,
 not at 0, which a fall can undercut since returns can be negative. The number of NaN

@@ -149,8 +149,9 @@ def _seed_returns(results: dict[str, dict]) -> dict[str, np.ndarray]:
 
 def write_claims(results: dict[str, dict], out_dir: Path) -> str:
     """results/claims.{md,json}: the paper's four Table I claims decided over seeds
-    (claims.py), the IQM per type with its interval, the budget scale and the card.
-    Returns the markdown."""
+    (claims.py), the IQM per type with its interval, the seeds each comparison's observed
+    difference would need to be decided, the budget scale and the card. Returns the
+    markdown."""
     import json
 
     from eetg_jax import claims
@@ -166,9 +167,11 @@ def write_claims(results: dict[str, dict], out_dir: Path) -> str:
         raise ValueError(f"runs differ in their maximum episode return: {sorted(max_return)}")
     if not max_return:
         raise ValueError("results carry no max_episode_return (driver.collect sets it)")
-    decided = claims.decide(returns, episodes, max_return.pop())
+    max_return = max_return.pop()
+    decided = claims.decide(returns, episodes, max_return)
     iqms = claims.iqm_table(returns)
-    md = claims.to_markdown(decided, episodes, seeds, ", ".join(devices) or None, iqms)
+    needed = claims.seeds_table(returns, claims.NON_INFERIORITY_FRACTION * max_return)
+    md = claims.to_markdown(decided, episodes, seeds, ", ".join(devices) or None, iqms, needed)
     (out_dir / "claims.md").write_text(md)
     (out_dir / "claims.json").write_text(
         json.dumps(
@@ -180,6 +183,16 @@ def write_claims(results: dict[str, dict], out_dir: Path) -> str:
                 "min_seeds": claims.MIN_SEEDS,
                 "claims": [dataclasses.asdict(c) for c in decided],
                 "iqm": {n: {t: list(v) for t, v in row.items()} for n, row in iqms.items()},
+                "seeds_needed": [
+                    {
+                        "claim": k,
+                        "comparison": name,
+                        "types": list(terrain.ENV_TYPES[: len(cells)]),
+                        "difference": [d for d, _ in cells],
+                        "seeds": [n for _, n in cells],
+                    }
+                    for k, name, cells in needed
+                ],
             },
             indent=2,
         )
@@ -189,8 +202,8 @@ def write_claims(results: dict[str, dict], out_dir: Path) -> str:
 
 def profile_figure(results: dict[str, dict], path: Path, num_taus: int = 60) -> None:
     """results/fig_profiles.png: per type, the fraction of episodes with a return above
-    tau for each algorithm (rliable's performance profile), with 95 % two-level bootstrap
-    bands (seeds, then cells)."""
+    tau for each algorithm (rliable's performance profile), with 95 % t-interval bands over
+    seeds (none with one seed)."""
     import matplotlib.pyplot as plt
 
     from eetg_jax import claims
@@ -203,7 +216,7 @@ def profile_figure(results: dict[str, dict], path: Path, num_taus: int = 60) -> 
         every = np.concatenate([v.ravel() for v in vals.values()])
         taus = np.linspace(every.min(), every.max(), num_taus)
         for n, v in vals.items():
-            point, lo, hi = claims.performance_profile(v, taus, seed=t)
+            point, lo, hi = claims.performance_profile(v, taus)
             (line,) = ax.plot(taus, point, label=ALGORITHMS[n].label)
             ax.fill_between(taus, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
         ax.set(title=terrain.ENV_TYPES[t], xlabel="return threshold tau", ylim=(0, 1.02))
