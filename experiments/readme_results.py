@@ -26,6 +26,7 @@ END = "<!-- results:end -->"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ars_small_sweep_table import rows as ars_small_sweep_rows  # noqa: E402
 from ars_small_sweep_table import table as ars_small_sweep_table  # noqa: E402
+from seeds_needed import ars_sweep as seeds_needed_sweep  # noqa: E402
 from sim_to_sim_table import table as sim_to_sim_table  # noqa: E402
 
 
@@ -261,7 +262,7 @@ def _policy_gain_intervals(runs: list[Path]) -> str:
         word = {"win": "above", "loss": "below", "tie": "undecided"}[claims.outcome(lo, hi)]
         n = claims.seeds_needed(claims.seed_statistics(a), claims.seed_statistics(b), True)
         need = f"{n} seeds" if n is not None else f"> {claims.MAX_SEEDS} seeds"
-        parts.append(f"{name} {d:+.2f} [{lo:+.2f}, {hi:+.2f}] ({word}; decided at {need})")
+        parts.append(f"{name} {d:+.2f} [{lo:+.2f}, {hi:+.2f}] ({word}; {need} to decide)")
     reps = int(pol.shape[2])
     return (
         "Policy minus TG alone, the per-seed difference of medians averaged over seeds with "
@@ -400,6 +401,12 @@ def section() -> str:
                 "replications:",
                 "",
                 ars_small_sweep_table(ars_small_sweep_rows(RESULTS / "ars_small_sweep", RESULTS)),
+                "",
+                "Seeds a side at which each observed difference of medians, with its observed "
+                "seed spread, would be decided by a paired t-interval over seeds "
+                "(`experiments/seeds_needed.py`, `claims.seeds_needed`): difference: seeds.",
+                "",
+                *seeds_needed_sweep(RESULTS / "ars_small_sweep", RESULTS),
                 *_note(RESULTS / "ars_small_sweep"),
             ]
         )
