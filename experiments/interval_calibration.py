@@ -3,6 +3,7 @@
 answer, printed as the rate of decided types (win or loss).
 
     python experiments/interval_calibration.py [datasets]   # default 1000 per condition
+    python experiments/interval_calibration.py --committed  # the spread of the CPU Table I
 
 A simulated type: 20 cells x R = 2 replications per seed, the same 20 cells for both
 algorithms (a cell effect, SD ``CELL_SD``, shared), a seed effect (SD 2: one trained model
@@ -26,6 +27,7 @@ Candidates (each returns (lower, upper)):
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import numpy as np
 from scipy import stats
@@ -109,7 +111,45 @@ def decided_rate(method, seeds: int, gap: float, datasets: int, seed: int = 0) -
     return hits / datasets
 
 
+def committed(root: Path = Path("results/table1_small_cpu")) -> str:
+    """On the committed CPU Table I: the width of the seed-index-paired interval over
+    Welch's, the correlation of two algorithms' per-seed medians at one seed index, and the
+    within-seed (cell bootstrap) variance of a seed's median over the between-seed variance
+    of the per-seed medians."""
+    from eetg_jax import driver
+
+    returns = {n: r["seed_returns"] for n, r in driver.collect(root).items()}
+    returns = {n: r for n, r in returns.items() if n in claims.MAIN}
+    floor = claims.type_floor(returns)
+    rng = np.random.default_rng(0)
+    ratio, corr, share = [], [], []
+    for _, a, b, paired in claims.comparisons(returns):
+        for t in range(0 if paired else 4):
+            ma, mb = (
+                claims.seed_statistics(claims.type_values(returns[x], t, floor[t])) for x in (a, b)
+            )
+            _, lo_w, hi_w = claims.welch_interval(ma, mb)
+            _, lo_p, hi_p = claims.mean_interval(ma - mb)
+            ratio.append((hi_p - lo_p) / (hi_w - lo_w))
+            corr.append(np.corrcoef(ma, mb)[0, 1])
+    for r in returns.values():
+        for t in range(4):
+            v = claims.type_values(r, t, floor[t])
+            idx = rng.integers(0, CELLS, (500, CELLS))
+            within = np.mean([np.median(s[idx].reshape(500, -1), axis=1).var() for s in v])
+            share.append(within / claims.seed_statistics(v).var(ddof=1))
+    return (
+        f"paired-by-seed-index width / Welch's: median {np.median(ratio):.2f}, wider in "
+        f"{sum(x > 1 for x in ratio)} of {len(ratio)}; per-seed medians at one seed index "
+        f"correlate at {np.median(corr):+.2f} (median); within-seed over between-seed "
+        f"variance of a median: {np.median(share):.1f} (median)"
+    )
+
+
 if __name__ == "__main__":
+    if "--committed" in sys.argv[1:]:
+        print(committed())
+        sys.exit()
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
     print(f"{n} simulated types per condition; gap for power = {2 * SEED_SD:g}")
     print("| method | null, 3 seeds | null, 5 seeds | power, 3 seeds | power, 5 seeds |")

@@ -65,9 +65,7 @@ def policy_vs_tg(runs: list[Path]) -> list[str]:
     alone = np.stack([e["tg_only"] for e in evs])
     floor = claims.type_floor({"policy": pol, "alone": alone})
     a, b = (
-        np.stack(
-            [claims.seed_statistics(claims.type_values(x, t, floor[t])) for t in range(4)], 1
-        )
+        np.stack([claims.seed_statistics(claims.type_values(x, t, floor[t])) for t in range(4)], 1)
         for x in (pol, alone)
     )
     return _head("comparison") + [_row("policy - TG alone", a, b)]
@@ -100,14 +98,20 @@ def report(results: Path) -> str:
         "except between algorithms; (c) against -delta).",
     ]
     if (results / "table1_small_cpu").is_dir():
-        blocks.append("**Table I, small CPU budget** (`results/table1_small_cpu`):\n\n"
-                      + "\n".join(table1(results / "table1_small_cpu")[2:]))
+        blocks.append(
+            "**Table I, small CPU budget** (`results/table1_small_cpu`):\n\n"
+            + "\n".join(table1(results / "table1_small_cpu")[2:])
+        )
     if small:
-        blocks.append("**The small preset's policy** (`results/eetg-small-s*`):\n\n"
-                      + "\n".join(policy_vs_tg(small)))
+        blocks.append(
+            "**The small preset's policy** (`results/eetg-small-s*`):\n\n"
+            + "\n".join(policy_vs_tg(small))
+        )
     if (results / "ars_small_sweep").is_dir():
-        blocks.append("**ARS settings** (`results/ars_small_sweep`):\n\n"
-                      + "\n".join(ars_sweep(results / "ars_small_sweep", results)))
+        blocks.append(
+            "**ARS settings** (`results/ars_small_sweep`):\n\n"
+            + "\n".join(ars_sweep(results / "ars_small_sweep", results))
+        )
     return "\n\n".join(blocks)
 
 

@@ -11,9 +11,10 @@ interval is a 95 % t-interval over seeds (issue 30, docs/choices.md "Claims"):
 - two types of one model, or one model with and without its policy (``paired=True`` /
   ``same_cells=True``: the same seeds, and the same cells and noise draws): a paired
   t-interval over the per-seed differences, n - 1 degrees of freedom.
-A percentile bootstrap over 3 seeds decided 16 % of null types at a nominal 5 %; Welch's
-interval decides about 5 % at 3 and 5 seeds and still finds a gap of twice the seed SD
-(experiments/interval_calibration.py; tests/test_claims.py runs the simulation).
+On simulated types with no difference, the percentile bootstrap used before decided 15 % at
+3 seeds at a nominal 5 %; Welch's interval decides 3 % at 3 seeds and 5 % at 5, and finds a
+gap of twice the seed SD on 76 % at 5 seeds (experiments/interval_calibration.py, which
+measures the other candidates; tests/test_claims.py reruns Welch's figures).
 
 A comparison with fewer than ``MIN_SEEDS`` seeds on either side is "untestable". A claim
 "agrees" when its intervals show it, "contradicts" when they show its opposite, is
@@ -190,7 +191,7 @@ def seeds_needed(
 
 
 def outcome(lo: float, hi: float) -> str:
-    """"win" when the interval lies above 0, "loss" below, else "tie"."""
+    """ "win" when the interval lies above 0, "loss" below, else "tie"."""
     return "win" if lo > 0 else "loss" if hi < 0 else "tie"
 
 
@@ -221,7 +222,7 @@ def combine(parts: list[str]) -> str:
 
 
 def pair_verdict(outcomes: list[str]) -> str:
-    """"A beats B on >= MIN_TYPES of 4 types": agrees with that many wins, contradicts
+    """ "A beats B on >= MIN_TYPES of 4 types": agrees with that many wins, contradicts
     with more losses than the other types can spare, else undecided."""
     if "untestable" in outcomes:
         return "untestable"
@@ -311,8 +312,7 @@ def _non_inferiority_claim(returns, episodes, floor, delta: float) -> Claim:
         "c",
         text,
         combine(verdicts + [ratio_ok]),
-        head
-        + "interval of EETG - CMAES-PMTG (Ind.) per type (agrees above -delta, contradicts "
+        head + "interval of EETG - CMAES-PMTG (Ind.) per type (agrees above -delta, contradicts "
         "below): "
         + ", ".join(
             f"{n} [{lo:.3g}, {hi:.3g}] ({v})"
