@@ -333,6 +333,11 @@ def test_table_writes_the_claims_iqm_and_profiles(tmp_path):
 
     img = matplotlib.image.imread(tmp_path / "fig_profiles.png")
     assert img.shape[:2] == (374, 1584)  # 4 panels of 3.6 x 3.4 in at 110 dpi
+    one = report.write_claims(_results(_clear(seeds=1)), tmp_path)  # a GPU table of 1 seed
+    saved = json.loads((tmp_path / "claims.json").read_text())
+    assert [c["verdict"] for c in saved["claims"]] == ["untestable"] * 4
+    assert saved["seeds_needed"] == [] and saved["iqm"]["eetg"]["slope"][1:] == [None, None]
+    assert "| eetg | 2" in one and "(1 seed) |" in one
 
 
 def _write_run(root, name, seed, overrides=(), returns=None):

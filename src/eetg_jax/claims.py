@@ -403,17 +403,22 @@ def seeds_table(
 ) -> list[tuple[str, str, list[tuple[float, int | None]]]]:
     """Per comparison of ``comparisons``: (claim key, "a - b", [(observed difference,
     seeds_needed)] per type; for (d) the three non-beam types). (c) is decided against
-    -delta (non-inferiority), the others against 0. Needs >= 2 seeds a side."""
+    -delta (non-inferiority), the others against 0. A comparison with fewer than 2 seeds
+    on a side is left out (no spread to plan from)."""
     floor = type_floor(returns)
     beam = terrain.NUM_TYPES - 1
+
+    def stat(name, t):
+        return seed_statistics(type_values(returns[name], t, floor[t]))
+
     rows = []
     for key, a, b, paired in comparisons(returns):
+        if min(returns[a].shape[0], returns[a if paired else b].shape[0]) < 2:
+            continue
+        margin = delta if key == "c" else 0.0
         cells = []
         for t in range(beam if paired else terrain.NUM_TYPES):
-            ma = seed_statistics(type_values(returns[a], t, floor[t]))
-            other = (beam, a) if paired else (t, b)
-            mb = seed_statistics(type_values(returns[other[1]], other[0], floor[other[0]]))
-            margin = delta if key == "c" else 0.0
+            ma, mb = stat(a, t), stat(a, beam) if paired else stat(b, t)
             cells.append((float(ma.mean() - mb.mean()), seeds_needed(ma, mb, paired, margin)))
         rows.append((key, f"{a} - {b}", cells))
     return rows
@@ -496,14 +501,14 @@ def to_markdown(
             "|---|" + "---|" * terrain.NUM_TYPES,
         ]
         for n, row in iqms.items():
-            lines.append(
-                f"| {n} | "
-                + " | ".join(f"{m:.2f} [{lo:.2f}, {hi:.2f}]" for m, lo, hi in row.values())
-                + " |"
-            )
+            lines.append(f"| {n} | " + " | ".join(_iqm_txt(*v) for v in row.values()) + " |")
     if needed:
         lines += ["", *seeds_markdown(needed)]
     return "\n".join(lines) + "\n"
+
+
+def _iqm_txt(m: float, lo: float, hi: float) -> str:
+    return f"{m:.2f} (1 seed)" if np.isnan(lo) else f"{m:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
 def _needed_txt(d: float, n: int | None) -> str:

@@ -182,7 +182,10 @@ def write_claims(results: dict[str, dict], out_dir: Path) -> str:
                 "episodes": episodes,
                 "min_seeds": claims.MIN_SEEDS,
                 "claims": [dataclasses.asdict(c) for c in decided],
-                "iqm": {n: {t: list(v) for t, v in row.items()} for n, row in iqms.items()},
+                "iqm": {  # one seed: no interval (null bounds)
+                    n: {t: [None if np.isnan(x) else x for x in v] for t, v in row.items()}
+                    for n, row in iqms.items()
+                },
                 "seeds_needed": [
                     {
                         "claim": k,
