@@ -180,7 +180,8 @@ def _table_study(m=48, seed=0):
     table = np.asarray(_smooth_returns(g, jax.random.key(seed + 1), m)) + 1.0
     table[0, 5] = np.nan  # a failed episode counts as the floor
     cells = np.repeat(np.arange(terrain.NUM_TYPES) * terrain.NUM_VARIANTS, m // terrain.NUM_TYPES)
-    _, p = _params(table.mean(axis=0), amplitude=1.0, noise=0.05, floor=0.0)
+    # the prior as the driver makes it: finite (a NaN prior is argmax UCB, then NaN everywhere)
+    _, p = _params(np.nanmean(table, axis=0), amplitude=1.0, noise=0.05, floor=0.0)
     choices = np.stack(
         [cells, rng.integers(0, K, m), np.full(m, int(np.nanargmax(table.mean(0))))]
     ).astype(np.int32)
@@ -204,6 +205,43 @@ def test_percent_of_the_hindsight_oracle_is_at_most_100():
     g = compare.goal(pct)
     assert g["met"] is (not g["reasons"])  # met exactly when nothing falls short
     assert compare.goal({t: {"ite": (np.ones(3),) * 3} for t in pct})["met"] is None
+
+
+def test_ite_is_compared_at_equal_effort():
+    """ITE's curve at k has run k episodes, as random's has: with alpha 0 the stop rule
+    fires after the first trial (reported apart: 1 trial, that trial's return), while the
+    curve runs all N distinct elites and is their best so far, above the stop somewhere."""
+    table, cells, p, choices = _table_study()
+    n = 5
+    out = compare.make_adaptation(ite.ITEConfig(max_trials=n, alpha=0.0))(
+        jax.random.key(0), p, jnp.asarray(table), choices
+    )
+    res = {k: np.asarray(v) for k, v in out.items()}
+    rows = np.where(np.isfinite(table), table, float(p.floor))
+    assert np.all(res["ite_stop_trials"] == 1) and res["ite_tried"].all()
+    tried = np.take_along_axis(rows, res["ite_candidate"], axis=1)
+    np.testing.assert_allclose(res["ite_at_stop"], tried[:, 0], rtol=1e-6)
+    np.testing.assert_allclose(res["ite"], np.maximum.accumulate(tried, axis=1), rtol=1e-6)
+    assert all(len(set(c)) == n for c in res["ite_candidate"].tolist())
+    assert np.any(res["ite"][:, -1] > res["ite_at_stop"] + 1e-6)
+    types = cells // terrain.NUM_VARIANTS
+    stops = compare.stop_rule(types, res, num_resamples=100)
+    for k, name in enumerate(terrain.ENV_TYPES):
+        sel = types == k
+        pct = 100 * np.median(res["ite_at_stop"][sel]) / np.median(res["hindsight"][sel])
+        assert stops[name]["trials"] == (1.0, 1.0, 1.0)
+        assert stops[name]["pct"][0] == pytest.approx(pct, rel=1e-6)
+
+
+def test_prior_error_known_answers():
+    """A prior equal to every world's returns: RMSE 0, rank correlation 1; reversed: -1."""
+    prior = np.arange(K, dtype=float)
+    types = np.repeat(np.arange(terrain.NUM_TYPES), 2)
+    valid = np.ones(K, bool)
+    e = compare.prior_error(types, np.tile(prior, (8, 1)), prior, valid)
+    assert e["slope"] == {"rmse": 0.0, "rank_corr": pytest.approx(1.0)}
+    e = compare.prior_error(types, np.tile(prior[::-1], (8, 1)), prior, valid)
+    assert e["beam"]["rank_corr"] == pytest.approx(-1.0)
 
 
 def _goal_row(ite_pct, gap, n=5, b=50):

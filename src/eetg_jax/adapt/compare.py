@@ -13,11 +13,15 @@ so that table holds what any trial there returns, and every method below reads i
 * ``random``: distinct random elites, the best within k trials;
 * ``ite``: GP-UCB trial and error (ite.py), the best within k trials.
 
-Trials are distinct episodes: neither search runs an elite twice in one world.
+Trials are distinct episodes: neither search runs an elite twice in one world. The two
+searches are compared at equal effort: at k, each has run k episodes (ITE without its
+alpha stop). ITE's stop rule is reported beside them (``stop_rule``): the trials it runs
+before it stops, and the % of the hindsight oracle it holds then.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import jax
@@ -70,9 +74,12 @@ def fixed_choices(
 
 def make_adaptation(config: ite.ITEConfig):
     """Jitted ``adaptation(key, params, table [M, K], choices [3, M]) -> dict`` over M
-    worlds, ``table`` = transfer.world_returns: "ite" [M, N] best within k trials (plus
-    "ite_tried" [M, N], "ite_candidate"), "random" [M, N], the fixed baselines' returns
-    [M] and "hindsight" [M] (NaN -> floor everywhere)."""
+    worlds, ``table`` = transfer.world_returns: "ite" [M, N] best within k trials, all
+    k run (no alpha stop; plus "ite_tried" [M, N], "ite_candidate"), "random" [M, N], the
+    stop rule's "ite_stop_trials" [M] and "ite_at_stop" [M] (its best return when it
+    stops: the same searches, cut there), the fixed baselines' returns [M] and
+    "hindsight" [M] (NaN -> floor everywhere)."""
+    every = dataclasses.replace(config, stop_early=False)
 
     def one_env(key, params, row, choices):
         k_ite, k_rand = jax.random.split(key)
@@ -81,12 +88,15 @@ def make_adaptation(config: ite.ITEConfig):
         def fn(_, c):
             return row[c]  # the world's episode of elite c
 
-        _, m = ite.ite_run(k_ite, params, fn, config)
+        stopped, _ = ite.ite_run(k_ite, params, fn, config)
+        _, m = ite.ite_run(k_ite, params, fn, every)
         rand, _ = ite.random_run(k_rand, params, fn, config.max_trials)
         out = {
             "ite": m["best_return"],
             "ite_tried": m["tried"],
             "ite_candidate": m["candidate"],
+            "ite_stop_trials": stopped.num_trials,
+            "ite_at_stop": stopped.best_return,
             "random": rand,
             "hindsight": jnp.max(jnp.where(params.valid, row, -jnp.inf)),
         }
@@ -152,6 +162,50 @@ def percent_of_oracle(
             row["draws"][method] = draws
         out[name] = row
     return out
+
+
+def stop_rule(
+    types: np.ndarray, results: dict[str, np.ndarray], num_resamples: int = 2000, seed: int = 0
+) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per type, ITE's stop rule: "trials" (median trials run before it stops) and "pct"
+    (100 x median best return at the stop / median hindsight), each (point, lower, upper)
+    with a bootstrap over the type's worlds."""
+    trials = np.asarray(results["ite_stop_trials"], float)
+    at_stop = np.asarray(results["ite_at_stop"], float)[:, None]
+    hind = np.asarray(results["hindsight"], float)
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k, name in enumerate(terrain.ENV_TYPES):
+        sel = np.flatnonzero(types == k)
+        idx = sel[rng.integers(0, sel.size, (num_resamples, sel.size))]
+        t_lo, t_hi = _quantiles(np.median(trials[idx], axis=1)[:, None])[:, 0]
+        p_lo, p_hi = _quantiles(_pct(at_stop[idx], hind[idx]))[:, 0]
+        out[name] = {
+            "trials": (float(np.median(trials[sel])), float(t_lo), float(t_hi)),
+            "pct": (float(_pct(at_stop[sel], hind[sel])[0]), float(p_lo), float(p_hi)),
+        }
+    return out
+
+
+def prior_error(types: np.ndarray, table: np.ndarray, prior: np.ndarray, valid: np.ndarray):
+    """Per type, how well the transfer map's prior predicts the worlds' returns (table [M,
+    K] of every elite in each world): the median over the type's worlds of the RMSE of
+    prior - return and of the rank correlation, over the valid elites."""
+    from scipy import stats
+
+    t = np.asarray(table, float)[:, valid]
+    pr = np.asarray(prior, float)[valid]
+    floor = np.nanmin(t)
+    t = np.where(np.isfinite(t), t, floor)
+    rmse = np.sqrt(np.mean((t - pr) ** 2, axis=1))
+    rank = np.array([stats.spearmanr(pr, row)[0] for row in t])
+    return {
+        name: {
+            "rmse": float(np.median(rmse[types == k])),
+            "rank_corr": float(np.median(rank[types == k])),
+        }
+        for k, name in enumerate(terrain.ENV_TYPES)
+    }
 
 
 def difference(row: dict, a: str, b: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -169,6 +169,8 @@ def adapt(
     results = {k: np.asarray(v) for k, v in out.items()}
     types = np.asarray(cells) // terrain.NUM_VARIANTS
     pct = compare.percent_of_oracle(types, results)
+    stops = compare.stop_rule(types, results)
+    errors = compare.prior_error(types, table, np.where(valid, pmean, floor), valid)
     info = {
         "run": str(run),
         "envs": int(cells.shape[0]),
@@ -177,12 +179,12 @@ def adapt(
         "prior": prior,
         "replications": int(maps["policy"].shape[-1]),
         "device": jax.devices()[0].device_kind,
-        "mean_trials": float(results["ite_tried"].sum(axis=1).mean()),
+        "mean_trials": float(results["ite_stop_trials"].mean()),
         "noise": noise,
         "alpha": alpha,
     }
     report.write_csv(pct, run / "adaptation.csv")
-    (run / "adaptation.md").write_text(report.markdown(pct, info))
+    (run / "adaptation.md").write_text(report.markdown(pct, info, stops=stops, errors=errors))
     report.plot_adaptation(pct, run / "adaptation.png")
     arrays = {"cells": np.asarray(cells), "world_returns": table, **results}
     np.savez(run / "adaptation.npz", **arrays)  # pyright: ignore[reportArgumentType]
@@ -198,6 +200,8 @@ def adapt(
         },
         **info,
         "goal": g,
+        "stop_rule": stops,
+        "prior_error": errors,
         "pct_of_hindsight": {
             t: {
                 m: {

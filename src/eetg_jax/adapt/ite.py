@@ -48,6 +48,8 @@ class ITEConfig:
       lengthscale: Matern-5/2 length scale in normalised TG units (each continuous
         gene spans [0, 1]; two different gaits are ``gait_distance`` apart).
       gait_distance: kernel distance between two elites that differ only in gait.
+      stop_early: False runs every one of the max_trials (no alpha stop): the equal-effort
+        comparison with random search.
     """
 
     max_trials: int = 10
@@ -55,6 +57,7 @@ class ITEConfig:
     alpha: float = 0.9
     lengthscale: float = 0.5
     gait_distance: float = 1.0
+    stop_early: bool = True
 
 
 @struct.dataclass
@@ -147,10 +150,11 @@ def tried_mask(tried: jax.Array, k: int) -> jax.Array:
 
 
 def should_stop(state: ITEState, params: ITEParams, config: ITEConfig) -> jax.Array:
-    """Cully et al.'s stop (limbo MaxPredictedValue) on the scale above the floor, or the
-    budget spent, or no untried candidate left."""
+    """Cully et al.'s stop (limbo MaxPredictedValue) on the scale above the floor (unless
+    ``config.stop_early`` is False), or the budget spent, or no untried candidate left."""
     top = jnp.max(jnp.where(params.valid, state.mean, -jnp.inf))
     reached = state.best_return - params.floor >= config.alpha * (top - params.floor)
+    reached = reached & config.stop_early
     exhausted = ~jnp.any(jnp.isfinite(ucb(state, params, config)))
     return reached | (state.num_trials >= config.max_trials) | exhausted
 

@@ -53,9 +53,33 @@ def _worlds(info: dict) -> str:
     return f"in {info['env_cells']} random cells, {info['env_cells'] // terrain.NUM_TYPES} per type"
 
 
-def markdown(pct: dict, info: dict, ks=KS) -> str:
+def _stop_lines(stops: dict, errors: dict | None) -> list[str]:
+    """ITE's stop rule per type (compare.stop_rule), and the prior's prediction error."""
+    lines = [
+        "",
+        "ITE's stop rule, per type (95 % bootstrap intervals over the type's worlds)"
+        + (", and how well the transfer map's prior predicts the worlds' returns" if errors else "")
+        + ":",
+        "",
+        "| type | trials to stop | % of oracle at stop |"
+        + (" prior RMSE | prior rank correlation |" if errors else ""),
+        "|---|---|---|" + ("---|---|" if errors else ""),
+    ]
+    for name, r in stops.items():
+        t, q = r["trials"], r["pct"]
+        pct = f"{_fmt(q[0])} [{_fmt(q[1])}, {_fmt(q[2])}]"
+        row = f"| {name} | {t[0]:.1f} [{t[1]:.1f}, {t[2]:.1f}] | {pct} |"
+        if errors:
+            row += f" {errors[name]['rmse']:.2f} | {errors[name]['rank_corr']:+.2f} |"
+        lines.append(row)
+    return lines
+
+
+def markdown(pct: dict, info: dict, ks=KS, stops=None, errors=None) -> str:
     """Per type, every method at the same k: % of the hindsight oracle's median return
-    with its 95 % interval over worlds; then the goal, decided against that oracle."""
+    with its 95 % interval over worlds; ITE's stop rule and the prior's error (``stops``,
+    ``errors``: compare.stop_rule / prior_error); then the goal, decided against that
+    oracle."""
     n = len(next(iter(pct.values()))["ite"][0])
     ks = [k for k in ks if k <= n]
     lines = [
@@ -69,7 +93,8 @@ def markdown(pct: dict, info: dict, ks=KS) -> str:
         "",
         "% of the hindsight oracle's median return (the best elite of the map on each world, "
         "the same episode), per type, with 95 % bootstrap intervals over the type's worlds. "
-        "ITE and random: the best within k trials; the fixed choices are the same at every k.",
+        "ITE and random: the best within k trials, each having run k episodes (ITE without "
+        "its stop rule: equal effort); the fixed choices are the same at every k.",
     ]
     for name, row in pct.items():
         lines += [
@@ -83,6 +108,8 @@ def markdown(pct: dict, info: dict, ks=KS) -> str:
             lines.append(
                 f"| {LABELS[method]} | " + " | ".join(_cell(row[method], k) for k in ks) + " |"
             )
+    if stops:
+        lines += _stop_lines(stops, errors)
     g = goal(pct)
     verdict = {True: "met", False: "not met", None: "not measured"}[g["met"]]
     lines += [
@@ -92,8 +119,8 @@ def markdown(pct: dict, info: dict, ks=KS) -> str:
         f"{GOAL_TRIALS} with intervals that say so): **{verdict}**"
         + (": " + "; ".join(g["reasons"]) if g["reasons"] else "")
         + ".",
-        f"ITE ran {info['mean_trials']:.1f} distinct episodes per world on average before "
-        f"it stopped (alpha {info['alpha']:g}; at most {n}).",
+        f"With its stop rule ITE ran {info['mean_trials']:.1f} distinct episodes per world on "
+        f"average before it stopped (alpha {info['alpha']:g}; at most {n}).",
     ]
     return "\n".join(lines) + "\n"
 
