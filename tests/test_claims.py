@@ -127,6 +127,8 @@ def test_two_seeds_are_untestable_three_are_not():
     assert d == pytest.approx(1.0) and lo < hi
     with pytest.raises(ValueError, match=r"the first side has 1 seed\(s\): .* needs >= 2"):
         claims.difference_interval(two[:1], two)
+    with pytest.raises(ValueError, match=r"of the same cells, got shapes \(2, 80, 4\) and \(2, 19"):
+        claims.difference_interval(two, two[:, :19])
     with pytest.raises(ValueError, match=r"paired needs the same seeds, got 2 and 3"):
         claims.difference_interval(two, _clear(seeds=3)["eetg"], paired=True)
 

@@ -157,7 +157,12 @@ def difference_interval(
     statistics. Unpaired: Welch's interval over seeds (the cells are the same for both and
     held fixed). ``paired``: a and b are two types of the same seeds; ``same_cells``: the
     same seeds, cells and noise draws (one model with and without its policy); either is a
-    paired t-interval over the per-seed differences."""
+    paired t-interval over the per-seed differences. Both need the same cells."""
+    if a.ndim != 3 or a.shape[1] != b.shape[1]:
+        raise ValueError(
+            f"a and b must be [seeds, cells, replications] of the same cells, got shapes "
+            f"{a.shape} and {b.shape}"
+        )
     if paired or same_cells:
         if a.shape[0] != b.shape[0]:
             raise ValueError(f"paired needs the same seeds, got {a.shape[0]} and {b.shape[0]}")
@@ -191,7 +196,7 @@ def seeds_needed(
 
 
 def outcome(lo: float, hi: float) -> str:
-    """ "win" when the interval lies above 0, "loss" below, else "tie"."""
+    """The outcome of an interval of A - B: "win" above 0, "loss" below, else "tie"."""
     return "win" if lo > 0 else "loss" if hi < 0 else "tie"
 
 
