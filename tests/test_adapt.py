@@ -180,7 +180,8 @@ def _table_study(m=48, seed=0):
     table = np.asarray(_smooth_returns(g, jax.random.key(seed + 1), m)) + 1.0
     table[0, 5] = np.nan  # a failed episode counts as the floor
     cells = np.repeat(np.arange(terrain.NUM_TYPES) * terrain.NUM_VARIANTS, m // terrain.NUM_TYPES)
-    _, p = _params(table.mean(axis=0), amplitude=1.0, noise=0.05, floor=0.0)
+    # the prior as the driver makes it: finite (a NaN prior is argmax UCB, then NaN everywhere)
+    _, p = _params(np.nanmean(table, axis=0), amplitude=1.0, noise=0.05, floor=0.0)
     choices = np.stack(
         [cells, rng.integers(0, K, m), np.full(m, int(np.nanargmax(table.mean(0))))]
     ).astype(np.int32)
@@ -202,8 +203,74 @@ def test_percent_of_the_hindsight_oracle_is_at_most_100():
             assert point.shape == (10,) and np.all(point <= 100 + 1e-6)
             assert np.all(hi <= 100 + 1e-6) and np.all(lo <= point + 1e-6)
     g = compare.goal(pct)
-    assert g["met"] in (True, False) and isinstance(g["reasons"], list)
+    assert g["met"] is (not g["reasons"])  # met exactly when nothing falls short
     assert compare.goal({t: {"ite": (np.ones(3),) * 3} for t in pct})["met"] is None
+
+
+def test_ite_is_compared_at_equal_effort():
+    """ITE's curve at k has run k episodes, as random's has: with alpha 0 the stop rule
+    fires after the first trial (reported apart: 1 trial, that trial's return), while the
+    curve runs all N distinct elites and is their best so far, above the stop somewhere."""
+    table, cells, p, choices = _table_study()
+    n = 5
+    out = compare.make_adaptation(ite.ITEConfig(max_trials=n, alpha=0.0))(
+        jax.random.key(0), p, jnp.asarray(table), choices
+    )
+    res = {k: np.asarray(v) for k, v in out.items()}
+    rows = np.where(np.isfinite(table), table, float(p.floor))
+    assert np.all(res["ite_stop_trials"] == 1) and res["ite_tried"].all()
+    tried = np.take_along_axis(rows, res["ite_candidate"], axis=1)
+    np.testing.assert_allclose(res["ite_at_stop"], tried[:, 0], rtol=1e-6)
+    np.testing.assert_allclose(res["ite"], np.maximum.accumulate(tried, axis=1), rtol=1e-6)
+    assert all(len(set(c)) == n for c in res["ite_candidate"].tolist())
+    assert np.any(res["ite"][:, -1] > res["ite_at_stop"] + 1e-6)
+    types = cells // terrain.NUM_VARIANTS
+    stops = compare.stop_rule(types, res, num_resamples=100)
+    for k, name in enumerate(terrain.ENV_TYPES):
+        sel = types == k
+        pct = 100 * np.median(res["ite_at_stop"][sel]) / np.median(res["hindsight"][sel])
+        assert stops[name]["trials"] == (1.0, 1.0, 1.0)
+        assert stops[name]["pct"][0] == pytest.approx(pct, rel=1e-6)
+
+
+def test_prior_error_known_answers():
+    """A prior equal to every world's returns: RMSE 0, rank correlation 1; reversed: -1."""
+    prior = np.arange(K, dtype=float)
+    types = np.repeat(np.arange(terrain.NUM_TYPES), 2)
+    valid = np.ones(K, bool)
+    e = compare.prior_error(types, np.tile(prior, (8, 1)), prior, valid)
+    assert e["slope"] == {"rmse": 0.0, "rank_corr": pytest.approx(1.0)}
+    e = compare.prior_error(types, np.tile(prior[::-1], (8, 1)), prior, valid)
+    assert e["beam"]["rank_corr"] == pytest.approx(-1.0)
+
+
+def _goal_row(ite_pct, gap, n=5, b=50):
+    """One type's percent_of_oracle row: ITE at ite_pct every k, best-on-average and random
+    ``gap`` points below, each method's draws that value +- 1 (paired)."""
+    jitter = np.linspace(-1.0, 1.0, b)[:, None] * np.ones((1, n))
+    row = {"draws": {}}
+    for method, value in (("ite", ite_pct), ("best_average", ite_pct - gap)):
+        row[method] = (np.full(n, value), np.full(n, value - 1), np.full(n, value + 1))
+        row["draws"][method] = value + jitter
+    row["random"], row["draws"]["random"] = row["best_average"], row["draws"]["best_average"]
+    return row
+
+
+def test_the_goal_has_known_answers():
+    """>= 90 % of the oracle at k = 5 on every type and above both others: met; a type at
+    80 %, or a type where ITE does not beat the others, names that type."""
+    ok = {t: _goal_row(95.0, 10.0) for t in terrain.ENV_TYPES}
+    assert compare.goal(ok) == {"met": True, "reasons": []}
+    low = dict(ok, beam=_goal_row(80.0, 10.0))
+    g = compare.goal(low)
+    assert g["met"] is False and g["reasons"] == ["beam: ITE at k=5 is 80 % (< 90)"]
+    tied = dict(ok, stairs=_goal_row(95.0, 0.0))
+    g = compare.goal(tied)
+    assert g["met"] is False
+    assert g["reasons"] == [
+        "stairs: ITE not above best_average with an interval at k=[1, 2, 3, 5]",
+        "stairs: ITE not above random with an interval at k=[1, 2, 3, 5]",
+    ]
 
 
 def test_gp_noise_is_measured_from_three_replications():
