@@ -247,9 +247,10 @@ def test_a_slope_has_no_pit_and_no_notch_at_the_pad_end(env, cell):
         depth, pos, rays, fwd = _depth(m, cam)
         t = (terrain.Y_MIN - pos[1]) / rays[..., 1]  # where each ray meets the side's plane
         p = pos + rays * t[..., None]
-        surface = np.where(p[..., 0] > terrain.RAMP_X0, (p[..., 0] - terrain.RAMP_X0) * np.tan(th), 0.0)
+        run = p[..., 0] - terrain.RAMP_X0
+        surface = np.where(run > 0, run * np.tan(th), 0.0)
         below = (
-            (np.abs(p[..., 0] - terrain.RAMP_X0) < 0.6)
+            (np.abs(run) < 0.6)
             & (p[..., 2] < surface - 0.01)
             & (p[..., 2] > terrain.Z_BASE + 0.01)
         )

@@ -31,9 +31,10 @@ TINY = (
     "eval_batch=80",
 )
 SETS = [a for s in TINY for a in ("--set", s)]
-# 0.5 s clips (the default is 2 s): the same pipeline at a quarter of the rollout and drawing;
-# every report of a copied run passes it too, so the cached clips match.
-CLIP = ["--seconds", "0.5"]
+# A clip in all 80 cells (the default is 8 a type), at the default size and length (320 x 240,
+# the whole 0.25 s episode: 4 frames); every report of a copied run passes it too, so the
+# cached clips match.
+CLIP = ["--clips-per-type", "20"]
 
 
 def _cli(argv):
@@ -104,6 +105,42 @@ def test_a_second_report_reuses_the_clips(tiny):
     assert tiny["info_cached"]["clips"] == 80 and second < max(10.0, first / 3), (first, second)
     index = json.loads((tiny["run"] / "report_media" / "clips.json").read_text())
     assert len(index["files"]) == 80 and index["key"]["policy"] and len(index["tgs"]) == 80
+
+
+@pytest.mark.slow  # the tiny run and its 80 clips: about a minute
+@pytest.mark.gl
+def test_the_clips_are_320_x_240_and_the_whole_episode(tiny):
+    import imageio.v2 as imageio
+
+    index = json.loads((tiny["run"] / "report_media" / "clips.json").read_text())
+    assert index["key"]["size"] == [320, 240] and index["key"]["seconds"] == 0.25
+    frames = imageio.mimread(tiny["run"] / "report_media" / index["files"][0], memtest=False)
+    # 15 control steps, a frame every 4th from the reset state: 0, 4, 8, 12
+    assert len(frames) == 4 and frames[0].shape == (240, 320, 3)
+
+
+def test_the_default_clips_are_8_cells_a_type_with_both_ends():
+    from eetg_jax.cli import report
+
+    cells = report.clip_cells(report.CLIPS_PER_TYPE)
+    assert report.CLIPS_PER_TYPE == 8 and len(cells) == 32
+    assert cells[:8] == [0, 3, 5, 8, 11, 14, 16, 19] and cells[8:16] == [c + 20 for c in cells[:8]]
+    assert report.clip_cells(20) == list(range(80)) and report.clip_cells(1) == [0, 20, 40, 60]
+
+
+@pytest.mark.slow  # needs the tiny run, and rolls out 32 clips
+@pytest.mark.gl
+def test_a_default_report_has_clips_in_8_cells_a_type(tiny, tmp_path):
+    from eetg_jax.cli import report
+
+    run = tmp_path / "eetg-tiny"
+    shutil.copytree(tiny["run"], run)
+    info = json.loads(_ok(["report", str(run), "--no-progress"])[0])
+    page = (run / "report.html").read_text()
+    cells = report.clip_cells(report.CLIPS_PER_TYPE)
+    assert info["clips"] == len(cells) == page.count("data:video/mp4;base64,")
+    clickable = re.findall(r'<td class="cell clip" data-cell="(\d+)"', page)
+    assert [int(c) for c in clickable] == cells
 
 
 @pytest.mark.slow  # the tiny run and its 80 clips: about a minute

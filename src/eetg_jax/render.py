@@ -13,8 +13,9 @@ import numpy as np
 
 from eetg_jax._setup import require_gl
 from eetg_jax.envs.a1 import terrain
-from eetg_jax.envs.a1.env import MODELS_DIR, A1Env, free_ramp
+from eetg_jax.envs.a1.env import MODELS_DIR, A1Env
 from eetg_jax.rollout import make_rollout
+from eetg_jax.rollout_c import MAX_BOXES
 
 
 def trajectory(
@@ -62,125 +63,115 @@ def trajectories(
 
 
 # ------------------------------------------------------------ the drawn terrain
-# The renderer does not draw the heightfield (MuJoCo draws it as triangles between samples:
-# risers and beam edges as 4 cm and 2 cm slopes) nor the 0.5 m ramp slab over the empty
-# heightfield floor. It draws one mesh, reloaded per world, whose surface is the solid the
-# feet collide with (terrain.py "Contact geometry"): each column a flat top at its height
-# with vertical walls to its neighbours (the boxes MuJoCo C collides with,
-# terrain.column_boxes), a slope's incline the ramp's top face as posed (terrain.ramp_pose),
-# filled down to the field's floor (no pit under the slab, no notch at the pad's end). The
-# topology is fixed (a quad per column top, per pair of neighbours, per border side); where
-# two neighbours are level their wall has no area. tests/test_render.py casts rays at
-# MuJoCo C's box model and compares them with the drawn depth.
-TEX_PERIOD = 0.2  # m, two checker squares: the floor's 10 cm grid, aligned to x = 0
-_XE = np.concatenate([[terrain.X_MIN], (terrain.XS[1:] + terrain.XS[:-1]) / 2, [terrain.X_MAX]])
-_YE = np.concatenate([[terrain.Y_MIN], (terrain.YS[1:] + terrain.YS[:-1]) / 2, [terrain.Y_MAX]])
-NX, NY = terrain.NX, terrain.NY
-# tops, x walls, y walls, the 4 border sides, the ramp's part past the field's end (4)
-NUM_QUADS = NX * NY + (NX - 1) * NY + NX * (NY - 1) + 2 * NY + 2 * NX + 4
+# MuJoCo draws a heightfield as triangles between its samples: risers and beam edges would
+# be 4 cm and 2 cm slopes, and a slope world the 0.5 m ramp slab over the empty
+# heightfield floor (a pit, a notch at the pad's end). So the renderer hides the heightfield
+# and the ramp and draws one mesh, loaded per world, of the solid the feet collide with
+# (terrain.py, "Contact geometry"): the column boxes MuJoCo C collides with
+# (``terrain.column_boxes``, the C backend's MAX_BOXES), each a top and four sides, and a
+# slope's ramp as posed (``terrain.ramp_pose``: its top face exact), filled down to the
+# field's floor. One mesh, not box geoms, so the floor's 10 cm checker is in world coordinates on
+# every face (a box's texture starts at its own corner). tests/test_render.py compares the
+# drawn depth with rays cast at MuJoCo C's boxes and ramp.
+TEX_PERIOD = 0.2  # m, two checker squares: the floor's 10 cm grid, lines at x = 0, 0.1, ...
+NUM_QUADS = 5 * MAX_BOXES + 4  # the boxes' tops and sides; the ramp's top, y sides and end
+_EX, _EY, _EZ = np.eye(3)
 
 
-def _ramp_plane(world: np.ndarray):
-    """The ramp's top face from a terrain vector: (x0, x1, z(x)) for a slope world (the
-    face spans x0..x1 across the whole field), None where the ramp is parked."""
+def _ramp_corners(world: np.ndarray) -> np.ndarray | None:
+    """The ramp's top face [4, 3] (-x-y, +x-y, +x+y, -x+y corners) from a terrain vector,
+    None where the ramp is parked (no slope)."""
     pos, quat = world[-terrain.RAMP_SIZE : -4], world[-4:]
     if pos[2] < terrain.RAMP_PARK_Z / 2:
         return None
     rot = np.empty(9)
-    mujoco.mju_quat2Mat(rot, np.asarray(quat, np.float64))
+    mujoco.mju_quat2Mat(rot, np.asarray(quat, np.float64))  # pyright: ignore
     rot = rot.reshape(3, 3)
-    hx, _, hz = terrain.RAMP_HALF
-    c, along, n = pos + hz * rot[:, 2], rot[:, 0], rot[:, 2]  # top face centre, axes
-    x0, x1 = c[0] - hx * along[0], c[0] + hx * along[0]
-    return x0, x1, lambda x: c[2] - n[0] * (np.asarray(x) - c[0]) / n[2]
+    hx, hy, hz = terrain.RAMP_HALF
+    top = pos + hz * rot[:, 2]
+    corners = ((-1, -1), (1, -1), (1, 1), (-1, 1))
+    return np.array([top + sx * hx * rot[:, 0] + sy * hy * rot[:, 1] for sx, sy in corners])
 
 
-def _quad(p0, p1, p2, p3, normal, uv):
-    """Quads [Q, 4, 3] wound counter-clockwise seen from ``normal`` [Q, 3]; uv picks the two
-    coordinates (of x, y, z) that map the texture."""
-    p = np.stack(np.broadcast_arrays(p0, p1, p2, p3), -2).reshape(-1, 4, 3)
+def _quads(p, normal, uv):
+    """Quads p [Q, 4, 3] wound counter-clockwise seen from ``normal`` [Q, 3]: vertices,
+    normals [Q, 4, 3] and texture coordinates [Q, 4, 2] (``uv``: the two of x, y, z that
+    map the texture)."""
+    p = np.array(p, np.float64)
     n = np.broadcast_to(normal, p.shape[:1] + (3,))
     flip = np.sum(np.cross(p[:, 1] - p[:, 0], p[:, 3] - p[:, 0]) * n, -1) < 0
     p[flip] = p[flip][:, ::-1]
     return p, np.repeat(n[:, None], 4, 1), p[..., list(uv)] / TEX_PERIOD
 
 
-def terrain_surface(world: np.ndarray):
-    """A world's contact surface (terrain vector: ``terrain.terrain_vector``) as NUM_QUADS
-    quads: vertices [4Q, 3], normals [4Q, 3], texture coordinates [4Q, 2]."""
-    world = np.asarray(world, np.float64)
-    h = np.asarray(terrain.from_hfield_data(world[: -terrain.RAMP_SIZE]), np.float64)  # pyright: ignore
-    zl, zr = h.copy(), h.copy()  # each column's height at its -x and +x edge
-    ramp = _ramp_plane(world)
-    x0, x1, z_of = ramp if ramp else (terrain.X_MAX, terrain.X_MAX, None)
-    if z_of is not None:  # the incline's columns are empty (NO_COLUMN): the ramp's face
-        on = _XE[:-1] >= x0 - 1e-6
-        zl[on] = np.maximum(h[on], z_of(_XE[:-1][on])[:, None])
-        zr[on] = np.maximum(h[on], z_of(_XE[1:][on])[:, None])
-    base, up = terrain.Z_BASE, np.array([0.0, 0.0, 1.0])
-    ex, ey = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
-    X0, X1 = _XE[:-1, None], _XE[1:, None]  # [NX, 1]
-    Y0, Y1 = _YE[None, :-1], _YE[None, 1:]  # [1, NY]
+def _box_quads(boxes: np.ndarray):
+    """The top and four sides of boxes [N, 6] (centre, half sizes) as quads [5N, 4, 3]."""
+    lo, hi = boxes[:, :3] - boxes[:, 3:], boxes[:, :3] + boxes[:, 3:]
+    x0, y0, z0 = lo.T
+    x1, y1, z1 = hi.T
 
-    def pt(x, y, z):
-        return np.stack(np.broadcast_arrays(x, y, z), -1)
+    def face(*corners):
+        return np.stack([np.stack(c, -1) for c in corners], 1)
 
-    tops = _quad(
-        pt(X0, Y0, zl), pt(X1, Y0, zr), pt(X1, Y1, zr), pt(X0, Y1, zl),
-        np.cross(pt(X1 - X0, 0.0 * Y0, zr - zl), ey).reshape(-1, 3), (0, 1),
-    )
-    xa, xb = zr[:-1], zl[1:]  # the wall at the +x edge of column i: heights either side
-    xw = _XE[1:-1, None]
-    walls_x = _quad(
-        pt(xw, Y0, xa), pt(xw, Y1, xa), pt(xw, Y1, xb), pt(xw, Y0, xb),
-        np.where((xa >= xb).reshape(-1, 1), ex, -ex), (1, 2),
-    )
-    la, ra, lb, rb = zl[:, :-1], zr[:, :-1], zl[:, 1:], zr[:, 1:]
-    yw = _YE[None, 1:-1]
-    walls_y = _quad(
-        pt(X0, yw, la), pt(X1, yw, ra), pt(X1, yw, rb), pt(X0, yw, lb),
-        np.where((la + ra >= lb + rb).reshape(-1, 1), ey, -ey), (0, 2),
-    )
-    sides = []
-    for x, z, n in ((_XE[0], zl[0], -ex), (_XE[-1], zr[-1], ex)):  # the field's x ends
-        y0, y1 = _YE[:-1], _YE[1:]
-        sides.append(_quad(pt(x, y0, z), pt(x, y1, z), pt(x, y1, base), pt(x, y0, base), n, (1, 2)))
-    for j, n in ((0, -ey), (-1, ey)):  # its y sides
-        y, x0c, x1c = _YE[j], _XE[:-1], _XE[1:]
-        sides.append(
-            _quad(pt(x0c, y, zl[:, j]), pt(x1c, y, zr[:, j]), pt(x1c, y, base), pt(x0c, y, base), n, (0, 2))
-        )
-    # the ramp past the field's end (x1 > X_MAX): its top, y sides and end; flat elsewhere
-    xa_, xb_ = terrain.X_MAX, max(x1, terrain.X_MAX)
-    za, zb = (z_of(xa_), z_of(xb_)) if z_of is not None else (base, base)
-    ya, yb = terrain.Y_MIN, terrain.Y_MAX
-    ext_n = np.cross([xb_ - xa_, 0.0, zb - za], ey) if xb_ > xa_ else up
-    ext = [
-        _quad(pt(xa_, ya, za), pt(xb_, ya, zb), pt(xb_, yb, zb), pt(xa_, yb, za), ext_n, (0, 1)),
-        _quad(pt(xa_, ya, za), pt(xb_, ya, zb), pt(xb_, ya, base), pt(xa_, ya, base), -ey, (0, 2)),
-        _quad(pt(xa_, yb, za), pt(xb_, yb, zb), pt(xb_, yb, base), pt(xa_, yb, base), ey, (0, 2)),
-        _quad(pt(xb_, ya, zb), pt(xb_, yb, zb), pt(xb_, yb, base), pt(xb_, ya, base), ex, (1, 2)),
+    faces = [
+        (face((x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)), _EZ, (0, 1)),
+        (face((x0, y0, z0), (x0, y1, z0), (x0, y1, z1), (x0, y0, z1)), -_EX, (1, 2)),
+        (face((x1, y0, z0), (x1, y1, z0), (x1, y1, z1), (x1, y0, z1)), _EX, (1, 2)),
+        (face((x0, y0, z0), (x1, y0, z0), (x1, y0, z1), (x0, y0, z1)), -_EY, (0, 2)),
+        (face((x0, y1, z0), (x1, y1, z0), (x1, y1, z1), (x0, y1, z1)), _EY, (0, 2)),
     ]
-    parts = [tops, walls_x, walls_y, *sides, *ext]
+    return [_quads(*f) for f in faces]
+
+
+def _ramp_quads(top: np.ndarray | None):
+    """A slope's ramp: its top face, and its y sides and far end down to the field's floor
+    (no pit under it; its near end stands against the pad). Degenerate without a ramp."""
+    if top is None:
+        top = np.zeros((4, 3))
+    a, b, c, d = top  # -x-y, +x-y, +x+y, -x+y
+    base = terrain.Z_BASE if top.any() else 0.0
+
+    def down(p):
+        return np.array([p[0], p[1], base])
+
+    normal = np.cross(b - a, d - a)
+    normal = normal if top.any() else _EZ
+    return [
+        _quads([[a, b, c, d]], normal, (0, 1)),
+        _quads([[a, b, down(b), down(a)]], -_EY, (0, 2)),
+        _quads([[d, c, down(c), down(d)]], _EY, (0, 2)),
+        _quads([[b, c, down(c), down(b)]], _EX, (1, 2)),
+    ]
+
+
+def terrain_surface(world: np.ndarray):
+    """A world's contact solid (terrain vector: ``terrain.terrain_vector``) as NUM_QUADS
+    quads: vertices [4Q, 3], normals [4Q, 3], texture coordinates [4Q, 2]. Unused boxes
+    (parked 1 mm cubes far below) draw nothing anyone sees."""
+    world = np.asarray(world, np.float64)
+    # numpy in, numpy out (the same arithmetic as the jax.Array it is typed for)
+    h = terrain.from_hfield_data(world[: -terrain.RAMP_SIZE])  # pyright: ignore
+    boxes = terrain.column_boxes(np.asarray(h), MAX_BOXES)
+    parts = _box_quads(boxes) + _ramp_quads(_ramp_corners(world))
     verts, normals, uv = (np.concatenate([q[k] for q in parts]) for k in range(3))
-    assert verts.shape[0] == NUM_QUADS, verts.shape
-    norm = np.linalg.norm(normals, axis=-1, keepdims=True)
-    return verts.reshape(-1, 3), (normals / np.maximum(norm, 1e-12)).reshape(-1, 3), uv.reshape(-1, 2)
+    return verts.reshape(-1, 3), normals.reshape(-1, 3), uv.reshape(-1, 2)
 
 
-_FACES = (4 * np.arange(NUM_QUADS)[:, None, None] + np.array([[0, 1, 2], [0, 2, 3]])).reshape(-1, 3)
+_FACES = (4 * np.arange(NUM_QUADS)[:, None, None] + [[0, 1, 2], [0, 2, 3]]).reshape(-1, 3)
 
 
 def render_model(env: A1Env):
     """(MjModel, mesh id) to draw the env's worlds: its scene with the heightfield and the
     ramp hidden (group 3) and the ``terrain_view`` mesh (``load_surface`` gives it a
     world's surface; the same bodies and qpos as ``env.mj_model``)."""
-    spec = mujoco.MjSpec.from_file(str(MODELS_DIR / env.config.model_xml))  # pyright: ignore[reportAttributeAccessIssue]
+    spec = mujoco.MjSpec.from_file(str(MODELS_DIR / env.config.model_xml))  # pyright: ignore
     for name in ("floor", "ramp"):
         spec.geom(name).group = 3  # kept (the env's geom ids), not drawn
     grid = spec.material("grid")
     spec.add_material(
-        name="terrain_view", textures=list(grid.textures), texrepeat=[1.0, 1.0],
+        name="terrain_view",
+        textures=list(grid.textures),
+        texrepeat=[1.0, 1.0],  # texture coordinates in TEX_PERIOD units (terrain_surface)
         reflectance=grid.reflectance,
     )
     # A placeholder of the right size: distinct vertices, so the compiler merges none.
@@ -192,11 +183,15 @@ def render_model(env: A1Env):
         usertexcoord=rng.uniform(0.0, 1.0, 2 * nv).tolist(),
     )
     spec.worldbody.add_geom(
-        name="terrain_view", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="terrain_view",  # pyright: ignore[reportAttributeAccessIssue]
-        contype=0, conaffinity=0, group=0, material="terrain_view",
+        name="terrain_view",
+        type=mujoco.mjtGeom.mjGEOM_MESH,  # pyright: ignore[reportAttributeAccessIssue]
+        meshname="terrain_view",
+        contype=0,
+        conaffinity=0,
+        group=0,
+        material="terrain_view",
     )
     m = spec.compile()
-    free_ramp(m)
     g, mesh = m.geom("terrain_view").id, m.mesh("terrain_view").id
     m.geom_pos[g], m.geom_quat[g] = 0.0, [1.0, 0.0, 0.0, 0.0]  # the surface in world frame
     sizes = (m.mesh_vertnum[mesh], m.mesh_normalnum[mesh], m.mesh_texcoordnum[mesh])
@@ -244,7 +239,7 @@ def draw_worlds(env: A1Env, qpos, hfields, width: int, height: int, fast: bool =
             if i:  # the first one went up with the renderer's context
                 load_surface(m, mesh, world)
                 r._gl_context.make_current()  # pyright: ignore[reportOptionalMemberAccess]
-                mujoco.mjr_uploadMesh(m, r._mjr_context, mesh)  # pyright: ignore[reportAttributeAccessIssue]
+                mujoco.mjr_uploadMesh(m, r._mjr_context, mesh)  # pyright: ignore
             frames = []
             for q in qs:
                 d.qpos[:] = q
