@@ -55,8 +55,9 @@ EETG_RUN ?=
 # only, 3 replications (the GP noise is their spread), every elite in 4 unseen worlds (the
 # hindsight oracle), 5 trials: 1,520 episodes; `adapt` alone runs the full 80 x 80 study.
 ADAPT_ARGS ?= --cells-per-type 1 --no-open-loop --trials 5
-# report.html of the run (80 clips in one batched rollout: about 1 min on 2 CPU cores;
-# REPORT_ARGS=--no-video skips them)
+# report.html of the run (32 clips, 8 cells a type, of the whole episode at 320 x 240, in one
+# batched rollout: as many frames as the 80 2-s clips it drew before, docs/cli.md;
+# REPORT_ARGS=--no-video skips them, REPORT_ARGS="--clips-per-type 20" draws all 80)
 REPORT_ARGS ?=
 EETG := $(BIN)/python -m eetg_jax
 eetg: $(STAMP)

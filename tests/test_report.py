@@ -109,6 +109,7 @@ def test_a_second_report_reuses_the_clips(tiny):
 
 @pytest.mark.slow  # the tiny run and its 80 clips: about a minute
 @pytest.mark.gl
+@pytest.mark.filterwarnings("ignore:os.fork")  # imageio reads the MP4 through ffmpeg
 def test_the_clips_are_320_x_240_and_the_whole_episode(tiny):
     import imageio.v2 as imageio
 

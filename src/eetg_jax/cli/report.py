@@ -106,13 +106,11 @@ def render_clips(
         except (json.JSONDecodeError, KeyError, TypeError):
             pass  # a damaged index: draw again
     import jax
-    import numpy as np
 
     from eetg_jax import render, scoring, tg
     from eetg_jax import rollout as R
     from eetg_jax._setup import require_gl
     from eetg_jax.envs.a1.env import A1Env
-    from eetg_jax.envs.a1.terrain import NUM_CELLS
 
     require_gl()  # before the compile: without a GL library the page has no clips
     stages.stage("restoring the run")
