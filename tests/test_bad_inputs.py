@@ -198,6 +198,7 @@ CASES = [
     (["report", f"{T}/nockpt", "--width", "161"], "H.264 needs even sizes"),
     (["report", f"{T}/nockpt", "--seconds", "0"], "--seconds: 0 out of range"),
     (["report", f"{T}/nockpt", "--every", "0"], "--every: 0 out of range"),
+    (["report", f"{T}/nockpt", "--clips-per-type", "21"], "--clips-per-type: 21 out of range"),
     (
         ["report", f"{T}/badhistory", "--no-video"],
         "badhistory/history.csv is damaged at line 2, and no checkpoint holds its rows",
