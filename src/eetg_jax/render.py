@@ -1,5 +1,6 @@
 """Videos of a rollout with MuJoCo's renderer (not jitted), the physics the env's own
-(``env.backend``: MJX or MuJoCo C)."""
+(``env.backend``: MJX or MuJoCo C), the terrain drawn as the solid the feet collide with
+(the column boxes and the posed ramp: ``terrain_surface``), not as MuJoCo's heightfield."""
 
 from __future__ import annotations
 
