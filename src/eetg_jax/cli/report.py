@@ -9,7 +9,8 @@ frames a cycle), for CLIPS_PER_TYPE cells of each type (the parameter range's en
 evenly between; ``--clips-per-type 20``: all 80). The cost is the frame count times the
 cost of a frame: the old default (80 clips of 2 s at 160 x 120) drew 80 x 31 frames; the
 whole 5 s episode at 15 fps is 76 frames a clip, so 80 of them would cost about 2.5 times
-as many frames, each about a quarter dearer at 320 x 240 (docs/cli.md has the measurement).
+as many frames, each about a quarter dearer to draw and twice as dear to encode at
+320 x 240 (docs/cli.md has the measurements).
 CLIPS_PER_TYPE cells keep ``make eetg``'s report stage where it was; fewer frames a second
 would make a gait unreadable (at 7.5 fps a 2 Hz trot is 4 frames a cycle)."""
 
