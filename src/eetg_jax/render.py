@@ -195,6 +195,9 @@ def render_model(env: A1Env):
     m = spec.compile()
     g, mesh = m.geom("terrain_view").id, m.mesh("terrain_view").id
     m.geom_pos[g], m.geom_quat[g] = 0.0, [1.0, 0.0, 0.0, 0.0]  # the surface in world frame
+    # bounds that hold every world's surface (the placeholder's were computed at compile)
+    m.geom_rbound[g] = 10.0
+    m.geom_aabb[g] = [1.0, 0.0, -1.0, 3.0, 1.0, 2.0]  # centre, half sizes
     sizes = (m.mesh_vertnum[mesh], m.mesh_normalnum[mesh], m.mesh_texcoordnum[mesh])
     if sizes != (nv, nv, nv) or m.mesh_facenum[mesh] != len(_FACES):
         raise RuntimeError(f"terrain_view mesh compiled to {sizes}; expected {nv} each")
