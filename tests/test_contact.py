@@ -1,6 +1,11 @@
-"""Foot-terrain contact you can trust (issue 21): the heightfield's columns in MJX against
-closed-form sphere-box contacts and against MuJoCo C's boxes; robots on the project's
-terrain against the same surface as exact geometry (src/eetg_jax/fidelity.py)."""
+"""Foot-terrain contact you can trust (issues 21, 29): MJX's column collider against MuJoCo
+C's sphere-box contacts on the same boxes, contact by contact, over the project's
+terrains; closed-form contacts; robots on the project's terrain against the same surface
+as exact geometry (src/eetg_jax/fidelity.py)."""
+
+import importlib.metadata
+import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -11,40 +16,107 @@ import pytest
 from eetg_jax.envs.a1 import contact, terrain
 from eetg_jax.envs.a1.env import A1Env  # installs the column collider
 
-# One free sphere of the foot's radius on the project's heightfield grid.
-SPHERE_XML = f"""
+R = 0.02  # the foot's radius
+_HALF = f"{(terrain.X_MAX - terrain.X_MIN) / 2} {(terrain.Y_MAX - terrain.Y_MIN) / 2}"
+_RAMP = " ".join(map(str, terrain.RAMP_HALF))
+BALL = f"""<body><freejoint/>
+  <geom name="ball" type="sphere" size="{R}" contype="1" conaffinity="0"/></body>"""
+# One free sphere of the foot's radius on the project's heightfield and ramp (MJX) ...
+MJX_XML = f"""
 <mujoco>
-  <asset><hfield name="t" nrow="{terrain.NY}" ncol="{terrain.NX}" size="2.0 0.8 2.5 0.1"/></asset>
+  <asset><hfield name="t" nrow="{terrain.NY}" ncol="{terrain.NX}"
+    size="{_HALF} {terrain.Z_RANGE} 0.1"/></asset>
   <worldbody>
-    <geom name="floor" type="hfield" hfield="t" pos="1.0 0 -1.5" contype="0" conaffinity="1"/>
-    <body>
-      <freejoint/><geom name="ball" type="sphere" size="0.02" contype="1" conaffinity="0"/>
-    </body>
+    <geom name="floor" type="hfield" hfield="t" pos="{(terrain.X_MIN + terrain.X_MAX) / 2}
+      {(terrain.Y_MIN + terrain.Y_MAX) / 2} {terrain.Z_BASE}" contype="0" conaffinity="1"/>
+    <geom name="ramp" type="box" size="{_RAMP}" pos="{terrain.RAMP_X0} 0 {terrain.RAMP_PARK_Z}"
+      contype="0" conaffinity="1"/>
+    {BALL}
   </worldbody>
 </mujoco>"""
 
 
+def c_xml(task, h) -> str:
+    """... and on the C backend's geometry: the column boxes and the posed ramp."""
+    boxes = terrain.column_boxes(np.asarray(h), 256)
+    pos, quat = (" ".join(map(str, np.asarray(a, np.float64))) for a in terrain.ramp_pose(task))
+    geoms = "".join(
+        f'<geom type="box" pos="{b[0]} {b[1]} {b[2]}" size="{b[3]} {b[4]} {b[5]}" '
+        'contype="0" conaffinity="1"/>'
+        for b in boxes
+    )
+    return f"""<mujoco><worldbody>{geoms}
+      <geom type="box" size="{_RAMP}" pos="{pos}" quat="{quat}" contype="0" conaffinity="1"/>
+      {BALL}</worldbody></mujoco>"""
+
+
 @pytest.fixture(scope="module")
-def sphere_contacts():
+def mjx_collide():
+    """(task, heights, centres [N, 3]) -> MJX's contacts (dist, normal from the terrain to
+    the sphere, pos), [N, slots] each: one compiled function for every terrain."""
     from mujoco import mjx
 
-    m = mujoco.MjModel.from_xml_string(SPHERE_XML)
+    m = mujoco.MjModel.from_xml_string(MJX_XML)
     mx = mjx.put_model(m, impl="jax")
     assert A1Env  # the import installed the collider
     fn = mjx._src.collision_driver._COLLISION_FUNC  # noqa: SLF001 (what install() sets)
     assert fn[(mjx._src.types.GeomType.HFIELD, mjx._src.types.GeomType.SPHERE)] is (
-        contact.hfield_sphere_columns
+        contact._hfield_sphere  # noqa: SLF001
     )
+    ramp, ball = m.geom("ramp").id, m.geom("ball").id
 
     @jax.jit
-    def run(h, p):
-        d = mjx.make_data(mx).replace(qpos=jnp.concatenate([p, jnp.array([1.0, 0, 0, 0])]))
-        d = mjx.forward(mx.replace(hfield_data=terrain.to_hfield_data(h)), d)
-        c = d._impl.contact
-        return c.dist, c.frame[:, 0], c.pos
+    def run(hfield, ramp_pos, ramp_quat, p):
+        mw = mx.replace(
+            hfield_data=hfield,
+            geom_pos=mx.geom_pos.at[ramp].set(ramp_pos),
+            geom_quat=mx.geom_quat.at[ramp].set(ramp_quat),
+        )
+
+        def one(p):
+            d = mjx.make_data(mw).replace(qpos=jnp.concatenate([p, jnp.array([1.0, 0, 0, 0])]))
+            c = mjx.collision(mw, mjx.kinematics(mw, d))._impl.contact
+            # MuJoCo's normal points from geom1 to geom2: the ramp's pair has the ball first
+            n = jnp.where((c.geom1 == ball)[:, None], -c.frame[:, 0], c.frame[:, 0])
+            return c.dist, n, c.pos
+
+        return jax.vmap(one)(p)
+
+    def collide(task, h, p):
+        rpos, rquat = terrain.ramp_pose(task)
+        n = len(p)
+        p = np.concatenate([p, np.full((-n % 256, 3), 10.0)])  # one shape: one compile
+        out = run(terrain.to_hfield_data(jnp.asarray(h)), rpos, rquat, jnp.asarray(p, jnp.float32))
+        return tuple(np.asarray(a, np.float64)[:n] for a in out)
+
+    return collide
+
+
+def c_collide(task, h, p) -> list[list[tuple[float, np.ndarray, np.ndarray]]]:
+    """MuJoCo C's contacts (dist, normal from the terrain to the sphere, pos) per centre."""
+    m = mujoco.MjModel.from_xml_string(c_xml(task, h))
+    d = mujoco.MjData(m)
+    out = []
+    for c in p:
+        d.qpos[:] = [*c, 1.0, 0.0, 0.0, 0.0]
+        mujoco.mj_forward(m, d)
+        sphere = int(mujoco.mjtGeom.mjGEOM_SPHERE)
+        cs = []
+        for i in range(d.ncon):  # copies: the contact buffer is reused by the next call
+            k = d.contact[i]
+            n = np.array(k.frame[:3]) * (-1.0 if m.geom_type[k.geom1] == sphere else 1.0)
+            cs.append((float(k.dist), n, np.array(k.pos)))
+        out.append(cs)
+    return out
+
+
+@pytest.fixture(scope="module")
+def sphere_contacts(mjx_collide):
+    """(heights, centre) -> MJX's live contacts (dist, normal, pos) on the columns."""
+    flat = terrain.EnvTask(jnp.int32(1), jnp.float32(0.0))  # no ramp
 
     def contacts(h, p):
-        dist, n, pos = (np.asarray(a) for a in run(jnp.asarray(h), jnp.asarray(p, jnp.float32)))
+        dist, n, pos = (a[0] for a in mjx_collide(flat, h, [p]))
         live = dist < 0
         return dist[live], n[live], pos[live]
 
@@ -89,6 +161,142 @@ def test_a_column_edge_gives_the_exact_sphere_box_normal(sphere_contacts):
     q = np.array([edge, 0.0, 0.0])  # the nearest point of the higher column's box
     np.testing.assert_allclose(dist, [np.linalg.norm(c - q) - 0.02], atol=1e-5)
     np.testing.assert_allclose(n[0], (c - q) / np.linalg.norm(c - q), atol=1e-5)
+
+
+# ------------------------------------------- MJX against MuJoCo C, contact by contact
+DEPTH_TOL = 1e-3  # m
+ANGLE_TOL = 2.0  # degrees
+LIVE_TOL = 1e-4  # m: a contact this shallow may be live in one engine only (float32 vs 64)
+# The project's terrains: each type's extremes and a value between (noise keeps a beam
+# >= 0.1 m); uneven squares from a fixed key.
+PARITY_WORLDS = [
+    (0, -11.5), (0, 5.0),
+    (1, 0.1), (1, -0.1), (1, 0.037),
+    (2, 0.1), (2, -0.1),
+    (3, 0.25), (3, 0.1), (3, 0.75), (3, 0.333),
+]  # fmt: skip
+_XE = np.concatenate([[terrain.X_MIN], (terrain.XS[1:] + terrain.XS[:-1]) / 2, [terrain.X_MAX]])
+_YE = np.concatenate([[terrain.Y_MIN], (terrain.YS[1:] + terrain.YS[:-1]) / 2, [terrain.Y_MAX]])
+
+
+def parity_centres(task, h, rng, n_random=60, n_edge=120, n_border=30) -> np.ndarray:
+    """Sphere centres [N, 3] over a world: anywhere on (and just past) the field, around
+    column edges where the height changes (risers, nosings, beam edges along y, square
+    sides) and their corners, and across the field's border. Heights run from 3 cm into
+    the lowest surface the sphere reaches up to just above the highest, so centres inside
+    a higher column (a foot driven into a riser or down a beam's side) are among them."""
+    solid = np.where(h > terrain.Z_BASE + 1e-6, h, -np.inf)
+    slope = int(task.env_type) == 0
+    tan = np.tan(float(terrain.ramp_angle(task)))
+    out = []
+
+    def add(x, y):
+        i = (_XE[1:] > x - R) & (_XE[:-1] < x + R)
+        j = (_YE[1:] > y - R) & (_YE[:-1] < y + R)
+        tops = solid[np.ix_(i, j)].ravel()
+        if slope and x > terrain.RAMP_X0:
+            tops = np.append(tops, (x - terrain.RAMP_X0) * tan)
+        tops = tops[np.isfinite(tops)]
+        if tops.size:
+            out.append([x, y, rng.uniform(tops.min() + R - 0.03, tops.max() + R + 0.003)])
+
+    for _ in range(n_random):
+        add(rng.uniform(_XE[0] - 0.03, _XE[-1] + 0.03), rng.uniform(_YE[0] - 0.03, _YE[-1] + 0.03))
+    ix, iy = np.nonzero(h[1:] != h[:-1])  # x-facing edges (risers, square sides)
+    jx, jy = np.nonzero(h[:, 1:] != h[:, :-1])  # y-facing edges (the beam, square sides)
+    edges = [(_XE[a + 1], terrain.YS[b]) for a, b in zip(ix, iy, strict=True)]
+    edges += [(terrain.XS[a], _YE[b + 1]) for a, b in zip(jx, jy, strict=True)]
+    quad = np.stack([h[:-1, :-1], h[1:, :-1], h[:-1, 1:], h[1:, 1:]], -1)
+    cx, cy = np.nonzero((quad != quad[..., :1]).sum(-1) >= 2)  # 3 or 4 heights meet
+    corners = [(_XE[a + 1], _YE[b + 1]) for a, b in zip(cx, cy, strict=True)]
+    for k in range(n_edge if edges else 0):
+        pts = corners if corners and k % 3 == 0 else edges
+        x, y = pts[rng.integers(len(pts))]
+        add(x + rng.uniform(-0.025, 0.025), y + rng.uniform(-0.025, 0.025))
+    for k in range(n_border):
+        a, b = rng.uniform(-0.03, 0.03), rng.uniform(0, 1)
+        x = [_XE[0] + a, _XE[-1] + a, _XE[0] + b * 4, _XE[0] + b * 4][k % 4]
+        y = [_YE[0] + b * 1.6, _YE[0] + b * 1.6, _YE[0] + a, _YE[-1] + a][k % 4]
+        add(x, y)
+    return np.array(out)
+
+
+def match_contacts(mjx_c, c_c):
+    """Pairs MJX's live contacts of one centre with C's by normal and depth: (worst depth
+    error, worst normal angle (deg), worst position error, unmatched contacts deeper than
+    LIVE_TOL)."""
+    dist, n, pos = mjx_c
+    mine = [(d, v, q) for d, v, q in zip(dist, n, pos, strict=True) if d < 0]
+    theirs = [c for c in c_c if c[0] < 0]
+    depth = angle = where = 0.0
+    unmatched = 0
+    for cd, cn, cp in theirs:
+        best = None
+        for k, (md, mn, mp) in enumerate(mine):
+            cos = np.dot(cn, mn) / np.linalg.norm(cn) / np.linalg.norm(mn)
+            a = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+            score = a + 1e3 * abs(md - cd)
+            if best is None or score < best[0]:
+                best = (score, k, a, abs(md - cd), float(np.linalg.norm(mp - cp)))
+        if best is None:
+            unmatched += cd < -LIVE_TOL
+            continue
+        mine.pop(best[1])
+        angle, depth, where = max(angle, best[2]), max(depth, best[3]), max(where, best[4])
+    unmatched += sum(md < -LIVE_TOL for md, _, _ in mine)
+    return depth, angle, where, unmatched
+
+
+def test_mjx_contacts_match_mujoco_c_contact_by_contact(mjx_collide):
+    """Issue 29: a sphere foot at ~2,300 places over the project's terrains has the same
+    live contacts in MJX (the column collider) as in MuJoCo C (sphere-box on the column
+    boxes, and the ramp in both): depths and positions within 1 mm, normals within 2
+    degrees. Measured 2026-12-17: 0 of 2,252 centres mismatched, worst depth 3e-7 m,
+    normal 0.007 deg, position 2e-6 m; the collider before (own column's top, higher
+    neighbours only, a plateau past the border): 508 mismatched, worst depth 1.02 m,
+    normal 90 deg, position 0.5 m."""
+    rng = np.random.default_rng(29)
+    worst = np.zeros(3)
+    bad, seen = [], dict(inside=0, three=0, y_facing=0, off_field=0, ramp=0)
+    for t, param in PARITY_WORLDS:
+        task = terrain.EnvTask(jnp.int32(t), jnp.float32(param))
+        h = np.asarray(terrain.contact_heights(task, jax.random.key(7)))
+        p = parity_centres(task, h, rng)
+        mjx_c, c_c = mjx_collide(task, h, p), c_collide(task, h, p)
+        for k in range(len(p)):
+            *err, unmatched = match_contacts([a[k] for a in mjx_c], c_c[k])
+            worst = np.maximum(worst, err)
+            if unmatched or err[0] > DEPTH_TOL or err[1] > ANGLE_TOL or err[2] > DEPTH_TOL:
+                bad.append((f"{terrain.ENV_TYPES[t]}={param}", p[k].round(4).tolist(), err))
+            live = [c for c in c_c[k] if c[0] < 0]
+            # C never touches more boxes than MJX has slots
+            assert len(live) <= contact.NCON, (p[k], live)
+            seen["inside"] += any(c[0] < -R for c in live)  # the centre inside a box
+            seen["three"] += len(live) >= 3
+            seen["y_facing"] += any(abs(c[1][1]) > 0.5 for c in live)
+            off = not (_XE[0] <= p[k, 0] <= _XE[-1] and _YE[0] <= p[k, 1] <= _YE[-1])
+            seen["off_field"] += off and bool(live)
+            seen["ramp"] += t == 0 and any(abs(c[1][0]) > 0.01 and c[1][2] > 0.9 for c in live)
+    assert not bad, f"{len(bad)} centres differ, e.g. {bad[:5]}"
+    assert worst[0] < DEPTH_TOL and worst[1] < ANGLE_TOL and worst[2] < DEPTH_TOL, worst
+    assert min(seen.values()) >= 10, seen  # the cases the test claims to cover occur
+
+
+def test_install_refuses_another_mujoco_mjx(monkeypatch):
+    pyproject = (Path(__file__).parents[1] / "pyproject.toml").read_text()
+    pin = re.search(r'"mujoco-mjx==([^"]+)"', pyproject)
+    assert pin and pin.group(1) == contact.MJX_VERSION
+    assert importlib.metadata.version("mujoco-mjx") == contact.MJX_VERSION
+    monkeypatch.setattr(contact.importlib.metadata, "version", lambda name: "3.99.0")
+    with pytest.raises(RuntimeError, match=r"mujoco-mjx 3\.99\.0 is installed.*3\.17\.0"):
+        contact.install()
+
+
+def test_only_the_project_heightfield_gets_the_columns():
+    """Any other heightfield keeps MJX's own collision (the table entry is process-wide)."""
+    project = mujoco.MjModel.from_xml_string(MJX_XML)
+    other = mujoco.MjModel.from_xml_string(MJX_XML.replace(f'ncol="{terrain.NX}"', 'ncol="50"'))
+    assert contact.is_project_hfield(project, 0) and not contact.is_project_hfield(other, 0)
 
 
 def test_c_boxes_fill_the_columns_exactly():
