@@ -18,9 +18,10 @@ from eetg_jax.envs.a1.env import A1Env, load_mj_model
 
 STAND = "swing=0,turn=0,lift=0,y=0,gait=trot"
 STEP = "swing=0.04,turn=0,lift=0.04,y=0,gait=trot"
-# Per-step parity over the first PARITY_STEPS control steps (1/6 s): MJX (float32, its own
-# sphere-heightfield contacts) and MuJoCo C (float64) agree to 0.9 mm (trunk) and 0.005
-# rad (joints) there when measured (stepping TG; standing 0.2 mm / 0.001 rad).
+# Per-step parity over the first PARITY_STEPS control steps (1/6 s): MJX (float32, the
+# column collider) and MuJoCo C (float64, the column boxes) agree to 1e-7 m (trunk) and
+# 5e-7 rad (joints) there, every beam variant included (measured 2026-12-17; before the
+# column contact, 0.9 mm and 0.005 rad).
 PARITY_STEPS = 10
 TRUNK_POS_TOL = 0.005  # m
 TRUNK_QUAT_TOL = 0.01
@@ -35,16 +36,9 @@ def c_env(env):
 
 
 def _worlds(specs, variants=(19,)):
-    """(genotypes, tasks, keys, cells): each spec on each type's variants, no noise. The
-    beam's variants 0-2 are left out: there the feet stand on the beam's edge, a cliff
-    between two heightfield samples, where the two engines' contacts differ (a slip of
-    centimetres within 10 steps; the median-return test covers those cells)."""
+    """(genotypes, tasks, keys, cells): each spec on each type's variants, no noise."""
     cells = np.array(
-        [
-            t * terrain.NUM_VARIANTS + (max(v, 10) if t == 3 else v)
-            for t in range(terrain.NUM_TYPES)
-            for v in variants
-        ],
+        [t * terrain.NUM_VARIANTS + v for t in range(terrain.NUM_TYPES) for v in variants],
         np.int32,
     )
     g = np.concatenate([np.tile(genotype(s), (cells.size, 1)) for s in specs])
@@ -77,46 +71,138 @@ def test_position_actuators_apply_the_mjx_pd_law():
     np.testing.assert_allclose(dp.qvel, dm.qvel, atol=1e-9)
 
 
-@pytest.mark.slow
-def test_per_step_states_match_mjx_over_the_first_control_steps(env, c_env):
-    genotypes, tasks, keys, cells = _worlds((STAND, STEP), variants=(0, 19))
-    s = jax.jit(jax.vmap(env.reset))(genotypes, tasks, keys, cells)
-    step = jax.jit(jax.vmap(env.step))
-    zero = jnp.zeros((genotypes.shape[0], env.action_size))
-    mjx_q = []
-    for _ in range(PARITY_STEPS):
-        s = step(s, zero)
-        mjx_q.append(np.asarray(s.data.qpos))
-    mjx_q = np.stack(mjx_q, 1)  # [B, T, nq]
-    c_q = _c_states(c_env, genotypes, tasks, keys, cells)
-    np.testing.assert_array_equal(np.isfinite(c_q), True)
-    assert np.abs(c_q[..., :3] - mjx_q[..., :3]).max() < TRUNK_POS_TOL
-    assert np.abs(c_q[..., 3:7] - mjx_q[..., 3:7]).max() < TRUNK_QUAT_TOL
-    assert np.abs(c_q[..., 7:] - mjx_q[..., 7:]).max() < JOINT_TOL
+def _step_world(edge: str) -> np.ndarray:
+    """Column heights (NX, NY) of a world where the columns under the standing robot
+    (feet at x = +-0.183 m, y = +-0.132 m) are no plane: "riser" a 5 cm up-step at
+    x = 0.02 m, between the front and the rear feet; "nosing" a 5 cm step down at
+    x = 0.18 m, the front feet's centres 3 mm past its edge; "beam" the right feet's
+    centres 2 mm past a y-facing edge (y = -0.13 m) with the beam's 1 m drop beyond;
+    "wall" a 5 cm up-step at x = 0.22 m just before the front feet, into which the
+    stepping TG's first swing (its right front foot at x = 0.223 m) drives a foot: a
+    centre inside the higher column, 2.7 cm below its top."""
+    h = np.zeros((terrain.NX, terrain.NY), np.float32)
+    if edge == "riser":
+        h[terrain.XS > 0.02] = 0.05
+    elif edge == "wall":
+        h[terrain.XS > 0.22] = 0.05
+    elif edge == "nosing":
+        h[terrain.XS > 0.18] = -0.05
+    else:
+        h[:, terrain.YS < -0.13] = -terrain.BEAM_DROP
+    return h
 
 
-def _c_states(c_env, genotypes, tasks, keys, cells):
-    """C qpos [B, T, nq] of the open-loop TG: the backend's own planning and physics."""
-    s0, hfield, fp, _ = RC._initial(c_env, genotypes, tasks, keys, cells)
-    zero = jnp.zeros((genotypes.shape[0], c_env.action_size))
+# The per-step test's worlds: every beam variant (at 0-1 the feet stand on the beam's
+# edges), the other types' extremes; then the non-plane worlds of _step_world.
+STEP_CELLS = [t * terrain.NUM_VARIANTS + v for t in range(3) for v in (0, 19)] + list(
+    range(3 * terrain.NUM_VARIANTS, terrain.NUM_CELLS)
+)
+EDGES = ("riser", "nosing", "beam", "wall")
+EDGE_STEPS = 30  # control steps (0.5 s) in the non-plane worlds
+# MJX (float32) against C (float64) in the non-plane worlds over EDGE_STEPS: measured
+# 2026-12-17 3e-7 m (trunk), 2e-6 rad (joints); the collider before issue 29 gave 0.053 m
+# and 0.16 rad in "wall" (it pushed the foot up by the step height, C out of the riser).
+EDGE_TRUNK_TOL = 0.001  # m
+EDGE_JOINT_TOL = 0.01  # rad
+
+
+@pytest.fixture(scope="module")
+def both_engines(env, c_env):
+    """(labels, MJX qpos [B, T, nq], C qpos [B, T, nq]) of the standing and the stepping
+    TG over STEP_CELLS and the non-plane worlds, EDGE_STEPS control steps from the same
+    spawn (over the riser world the robot spawns 5 cm higher, above its upper tread)."""
+    from mujoco import mjx
+
+    n_real = len(STEP_CELLS)
+    # the non-plane worlds' task: flat stairs (no ramp; the fall check reads the columns)
+    cells = jnp.asarray(STEP_CELLS + [terrain.NUM_VARIANTS] * len(EDGES), jnp.int32)
+    tasks, keys = R.cell_batch(cells, jax.random.key(3), noise=False)
+    tasks = tasks._replace(param=tasks.param.at[n_real:].set(0.0))
+    custom = jnp.stack(
+        [jnp.zeros(terrain.NX * terrain.NY)] * n_real
+        + [terrain.to_hfield_data(jnp.asarray(_step_world(e))) for e in EDGES]
+    )
+    lift = jnp.asarray([0.0] * n_real + [0.05 if e == "riser" else 0.0 for e in EDGES])
+    is_custom = jnp.arange(cells.size) >= n_real
+    g = jnp.asarray(np.concatenate([np.tile(genotype(s), (cells.size, 1)) for s in (STAND, STEP)]))
+    tasks, keys, cells, custom, lift, is_custom = jax.tree.map(
+        lambda a: jnp.concatenate([a, a]), (tasks, keys, cells, custom, lift, is_custom)
+    )
+    labels = [
+        f"{spec}@{w}"
+        for spec in ("stand", "step")
+        for w in [terrain.cell_name(c) for c in STEP_CELLS] + list(EDGES)
+    ]
+
+    @jax.jit
+    def mjx_run(g, tasks, keys, cells, custom, is_custom, lift):
+        def one(g, task, key, cell, hf_custom, use, dz):
+            hf, phase, feet, qpos = env.spawn(g, task, key)
+            hf = jnp.where(use, hf_custom, hf)
+            qpos = qpos.at[2].add(dz)
+            data = mjx.forward(env._model(hf, task), env._data0.replace(qpos=qpos))
+            s = env.initial_state(data, hf, g, task, cell, phase, feet)
+
+            def step(s, _):
+                s = env.step(s, jnp.zeros(env.action_size))
+                return s, s.data.qpos
+
+            return jax.lax.scan(step, s, None, length=EDGE_STEPS)[1], hf, qpos, phase
+
+        return jax.vmap(one)(g, tasks, keys, cells, custom, is_custom, lift)
+
+    mjx_q, hfield, qpos0, phase0 = mjx_run(g, tasks, keys, cells, custom, is_custom, lift)
+    zero = jnp.zeros((g.shape[0], c_env.action_size))
 
     def plan(phase, _):
-        phase, _, _, q_t = jax.vmap(c_env.control)(genotypes, phase, zero)
+        phase, _, _, q_t = jax.vmap(c_env.control)(g, phase, zero)
         return phase, q_t
 
-    _, q_t = jax.lax.scan(plan, s0.phase, None, length=PARITY_STEPS)
-    phys = RC.physics_for(c_env.config)
-    b, nv = genotypes.shape[0], c_env.mj_model.nv
-    q, _, _, _ = phys.simulate(
-        np.asarray(s0.data.qpos, np.float64),
+    _, q_t = jax.lax.scan(plan, phase0, None, length=EDGE_STEPS)
+    world = jax.vmap(terrain.terrain_vector)(hfield, tasks)
+    b, nv = g.shape[0], c_env.mj_model.nv
+    c_q, _, _, _ = RC.physics_for(c_env.config).simulate(
+        np.asarray(qpos0, np.float64),
         np.zeros((b, nv)),
         np.zeros((b, nv)),
         np.swapaxes(np.asarray(q_t, np.float64), 0, 1),
-        np.asarray(hfield),
-        np.asarray(fp, np.float64),
+        np.asarray(world),
+        np.asarray(jax.vmap(RC._fingerprint)(world), np.float64),
         np.ones(b, bool),
     )
-    return q
+    return labels, np.asarray(mjx_q), c_q
+
+
+def _gaps(mjx_q, c_q):
+    """Per world: the largest trunk position, trunk quaternion and joint gaps."""
+    d = np.abs(c_q - mjx_q)
+    return d[..., :3].max((1, 2)), d[..., 3:7].max((1, 2)), d[..., 7:].max((1, 2))
+
+
+@pytest.mark.slow
+def test_per_step_states_match_mjx_over_the_first_control_steps(both_engines):
+    """Every beam variant (at 0-1 the feet stand on its edges) and the other types'
+    extremes, standing and stepping, over the first PARITY_STEPS control steps."""
+    labels, mjx_q, c_q = both_engines
+    real = [i for i, lab in enumerate(labels) if lab.split("@")[1] not in EDGES]
+    np.testing.assert_array_equal(np.isfinite(c_q), True)
+    pos, quat, joint = _gaps(mjx_q[real, :PARITY_STEPS], c_q[real, :PARITY_STEPS])
+    assert pos.max() < TRUNK_POS_TOL, (labels[real[pos.argmax()]], pos.max())
+    assert quat.max() < TRUNK_QUAT_TOL, (labels[real[quat.argmax()]], quat.max())
+    assert joint.max() < JOINT_TOL, (labels[real[joint.argmax()]], joint.max())
+
+
+@pytest.mark.slow
+def test_robot_astride_a_riser_and_on_edges_agrees_in_both_engines(both_engines):
+    """Issue 29 item 4: where the columns under the robot are no plane (_step_world),
+    MJX and C agree over EDGE_STEPS control steps within EDGE_TRUNK_TOL (trunk) and
+    EDGE_JOINT_TOL (joints)."""
+    labels, mjx_q, c_q = both_engines
+    idx = [i for i, lab in enumerate(labels) if lab.split("@")[1] in EDGES]
+    pos, quat, joint = _gaps(mjx_q[idx], c_q[idx])
+    assert pos.max() < EDGE_TRUNK_TOL, (labels[idx[pos.argmax()]], pos.max())
+    assert quat.max() < TRUNK_QUAT_TOL, (labels[idx[quat.argmax()]], quat.max())
+    assert joint.max() < EDGE_JOINT_TOL, (labels[idx[joint.argmax()]], joint.max())
 
 
 @pytest.fixture(scope="session")
