@@ -292,11 +292,27 @@ def test_install_refuses_another_mujoco_mjx(monkeypatch):
         contact.install()
 
 
-def test_only_the_project_heightfield_gets_the_columns():
+def test_only_the_project_heightfield_gets_the_columns(monkeypatch):
     """Any other heightfield keeps MJX's own collision (the table entry is process-wide)."""
+    from mujoco import mjx
+
     project = mujoco.MjModel.from_xml_string(MJX_XML)
-    other = mujoco.MjModel.from_xml_string(MJX_XML.replace(f'ncol="{terrain.NX}"', 'ncol="50"'))
+    other = mujoco.MjModel.from_xml_string(
+        MJX_XML.replace(f'nrow="{terrain.NY}" ncol="{terrain.NX}"', 'nrow="5" ncol="5"')
+    )
     assert contact.is_project_hfield(project, 0) and not contact.is_project_hfield(other, 0)
+    calls = []
+
+    def own(*args):
+        calls.append(len(calls))
+        return mjx_own(*args)
+
+    mjx_own = contact._MJX_OWN  # noqa: SLF001
+    monkeypatch.setattr(contact, "_MJX_OWN", own)
+    for m, want in ((project, []), (other, [0])):
+        mx = mjx.put_model(m, impl="jax")
+        jax.eval_shape(lambda d, mx=mx: mjx.collision(mx, d), mjx.make_data(mx))  # traces only
+        assert calls == want
 
 
 def test_c_boxes_fill_the_columns_exactly():

@@ -41,6 +41,7 @@ from eetg_jax.envs.a1 import terrain
 with quiet_optional_backends():
     from mujoco.mjx._src import collision_driver, math
     from mujoco.mjx._src.collision_convex import collider
+    from mujoco.mjx._src.collision_convex import hfield_sphere as _MJX_OWN  # prisms
     from mujoco.mjx._src.types import GeomType
 
 
@@ -170,7 +171,6 @@ def is_project_hfield(m, hfield_id: int) -> bool:
 
 
 _KEY = (GeomType.HFIELD, GeomType.SPHERE)
-_MJX_OWN = collision_driver._COLLISION_FUNC[_KEY]  # noqa: SLF001 (MJX's prism collision)
 
 
 def _hfield_sphere(m, d, key, geom):
@@ -196,9 +196,13 @@ def install() -> None:
             f"pyproject.toml. Install mujoco-mjx=={MJX_VERSION}, or check the table and "
             "the parity test (tests/test_contact.py) against the new one and move the pin."
         )
-    if getattr(_MJX_OWN, "ncon", None) != NCON:
+    table = collision_driver._COLLISION_FUNC  # noqa: SLF001
+    entry = table.get(_KEY)
+    ours = getattr(entry, "__module__", None) == __name__  # installed before (a reload)
+    if (entry is not _MJX_OWN and not ours) or getattr(_MJX_OWN, "ncon", None) != NCON:
         raise RuntimeError(
-            f"mujoco-mjx {found}: its (heightfield, sphere) collision has "
-            f"{getattr(_MJX_OWN, 'ncon', None)} contacts a pair, not the {NCON} expected"
+            f"mujoco-mjx {found}: its (heightfield, sphere) collision entry is "
+            f"{entry!r}, not MJX's own hfield_sphere with {NCON} contacts a pair that "
+            "envs/a1/contact.py replaces"
         )
-    collision_driver._COLLISION_FUNC[_KEY] = _hfield_sphere  # noqa: SLF001
+    table[_KEY] = _hfield_sphere
