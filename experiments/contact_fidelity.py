@@ -5,6 +5,21 @@
 
 Prints one markdown row per (world, TG, engine, solver) as it goes, then the MJX-vs-C
 gaps; ``--json`` keeps every row (src/eetg_jax/fidelity.py says what each world is).
+
+Episode parity TG by TG (issue 29), each engine in its own process, then a compare step:
+
+    python experiments/contact_fidelity.py --parity --backends c --solver 3/6,30/30 \
+        --json c.json
+    python experiments/contact_fidelity.py --parity --backends mjx --solver 3/6,30/30 \
+        --batch 16384 --json mjx.json
+    python experiments/contact_fidelity.py --compare c.json mjx.json --md parity.md
+
+63 TGs (fidelity.parity_tgs: named, random over every gait and lift, a committed run's
+elites) x the 80 noisy cells x ``--replications``; the worlds come from ``--seed``, and
+each JSON carries the TG list and the worlds' fingerprint, which the compare step checks.
+A setting is ``ITERS/LS[:tol=X][:ls_tol=X][:impratio=X][:cone=elliptic][@N]`` (``@N``:
+on N of the TGs only). The compare step pairs C with MJX at each setting and each
+engine's settings with its ``--reference`` (default 30/30) and prints PASS / FAIL.
 """
 
 from __future__ import annotations
@@ -13,6 +28,8 @@ import argparse
 import json
 import platform
 import time
+
+import jax
 
 from eetg_jax import fidelity as F
 
@@ -32,7 +49,25 @@ def main() -> None:
         help="also the 80-cell MJX-vs-C medians with this many replications",
     )
     p.add_argument("--no-pairs", action="store_true", help="skip the paired worlds")
+    q = p.add_argument_group("episode parity TG by TG (issue 29)")
+    q.add_argument("--parity", action="store_true", help="run the parity episodes")
+    q.add_argument("--solver", default="3/6,30/30", help="comma list of settings")
+    q.add_argument("--replications", type=int, default=4)
+    q.add_argument("--seed", type=int, default=0, help="the worlds' key")
+    q.add_argument("--random-tgs", type=int, default=48)
+    q.add_argument("--elites", type=int, default=10)
+    q.add_argument("--parity-cells", default="", help="comma list of cells (default: all 80)")
+    q.add_argument("--batch", type=int, default=2560, help="worlds per rollout call")
+    q.add_argument("--threads", type=int, default=0, help="C threads (0: all cores)")
+    q.add_argument("--repeat", type=int, default=1, help="rounds of the settings (timing)")
+    q.add_argument("--compare", nargs="+", default=[], metavar="JSON")
+    q.add_argument("--reference", default="30/30", help="each engine's converged setting")
+    q.add_argument("--md", default="", help="write the compare step's tables here")
     a = p.parse_args()
+    if a.compare:
+        return compare(a)
+    if a.parity:
+        return parity(a)
     pairs = F.PAIRS
     if a.worlds:
         names = a.worlds.split(",")
@@ -76,6 +111,61 @@ def main() -> None:
                 f,
                 indent=1,
             )
+
+
+def parity(a) -> None:
+    t0 = time.time()
+    solvers = [F.parse_solver(v) for v in a.solver.split(",")]
+    tgs = F.parity_tgs(a.random_tgs, a.elites)
+    cells = [int(c) for c in a.parity_cells.split(",")] if a.parity_cells else None
+    if len(a.backends.split(",")) != 1:
+        raise SystemExit("error: --parity runs one engine: --backends c or --backends mjx")
+    out = F.parity_run(
+        a.backends,
+        solvers,
+        tgs,
+        replications=a.replications,
+        seed=a.seed,
+        cells=cells,
+        batch=a.batch,
+        episode_seconds=a.seconds,
+        c_threads=a.threads,
+        repeat=a.repeat,
+        log=lambda m: print(m, flush=True),
+    )
+    out["machine"] = platform.platform()
+    out["node"] = platform.node()
+    out["devices"] = [str(d) for d in jax.devices()]
+    out["wall_seconds"] = time.time() - t0
+    print(f"{out['wall_seconds']:.0f} s on {platform.node()} ({out['devices'][0]})")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f)
+
+
+def compare(a) -> None:
+    results = []
+    for path in a.compare:
+        with open(path) as f:
+            results.append(json.load(f))
+    shared, runs = F.parity_load(results)
+    blocks = []
+    for ka, kb in F.parity_pairs(runs, a.reference):
+        pr = F.parity_pair(shared, runs[ka], runs[kb])
+        print(F.format_pair(pr, shared) + "\n", flush=True)
+        blocks.append(F.format_pair(pr, shared, per_tg=True))
+    if not blocks:
+        raise SystemExit(f"error: nothing to compare in {a.compare} (runs: {sorted(runs)})")
+    if a.md:
+        head = (
+            f"# Episode parity TG by TG\n\n{len(shared['tgs'])} TGs x "
+            f"{len(shared['worlds']['cells'])} worlds ({shared['replications']} replications, "
+            f"seed {shared['seed']}, {shared['episode_seconds']} s); from "
+            f"{', '.join(a.compare)}.\n\n"
+        )
+        names = "\n".join(f"- TG {t['index']}: `{t['name']}` ({t['source']})" for t in shared["tgs"])
+        with open(a.md, "w") as f:
+            f.write(head + "\n\n".join(blocks) + "\n\n## TGs\n\n" + names + "\n")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,96 @@
+"""Episode parity TG by TG (issue 29, src/eetg_jax/fidelity.py): both engines' sides of the
+harness run the same worlds, and the compare step passes equal runs and flags a planted gap."""
+
+import copy
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eetg_jax import fidelity as F
+
+ROOT = Path(__file__).resolve().parents[1]
+CELLS = (25, 65)  # one stairs and one beam cell
+
+
+@pytest.fixture(scope="module")
+def sides():
+    """Both engines, 2 TGs x 2 cells x 2 replications, 6 control steps, two settings."""
+    tgs = F.parity_tgs(num_random=0, num_elites=1)[-2:]  # the last named TG and an elite
+    for i, t in enumerate(tgs):
+        t["index"] = i
+    solvers = [F.parse_solver("3/6"), F.parse_solver("30/30@1")]
+    return {
+        b: F.parity_run(
+            b, solvers, tgs, replications=2, cells=CELLS, batch=3, episode_seconds=0.1, log=None
+        )
+        for b in ("c", "mjx")
+    }
+
+
+def test_solver_settings_parse():
+    s = F.parse_solver("10/20:tol=1e-6:impratio=2:cone=elliptic@16")
+    assert (s.iterations, s.ls_iterations, s.subset) == (10, 20, 16)
+    assert dict(s.options) == {"tolerance": 1e-6, "impratio": 2.0, "cone": "elliptic"}
+    with pytest.raises(ValueError, match="unknown option"):
+        F.parse_solver("3/6:iters=4")
+    with pytest.raises(ValueError, match="ITERS/LS"):
+        F.parse_solver("3")
+
+
+def test_tg_set_covers_every_gait_and_high_lifts():
+    tgs = F.parity_tgs()
+    x = np.asarray([t["genotype"] for t in tgs])
+    assert len(tgs) >= 50 and sum(t["source"].startswith("elite") for t in tgs) == 10
+    assert set(np.floor(x[:, 4]).astype(int)) == {0, 1, 2, 3}
+    assert (x[:, 2] > 0.15).sum() >= 5
+    assert F.parity_tgs() == tgs  # deterministic: the GPU side draws the same TGs
+
+
+@pytest.mark.slow
+def test_both_engines_see_identical_worlds_and_compare_flags_a_planted_gap(sides, capsys):
+    c, mjx = sides["c"], sides["mjx"]
+    assert c["worlds"] == mjx["worlds"]  # cells, noise draws and keys, bit for bit
+    assert c["worlds"]["cells"] == list(CELLS) * 2
+    assert len(set(map(tuple, c["worlds"]["keys"]))) == 4  # a key per world
+    shared, runs = F.parity_load([c, mjx])
+    assert set(runs) == {("c", "3/6"), ("c", "30/30@1"), ("mjx", "3/6"), ("mjx", "30/30@1")}
+    assert [len(r["per_tg"]) for r in runs.values()] == [2, 1, 2, 1]
+    pairs = F.parity_pairs(runs, "30/30@1")
+    assert (("mjx", "3/6"), ("c", "3/6")) in pairs and (("c", "3/6"), ("c", "30/30@1")) in pairs
+    # a run against itself passes; one TG falling in every world of the planted copy fails
+    same = F.parity_pair(shared, runs[("c", "3/6")], runs[("c", "3/6")])
+    assert same["passed"]
+    planted = copy.deepcopy(runs[("c", "3/6")])
+    planted["backend"] = "mjx"
+    planted["per_tg"][0]["fell"] = "1" * 4
+    gap = F.parity_pair(shared, planted, runs[("c", "3/6")])
+    if runs[("c", "3/6")]["per_tg"][0]["fell"] != "1111":
+        assert not gap["passed"]
+        text = F.format_pair(gap, shared, per_tg=True)
+        assert "FAIL: no TG's fall-fraction gap" in text and "FAIL: fall flag" in text
+    # worlds from another seed are refused
+    other = copy.deepcopy(mjx)
+    other["worlds"]["keys"][0][0] ^= 1
+    with pytest.raises(ValueError, match="worlds"):
+        F.parity_load([c, other])
+
+
+@pytest.mark.slow
+def test_compare_command_writes_the_tables(sides, tmp_path):
+    for b, res in sides.items():
+        (tmp_path / f"{b}.json").write_text(json.dumps(res))
+    md = tmp_path / "parity.md"
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "experiments/contact_fidelity.py"), "--compare"]
+        + [str(tmp_path / f"{b}.json") for b in sides]
+        + ["--reference", "30/30@1", "--md", str(md)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "### mjx 3/6 against c 3/6" in out and out.count("PASS") + out.count("FAIL") == 16
+    assert "Fall fraction per TG and type" in md.read_text()
