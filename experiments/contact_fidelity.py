@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 
@@ -132,15 +133,22 @@ def parity(a) -> None:
         c_threads=a.threads,
         repeat=a.repeat,
         log=lambda m: print(m, flush=True),
+        checkpoint=lambda out: save(out, a.json, t0),
     )
+    save(out, a.json, t0)
+    print(f"{out['wall_seconds']:.0f} s on {platform.node()} ({out['devices'][0]})")
+
+
+def save(out, path: str, t0: float) -> None:
+    """The parity results so far, with the machine they ran on."""
     out["machine"] = platform.platform()
     out["node"] = platform.node()
     out["devices"] = [str(d) for d in jax.devices()]
     out["wall_seconds"] = time.time() - t0
-    print(f"{out['wall_seconds']:.0f} s on {platform.node()} ({out['devices'][0]})")
-    if a.json:
-        with open(a.json, "w") as f:
+    if path:  # whole or not at all: a timeout during the write keeps the last file
+        with open(path + ".tmp", "w") as f:
             json.dump(out, f)
+        os.replace(path + ".tmp", path)
 
 
 def compare(a) -> None:
@@ -163,7 +171,9 @@ def compare(a) -> None:
             f"seed {shared['seed']}, {shared['episode_seconds']} s); from "
             f"{', '.join(a.compare)}.\n\n"
         )
-        names = "\n".join(f"- TG {t['index']}: `{t['name']}` ({t['source']})" for t in shared["tgs"])
+        names = "\n".join(
+            f"- TG {t['index']}: `{t['name']}` ({t['source']})" for t in shared["tgs"]
+        )
         with open(a.md, "w") as f:
             f.write(head + "\n\n".join(blocks) + "\n\n## TGs\n\n" + names + "\n")
 

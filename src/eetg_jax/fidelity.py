@@ -423,7 +423,9 @@ def world_fingerprint(cells, tasks, keys) -> dict[str, Any]:
 
 
 def _subset(n: int, k: int) -> np.ndarray:
-    return np.arange(n) if not k or k >= n else np.unique(np.linspace(0, n - 1, k).round().astype(int))
+    return (
+        np.arange(n) if not k or k >= n else np.unique(np.linspace(0, n - 1, k).round().astype(int))
+    )
 
 
 def parity_run(
@@ -438,12 +440,14 @@ def parity_run(
     c_threads: int = 0,
     repeat: int = 1,
     log=print,
+    checkpoint=None,
 ) -> dict[str, Any]:
     """Every TG on every world at each setting on one engine; per-world results.
 
     The (TG, world) pairs go through one rollout per setting in chunks of at most
     ``batch`` worlds (equal chunks, the last padded, so one compile per setting).
-    ``repeat`` > 1 runs the settings round-robin again for timing only."""
+    ``repeat`` > 1 runs the settings round-robin again for timing only. ``checkpoint(out)``,
+    if given, is called after each setting (a run cut short keeps what it finished)."""
     cw, tw, kw = parity_worlds(replications, seed, cells)
     nw = cw.shape[0]
     work = Path(tempfile.mkdtemp(prefix="eetg-parity-"))
@@ -484,11 +488,12 @@ def parity_run(
                 sel = np.arange(k * size, (k + 1) * size)
                 sel = np.where(sel < total, sel, 0)  # padding: repeats the first pair
                 t0 = time.time()
+                w = pair_w[sel]
                 r = ro(
                     jnp.asarray(g[pair_tg[sel]]),
-                    jax.tree.map(lambda a: a[pair_w[sel]], tw),
-                    kw[pair_w[sel]],
-                    cw[pair_w[sel]],
+                    jax.tree.map(lambda a, w=w: a[w], tw),
+                    kw[w],
+                    cw[w],
                 )
                 r = jax.tree.map(np.asarray, (r.fell, r.nan, r.distance_x, r.ret, r.steps))
                 walls.append(time.time() - t0)
@@ -507,7 +512,15 @@ def parity_run(
                     "chunk": size,
                     "chunk_seconds": walls,
                     "chunk_control_steps_alive": alive,
-                    "physics_steps_per_s": EnvConfig.substeps * sum(alive[later]) / max(sum(walls[later]), 1e-9),
+                    "physics_steps_per_s": EnvConfig.substeps
+                    * sum(alive[later])
+                    / max(sum(walls[later]), 1e-9),
+                    # every world's every step, the count MJX steps (and the GPU budget's)
+                    "physics_steps_per_s_all": EnvConfig.substeps
+                    * round(episode_seconds / EnvConfig.ctrl_dt)
+                    * size
+                    * len(walls[later])
+                    / max(sum(walls[later]), 1e-9),
                 }
             )
             log(
@@ -537,6 +550,8 @@ def parity_run(
                     ],
                 }
             )
+            if checkpoint is not None:
+                checkpoint(out)
     return out
 
 
@@ -609,8 +624,9 @@ def parity_pair(shared: dict[str, Any], a: dict, b: dict) -> dict[str, Any]:
         f"per-type average fall fractions within {TYPE_FALL_MAX}": all(
             abs(p["fall_a"] - p["fall_b"]) <= TYPE_FALL_MAX for p in per_type
         ),
-        f"per-type average median distances within {TYPE_DIST_MAX} m or "
-        f"{TYPE_DIST_REL:.0%}": all(p["dist_ok"] for p in per_type),
+        f"per-type average median distances within {TYPE_DIST_MAX} m or {TYPE_DIST_REL:.0%}": all(
+            p["dist_ok"] for p in per_type
+        ),
         f"fall flag differs in at most {FLAG_MAX:.0%} of worlds on every type": all(
             p["flag_differs"] <= FLAG_MAX for p in per_type
         ),
@@ -636,10 +652,10 @@ def parity_pairs(runs: dict, reference: str = "30/30") -> list[tuple[tuple, tupl
     settings against its ``reference`` (the reference against a subset run too, e.g. its
     50/50 convergence check)."""
     out = []
-    for (e, s) in runs:
+    for e, s in runs:
         if e == "c" and ("mjx", s) in runs:
             out.append((("mjx", s), ("c", s)))
-    for (e, s) in runs:
+    for e, s in runs:
         if s != reference and (e, reference) in runs:
             out.append(((e, s), (e, reference)))
     return out
