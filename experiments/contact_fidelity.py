@@ -58,7 +58,13 @@ def main() -> None:
     q.add_argument("--random-tgs", type=int, default=48)
     q.add_argument("--elites", type=int, default=10)
     q.add_argument("--parity-cells", default="", help="comma list of cells (default: all 80)")
-    q.add_argument("--batch", type=int, default=2560, help="worlds per rollout call")
+    q.add_argument(
+        "--batch",
+        type=int,
+        default=0,
+        help="worlds per rollout call (default: 16384 in MJX; 320 in C, which holds a "
+        "5.7 MB MjModel per world)",
+    )
     q.add_argument("--threads", type=int, default=0, help="C threads (0: all cores)")
     q.add_argument("--repeat", type=int, default=1, help="rounds of the settings (timing)")
     q.add_argument("--compare", nargs="+", default=[], metavar="JSON")
@@ -128,7 +134,7 @@ def parity(a) -> None:
         replications=a.replications,
         seed=a.seed,
         cells=cells,
-        batch=a.batch,
+        batch=a.batch or (320 if a.backends == "c" else 16384),
         episode_seconds=a.seconds,
         c_threads=a.threads,
         repeat=a.repeat,
