@@ -94,9 +94,26 @@ class Deployment:
         per_cell: bool = False,
         extras: bool = False,
     ):
-        n = terrain.NUM_CELLS * self.replications
+        return self.evaluate_on(self.draw(key), genotypes, policy_params, per_cell, extras)
+
+    def draw(self, key) -> tuple:
+        """The episodes ``key`` stands for: (cells [80 R], tasks, terrain keys), the 80
+        cells ``replications`` times with their parameter noise; what ``evaluate`` runs."""
         cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), self.replications)
         tasks, keys = R.cell_batch(cells, key, noise=True)
+        return cells, tasks, keys
+
+    def evaluate_on(
+        self,
+        episodes: tuple,
+        genotypes,
+        policy_params: Any = None,
+        per_cell: bool = False,
+        extras: bool = False,
+    ):
+        """``evaluate`` on episodes drawn before (``draw``): the same set every call."""
+        cells, tasks, keys = episodes
+        n = terrain.NUM_CELLS * self.replications
         genotypes = jnp.asarray(genotypes)
         out = {"returns": [], "distance_x": [], "fell": [], "nan": []}
         for start in range(0, n, self.batch_size):

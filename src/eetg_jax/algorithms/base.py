@@ -89,6 +89,7 @@ RUN_RANGES = {
     "cma_chunk": Range(1, 100_000),
     "num_devices": Range(1, 4096),
     "eval_replications": Range(1, 100_000),
+    "fixed_eval_replications": Range(0, 100_000),
     "eval_batch": Range(1, 1 << 24),
     "seed": Range(0, 2**31 - 1),
     "iterations": Range(1, 10_000),
@@ -129,6 +130,9 @@ class GridConfig:
     num_devices: int = 1  # > 1: MAP-Elites offspring and ARS rollouts spread over local devices
     eval_replications: int = 2  # paper: 20 (the paper preset)
     eval_batch: int = 160
+    # Training curves: after each chunk the deployable controller on one fixed set, the 80
+    # cells x this many replications (0 = off; algorithms/fixed_eval.py).
+    fixed_eval_replications: int = 1
     seed: int = 0
 
     def __post_init__(self):

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from eetg_jax import episode, tg
-from eetg_jax.algorithms import base, deployment, planning
+from eetg_jax.algorithms import base, deployment, fixed_eval, planning
 from eetg_jax.algorithms.base import CMAPolicyState
 from eetg_jax.algorithms.policy_stages import PolicyStage
 from eetg_jax.algorithms.tg_stages import CMAStage, generation_episodes
@@ -52,6 +52,7 @@ class CMAESPMTGConfig:
     num_devices: int = 1  # > 1: TG and ARS rollouts and the evaluation spread over local devices
     eval_replications: int = 2
     eval_batch: int = 160
+    fixed_eval_replications: int = 1  # training curves on a fixed set (0 = off; fixed_eval.py)
     seed: int = 0
 
     def __post_init__(self):
@@ -105,6 +106,7 @@ class Pieces:
     env: A1Env
     cma: CMAStage
     policy: PolicyStage
+    fixed_eval: fixed_eval.FixedEval | None = None  # the training curves' rollouts
 
 
 def build(cfg: CMAESPMTGConfig) -> Pieces:
@@ -121,7 +123,15 @@ def build(cfg: CMAESPMTGConfig) -> Pieces:
         env, cfg.policy, cfg.ars, mode, cfg.ars_plan()[1], noise=cfg.ars_noise, mesh=mesh
     )
     cma = CMAStage.build(env, cfg.cma, cfg.independent, cfg.cma_plan()[1], mesh=mesh)
-    return Pieces(env, cma, policy)
+    fixed = fixed_eval.FixedEval.build(
+        env,
+        policy.net,
+        cfg.fixed_eval_replications,
+        cfg.eval_batch,
+        cfg.num_devices,
+        independent=cfg.independent,
+    )
+    return Pieces(env, cma, policy, fixed)
 
 
 def initial_state(cfg: CMAESPMTGConfig, pieces: Pieces) -> CMAPolicyState:
@@ -132,15 +142,23 @@ def initial_state(cfg: CMAESPMTGConfig, pieces: Pieces) -> CMAPolicyState:
 
 
 def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
-    """CMA-ES over the TG(s), then ARS on the learnt TG(s)."""
+    """CMA-ES over the TG(s), then ARS on the learnt TG(s); each chunk also evaluates
+    the CMA-ES mean (ARS: the mean policy with its TG) on the fixed set."""
 
     def set_tg(state):
         return CMAStage.genotype(state.cma)
 
-    return [
-        pieces.cma.phase(cfg.cma_plan()[0]),
-        pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg),
+    def cma_mean(state):
+        return CMAStage.genotype(state.cma), None
+
+    pairs = [
+        (pieces.cma.phase(cfg.cma_plan()[0]), cma_mean),
+        (
+            pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg),
+            fixed_eval.tg_policy,
+        ),
     ]
+    return fixed_eval.wrap_phases(pieces.fixed_eval, cfg.seed, pairs)
 
 
 deploy = deployment.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]

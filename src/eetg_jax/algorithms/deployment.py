@@ -83,13 +83,6 @@ def deploy_per_cell(
 ):
     """Cell c's TG with cell c's policy and normaliser (states stacked [80]): [80, R]."""
     obs_size = env.observation_size
-    # brax types the normaliser's statistics as any nest of arrays; here they are arrays.
-    flat = jnp.concatenate(
-        [states.policy_params, states.normalizer.mean, states.normalizer.std],  # pyright: ignore[reportArgumentType]
-        axis=1,
-    )
-    identity = jax.tree.map(lambda a: a[0], states.normalizer)
-    identity = identity.replace(mean=jnp.zeros(obs_size), std=jnp.ones(obs_size))
     dep = Deployment(
         env,
         packed_network(net, obs_size),
@@ -100,10 +93,23 @@ def deploy_per_cell(
     return dep.evaluate(
         jax.random.key(seed + DEPLOY_SEED_OFFSET),
         genotypes,
-        (flat, identity),
+        packed_params(states, obs_size),
         per_cell=True,
         extras=extras,
     )
+
+
+def packed_params(states: ars.ARSState, obs_size: int):
+    """Per-cell ARS states (stacked [80]) as ``packed_network``'s parameters:
+    ``(flat [80, P + 2 obs], identity normaliser)``."""
+    # brax types the normaliser's statistics as any nest of arrays; here they are arrays.
+    flat = jnp.concatenate(
+        [states.policy_params, states.normalizer.mean, states.normalizer.std],  # pyright: ignore[reportArgumentType]
+        axis=1,
+    )
+    identity = jax.tree.map(lambda a: a[0], states.normalizer)
+    identity = identity.replace(mean=jnp.zeros(obs_size), std=jnp.ones(obs_size))
+    return flat, identity
 
 
 def deploy_tgs(

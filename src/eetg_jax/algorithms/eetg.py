@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from eetg_jax.algorithms import base
+from eetg_jax.algorithms import base, fixed_eval
 from eetg_jax.algorithms.grid import GridPieces as Pieces
 from eetg_jax.algorithms.grid import build_grid as build
 from eetg_jax.algorithms.grid import deploy_grid_run as deploy
@@ -33,9 +33,11 @@ def presets() -> dict[str, EETGConfig]:
 
 
 def make_phases(config: EETGConfig, pieces: Pieces) -> list[Phase]:
-    """MAP-Elites then ARS, as resumable phases for run_io.run_phases."""
+    """MAP-Elites then ARS, as resumable phases for run_io.run_phases; each chunk also
+    evaluates the elites (ARS: the mean policy with them) on the fixed set."""
     (me_n, _), (ars_n, _) = config.me_plan(), config.ars_plan()
-    return [
-        pieces.map_elites.phase("map_elites", me_n, policy_of),
-        pieces.policy.phase("ars", ars_n, repertoire_of),
+    pairs = [
+        (pieces.map_elites.phase("map_elites", me_n, policy_of), fixed_eval.grid_tgs),
+        (pieces.policy.phase("ars", ars_n, repertoire_of), fixed_eval.grid_policy),
     ]
+    return fixed_eval.wrap_phases(pieces.fixed_eval, config.seed, pairs)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 from eetg_jax import qd
-from eetg_jax.algorithms import base
+from eetg_jax.algorithms import base, fixed_eval
 from eetg_jax.algorithms.grid import GridPieces as Pieces
 from eetg_jax.algorithms.grid import build_grid, repertoire_of
 from eetg_jax.algorithms.grid import deploy_grid_run as deploy
@@ -69,9 +69,13 @@ def make_phases(cfg: ItrConfig, pieces: Pieces) -> list[Phase]:
     """[MAP-Elites i, ARS i] for i = 1..K, as resumable phases; only the first of each
     initialises its state."""
     (me_n, _), (ars_n, _) = cfg.me_plan(), cfg.ars_plan()
-    phases = []
+    # The fixed set sees the elites as MAP-Elites scores them: under the policy or alone.
+    tgs = fixed_eval.grid_tgs_under_policy if cfg.with_policy else fixed_eval.grid_tgs
+    pairs = []
     for i in range(cfg.iterations):
         first = i == 0
-        phases.append(pieces.map_elites.phase(f"map_elites_{i + 1}", me_n, policy_of, first=first))
-        phases.append(pieces.policy.phase(f"ars_{i + 1}", ars_n, repertoire_of, start=first))
-    return phases
+        me = pieces.map_elites.phase(f"map_elites_{i + 1}", me_n, policy_of, first=first)
+        pairs.append((me, tgs))
+        ars_phase = pieces.policy.phase(f"ars_{i + 1}", ars_n, repertoire_of, start=first)
+        pairs.append((ars_phase, fixed_eval.grid_policy))
+    return fixed_eval.wrap_phases(pieces.fixed_eval, cfg.seed, pairs)

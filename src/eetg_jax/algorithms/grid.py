@@ -10,6 +10,7 @@ from typing import Any
 from eetg_jax import episode, qd
 from eetg_jax.algorithms.base import GridConfig, GridPolicyState
 from eetg_jax.algorithms.deployment import deploy_grid
+from eetg_jax.algorithms.fixed_eval import FixedEval
 from eetg_jax.algorithms.planning import NUM_CELLS, ars_sizes, device_mesh
 from eetg_jax.algorithms.policy_stages import PolicyStage, policy_of
 from eetg_jax.algorithms.tg_stages import MapElitesStage
@@ -24,6 +25,7 @@ class GridPieces:
     map_elites: MapElitesStage
     policy: PolicyStage
     mesh: Any = None  # the population mesh (None for one device)
+    fixed_eval: FixedEval | None = None  # the training curves' rollouts (None: off)
 
 
 def grid_mesh(config: GridConfig):
@@ -59,7 +61,10 @@ def build_grid(config: GridConfig, policy_scoring: bool = False) -> GridPieces:
         policy_scoring=policy_scoring,
         mesh=mesh,
     )
-    return GridPieces(env, me, policy, mesh)
+    fixed = FixedEval.build(
+        env, policy.net, config.fixed_eval_replications, config.eval_batch, config.num_devices
+    )
+    return GridPieces(env, me, policy, mesh, fixed)
 
 
 def grid_initial_state(config: GridConfig, pieces: GridPieces) -> GridPolicyState:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 from eetg_jax import episode, tg
-from eetg_jax.algorithms import base, deployment, planning
+from eetg_jax.algorithms import base, deployment, fixed_eval, planning
 from eetg_jax.algorithms.base import TGPolicyState
 from eetg_jax.algorithms.policy_stages import PolicyStage
 from eetg_jax.algorithms.tg_stages import fixed_tg
@@ -52,6 +52,7 @@ class PMTGConfig:
     num_devices: int = 1  # > 1: ARS rollouts and the evaluation spread over local devices
     eval_replications: int = 2
     eval_batch: int = 160
+    fixed_eval_replications: int = 1  # training curves on a fixed set (0 = off; fixed_eval.py)
     seed: int = 0
 
     def __post_init__(self):
@@ -90,6 +91,7 @@ def presets(independent: bool) -> dict[str, PMTGConfig]:
 class Pieces:
     env: A1Env
     policy: PolicyStage
+    fixed_eval: fixed_eval.FixedEval | None = None  # the training curves' rollouts
 
 
 def build(cfg: PMTGConfig) -> Pieces:
@@ -106,7 +108,15 @@ def build(cfg: PMTGConfig) -> Pieces:
         noise=cfg.ars_noise,
         mesh=mesh,
     )
-    return Pieces(env, policy)
+    fixed = fixed_eval.FixedEval.build(
+        env,
+        policy.net,
+        cfg.fixed_eval_replications,
+        cfg.eval_batch,
+        cfg.num_devices,
+        independent=cfg.independent,
+    )
+    return Pieces(env, policy, fixed)
 
 
 def initial_state(cfg: PMTGConfig, pieces: Pieces) -> TGPolicyState:
@@ -117,7 +127,8 @@ def make_phases(cfg: PMTGConfig, pieces: Pieces) -> list[Phase]:
     def set_tg(state):
         return fixed_tg(cfg.tg, cfg.independent)
 
-    return [pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)]
+    ars_phase = pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)
+    return fixed_eval.wrap_phases(pieces.fixed_eval, cfg.seed, [(ars_phase, fixed_eval.tg_policy)])
 
 
 deploy = deployment.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]
