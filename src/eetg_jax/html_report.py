@@ -26,13 +26,32 @@ LAYERS = (
     ("distance", "distance walked under evaluation (median, m)", "viridis", None, ".2f"),
     ("fall", "fall rate under evaluation", "Reds", (0.0, 1.0), ".2f"),
 )
-# history panels: (title, columns); a phase shows those it has values for
+# history panels: (title, columns); a phase shows those it has values for. The return
+# panel's fixed-set columns (the controller on one set of episodes, the same at every
+# chunk: algorithms/fixed_eval.py) are its main lines; the chunks' population statistics
+# (over whatever cells that chunk drew) are drawn thin beside them.
 PANELS = (
     ("QD score", ("qd_score",)),
     ("coverage", ("coverage",)),
     ("max fitness", ("max_fitness",)),
-    ("return", ("mean_return", "max_return")),
+    (
+        "return",
+        (
+            "fixed_eval/mean_return",
+            "fixed_eval/tg_mean_return",
+            "ars/mean_return",
+            "ars/max_return",
+            "cma/mean_return",
+            "cma/max_return",
+        ),
+    ),
 )
+POPULATION_LABELS = {
+    "ars/mean_return": "population mean, this chunk's cells",
+    "ars/max_return": "population max, this chunk's cells",
+    "cma/mean_return": "population mean, this chunk's cells",
+    "cma/max_return": "population max, this chunk's cells",
+}
 EMPTY = "#d9d9d9"
 
 
@@ -161,7 +180,10 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from eetg_jax.algorithms.fixed_eval import fixed_label
+
     phases = list(dict.fromkeys(str(r["phase"]) for r in rows))
+    label = fixed_label(rows)
     out = []
     for phase in phases:
         pr = [r for r in rows if str(r["phase"]) == phase]
@@ -172,6 +194,11 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
             return [float(v) if v not in ("", None) else np.nan for v in vals]
 
         panels = [(t, [(c, col(c)) for c in cs if np.isfinite(col(c)).any()]) for t, cs in PANELS]
+        policy = np.isfinite(col("fixed_eval/tg_mean_return")).any()
+        fixed = {
+            "fixed_eval/mean_return": f"{'mean policy' if policy else 'TGs'}, {label}",
+            "fixed_eval/tg_mean_return": f"TGs alone, {label}",
+        }
         panels = [(t, series) for t, series in panels if series]
         if not panels:
             continue
@@ -179,7 +206,13 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
             fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 2.2))
             for ax, (title, series) in zip(np.atleast_1d(axes), panels, strict=True):
                 for name, y in series:
-                    ax.plot(x, y, marker="o", ms=2.5, lw=1.2, label=name.replace("_", " "))
+                    if name in fixed:  # the main lines
+                        style = dict(marker="o", ms=2.5, lw=2.0, ls=":" if "tg_" in name else "-")
+                        ax.plot(x, y, label=fixed[name], **style)
+                    elif name in POPULATION_LABELS:
+                        ax.plot(x, y, ls="--", lw=0.9, alpha=0.7, label=POPULATION_LABELS[name])
+                    else:
+                        ax.plot(x, y, marker="o", ms=2.5, lw=1.2, label=name.replace("_", " "))
                 ax.set_title(f"{phase}: {title}")
                 ax.set_xlabel("episodes")
                 ax.grid(alpha=0.3)
@@ -192,6 +225,23 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
         svg = buf.getvalue()
         out.append((phase, svg[svg.index("<svg") :]))
     return out
+
+
+def _curves_note(rows: list[dict]) -> str:
+    """What the curves measure, and the fixed set's cost."""
+    from eetg_jax.algorithms.fixed_eval import cost, cost_note
+
+    note = cost_note(cost(rows))
+    if not note:
+        return (
+            "Population statistics only (this run was written before the fixed evaluation "
+            "set): each chunk's mean is over the cells that chunk drew."
+        )
+    return (
+        "Main lines: the current controller (ARS: the mean policy, no perturbation, with "
+        "its TGs) on one fixed set of episodes, the same cells, noise and keys at every "
+        "chunk; dashed: the chunk's own population over the cells it drew. " + note
+    )
 
 
 def _median_per_type(a: np.ndarray) -> list[float]:
@@ -330,6 +380,9 @@ def page(data: dict, clips: dict[str, str], tgs: list[str] | None, clip_note: st
         if curves
         else '<p class="none">No training history yet (history.csv).</p>'
     )
+    if curves:
+        note = html.escape(_curves_note(data["rows"]))
+        curves_html += f'<p class="small" id="fixed-eval-cost">{note}</p>'
     notes = "".join(f'<p class="note">{html.escape(n)}</p>' for n in data["notes"])
     meta = {
         "params": [f"{p:.3g}" for p in cell_params()],

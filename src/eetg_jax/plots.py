@@ -58,3 +58,37 @@ def plot_curves(xs, ys: dict, xlabel: str, ylabel: str, path: str, title: str = 
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_learning_curve(
+    xs,
+    fixed: dict,
+    beside: dict,
+    xlabel: str,
+    ylabel: str,
+    path: str,
+    title: str = "",
+    baseline: dict | None = None,
+    note: str = "",
+) -> None:
+    """A training curve: the fixed-set lines (``fixed``, label -> values) drawn as the
+    main lines, the chunks' population statistics (``beside``) thin and dashed beside
+    them, ``baseline`` lines dotted (e.g. the TGs alone on the same set), ``note`` (the
+    fixed set's cost) under the axes."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4 if note else 4))
+    for name, y in fixed.items():
+        ax.plot(xs, y, "-o", lw=2.2, ms=3, label=name, zorder=3)
+    for name, y in (baseline or {}).items():
+        ax.plot(xs, y, ":", lw=1.6, color="0.3", label=name, zorder=2)
+    for name, y in beside.items():
+        ax.plot(xs, y, "--", lw=0.9, alpha=0.7, label=name, zorder=1)
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    if note:
+        import textwrap
+
+        fig.text(0.01, 0.01, textwrap.fill(note, 110), fontsize=6.5, va="bottom")
+    fig.tight_layout(rect=(0, 0.07 if note else 0, 1, 1))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

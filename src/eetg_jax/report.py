@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from eetg_jax import plots
+from eetg_jax.algorithms import fixed_eval
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1 import terrain
@@ -17,8 +18,10 @@ from eetg_jax.run_io import POLICY_OPTIMISATION
 
 
 def write_run_plots(path: Path, rows: list[dict], state: Any, phases) -> None:
-    """grid.png (elite fitness) for grid algorithms; QD score, coverage and ARS return
-    against episodes from the history rows."""
+    """grid.png (elite fitness) for grid algorithms; QD score, coverage, and the return
+    curves (ars_return.png; tg_return.png for a TG phase) against episodes from the
+    history rows: the controller on the fixed set as the main line, the chunks'
+    population statistics beside it (report._learning_plot)."""
     path = Path(path)
     if isinstance(state, GridPolicyState):
         plots.plot_grid(np.asarray(state.me.repertoire.fitnesses), str(path / "grid.png"))
@@ -42,16 +45,55 @@ def write_run_plots(path: Path, rows: list[dict], state: Any, phases) -> None:
     policy_phases = {p.name for p in phases if p.kind == POLICY_OPTIMISATION}
     pol = [r for r in rows if r["phase"] in policy_phases and r.get("ars/mean_return", "") != ""]
     if pol:
-        plots.plot_curves(
-            [r["evaluations"] for r in pol],
-            {
-                "mean return": [r["ars/mean_return"] for r in pol],
-                "max return": [r.get("ars/max_return", np.nan) for r in pol],
-            },
-            "episodes",
-            "ARS return",
-            str(path / "ars_return.png"),
-        )
+        _learning_plot(rows, pol, "ARS return", path / "ars_return.png")
+    tgs = [
+        r for r in rows if r["phase"] not in policy_phases and np.isfinite(_value(r, fixed_eval.MEAN))
+    ]
+    if tgs:
+        _learning_plot(rows, tgs, "TG return", path / "tg_return.png")
+
+
+# (column, label) of the population statistics a chunk logs, drawn beside the fixed set
+POPULATION = (
+    ("ars/mean_return", "population mean, this chunk's cells"),
+    ("ars/max_return", "population max, this chunk's cells"),
+    ("cma/mean_return", "CMA-ES population mean, this chunk's cells"),
+    ("qd/mean_fitness", "elites' mean fitness, as inserted (nominal cells)"),
+)
+
+
+def _value(row: dict, key: str) -> float:
+    v = row.get(key, "")
+    return np.nan if v in ("", None) else float(v)
+
+
+def _learning_plot(rows: list[dict], sel: list[dict], ylabel: str, path: Path) -> None:
+    """The fixed-set curve of rows ``sel`` (the controller on the fixed set; in policy
+    phases the TGs alone dotted beside it) and the population statistics they log;
+    runs written before the fixed set draw the population statistics alone."""
+    label = fixed_eval.fixed_label(rows)
+    policy = any(np.isfinite(_value(r, fixed_eval.TG_MEAN)) for r in sel)
+    main = f"{'mean policy' if policy else 'TGs'}, {label}"
+    fixed = {main: [_value(r, fixed_eval.MEAN) for r in sel]} if label else {}
+    baseline = {f"TGs alone, {label}": [_value(r, fixed_eval.TG_MEAN) for r in sel]}
+    beside = {
+        name: [_value(r, k) for r in sel]
+        for k, name in POPULATION
+        if any(np.isfinite(_value(r, k)) for r in sel)
+    }
+    note = fixed_eval.cost_note(fixed_eval.cost(rows)) or (
+        "Population statistics only: this run was written before the fixed evaluation set."
+    )
+    plots.plot_learning_curve(
+        [r["evaluations"] for r in sel],
+        fixed,
+        beside,
+        "training episodes",
+        ylabel,
+        str(path),
+        baseline=baseline if policy and label else None,
+        note=note,
+    )
 
 
 def write_table(

@@ -59,9 +59,8 @@ def summarise(arrays: dict, prefix: str = PREFIX) -> dict[str, float]:
     returns = np.asarray(arrays["returns"], float)
     scored = scored_returns(returns).reshape(terrain.NUM_TYPES, -1)
     row = {f"{prefix}mean_return": float(scored.mean())}
-    row.update(
-        {f"{prefix}mean_return_{t}": float(scored[i].mean()) for i, t in enumerate(terrain.ENV_TYPES)}
-    )
+    for i, t in enumerate(terrain.ENV_TYPES):
+        row[f"{prefix}mean_return_{t}"] = float(scored[i].mean())
     row[f"{prefix}fall_fraction"] = float(np.mean(arrays["fell"]))
     row[f"{prefix}nan_episodes"] = int(np.sum(np.isnan(returns)))
     return row
@@ -106,11 +105,11 @@ class FixedEval:
         """Deployment's extras [80, R] of ``genotypes`` ([80, 5], or [5] for every cell)
         with ``policy`` (an ARS state: one policy, or stacked [80] per cell; None: the
         TGs alone) on ``episodes``."""
-        genotypes = jnp.broadcast_to(jnp.asarray(genotypes), (terrain.NUM_CELLS, tg.GENOTYPE_SIZE))
+        genotypes = _per_cell(genotypes)
         if policy is None:
             return self.shared.evaluate_on(episodes, genotypes, extras=True)
         if jnp.ndim(policy.policy_params) == 2:
-            assert self.packed is not None, "per-cell policies need FixedEval.build(independent=True)"
+            assert self.packed is not None, "per-cell policies: FixedEval.build(independent=True)"
             params = packed_params(policy, self.obs_size)
             return self.packed.evaluate_on(episodes, genotypes, params, per_cell=True, extras=True)
         params = (policy.policy_params, policy.normalizer)
@@ -125,6 +124,11 @@ class FixedEval:
         return out
 
 
+def _per_cell(genotypes) -> jax.Array:
+    """[80, 5] genotypes from [80, 5] or one [5] for every cell."""
+    return jnp.broadcast_to(jnp.asarray(genotypes), (terrain.NUM_CELLS, tg.GENOTYPE_SIZE))
+
+
 class FixedEvalRun:
     """One run's fixed set and the phases wrapped to evaluate on it after each chunk."""
 
@@ -135,7 +139,7 @@ class FixedEvalRun:
     def tgs_alone(self, genotypes, prefix: str = PREFIX) -> dict[str, float]:
         """summarise() of the TGs alone; the same TGs again are not rolled out again
         (a policy phase's baseline, the last MAP-Elites chunk's evaluation)."""
-        g = np.asarray(jnp.broadcast_to(jnp.asarray(genotypes), (terrain.NUM_CELLS, tg.GENOTYPE_SIZE)))
+        g = np.asarray(_per_cell(genotypes))
         key = g.astype(np.float32).tobytes()
         if self._last is None or self._last[0] != key:
             self._last = (key, summarise(self.fe.evaluate(self.episodes, g)))
@@ -228,7 +232,7 @@ def cost_note(c: dict | None) -> str:
     return (
         f"Fixed evaluation set: the 80 cells x {reps} replication(s), "
         f"{c['episodes_per_chunk']} episodes after each of {c['chunks']} chunks"
-        + (f" plus {c['baseline_episodes']} for the TGs alone" if c["baseline_episodes"] else "")
+        + (f" plus at most {c['baseline_episodes']} for the TGs alone" if c["baseline_episodes"] else "")
         + f": {c['episodes']} episodes, {100 * c['fraction_of_training']:.0f} % of the "
         f"{c['training_episodes']} training episodes, not counted against the budget."
     )
