@@ -232,7 +232,7 @@ def cost_note(c: dict | None) -> str:
     return (
         f"Fixed evaluation set: the 80 cells x {reps} replication(s), "
         f"{c['episodes_per_chunk']} episodes after each of {c['chunks']} chunks"
-        + (f" plus at most {c['baseline_episodes']} for the TGs alone" if c["baseline_episodes"] else "")
+        + (f" plus at most {b} for the TGs alone" if (b := c["baseline_episodes"]) else "")
         + f": {c['episodes']} episodes, {100 * c['fraction_of_training']:.0f} % of the "
         f"{c['training_episodes']} training episodes, not counted against the budget."
     )
