@@ -17,7 +17,7 @@ import numpy as np
 
 from eetg_jax import config as cfgmod
 from eetg_jax import report
-from eetg_jax.algorithms import base
+from eetg_jax.algorithms import base, fixed_eval
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1.terrain import NUM_CELLS
@@ -191,6 +191,8 @@ def run_algorithm(
         "episodes_per_second": round(sum(spent.values()) / max(time.time() - t0, 1e-9), 1),
         "final": rows[-1] if rows else {},
     }
+    if (fixed := fixed_eval.cost(rows)) is not None:  # episodes outside the budget, said
+        summary["fixed_eval"] = fixed
     if isinstance(state, GridPolicyState):
         fitness = np.asarray(state.me.repertoire.fitnesses)
         summary["elite_fitness"] = [float(f) if np.isfinite(f) else None for f in fitness]

@@ -1,0 +1,213 @@
+"""Training curves on a fixed evaluation set (issue 31, item 2): the same episodes at
+every chunk, a zero residual equal to its TGs alone, the columns in a run's history,
+resume exact with them, old runs still plotted."""
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eetg_jax import qd
+from eetg_jax.algorithms import base, cmaes_pmtg, eetg, fixed_eval, pmtg
+from eetg_jax.algorithms.fixed_eval import EPISODES, MEAN, TG_MEAN, FixedEval, FixedEvalRun
+from eetg_jax.algorithms.policy_stages import ars_start
+from eetg_jax.config import EnvConfig
+from eetg_jax.driver import run_algorithm
+from eetg_jax.envs.a1 import terrain
+from eetg_jax.run_io import POLICY_OPTIMISATION, TG_OPTIMISATION, Phase, read_history
+
+# A tiny EETG run (0.25 s episodes): 2 MAP-Elites chunks, 3 ARS chunks.
+CFG = eetg.EETGConfig(
+    env=EnvConfig(episode_seconds=0.25),
+    me=qd.MEConfig(batch_size=8, qd_offset=-100.0),
+    ars=base.ars_config(2),
+    tg_episodes=8 + 4 * 8,
+    policy_episodes=4 * 3,
+    me_chunk=2,
+    ars_chunk=1,
+    eval_replications=1,
+    eval_batch=80,
+    seed=1,
+)
+TYPES = terrain.ENV_TYPES
+COLUMNS = ["mean_return", *(f"mean_return_{t}" for t in TYPES), "fall_fraction", "nan_episodes"]
+
+
+@pytest.fixture(scope="module")
+def pieces():
+    return eetg.build(CFG)
+
+
+@pytest.fixture(scope="module")
+def tiny(pieces, tmp_path_factory):
+    d = tmp_path_factory.mktemp("fixed") / "run"
+    out = run_algorithm("eetg", CFG, str(d), progress=False, pieces=pieces, evaluate=False)
+    return d, out
+
+
+def _rows(d):
+    return read_history(d)
+
+
+@pytest.mark.slow  # the tiny run: a minute or more with a cold compile cache
+def test_the_columns_are_in_a_tiny_eetg_runs_history(tiny, pieces):
+    d, out = tiny
+    rows = _rows(d)
+    assert [r["phase"] for r in rows] == ["map_elites"] * 2 + ["ars"] * 3
+    for r in rows:
+        for c in COLUMNS:
+            assert np.isfinite(float(r["fixed_eval/" + c])), (r["phase"], c)
+        assert r[EPISODES] == 80  # one replication of the 80 cells
+    for r in rows[2:]:  # ARS: the mean policy, and its TGs alone on the same set
+        for c in COLUMNS:
+            assert np.isfinite(float(r["fixed_eval/tg_" + c]))
+        assert r["fixed_eval/gain_over_tg"] == pytest.approx(r[MEAN] - r[TG_MEAN], abs=1e-12)
+    for r in rows[:2]:
+        assert r.get(TG_MEAN, "") == ""
+    # Not training episodes: the budget's accounting is untouched.
+    summary = json.loads((d / "summary.json").read_text())
+    assert summary["episodes"]["total"] == CFG.tg_episodes + CFG.policy_episodes
+    assert summary["fixed_eval"]["episodes_per_chunk"] == 80
+    assert summary["fixed_eval"]["chunks"] == 5
+    # Compiled once per run (shape-stable), not once per chunk.
+    assert pieces.fixed_eval.compiled() == {"open_loop": 1, "policy": 1}
+    assert (d / "ars_return.png").exists() and (d / "tg_return.png").exists()
+
+
+@pytest.mark.slow  # the tiny run: a minute or more with a cold compile cache
+def test_resumed_run_equals_uninterrupted_with_the_fixed_columns(tiny, pieces, tmp_path):
+    """Killed after the last MAP-Elites chunk: the resumed process draws the fixed set
+    again and computes the TGs-alone line afresh; every column, fixed_eval/ included,
+    equals the uninterrupted run's."""
+    d = tmp_path / "killed"
+    run_algorithm("eetg", CFG, str(d), progress=False, pieces=pieces, evaluate=False, stop_after=2)
+    resumed = run_algorithm(
+        "eetg", CFG, str(d), resume=True, progress=False, pieces=pieces, evaluate=False
+    )
+    a, b = _rows(tiny[0]), _rows(d)
+    drop = {"wall_seconds"}
+    assert [{k: v for k, v in r.items() if k not in drop} for r in a] == [
+        {k: v for k, v in r.items() if k not in drop} for r in b
+    ]
+    assert any(k.startswith("fixed_eval/tg_") for k in b[-1])
+    # The TGs alone in the ARS phase are the elites of the last MAP-Elites chunk on the
+    # same episodes: the set is one across phases and processes.
+    assert {r[TG_MEAN] for r in b[2:]} == {b[1][MEAN]}
+    leaves = jax.tree.leaves(tiny[1]["state"]), jax.tree.leaves(resumed["state"])
+    for x, y in zip(*leaves, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.mark.slow  # the tiny run: a minute or more with a cold compile cache
+def test_the_set_is_the_same_at_every_chunk(tiny, pieces):
+    """A chunk that leaves the state unchanged logs the same fixed evaluation every time
+    (a perturbed policy: rolled out every chunk, nothing cached); another seed's set
+    gives other numbers, so a set drawn per chunk would show."""
+    state = tiny[1]["state"]
+    policy = state.ars.replace(policy_params=state.ars.policy_params + 0.01)
+    phase = Phase("still", POLICY_OPTIMISATION, 3, lambda k, s: s, lambda k, s: (s, {}), 0)
+
+    def rows_of(seed):
+        wrapped = FixedEvalRun(pieces.fixed_eval, seed).wrap(
+            phase, lambda s: (fixed_eval.grid_elites(s), policy)
+        )
+        return [wrapped.chunk(jax.random.key(c), state)[1] for c in range(3)]
+
+    rows = rows_of(CFG.seed)
+    assert rows[0] == rows[1] == rows[2]
+    assert rows[0][MEAN] != rows[0][TG_MEAN]  # the perturbation changed the returns
+    assert rows_of(CFG.seed + 1)[0][MEAN] != rows[0][MEAN]
+    a, b = pieces.fixed_eval.draw(CFG.seed), pieces.fixed_eval.draw(CFG.seed)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(_plain(x), _plain(y))
+    cells = np.asarray(a[0])
+    np.testing.assert_array_equal(cells, np.arange(terrain.NUM_CELLS))  # one replication
+
+
+def _plain(x):
+    is_key = jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+    return np.asarray(jax.random.key_data(x) if is_key else x)
+
+
+def _assert_zero_residual_is_the_tgs_alone(row):
+    for c in COLUMNS:
+        assert row["fixed_eval/" + c] == row["fixed_eval/tg_" + c], c  # exactly
+    assert row["fixed_eval/gain_over_tg"] == 0.0
+
+
+@pytest.mark.slow  # the tiny run: a minute or more with a cold compile cache
+def test_a_zero_residual_is_exactly_its_tgs_alone(tiny, pieces):
+    state = tiny[1]["state"]
+    genotypes = fixed_eval.grid_elites(state)
+    zero = ars_start(jax.random.key(5), pieces.env, pieces.policy.net, CFG.ars)
+    out = pieces.policy.net.apply(zero.policy_params, jnp.ones(pieces.env.observation_size))
+    assert not np.any(np.asarray(out))  # the network's initial output: a zero residual
+    run = FixedEvalRun(pieces.fixed_eval, CFG.seed)
+    _assert_zero_residual_is_the_tgs_alone(run.row(genotypes, zero, baseline=True))
+    trained = run.row(genotypes, state.ars, baseline=True)  # the check can fail
+    assert trained["fixed_eval/gain_over_tg"] != 0.0
+    # One policy per cell (the Ind. baselines' packed network) as well.
+    per_cell = FixedEval.build(pieces.env, pieces.policy.net, 1, 80, independent=True)
+    states = ars_start(jax.random.key(6), pieces.env, pieces.policy.net, CFG.ars, independent=True)
+    row = FixedEvalRun(per_cell, CFG.seed).row(genotypes, states, baseline=True)
+    _assert_zero_residual_is_the_tgs_alone(row)
+    assert row[TG_MEAN] == trained[TG_MEAN]  # the same set, built twice
+
+
+def test_a_nan_episode_is_a_counted_failure():
+    returns = np.arange(160, dtype=float).reshape(80, 2) / 10
+    fell = np.zeros((80, 2))
+    returns[3, 1], fell[3, 1] = np.nan, 1.0  # a slope cell, as Deployment flags it
+    row = fixed_eval.summarise({"returns": returns, "fell": fell})
+    assert row["fixed_eval/nan_episodes"] == 1
+    scored = returns.copy()
+    scored[3, 1] = np.nanmin(returns[:20])  # the slope's lowest finite return
+    assert row[MEAN] == pytest.approx(scored.mean())
+    assert row["fixed_eval/mean_return_slope"] == pytest.approx(scored[:20].mean())
+    assert row["fixed_eval/fall_fraction"] == pytest.approx(1 / 160)
+
+
+@pytest.mark.parametrize("cls", [eetg.EETGConfig, pmtg.PMTGConfig, cmaes_pmtg.CMAESPMTGConfig])
+@pytest.mark.parametrize("bad", [-1, 1.5, True])
+def test_a_bad_fixed_eval_replications_is_a_clear_error(cls, bad):
+    with pytest.raises(ValueError, match=r"config key fixed_eval_replications=.* out of range; "):
+        cls(fixed_eval_replications=bad)
+
+
+def test_zero_turns_the_fixed_evaluation_off():
+    cfg = dataclasses.replace(CFG, fixed_eval_replications=0)
+    p = eetg.build(cfg)
+    assert p.fixed_eval is None
+    plain = [(p.map_elites.phase("map_elites", 1, lambda s: None), None)]
+    assert fixed_eval.wrap_phases(None, 0, plain)[0] is plain[0][0]
+    assert eetg.presets()["small"].fixed_eval_replications == 1  # the default
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+
+@pytest.mark.parametrize("run", ["eetg-cpu5s", "eetg-small-s0"])
+def test_runs_written_before_the_fixed_set_still_load_and_plot(run, tmp_path):
+    from eetg_jax import html_report, report
+
+    src = RESULTS / run
+    if not (src / "history.csv").exists():
+        pytest.skip(f"{src} is not committed here")
+    shutil.copy(src / "history.csv", tmp_path / "history.csv")
+    rows = read_history(tmp_path)
+    assert rows and not any(k.startswith("fixed_eval/") for r in rows for k in r)
+    names = list(dict.fromkeys(r["phase"] for r in rows))
+    phases = [
+        Phase(n, POLICY_OPTIMISATION if n.startswith("ars") else TG_OPTIMISATION, 1, None, None, 0)
+        for n in names
+    ]
+    report.write_run_plots(tmp_path, rows, None, phases)
+    assert (tmp_path / "ars_return.png").exists() and not (tmp_path / "tg_return.png").exists()
+    assert [p for p, _ in html_report.curves_svg(rows)] == names
+    assert "Population statistics only" in html_report._curves_note(rows)
+    assert fixed_eval.cost(rows) is None
