@@ -59,6 +59,7 @@ def test_run_directory_contract(full_run):
         "qd_score.png",
         "coverage.png",
         "ars_return.png",
+        "tg_return.png",
     ):
         assert (d / name).exists(), name
     header = (d / "history.csv").read_text().splitlines()[0].split(",")
@@ -69,6 +70,8 @@ def test_run_directory_contract(full_run):
         "qd/coverage",
         "qd/max_fitness",
         "ars/mean_return",
+        "fixed_eval/mean_return",
+        "fixed_eval/tg_mean_return",
     ):
         assert col in header
     summary = json.loads((d / "summary.json").read_text())
@@ -139,6 +142,7 @@ def test_resumed_run_equals_uninterrupted_run(full_run, pieces, tmp_path):
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert _history(d) == _history(full_run[0])
+    _assert_fixed_eval_compared(_history(d))
 
 
 def test_max_minutes_stops_at_chunk_boundaries_and_resumes_exactly(full_run, pieces, tmp_path):
@@ -160,6 +164,7 @@ def test_max_minutes_stops_at_chunk_boundaries_and_resumes_exactly(full_run, pie
     ):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert _history(d) == _history(full_run[0])
+    _assert_fixed_eval_compared(_history(d))
     with pytest.raises(ValueError, match="max-minutes must be > 0, got 0"):
         run_eetg(CFG, tmp_path / "never", progress=False, pieces=pieces, max_minutes=0)
     assert not (tmp_path / "never").exists()
@@ -177,6 +182,13 @@ def test_bad_run_dir_and_config_errors(tmp_path, full_run):
     other = dataclasses.replace(CFG, seed=4)
     with pytest.raises(ValueError, match="differs from .* in: seed"):
         run_eetg(other, full_run[0], resume=True, progress=False)
+
+
+def _assert_fixed_eval_compared(rows):
+    """The histories compared above hold the fixed evaluation of every chunk (and the
+    TGs alone in the ARS phase): a resumed run's curves equal the uninterrupted run's."""
+    assert all(r["fixed_eval/mean_return"] != "" for r in rows)
+    assert all(r["fixed_eval/tg_mean_return"] != "" for r in rows if r["phase"] == "ars")
 
 
 def _history(d):
