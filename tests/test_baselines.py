@@ -15,6 +15,7 @@ from eetg_jax.algorithms import base, pmtg, registry, tg_stages
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.es import ars, cma_es
 from eetg_jax.evaluation import Deployment
+from eetg_jax.run_io import read_history
 
 TINY_ARS = ars.ARSConfig(num_directions=2, top_directions=1)
 # (tg_episodes, policy_episodes) that the tiny configurations below divide exactly.
@@ -62,6 +63,11 @@ def test_baseline_spends_exactly_its_budget(name, tmp_path):
     on_disk = json.loads((tmp_path / name / "summary.json").read_text())
     assert on_disk["episodes"]["total"] == ep["total"]
     assert np.isfinite(summary["final"]["ars/mean_return"])
+    # Every chunk's controller on the fixed set, and in ARS the TGs alone beside it.
+    rows = read_history(tmp_path / name)
+    assert all(np.isfinite(r["fixed_eval/mean_return"]) for r in rows)
+    ars_rows = [r for r in rows if r["phase"].startswith("ars")]
+    assert ars_rows and all(np.isfinite(r["fixed_eval/tg_mean_return"]) for r in ars_rows)
 
 
 def test_registry_names_are_table1():
