@@ -171,6 +171,7 @@ cfg = eetg.EETGConfig(
     policy_episodes=2 * 4,
     me_chunk=2,
     ars_chunk=2,
+    fixed_eval_replications=0,  # the training alone is compared (curves: test_fixed_eval.py)
 )
 out = {"devices": jax.device_count()}
 for n in (1, 2):

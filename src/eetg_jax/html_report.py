@@ -216,7 +216,7 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
                 ax.set_title(f"{phase}: {title}")
                 ax.set_xlabel("episodes")
                 ax.grid(alpha=0.3)
-                if len(series) > 1:
+                if len(series) > 1 or any(n in fixed for n, _ in series):
                     ax.legend(fontsize=7)
             fig.tight_layout()
             buf = io.StringIO()
