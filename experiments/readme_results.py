@@ -13,6 +13,7 @@ provenance (how the run was made, what it lacks) and is quoted verbatim in docs/
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -167,6 +168,13 @@ def _long_run(run: Path) -> list[str]:
             f" ARS: {len(ars)} chunks, mean rollout return {col(ars[0], 'mean_return'):.2f} "
             f"(first chunk) -> {col(ars[-1], 'mean_return'):.2f}."
         )
+        fixed = "fixed_eval/mean_return"
+        if math.isfinite(col(ars[-1], fixed)):  # runs since the fixed evaluation set
+            out[-1] += (
+                f" The mean policy on the fixed evaluation set: {col(ars[0], fixed):.2f} -> "
+                f"{col(ars[-1], fixed):.2f} (its TGs alone "
+                f"{col(ars[-1], 'fixed_eval/tg_mean_return'):.2f})."
+            )
     # An evaluation of a checkpoint before the end, written beside the run (not as its
     # evaluation.json, which the finished run writes).
     for path in sorted(run.glob("interim_evaluation*.json")):

@@ -108,6 +108,9 @@ def main(argv):
                 "coverage": me.get("qd/coverage"),
                 "qd_score": me.get("qd/qd_score"),
                 "final_ars_mean_return": s["final"].get("ars/mean_return"),
+                # the mean policy and its TGs alone on the fixed evaluation set
+                "final_fixed_eval_mean_return": s["final"].get("fixed_eval/mean_return"),
+                "final_fixed_eval_tg_mean_return": s["final"].get("fixed_eval/tg_mean_return"),
                 **s.get("evaluation", {}),
             },
             indent=2,
