@@ -180,7 +180,7 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from eetg_jax.algorithms.fixed_eval import fixed_label
+    from eetg_jax.algorithms.fixed_eval import controller_label, fixed_label
 
     phases = list(dict.fromkeys(str(r["phase"]) for r in rows))
     label = fixed_label(rows)
@@ -196,7 +196,7 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
         panels = [(t, [(c, col(c)) for c in cs if np.isfinite(col(c)).any()]) for t, cs in PANELS]
         policy = np.isfinite(col("fixed_eval/tg_mean_return")).any()
         fixed = {
-            "fixed_eval/mean_return": f"{'mean policy' if policy else 'TGs'}, {label}",
+            "fixed_eval/mean_return": f"{controller_label(phase, policy)}, {label}",
             "fixed_eval/tg_mean_return": f"TGs alone, {label}",
         }
         panels = [(t, series) for t, series in panels if series]

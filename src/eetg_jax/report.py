@@ -46,9 +46,8 @@ def write_run_plots(path: Path, rows: list[dict], state: Any, phases) -> None:
     pol = [r for r in rows if r["phase"] in policy_phases and r.get("ars/mean_return", "") != ""]
     if pol:
         _learning_plot(rows, pol, "ARS return", path / "ars_return.png")
-    tgs = [
-        r for r in rows if r["phase"] not in policy_phases and np.isfinite(_value(r, fixed_eval.MEAN))
-    ]
+    tgs = [r for r in rows if r["phase"] not in policy_phases]
+    tgs = [r for r in tgs if np.isfinite(_value(r, fixed_eval.MEAN))]
     if tgs:
         _learning_plot(rows, tgs, "TG return", path / "tg_return.png")
 
@@ -73,7 +72,7 @@ def _learning_plot(rows: list[dict], sel: list[dict], ylabel: str, path: Path) -
     runs written before the fixed set draw the population statistics alone."""
     label = fixed_eval.fixed_label(rows)
     policy = any(np.isfinite(_value(r, fixed_eval.TG_MEAN)) for r in sel)
-    main = f"{'mean policy' if policy else 'TGs'}, {label}"
+    main = f"{fixed_eval.controller_label(str(sel[0]['phase']), policy)}, {label}"
     fixed = {main: [_value(r, fixed_eval.MEAN) for r in sel]} if label else {}
     baseline = {f"TGs alone, {label}": [_value(r, fixed_eval.TG_MEAN) for r in sel]}
     beside = {

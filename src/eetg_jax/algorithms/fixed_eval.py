@@ -238,6 +238,13 @@ def cost_note(c: dict | None) -> str:
     )
 
 
+def controller_label(phase: str, policy: bool) -> str:
+    """What a phase's fixed-set line measures, e.g. "mean policy"."""
+    if policy:
+        return "mean policy"
+    return "CMA-ES mean TG" if phase == "cma_es" else "elite TGs"
+
+
 def fixed_label(rows: list[dict]) -> str:
     """The fixed-set curve's label suffix, e.g. "fixed 80 cells"."""
     c = cost(rows)
