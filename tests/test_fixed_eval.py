@@ -172,6 +172,25 @@ def test_a_nan_episode_is_a_counted_failure():
     assert row["fixed_eval/fall_fraction"] == pytest.approx(1 / 160)
 
 
+def test_a_nan_simulation_in_the_fixed_set_is_logged_as_one():
+    """Cell 3's TG diverges: the row counts one NaN episode (and a fall), the means stay
+    numbers (the failure scored its type's lowest return), under the policy too."""
+    from eetg_jax import tg
+    from eetg_jax.envs.a1.env import A1Env
+
+    env = A1Env(EnvConfig(episode_seconds=0.25, backend="c", c_threads=1))
+    net = base.PolicySpec().network(env)
+    genotypes = np.tile(tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot"), (80, 1))
+    genotypes[3, 0] = np.nan
+    run = FixedEvalRun(FixedEval.build(env, net, 1, 80), seed=0)
+    zero = ars_start(jax.random.key(0), env, net, CFG.ars)
+    row = run.row(genotypes, zero, baseline=True)
+    for p in ("fixed_eval/", "fixed_eval/tg_"):
+        assert row[p + "nan_episodes"] == 1
+        assert row[p + "fall_fraction"] >= 1 / 80
+        assert all(np.isfinite(row[p + c]) for c in COLUMNS)
+
+
 @pytest.mark.parametrize("cls", [eetg.EETGConfig, pmtg.PMTGConfig, cmaes_pmtg.CMAESPMTGConfig])
 @pytest.mark.parametrize("bad", [-1, 1.5, True])
 def test_a_bad_fixed_eval_replications_is_a_clear_error(cls, bad):
