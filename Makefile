@@ -45,7 +45,7 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest tests $(XDIST) -m "not slow and not multidevice" $(ARGS)
 
 # The run goes to EETG_RUN (default: eetg's own, runs/eetg-<config>-s<seed>, so ARGS="--seed 1"
-# starts another). Typed again, it reuses the finished run of the same options (adapt and report
+# starts another; with --budget-scale S, runs/eetg-<config>-xS-s<seed>). Typed again, it reuses the finished run of the same options (adapt and report
 # still run, from their caches) or resumes a killed one (eetg --reuse). Then `adapt` (transfer
 # map + trial and error, issue 15; ADAPT_ARGS) and `report` (REPORT_ARGS). Without the GL
 # library of the renderer (which .ci/system-packages installs when it can), report.html has no
@@ -71,9 +71,14 @@ eetg: $(STAMP)
 	$(EETG) report "$$run" $(REPORT_ARGS); \
 	$(BIN)/python -c "from eetg_jax.cli.eetg import print_figures; print_figures('$$run')"
 
+# Each algorithm into runs/<algo>-<config>-x<scale>-s<seed> (small: x0.0002), beside make eetg's
+# runs/eetg-small-s0 (its preset's budgets, another run); a finished run of the same
+# configuration is reused, another configuration in the directory is an error naming the keys.
 baselines: $(STAMP)
 	$(BIN)/python -m eetg_jax baselines $(ARGS)
 
+# Table I of the runs under runs/ at one budget scale (the scale of the most algorithms: after
+# make eetg and make baselines, x0.0002; the runs left out are named).
 table: $(STAMP)
 	$(BIN)/python -m eetg_jax table $(ARGS)
 

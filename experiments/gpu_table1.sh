@@ -15,7 +15,8 @@ ME_BATCH=${ME_BATCH:-}  # empty: the preset's (a budget that holds no generation
 ALGOS=${ALGOS:-eetg pmtg_enc pmtg_ind cmaes_pmtg_enc cmaes_pmtg_ind eetg_itr eetg_itr_policy}
 TAG=${TAG:-table1_x${SCALE}_s${SEED}}
 MINUTES=${MINUTES:-8}
-# One root for every seed of a scale (run directories are <algo>-paper-s<seed>), so that
+# One root for every seed of a scale (run directories are <algo>-paper-x<scale>-s<seed>; runs
+# written as <algo>-paper-s<seed> before the name held the scale continue there), so that
 # `table --runs-root results/table1_x<scale>` decides the claims over the seeds.
 ROOT=${ROOT:-results/table1_x${SCALE}}
 mkdir -p "$ROOT" "${OUT:-.}/logs"

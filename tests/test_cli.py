@@ -166,5 +166,149 @@ def test_make_eetg_typed_again_reuses_resumes_or_names_what_differs(capsys, tmp_
     assert (
         code == 2 and err.startswith("error: --reuse with a configuration") and err.count("\n") == 1
     )
-    for argv, want in (([], "runs/eetg-small-s0"), (["--seed", "1"], "runs/eetg-small-s1")):
+    for argv, want in (
+        ([], "runs/eetg-small-s0"),
+        (["--seed", "1"], "runs/eetg-small-s1"),
+        (["--budget-scale", "0.0002"], "runs/eetg-small-x0.0002-s0"),  # baselines' name
+    ):
         assert _run(capsys, ["eetg", "--print-run-dir", *argv])[1] == want + "\n"
+
+
+def _finished_run(root, dirname, name, seed=0, scale=None, overrides=()):
+    """A finished run directory as eetg / baselines leave it (config, summary, evaluation),
+    nothing trained."""
+    from eetg_jax import driver
+    from eetg_jax.config import to_dict
+
+    run = root / dirname
+    run.mkdir(parents=True)
+    cfg = driver.resolve_config(name, "small", seed, scale, tuple(overrides))
+    (run / "config.json").write_text(json.dumps({"algorithm": name, **to_dict(cfg)}))
+    (run / "summary.json").write_text(json.dumps({"algorithm": name, "episodes": {}}))
+    np.savez(run / "evaluation.npz", returns=np.ones((80, 2)))
+    return run
+
+
+def test_baselines_names_runs_by_budget_and_reuses_only_the_same_configuration(tmp_path):
+    """`baselines` at Table I x scale writes <algo>-<preset>-x<scale>-s<seed>; a run under
+    the name without the scale (written before it held one) is taken only when it holds
+    this very configuration; make eetg's preset run under that name is another run."""
+    from eetg_jax import driver
+    from eetg_jax.cli.baselines import run_dir_for
+
+    assert driver.run_name("pmtg_enc", "paper", 3) == "pmtg_enc-paper-s3"
+    assert driver.run_name("pmtg_enc", "small", 0, 2e-4) == "pmtg_enc-small-x0.0002-s0"
+    cfg = driver.resolve_config("eetg", "small", 0, 2e-4)
+    preset = _finished_run(tmp_path, "eetg-small-s0", "eetg")  # make eetg's
+    assert driver.existing_run(preset, "eetg", driver.resolve_config("eetg", "small")) == (
+        "finished"
+    )
+    with pytest.raises(ValueError, match="differs from .* in: policy_episodes, tg_episodes"):
+        driver.existing_run(preset, "eetg", cfg)
+    assert run_dir_for(tmp_path, "eetg", "small", 0, 2e-4, cfg) == tmp_path / (
+        "eetg-small-x0.0002-s0"
+    )
+    older = _finished_run(tmp_path, "pmtg_enc-small-s0", "pmtg_enc", scale=2e-4)
+    pm = driver.resolve_config("pmtg_enc", "small", 0, 2e-4)
+    assert run_dir_for(tmp_path, "pmtg_enc", "small", 0, 2e-4, pm) == older  # reused
+    code = cli.main(["baselines", "--algos", "pmtg_enc", "--runs-root", str(tmp_path)])
+    assert code == 0  # nothing trained: the finished run of this configuration
+    assert not (tmp_path / "pmtg_enc-small-x0.0002-s0").exists()
+
+
+def test_table_takes_the_budget_scale_of_most_algorithms(tmp_path):
+    """make eetg's run (its preset's budgets) beside make baselines' (Table I x 0.0002):
+    the table is made of the scale most algorithms share and names the run left out; two
+    scales of equal standing are an error naming every run."""
+    from eetg_jax import driver
+
+    _finished_run(tmp_path, "eetg-small-s0", "eetg")
+    for name in ("eetg", "pmtg_enc"):
+        _finished_run(tmp_path, f"{name}-small-x0.0002-s0", name, scale=2e-4)
+    runs, note = driver.select_runs(tmp_path)
+    assert [r.name for r in runs] == ["eetg-small-x0.0002-s0", "pmtg_enc-small-x0.0002-s0"]
+    assert "at Table I x 0.0002; left out at other budget scales: eetg-small-s0 (x0.000418)" in (
+        note
+    )
+    assert set(driver.collect(tmp_path)) == {"eetg", "pmtg_enc"}
+    # PMTG at EETG's preset scale (x 0.000418): two algorithms at either scale
+    _finished_run(tmp_path, "pmtg_enc-small-s1", "pmtg_enc", 1, overrides=("policy_episodes=2208",))
+    with pytest.raises(ValueError, match=r"differ in budget scale .*eetg-small-s0: x0.000418"):
+        driver.select_runs(tmp_path)
+
+
+# `make eetg`, `make baselines`, `make table` with their ARGS, on 0.25 s episodes: make eetg's
+# preset (tiny budgets by --set), then Table I x 0.0002 (make baselines' scale, two algorithms).
+_QUICK = ("env.episode_seconds=0.25", "ars_chunk=8", "eval_replications=1", "eval_batch=80")
+_EETG_PRESET = ("tg_episodes=72", "policy_episodes=256")  # 40 random cells + 1 generation
+
+
+def _sets(*sets):
+    return [a for s in sets for a in ("--set", s)]
+
+
+def _share_pieces(monkeypatch):
+    """Each command builds its algorithm's jitted stages afresh (a process of its own under
+    make). Here one process runs them all: runs of one algorithm that differ only in
+    budgets and seed, which the stages do not depend on (they take the chunk sizes), share
+    one build, and so its compiled functions (MuJoCo C programs hold host callbacks, which
+    JAX's persistent cache does not keep)."""
+    from eetg_jax.algorithms import registry
+
+    built = {}
+    for name, algo in registry.ALGORITHMS.items():
+
+        def build(cfg, _build=algo.build, _name=name):
+            plans = [getattr(cfg, f)()[1] for f in ("me_plan", "ars_plan") if hasattr(cfg, f)]
+            unbudgeted = dataclasses.replace(cfg, tg_episodes=0, policy_episodes=0, seed=0)
+            key = (_name, unbudgeted, *plans)
+            if key not in built:
+                built[key] = _build(cfg)
+            return built[key]
+
+        monkeypatch.setitem(registry.ALGORITHMS, name, dataclasses.replace(algo, build=build))
+
+
+@pytest.mark.slow
+def test_the_readme_flow_eetg_then_baselines_then_table(capsys, tmp_path, monkeypatch):
+    """The README's order on a fresh clone: `make eetg` trains EETG at its preset's budgets
+    into runs/eetg-small-s0; `make baselines` trains EETG again at Table I x 0.0002 into its
+    own directory (the preset's run is another configuration, not a finished run of this
+    one) beside the baselines; `make table` makes Table I of the runs at x 0.0002 and names
+    the one it leaves out. Typed again, each reuses its finished runs; another
+    configuration in a run's directory is a one-line error naming the keys that differ."""
+    from eetg_jax.algorithms import base
+
+    monkeypatch.chdir(tmp_path)  # the Makefile's relative runs/ and results/
+    _share_pieces(monkeypatch)
+    eetg_args = _sets(*_QUICK, *_EETG_PRESET)
+    code, run, _ = _run(capsys, ["eetg", "--print-run-dir", *eetg_args])
+    assert code == 0 and run == "runs/eetg-small-s0\n"
+    code, out, err = _run(
+        capsys, ["eetg", "--run-dir", run.strip(), "--reuse", "--no-evaluate", *eetg_args]
+    )
+    assert code == 0 and (tmp_path / run.strip() / "summary.json").is_file(), err
+    baselines = ["baselines", "--algos", "eetg,pmtg_enc", "--no-evaluate", *_sets(*_QUICK)]
+    code, out, err = _run(capsys, baselines)
+    assert code == 0, err
+    assert "eetg (small, TG 77 + policy 922 episodes) -> runs/eetg-small-x0.0002-s0" in out
+    assert "-> runs/pmtg_enc-small-x0.0002-s0" in out and "reused" not in out
+    code, out, err = _run(capsys, ["table"])
+    assert code == 0, err
+    preset_scale = (72 + 256) / sum(base.PAPER_BUDGETS["eetg"])
+    assert (
+        "Table I of the 2 runs (2 algorithms) under runs at Table I x 0.0002; left out at "
+        f"other budget scales: eetg-small-s0 (x{preset_scale:.3g})" in out
+    )
+    table = (tmp_path / "results" / "table1.md").read_text()
+    assert "EETG" in table and "PMTG" in table
+    assert (tmp_path / "runs" / "eetg-small-x0.0002-s0" / "evaluation.npz").is_file()
+    assert not (tmp_path / run.strip() / "evaluation.npz").exists()  # left out: not evaluated
+    # Typed again: nothing is trained.
+    code, out, _ = _run(capsys, baselines)
+    assert code == 0 and out.count("the finished run of this configuration in runs/") == 2
+    code, out, _ = _run(capsys, ["eetg", "--run-dir", run.strip(), "--reuse", *eetg_args])
+    assert code == 0 and "reused (nothing to train)" in out
+    code, _, err = _run(capsys, [*baselines, "--set", "ars.step_size=0.01"])
+    assert code == 2 and err.count("\n") == 1, err
+    assert "--algos eetg with a configuration that differs from" in err and "in: ars;" in err

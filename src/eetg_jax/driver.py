@@ -57,6 +57,29 @@ def resolve_config(
     return cfg
 
 
+def run_name(name: str, preset: str, seed: int, budget_scale: float | None = None) -> str:
+    """The directory name of a run: ``<algo>-<preset>-s<seed>`` at the preset's own
+    budgets, ``<algo>-<preset>-x<scale>-s<seed>`` at Table I x scale (``--budget-scale``),
+    so that runs of one algorithm and seed at two budgets (``make eetg``'s preset and
+    ``make baselines``' x 0.0002) live side by side. Other ``--set`` overrides are not in
+    the name: ``existing_run`` refuses a directory holding another configuration."""
+    scale = "" if budget_scale is None else f"-x{budget_scale:g}"
+    return f"{name}-{preset}{scale}-s{seed}"
+
+
+def existing_run(run_dir: str | Path, name: str, cfg, option: str = "--reuse") -> str:
+    """What a run directory holds for ``name`` with ``cfg``: "new" (absent or without a
+    config.json: train it; check_run_dir refuses a non-empty directory that is no run),
+    "finished" (this configuration's finished run: nothing to train) or "resume" (this
+    configuration's killed run). A run of another configuration is a ValueError naming
+    the keys that differ (check_same_config)."""
+    p = Path(run_dir)
+    if not (p.is_dir() and (p / "config.json").is_file()):
+        return "new"
+    check_same_config(p, name, json.loads(json.dumps(cfgmod.to_dict(cfg))), option=option)
+    return "finished" if (p / "summary.json").is_file() else "resume"
+
+
 def planned_episodes(phases: list[Phase]) -> dict[str, int]:
     """Episodes the phases will spend, by kind."""
     out: dict[str, int] = dict.fromkeys(PHASE_KINDS, 0)
@@ -344,7 +367,7 @@ def run_budget_scale(name: str, cfg) -> float:
     return (cfg.tg_episodes + cfg.policy_episodes) / sum(base.PAPER_BUDGETS[name])
 
 
-def _refuse_mixed(runs_root, lengths: dict, scales: dict, seeds: dict) -> None:
+def _refuse_mixed(runs_root, lengths: dict, seeds: dict) -> None:
     """One-line errors for runs that cannot share one Table I, naming the runs."""
     if len(set(lengths.values())) > 1:
         # Returns grow with the episode and differ by reward: a table mixing them ranks
@@ -358,14 +381,6 @@ def _refuse_mixed(runs_root, lengths: dict, scales: dict, seeds: dict) -> None:
             "Table I compares equal episodes: train them alike (--set env.episode_seconds=...) "
             "or put them under different --runs-root"
         )
-    ref = next(iter(scales.values()), None)
-    if ref is not None and any(abs(v / ref - 1) > BUDGET_SCALE_RTOL for v in scales.values()):
-        # Table I's ratios between algorithms hold only at one scale of all budgets.
-        runs = ", ".join(f"{r}: x{v:.3g}" for r, v in scales.items())
-        raise ValueError(
-            f"runs under {runs_root} differ in budget scale (episodes over Table I's: {runs}); "
-            "train them with one --budget-scale or put them under different --runs-root"
-        )
     for (name, seed), runs in seeds.items():
         if len(runs) > 1:
             raise ValueError(
@@ -377,36 +392,84 @@ def _refuse_mixed(runs_root, lengths: dict, scales: dict, seeds: dict) -> None:
 BUDGET_SCALE_RTOL = 0.02  # configured budgets round to whole ME batches / ARS iterations
 
 
+def select_runs(runs_root) -> tuple[list[Path], str | None]:
+    """The finished runs under ``runs_root`` that make one Table I, and a sentence naming
+    the runs left out (None when none is).
+
+    Table I's ratios between algorithms hold at one scale of all budgets. When the runs
+    span several (``make eetg``'s preset beside ``make baselines``' x 0.0002), the scale
+    whose runs cover the most algorithms (then: the most runs) makes the table and the
+    others are left out; a tie is a ValueError naming every run and its scale. Among the
+    runs taken, different episode lengths or rewards, or two runs of one algorithm and
+    seed, are refused (ValueError naming them). Reads config.json files only: nothing is
+    evaluated before every check has passed."""
+    groups: list[list[dict]] = []  # runs within BUDGET_SCALE_RTOL of each group's first
+    for run in sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists()):
+        name = read_summary(run).get("algorithm")
+        if name not in ALGORITHMS:
+            continue
+        _, cfg = load_run_config(run)
+        r = {"run": run, "name": name, "cfg": cfg, "scale": run_budget_scale(name, cfg)}
+        for g in groups:
+            if abs(r["scale"] - g[0]["scale"]) <= BUDGET_SCALE_RTOL * g[0]["scale"]:
+                g.append(r)
+                break
+        else:
+            groups.append([r])
+
+    def size(g):  # (algorithms, runs)
+        return len({r["name"] for r in g}), len(g)
+
+    groups.sort(key=size, reverse=True)
+    if len(groups) > 1 and size(groups[0]) == size(groups[1]):
+        runs = ", ".join(f"{r['run'].name}: x{r['scale']:.3g}" for g in groups for r in g)
+        raise ValueError(
+            f"runs under {runs_root} differ in budget scale (episodes over Table I's: {runs}); "
+            "train them with one --budget-scale or put them under different --runs-root"
+        )
+    chosen = groups[0] if groups else []
+    lengths: dict[str, tuple] = {}  # run -> (episode seconds, reward config as JSON)
+    seeds: dict[tuple, list[str]] = {}
+    for r in chosen:
+        env_cfg = json.loads((r["run"] / "config.json").read_text()).get("env", {})
+        reward = json.dumps(env_cfg.get("reward", {}), sort_keys=True)
+        lengths[r["run"].name] = (env_cfg.get("episode_seconds"), reward)
+        seeds.setdefault((r["name"], r["cfg"].seed), []).append(r["run"].name)
+    _refuse_mixed(runs_root, lengths, seeds)
+    left = [r for g in groups[1:] for r in g]
+    note = None
+    if left:
+        algos, runs = size(chosen)
+        note = (
+            f"Table I of the {runs} runs ({algos} algorithms) under {runs_root} at "
+            f"Table I x {chosen[0]['scale']:.3g}; left out at other budget scales: "
+            + ", ".join(f"{r['run'].name} (x{r['scale']:.3g})" for r in left)
+            + " (a table of theirs: put them under another --runs-root)"
+        )
+    return [r["run"] for r in chosen], note
+
+
 def collect(
     runs_root: Path,
     replications: int | None = None,
     num_devices: int | None = None,
     status: Callable[..., None] | None = None,
+    runs: list[Path] | None = None,
 ) -> dict[str, dict]:
     """Per algorithm: returns [80, R x seeds], ``seed_returns`` [seeds, 80, R] (seeds
     keyed by cfg.seed, in order), ``seed_ids``, the episodes of its first run and
     ``max_episode_return``; finished runs without an evaluation are evaluated first.
-    Runs of different episode length, reward or budget scale, or two runs of one
-    algorithm and seed, are refused. ``status(text, done, total)`` hears of each run."""
+    The runs are ``runs`` (default: ``select_runs(runs_root)``, which refuses runs of
+    different episode length or reward, or two of one algorithm and seed, and takes one
+    budget scale). ``status(text, done, total)`` hears of each run."""
     status = status or (lambda *a, **k: None)
     out: dict[str, dict] = {}
-    lengths: dict[str, tuple] = {}  # run -> (episode seconds, reward config as JSON)
-    scales: dict[str, float] = {}
-    seeds: dict[tuple, list[str]] = {}
-    runs = sorted(p for p in Path(runs_root).glob("*") if (p / "summary.json").exists())
+    runs = select_runs(runs_root)[0] if runs is None else runs
     for i, run in enumerate(runs):
         status(f"{run.name}", i, len(runs))
         summary = read_summary(run)
-        name = summary.get("algorithm")
-        if name not in ALGORITHMS:
-            continue
-        env_cfg = json.loads((run / "config.json").read_text()).get("env", {})
-        reward = json.dumps(env_cfg.get("reward", {}), sort_keys=True)
-        lengths[run.name] = (env_cfg.get("episode_seconds"), reward)
+        name = summary["algorithm"]
         _, cfg = load_run_config(run)
-        scales[run.name] = run_budget_scale(name, cfg)
-        seeds.setdefault((name, cfg.seed), []).append(run.name)
-        _refuse_mixed(runs_root, lengths, scales, seeds)  # before any evaluation is spent
         if not (run / "evaluation.npz").exists():
             evaluate_run(
                 run,

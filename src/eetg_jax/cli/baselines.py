@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from eetg_jax.algorithms.registry import ALGORITHMS
-from eetg_jax.cli.common import Parser, add_training_args
+from eetg_jax.cli.common import Parser, add_training_args, check_run_dir
 
 
 def main(argv):
@@ -17,7 +17,9 @@ def main(argv):
         prog="eetg_jax baselines",
         description=(
             "Train the algorithms of Table I "
-            "(each into <runs-root>/<algo>-<config>-s<seed>/), resumable. "
+            "(each into <runs-root>/<algo>-<config>-x<scale>-s<seed>/, "
+            "<algo>-<config>-s<seed>/ at the preset's budgets), resumable; "
+            "a finished run of the same configuration is reused, another is an error. "
             f"Small default: --budget-scale {small} (5 s episodes, as every preset; "
             "PMTG/CMAES-PMTG Ind. use "
             "per-cell ARS with N=4, b=2 and CMA-ES (Ind.) 3 candidates per cell)."
@@ -47,13 +49,26 @@ def main(argv):
     configs = {
         n: driver.resolve_config(n, args.config, args.seed, scale, tuple(args.set)) for n in names
     }
-    for name in names:  # every config checked before the first run starts
+    plan = {}  # every run directory checked before the first run starts
+    for name in names:
         cfg = configs[name]
-        run_dir = Path(args.runs_root) / f"{name}-{args.config}-s{args.seed}"
-        if (run_dir / "summary.json").exists():
-            print(f"{name}: finished run in {run_dir}, skipped")
+        run_dir = run_dir_for(Path(args.runs_root), name, args.config, args.seed, scale, cfg)
+        try:
+            found = driver.existing_run(run_dir, name, cfg, option=f"--algos {name}")
+        except ValueError as e:
+            raise ValueError(
+                f"{e}; train it with another --seed or --runs-root, or remove {run_dir}"
+            ) from None
+        if found != "finished":
+            check_run_dir(str(run_dir), args.resume and found == "resume", "run directory")
+        plan[name] = run_dir, found
+    for name in names:
+        cfg = configs[name]
+        run_dir, found = plan[name]
+        if found == "finished":
+            print(f"{name}: the finished run of this configuration in {run_dir}, reused")
             continue
-        resume = args.resume and (run_dir / "checkpoints").exists()
+        resume = found == "resume"  # check_run_dir refused it without --resume
         print(
             f"{name} ({args.config}, TG {cfg.tg_episodes} + policy {cfg.policy_episodes} "
             f"episodes) -> {run_dir}"
@@ -84,3 +99,20 @@ def main(argv):
                 indent=2,
             )
         )
+
+
+def run_dir_for(runs_root: Path, name: str, preset: str, seed: int, scale, cfg) -> Path:
+    """``runs_root/driver.run_name(...)``; a run written before the name held the scale
+    (``<algo>-<preset>-s<seed>``, e.g. results/table1_small_cpu) is used instead when it
+    holds this very configuration, so that it is reused or resumed, not trained again."""
+    from eetg_jax import driver
+
+    run_dir = runs_root / driver.run_name(name, preset, seed, scale)
+    older = runs_root / driver.run_name(name, preset, seed)
+    if run_dir.exists() or older == run_dir:
+        return run_dir
+    try:
+        same = driver.existing_run(older, name, cfg) != "new"
+    except ValueError:  # another configuration (e.g. make eetg's preset): not this run
+        same = False
+    return older if same else run_dir

@@ -3,34 +3,31 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from eetg_jax.cli.common import Parser, add_training_args, check_run_dir
 
 
-def default_run_dir(config: str, seed: int) -> str:
-    return f"runs/eetg-{config}-s{seed}"
+def default_run_dir(config: str, seed: int, budget_scale: float | None = None) -> str:
+    """runs/eetg-<config>-s<seed>, or runs/eetg-<config>-x<scale>-s<seed> with --budget-scale
+    (the directory `baselines` gives EETG at that scale: driver.run_name)."""
+    from eetg_jax.driver import run_name
+
+    return f"runs/{run_name('eetg', config, seed, budget_scale)}"
 
 
 def reuse(run_dir: str, cfg) -> str:
     """What ``--reuse`` does with ``run_dir``: "new" (empty or absent: train), "finished"
     (this configuration's finished run: nothing to train), "resume" (this configuration's
     killed run). A run of another configuration is a ValueError naming what differs."""
-    from eetg_jax import config as cfgmod
     from eetg_jax import driver
 
-    p = Path(run_dir)
-    if not (p.is_dir() and (p / "config.json").is_file()):
-        return "new"  # check_run_dir refuses a non-empty directory that is no run
-    cfg_dict = json.loads(json.dumps(cfgmod.to_dict(cfg)))
     try:
-        driver.check_same_config(p, "eetg", cfg_dict, option="--reuse")
+        return driver.existing_run(run_dir, "eetg", cfg, option="--reuse")
     except ValueError as e:
         raise ValueError(
             f"{e}; start another run with another --seed or --run-dir "
             '(make eetg ARGS="--seed 1" or EETG_RUN=runs/NAME)'
         ) from None
-    return "finished" if (p / "summary.json").is_file() else "resume"
 
 
 def main(argv):
@@ -41,7 +38,10 @@ def main(argv):
         p, "set the budgets to Table I x this factor (ratios between algorithms stay the paper's)"
     )
     p.add_argument(
-        "--run-dir", default=None, help="output directory (default runs/eetg-<config>-s<seed>)"
+        "--run-dir",
+        default=None,
+        help="output directory (default runs/eetg-<config>-s<seed>; "
+        "runs/eetg-<config>-x<scale>-s<seed> with --budget-scale)",
     )
     p.add_argument(
         "--reuse",
@@ -55,7 +55,7 @@ def main(argv):
         help="print the run directory these options name and exit (make eetg uses it)",
     )
     args = p.parse_args(argv)
-    run_dir = args.run_dir or default_run_dir(args.config, args.seed)
+    run_dir = args.run_dir or default_run_dir(args.config, args.seed, args.budget_scale)
     if args.print_run_dir:
         print(run_dir)
         return

@@ -18,8 +18,9 @@ def main(argv):
             "results/fig3.png, results/fig4.png, results/fig_profiles.png (fraction of "
             "episodes above a return, per algorithm and type, with bootstrap bands) and "
             "results/fig_walk.png (distance walked and fall rate per cell under evaluation, "
-            "per algorithm). Runs of different episode length, reward or budget scale, and "
-            "two runs of one algorithm and seed, are refused."
+            "per algorithm). Runs of different episode length or reward, and "
+            "two runs of one algorithm and seed, are refused; of runs at several budget "
+            "scales, the scale of the most algorithms makes the table (the others are named)."
         ),
     )
     p.add_argument("--runs-root", default="runs")
@@ -39,9 +40,16 @@ def main(argv):
     from eetg_jax.algorithms.registry import ABLATION, MAIN
     from eetg_jax.utils import Stages
 
+    runs, note = driver.select_runs(Path(args.runs_root))  # every check before any evaluation
+    if note:
+        print(note)
     with Stages("table") as stages:
         results = driver.collect(
-            Path(args.runs_root), args.replications, args.num_devices, status=stages.stage
+            Path(args.runs_root),
+            args.replications,
+            args.num_devices,
+            status=stages.stage,
+            runs=runs,
         )
     if not results:
         raise ValueError(f"no finished runs (summary.json) under {args.runs_root}")
@@ -55,9 +63,7 @@ def main(argv):
         from eetg_jax.algorithms.registry import ALGORITHMS
 
         reeval = {}
-        for run in sorted(
-            q for q in Path(args.runs_root).glob("*") if (q / "summary.json").exists()
-        ):
+        for run in runs:
             name = json.loads((run / "summary.json").read_text()).get("algorithm")
             if name in ALGORITHMS and name not in reeval:
                 reeval[name] = sim_to_sim.reevaluate(run, args.backend, args.set, args.replications)
