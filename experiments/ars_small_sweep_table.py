@@ -1,6 +1,6 @@
-"""The session-10 ARS sweep on the small preset's three repertoires as a markdown table
-(docs/choices.md, "ARS settings at the small budget, corrected contact"): per variant and
-seed, the per-type medians of the policy / the elite TGs alone, the beam fall rates, and
+"""The ARS sweep of 2026-12-17 (commit 98a71fe) on the small preset's three repertoires as a
+markdown table (docs/choices.md, "ARS settings at the small budget, corrected contact"): per
+variant and seed, the per-type medians of the policy / the elite TGs alone, the beam fall rates, and
 how many types the policy is above the TGs alone; then, per variant, in how many seeds it
 is above on every type.
 

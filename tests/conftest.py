@@ -5,8 +5,9 @@ import shutil
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # The suite compiles far more than it runs (small batches, short horizons): LLVM at -O0
-# without its expensive passes compiles MJX about a third faster on this CPU (session 9,
-# docs/benchmarks.md); numbers are compared with tolerances that float32 rounding meets.
+# without its expensive passes compiles MJX about a third faster on this CPU (2026-12-17,
+# commit 26fc53d; docs/benchmarks.md); numbers are compared with tolerances that float32
+# rounding meets.
 os.environ["XLA_FLAGS"] = " ".join(
     dict.fromkeys(  # added once: subprocess tests extend this environment
         [
@@ -33,8 +34,8 @@ enable_compile_cache()
 
 # `make test` hands whole files to 2 workers (--dist loadfile --no-loadscope-reorder), in
 # collection order: the heaviest first, so that both workers end together (longest job
-# first). Cold-cache seconds per file on the 2-core machine (session 7, `--durations=0`);
-# files not listed keep their order after these.
+# first). Cold-cache seconds per file on the 2-core machine (2026-12-15, commit c5cb102,
+# `--durations=0`); files not listed keep their order after these.
 _COLD_SECONDS = {
     "test_sharding.py": 452,
     "test_adapt.py": 373,

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Session 8's device command (issue 21 landed in this tree: column contact + ramp): the
+# The device command of 2026-12-17 (commit 97ddf9d: issue 21's column contact + ramp): the
 # throughput of the corrected contact, the fall-through check on 65,536 robots at 1 and 2
 # solver iterations, and the contact-fidelity numbers that are slow on a 2-core CPU (the
 # 80-cell MJX-vs-C medians at the paper's 20 replications; the MJX paired worlds).
-#   END=$(( $(date +%s) + 540 )) bash experiments/gpu_session8.sh     # writes $OUT/*
+#   END=$(( $(date +%s) + 540 )) bash experiments/gpu_contact_bench_fidelity.sh     # writes $OUT/*
 set -u
 O=${OUT:-.}
 END=${END:-0}
