@@ -187,14 +187,21 @@ def test_observation_hook_records_every_step_and_changes_nothing(backend):
     seen = R.make_rollout(env, observe=lambda s: {"qpos": s.data.qpos, "done": s.done})(
         genotypes, tasks, keys, cells
     )
+    # The rollout with the hook is another jitted program (more outputs), which XLA may fuse
+    # and round otherwise: floats to a few ulps (contact grows them: 1.6e-6 relative after
+    # 15 steps, test_sharding.py), counts and flags exactly.
     for a, b in zip(
         jax.tree.leaves(plain), jax.tree.leaves(seen._replace(observed=None)), strict=True
     ):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        a, b = np.asarray(a), np.asarray(b)
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        else:
+            np.testing.assert_array_equal(a, b)
     qpos, done = np.asarray(seen.observed["qpos"]), np.asarray(seen.observed["done"])
     assert qpos.shape == (16, 3, 19) and done.shape == (16, 3)  # reset + 15 steps, 3 worlds
     reset = jax.jit(jax.vmap(env.reset))(genotypes, tasks, keys, cells)
-    np.testing.assert_array_equal(qpos[0], np.asarray(reset.data.qpos))
+    np.testing.assert_allclose(qpos[0], np.asarray(reset.data.qpos), atol=1e-6)  # ditto
     np.testing.assert_allclose(qpos[-1, :, 0] - qpos[0, :, 0], plain.distance_x, atol=1e-6)
     np.testing.assert_array_equal(done[-1] > 0, np.asarray(plain.fell | plain.nan))
     if backend == "c":  # the C state is qpos and qvel: a hook reading more is told so

@@ -9,10 +9,16 @@ corrected contact of issue 21 (the commit is in the file's "commit" field), with
     PYTHONPATH=<that tree>/src python tests/test_reference_numbers.py
 
 Its rows keep the column names of that code; run_io.upgrade_row maps them to today's,
-so the test also checks the mapping that lets old run directories be read. The tolerance
-is relative 1e-6: exact equality may fail across CPUs (vectorised float sums). The run is
+so the test also checks the mapping that lets old run directories be read. The run is
 compiled as users compile it, in a subprocess without the suite's -O0 (conftest.py), which
 rounds differently (measured: up to 5e-5 relative after a few chunks).
+
+The tolerance is relative 1e-3 (``REL_TOL``): the reference was written on one CPU, and
+XLA compiles for the CPU it runs on (vector width, FMA). Capped at AVX or SSE4.2
+(``XLA_FLAGS=--xla_cpu_max_isa=AVX``, a CPU without AVX2/FMA) this run differs from the
+reference by up to 1.4e-4 relative (ars/sigma_r, a spread of returns; qd/type_mean_3 4.5e-5;
+2026-12-17, AMD EPYC with AVX2). A refactor that changes keys, order or physics moves
+these numbers by far more than 1e-3.
 """
 
 import csv
@@ -31,6 +37,7 @@ from eetg_jax.es import ars
 
 REFERENCE = Path(__file__).parent / "data" / "eetg_tiny_reference.json"
 TIMING = {"wall_seconds"}
+REL_TOL = 1e-3  # another x86 CPU rounds like another compile: see the module docstring
 
 
 def tiny_config():
@@ -106,7 +113,7 @@ def _close(a, b) -> bool:
         return a == b
     if math.isinf(a) or math.isinf(b):
         return a == b
-    return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12)
+    return math.isclose(a, b, rel_tol=REL_TOL, abs_tol=1e-6)
 
 
 @pytest.mark.slow  # a tiny EETG run: about a minute
@@ -185,7 +192,8 @@ def test_an_old_run_is_read_and_resumed_without_loss(tiny_run, tmp_path):
     got = numbers(d, resume=True)
     header = (d / "history.csv").read_text().splitlines()[0].split(",")
     assert "qd/qd_score" in header and "qd_score" not in header
-    # The 4 old rows kept (without the column they never had), the 2 new ones appended.
+    # The 4 old rows kept (without the column they never had), the 2 new ones appended;
+    # bitwise: one process, the same programs, resumed from the checkpoint (run_io.py).
     assert [r["nan_episodes"] for r in got["rows"]] == [None] * 4 + [0.0] * 2
     assert _without_new(got["rows"]) == _without_new(tiny_run["rows"])
     assert got["elite_fitness"] == tiny_run["elite_fitness"]

@@ -139,8 +139,11 @@ def test_padding_to_the_device_count_is_stripped(two_device_run):
 @pytest.mark.multidevice
 @pytest.mark.slow
 def test_per_world_params_are_sharded_and_shared_ones_replicated(two_device_run):
-    _close(two_device_run["fake_one"][0], two_device_run["fake_two"][0], 0)
-    _close(two_device_run["fake_one"][1], two_device_run["fake_two"][1], 0)
+    # Per-world arithmetic, but the SPMD program is another program (its 5-term row sums may
+    # be vectorised otherwise): a few ulps, where a parameter routed to the wrong world
+    # or device would be off by >= 0.5.
+    _close(two_device_run["fake_one"][0], two_device_run["fake_two"][0], 1e-6)
+    _close(two_device_run["fake_one"][1], two_device_run["fake_two"][1], 1e-6)
     assert len(two_device_run["fake_two"][1][0]) == 5  # time-major obs stripped on axis 1
 
 
@@ -213,7 +216,9 @@ def test_eetg_on_two_devices_equals_one_device():
     # The same elites in the same cells. Returns agree to float32 rounding, except where
     # contact dynamics amplify the SPMD program's few-ulp differences (seen: one cell of
     # 80 off by 0.14 % after 15 steps), so fitness is compared to 1 %.
-    np.testing.assert_allclose(out["2"]["genotypes"], out["1"]["genotypes"], atol=1e-6)
+    # Genotypes: the same elites (a different offspring differs by the Iso noise, >= 1e-3
+    # of a gene's range), computed by another (SPMD) program: a few float32 ulps allowed.
+    np.testing.assert_allclose(out["2"]["genotypes"], out["1"]["genotypes"], rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(out["2"]["fitness"], out["1"]["fitness"], rtol=1e-2, atol=1e-5)
     np.testing.assert_allclose(out["2"]["params"], out["1"]["params"], rtol=1e-3, atol=1e-4)
     assert "num_devices=2 must divide me.batch_size (7)" in out["error"]
@@ -318,18 +323,21 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
         next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[len("RESULT ") :]
     )
     assert out["devices"] == 2
-    # CMAES-PMTG (Enc.): the same CMA-ES path (its mean and TG to float32 rounding since
-    # issue 21's contact), ARS to rounding.
+    # CMAES-PMTG (Enc.): the same CMA-ES path: the same candidates ranked alike, so mean and
+    # TG differ only by the rounding of another (SPMD) program, grown by two generations of
+    # covariance updates (seen: 3.8e-6 relative on a fresh clone, 2026-12-17). 1e-4 keeps
+    # that on any x86 CPU and still fails a different ranking, which moves the mean by a
+    # weight step of std_init 0.3 (>= 1e-3 of a gene's range). ARS to rounding.
     one, two = out["cmaes_pmtg_enc/1"], out["cmaes_pmtg_enc/2"]
-    np.testing.assert_allclose(two["tg"], one["tg"], rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(two["cma_mean"], one["cma_mean"], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(two["tg"], one["tg"], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(two["cma_mean"], one["cma_mean"], rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(two["params"], one["params"], rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(two["obs_mean"], one["obs_mean"], rtol=1e-3, atol=1e-4)
     # PMTG (Ind.) and the evaluation, per cell: in a few cells contact dynamics amplify
     # the SPMD program's few-ulp differences into a different return (seen: 1 or 2 of
     # 80, one return off by 0.24 of ~0.7; the rest to ~1e-6), so all but 4 must match.
     one, two = out["pmtg_ind/1"], out["pmtg_ind/2"]
-    assert two["tg"] == one["tg"]
+    assert two["tg"] == one["tg"]  # bitwise by construction: PMTG's fixed TG, never updated
     for k in ("params", "obs_mean"):
         _close_in_most_cells(two[k], one[k], err=k)
     # The same checkpoint, 2 vs 1 devices.
