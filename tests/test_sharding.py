@@ -10,6 +10,11 @@ import pytest
 
 from eetg_jax import sharding
 
+# A guard against a hang (the batched-Cholesky note in BASELINES_SCRIPT), not a time limit:
+# on a 2-core machine shared with other work the baselines script ran past 600 s twice
+# (2026-12-17) where it takes a few minutes alone.
+SUBPROCESS_TIMEOUT = 1800
+
 SCRIPT = r"""
 import json
 import jax
@@ -90,7 +95,11 @@ def two_device_run():
         "JAX_PLATFORMS": "cpu",
     }
     proc = subprocess.run(
-        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", SCRIPT],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=SUBPROCESS_TIMEOUT,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))
@@ -206,7 +215,11 @@ def test_eetg_on_two_devices_equals_one_device():
         "JAX_PLATFORMS": "cpu",
     }
     proc = subprocess.run(
-        [sys.executable, "-c", EETG_SCRIPT], env=env, capture_output=True, text=True, timeout=600
+        [sys.executable, "-c", EETG_SCRIPT],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=SUBPROCESS_TIMEOUT,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(
@@ -316,7 +329,7 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
         env=env,
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=SUBPROCESS_TIMEOUT,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(
