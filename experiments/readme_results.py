@@ -369,8 +369,9 @@ def headline() -> str:
             *_small_seed_line(),
             *_claims_lines(),
             "",
-            "At these budgets the numbers show that everything runs and learns, not a "
-            "reproduction of the paper's Table I. Runs marked (old contact) were made before "
+            "At these budgets the numbers show that the whole pipeline runs, not a "
+            "reproduction of the paper's Table I; whether the policy adds to its TGs is "
+            "decided over seeds above. Runs marked (old contact) were made before "
             'issue 21 corrected the foot-terrain contact (docs/choices.md, "Contact"); '
             "they are not numbers of the current code. Table I at a common budget, the adaptation "
             "study, sim-to-sim, throughput and each run's provenance: "
