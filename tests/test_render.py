@@ -250,9 +250,7 @@ def test_a_slope_has_no_pit_and_no_notch_at_the_pad_end(env, cell):
         run = p[..., 0] - terrain.RAMP_X0
         surface = np.where(run > 0, run * np.tan(th), 0.0)
         below = (
-            (np.abs(run) < 0.6)
-            & (p[..., 2] < surface - 0.01)
-            & (p[..., 2] > terrain.Z_BASE + 0.01)
+            (np.abs(run) < 0.6) & (p[..., 2] < surface - 0.01) & (p[..., 2] > terrain.Z_BASE + 0.01)
         )
         at_side = np.abs(depth - t * (rays @ fwd)) < 1e-3
         return below, at_side

@@ -429,7 +429,8 @@ border:1px solid #ccc;padding:2px 8px;text-align:right;font-size:12px}
 #grid{table-layout:fixed}#grid th{font-size:10px;color:#666;font-weight:normal}
 #grid .rowlabel{text-align:right;padding-right:6px;font-size:12px;color:#222;width:88px}
 .cell{width:40px;height:38px;text-align:center;border:1px solid #fff;cursor:default;
-padding:0;font-size:10px;line-height:1.15}.cell.clip{cursor:pointer}.cell.clip .v{text-decoration:underline}
+padding:0;font-size:10px;line-height:1.15}.cell.clip{cursor:pointer}
+.cell.clip .v{text-decoration:underline}
 .cell:hover{outline:2px solid #000}.cell.sel{outline:3px solid #e6007e}
 .cell .v{display:block;font-weight:600}.cell .p{display:block;font-size:8px;opacity:.75}
 .legend{display:inline-block;width:220px;height:12px;vertical-align:middle;margin:0 6px;
