@@ -371,7 +371,7 @@ def headline() -> str:
             "",
             "At these budgets the numbers show that the whole pipeline runs, not a "
             "reproduction of the paper's Table I; whether the policy adds to its TGs is "
-            "decided over seeds above. Runs marked (old contact) were made before "
+            "tested over seeds above. Runs marked (old contact) were made before "
             'issue 21 corrected the foot-terrain contact (docs/choices.md, "Contact"); '
             "they are not numbers of the current code. Table I at a common budget, the adaptation "
             "study, sim-to-sim, throughput and each run's provenance: "
