@@ -215,8 +215,7 @@ def test_runs_written_before_the_fixed_set_still_load_and_plot(run, tmp_path):
     from eetg_jax import html_report, report
 
     src = RESULTS / run
-    if not (src / "history.csv").exists():
-        pytest.skip(f"{src} is not committed here")
+    assert (src / "history.csv").exists(), f"{src} is committed with its history"
     shutil.copy(src / "history.csv", tmp_path / "history.csv")
     rows = read_history(tmp_path)
     assert rows and not any(k.startswith("fixed_eval/") for r in rows for k in r)
