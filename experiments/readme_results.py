@@ -249,35 +249,44 @@ def _small_seed_line() -> list[str]:
 
 
 def _policy_gain_intervals(runs: list[Path]) -> str:
-    """Policy minus TG alone per type over the seeds' evaluations: the mean over seeds of the
-    per-seed difference of medians, its 95 % paired t-interval over seeds (claims.py: one
-    model with and without its policy, the same cells and noise draws), the verdict, and
-    the seeds at which the observed difference would be decided (claims.seeds_needed)."""
-    import numpy as np
-
+    """Policy minus TG alone per type over the seeds' evaluations (claims.policy_gain: the
+    per-seed difference of medians averaged over seeds, its 95 % paired t-interval over
+    seeds, the verdict, and the seeds at which it would be decided)."""
     from eetg_jax import claims
 
     if len(runs) < claims.MIN_SEEDS:
         return f"Fewer than {claims.MIN_SEEDS} seeds: no interval."
-    evs = [np.load(r / "evaluation.npz") for r in runs]
-    pol = np.stack([e["returns"] for e in evs])
-    alone = np.stack([e["tg_only"] for e in evs])
-    floor = claims.type_floor({"policy": pol, "alone": alone})
-    parts = []
-    for t, name in enumerate(TYPES):
-        a, b = claims.type_values(pol, t, floor[t]), claims.type_values(alone, t, floor[t])
-        d, lo, hi = claims.difference_interval(a, b, same_cells=True)
-        word = {"win": "above", "loss": "below", "tie": "undecided"}[claims.outcome(lo, hi)]
-        n = claims.seeds_needed(claims.seed_statistics(a), claims.seed_statistics(b), True)
-        need = f"{n} seeds" if n is not None else f"> {claims.MAX_SEEDS} seeds"
-        parts.append(f"{name} {d:+.2f} [{lo:+.2f}, {hi:+.2f}] ({word}; {need} to decide)")
-    reps = int(pol.shape[2])
+    pol, alone, reps = _gain_inputs(runs)
     return (
         "Policy minus TG alone, the per-seed difference of medians averaged over seeds with "
         f"its 95 % paired t-interval over the {len(runs)} seeds (the same cells and noise "
         f"draws; R = {reps}), and the seeds at which that difference, with the observed "
-        "seed spread, would be decided: " + "; ".join(parts) + "."
+        "seed spread, would be decided: " + gain_text(claims.policy_gain(pol, alone)) + "."
     )
+
+
+def _gain_inputs(runs: list[Path]):
+    import numpy as np
+
+    evs = [np.load(r / "evaluation.npz") for r in runs]
+    pol = np.stack([e["returns"] for e in evs])
+    return pol, np.stack([e["tg_only"] for e in evs]), int(pol.shape[2])
+
+
+def gain_text(gains: list[dict]) -> str:
+    """ "slope +0.62 [-0.40, +1.64] (undecided; 5 seeds to decide); ..." """
+    from eetg_jax import claims
+
+    def one(g):
+        word = {"win": "above", "loss": "below", "tie": "undecided"}[g["outcome"]]
+        n = g["seeds_needed"]
+        need = f"{n} seeds" if n is not None else f"> {claims.MAX_SEEDS} seeds"
+        return (
+            f"{g['type']} {g['gain']:+.2f} [{g['lo']:+.2f}, {g['hi']:+.2f}] "
+            f"({word}; {need} to decide)"
+        )
+
+    return "; ".join(one(g) for g in gains)
 
 
 def _claims_lines() -> list[str]:

@@ -211,6 +211,26 @@ def test_same_cells_sees_a_gain_that_seed_spread_hides():
         claims.difference_interval(alone, alone[:, :, :1], same_cells=True)
 
 
+def test_policy_gain_per_type_known_answers():
+    """claims.policy_gain (the learning curve's and the README's line): a policy that adds
+    2 on every slope cell and nothing elsewhere, on 4 seeds with a seed spread of 5, is
+    above on slope and undecided on the others; its interval is the paired t over seeds."""
+    rng = np.random.default_rng(3)
+    alone = 5.0 * rng.standard_normal((4, 1, 1)) + rng.standard_normal((4, terrain.NUM_CELLS, 2))
+    gain = np.zeros((1, terrain.NUM_CELLS, 1))
+    gain[:, : terrain.NUM_VARIANTS] = 2.0
+    jitter = np.array([0.1, -0.1, 0.2, -0.2])[:, None, None]
+    pol = alone + gain + jitter
+    g = claims.policy_gain(pol, alone)
+    assert [x["type"] for x in g] == list(terrain.ENV_TYPES)
+    assert [x["outcome"] for x in g] == ["win", "tie", "tie", "tie"]
+    half = stats.t.ppf(0.975, 3) * np.std([0.1, -0.1, 0.2, -0.2], ddof=1) / 2
+    assert (g[0]["gain"], g[0]["lo"], g[0]["hi"]) == pytest.approx((2.0, 2 - half, 2 + half))
+    assert g[0]["seeds_needed"] == 3 and g[1]["seeds_needed"] is None
+    with pytest.raises(ValueError, match="1 seed"):
+        claims.policy_gain(pol[:1], alone[:1])
+
+
 def test_welch_interval_known_answer():
     """Welch's interval by hand: seeds 1, 2, 3 against 0, 0, 3, 5 (variances 1 and 6)."""
     va, vb = 1.0, 6.0

@@ -195,6 +195,33 @@ def seeds_needed(
     return None
 
 
+def policy_gain(policy: np.ndarray, alone: np.ndarray) -> list[dict]:
+    """Per type, one model with and without its policy over seeds (policy, alone [S, 80,
+    R], the same cells and noise draws): the mean over seeds of the per-seed difference of
+    medians, its 95 % paired t-interval, the outcome ("win", "loss", "tie") and the seeds
+    at which that difference with its observed spread would be decided (None: not within
+    MAX_SEEDS). NaN episodes score the lowest return of their type (``type_floor``)."""
+    _check_seeds(policy.shape[0], "policy_gain's runs")
+    floor = type_floor({"policy": policy, "alone": alone})
+    out = []
+    for t, name in enumerate(terrain.ENV_TYPES):
+        a, b = type_values(policy, t, floor[t]), type_values(alone, t, floor[t])
+        d, lo, hi = difference_interval(a, b, same_cells=True)
+        need = seeds_needed(seed_statistics(a), seed_statistics(b), paired=True)
+        out.append(
+            {
+                "type": name,
+                "gain": d,
+                "lo": lo,
+                "hi": hi,
+                "outcome": outcome(lo, hi),
+                "seeds": int(policy.shape[0]),
+                "seeds_needed": need,
+            }
+        )
+    return out
+
+
 def outcome(lo: float, hi: float) -> str:
     """The outcome of an interval of A - B: "win" above 0, "loss" below, else "tie"."""
     return "win" if lo > 0 else "loss" if hi < 0 else "tie"
