@@ -4,7 +4,8 @@ change them).
 tests/data/eetg_tiny_reference.json holds the history rows and the final elite fitnesses
 of a tiny EETG run (MuJoCo C backend: no MJX compile, so the test stays cheap). First
 written by the code of commit 797f97c (before the rebuild of issue 11); rewritten for the
-corrected contact of issue 21 (the commit is in the file's "commit" field), with::
+corrected contact of issue 21 and for the 10 / 20 solver of issue 29 (the commit is in the
+file's "commit" field), with::
 
     PYTHONPATH=<that tree>/src python tests/test_reference_numbers.py
 

@@ -162,11 +162,12 @@ class EnvConfig:
     # keeps its physics on any machine. c_threads: C threads, 0 = the machine's cores.
     backend: str = "auto"
     c_threads: int = 0
-    # Contact solver (docs/model.md: chosen by the fall-through rate first, speed second).
-    # 3 / 6 since issue 21: with the stiffer friction (impratio 5, solref 0.01) 2 / 4 is not
-    # converged enough for MJX and MuJoCo C to agree; 3 / 6 agrees (docs/choices.md).
-    solver_iterations: int = 3
-    ls_iterations: int = 6
+    # Contact solver: 10 / 20 in both engines since issue 29 (docs/choices.md, "Solver").
+    # At 3 / 6 the engines agree with each other but neither with its converged self, TG by
+    # TG (a gait falls in every world at 3 / 6 and in none converged); MuJoCo C reaches its
+    # tolerance before 10 / 20 in every step measured, so 10 / 20 is its converged answer.
+    solver_iterations: int = 10
+    ls_iterations: int = 20
     # MJX makes 4 contact slots per foot on the heightfield's columns and 1 on the ramp (20
     # slots); > 0 keeps only the deepest N (MJX's max_contact_points), a solver-size lever
     # (docs/benchmarks.md: 8 lets feet sink to the fall-through tolerance; default all).
