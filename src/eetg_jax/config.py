@@ -162,7 +162,7 @@ class EnvConfig:
     # keeps its physics on any machine. c_threads: C threads, 0 = the machine's cores.
     backend: str = "auto"
     c_threads: int = 0
-    # Contact solver: 10 / 20 in both engines since issue 29 (docs/choices.md, "Solver").
+    # Contact solver: 10 / 20 in both engines since issue 29 (docs/choices.md, "Contact").
     # At 3 / 6 the engines agree with each other but neither with its converged self, TG by
     # TG (a gait falls in every world at 3 / 6 and in none converged); MuJoCo C reaches its
     # tolerance before 10 / 20 in every step measured, so 10 / 20 is its converged answer.
