@@ -211,9 +211,31 @@ OLD_CONTACT = "Made with the old contact"  # the mark issue 21 put in NOTE.md
 
 
 def _old(run: Path) -> str:
-    """' (old contact)' for a run whose NOTE.md says it predates issue 21's contact."""
+    """' (old contact)' for a run whose NOTE.md says it predates issue 21's contact, else
+    ' (solver 3 / 6)' for one trained at another solver than today's default (issue 29)."""
     note = run / "NOTE.md"
-    return " (old contact)" if note.exists() and OLD_CONTACT in note.read_text() else ""
+    if note.exists() and OLD_CONTACT in note.read_text():
+        return " (old contact)"
+    return _solver_tag(run)
+
+
+def _solver_tag(run: Path) -> str:
+    """' (solver I / L)' when the run (or the first run under a table directory) was trained
+    at other solver iterations than EnvConfig's default."""
+    from eetg_jax.config import EnvConfig
+
+    cfgs = (
+        [run / "config.json"]
+        if (run / "config.json").exists()
+        else sorted(run.glob("*/config.json"))
+    )
+    if not cfgs:
+        return ""
+    env = _json(cfgs[0]).get("env", {})
+    it, ls = env.get("solver_iterations"), env.get("ls_iterations")
+    if (it, ls) == (EnvConfig.solver_iterations, EnvConfig.ls_iterations) or it is None:
+        return ""
+    return f" (solver {it} / {ls})"
 
 
 SMALL = "eetg-small-s"  # results/eetg-small-s<seed>: `make eetg` over seeds (issue 21 item 3)
@@ -298,7 +320,8 @@ def _claims_lines() -> list[str]:
         seeds = "/".join(map(str, sorted(set(c["seeds"].values()))))
         line = (
             f"Table I's four claims (paper Sec. IV-B), decided by `make table` over {seeds} "
-            f"seeds an algorithm at Table I x {c['budget_scale']:.2g} (devices: "
+            f"seeds an algorithm at Table I x {c['budget_scale']:.2g}{_solver_tag(path.parent)} "
+            "(devices: "
             f"{', '.join(c['devices'])}; [`results/{path.parent.name}`]"
             f"(results/{path.parent.name})): "
             + ", ".join(

@@ -210,7 +210,7 @@ def test_zero_turns_the_fixed_evaluation_off():
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
-@pytest.mark.parametrize("run", ["eetg-cpu5s", "eetg-small-s0"])
+@pytest.mark.parametrize("run", ["eetg-cpu5s", "gpu_eetg"])
 def test_runs_written_before_the_fixed_set_still_load_and_plot(run, tmp_path):
     from eetg_jax import html_report, report
 
@@ -229,3 +229,13 @@ def test_runs_written_before_the_fixed_set_still_load_and_plot(run, tmp_path):
     assert [p for p, _ in html_report.curves_svg(rows)] == names
     assert "Population statistics only" in html_report._curves_note(rows)
     assert fixed_eval.cost(rows) is None
+
+
+def test_the_committed_small_run_has_the_fixed_set_curve():
+    """`make eetg`'s committed run (re-made at the 10 / 20 solver) logs the fixed evaluation
+    set at every chunk of both phases, and its report says what it cost."""
+    rows = read_history(RESULTS / "eetg-small-s0")
+    fixed = [r for r in rows if r.get("fixed_eval/mean_return") is not None]
+    assert {r["phase"] for r in fixed} == {r["phase"] for r in rows}
+    assert all(r["fixed_eval/episodes"] == 80 for r in fixed)
+    assert fixed_eval.cost(rows) is not None
