@@ -58,6 +58,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+from scipy import stats
 
 from eetg_jax import config as cfgmod
 from eetg_jax import driver, qd, scoring
@@ -130,6 +131,32 @@ def make_pair_fn(env, net, noise: bool = True, num_steps: int | None = None):
         return ret[0], ret[1], fell[0], fell[1]
 
     return jax.jit(pairs)
+
+
+def make_line_fn(env, net, noise: bool = True, num_steps: int | None = None):
+    """The jitted held-out check: ``line(params [L, P], normalizer, genotypes [N, 5],
+    cells [N], key) -> (returns, fell)`` [L, N]: each of the L parameter vectors on the
+    same N episodes (cells, parameter noise and terrain keys drawn from ``key`` as
+    ``make_pair_fn`` draws a set's), one rollout call."""
+    ro = R.make_rollout(env, num_steps, scoring.policy_fn(net), params_axis=(0, None))
+
+    def line(params, normalizer, genotypes, cells, key):
+        tasks, tkeys = R.cell_batch(cells, key, noise)
+        num, n = params.shape[0], cells.shape[0]
+
+        def rep(a):  # [N, ...] -> [L N, ...], parameter vector l on rows l N .. (l + 1) N - 1
+            return jnp.concatenate([a] * num, axis=0)
+
+        res = ro(
+            rep(genotypes),
+            jax.tree.map(rep, tasks),
+            rep(tkeys),
+            rep(cells),
+            (jnp.repeat(params, n, axis=0), normalizer),
+        )
+        return res.ret.reshape(num, n), res.fell.reshape(num, n)
+
+    return jax.jit(line)
 
 
 # ------------------------------------------------------------------ the statistics
@@ -370,6 +397,66 @@ def scaled_config(config: ars.ARSConfig, num_directions: int) -> ars.ARSConfig:
     return dataclasses.replace(config, num_directions=num_directions, top_directions=top)
 
 
+def line_check(
+    line_fn,
+    theta,
+    normalizer,
+    deltas,
+    r_plus,
+    r_minus,
+    genos,
+    cells,
+    keys,
+    noise_std,
+    config: ars.ARSConfig,
+    norms,
+    key,
+) -> dict:
+    """Does the estimated step raise the return on held-out cells? The V2-t step of set
+    A's N directions (top b, ``config``), as a unit direction u, and a random unit
+    direction w (the drift's kind of move) are taken at lengths ``norms`` from theta and
+    rolled out on set B's own episodes (its cells, noise and terrain keys), beside theta
+    itself: the paired mean change of return (95 % t interval) against theta, and the
+    first-order prediction s <G_B, u> from d^B (the same episodes)."""
+    theta = jnp.asarray(theta)
+    step = jnp.asarray(ars_steps(jnp.asarray(deltas), r_plus[:1], r_minus[:1], config)[0])
+    c = v2t_coefficients(r_plus[0], r_minus[0], config)
+    norm = float(jnp.linalg.norm(step))
+    u = step / jnp.maximum(norm, 1e-30)
+    w = jax.random.normal(key, theta.shape)
+    w = w / jnp.linalg.norm(w)
+    params = jnp.stack([theta] + [theta + a * u for a in norms] + [theta + a * w for a in norms])
+    t0 = time.time()
+    ret, fell = jax.block_until_ready(line_fn(params, normalizer, genos[1], cells[1], keys[1]))
+    ret, fell = np.asarray(ret, np.float64), np.asarray(fell, bool)
+    d_b = np.nan_to_num(np.asarray(r_plus[1], np.float64) - np.asarray(r_minus[1], np.float64))
+    slope = float(c @ d_b / (2 * noise_std) / max(norm, 1e-30))  # <G_B, u>, first order
+
+    def change(row):
+        diff = ret[row] - ret[0]
+        diff = diff[np.isfinite(diff)]
+        m, se = float(diff.mean()), float(diff.std(ddof=1) / math.sqrt(diff.size))
+        t = float(stats.t.ppf(0.975, diff.size - 1))
+        return {"mean": m, "lo": m - t * se, "hi": m + t * se, "fell": float(fell[row].mean())}
+
+    k = len(norms)
+    pert = 0.5 * (np.asarray(r_plus[1], np.float64) + np.asarray(r_minus[1], np.float64))
+    return {
+        "return_theta_on_b": float(np.nanmean(ret[0])),
+        "fell_theta_on_b": float(fell[0].mean()),
+        # the perturbed pairs' mean on the same episodes, less theta's: what exploring costs
+        "perturbation_cost_on_b": float(np.nanmean(pert - ret[0])),
+        "step_norm": norm,
+        "slope_on_b": slope,
+        "norms": [float(a) for a in norms],
+        "along_step": [change(1 + i) for i in range(k)],
+        "random": [change(1 + k + i) for i in range(k)],
+        "predicted": [slope * a for a in norms],
+        "episodes": int(ret.size),
+        "seconds": round(time.time() - t0, 1),
+    }
+
+
 def measure(
     key: jax.Array,
     pair_fn,
@@ -381,11 +468,14 @@ def measure(
     num_directions: int,
     noise_stds,
     sets=None,
+    line_fn=None,
+    line_norms=(),
 ) -> list[dict]:
     """The core: N deltas from ``key``, the three sets (``draw_sets``, or ``sets`` =
     (cells [3, N], keys [3]) given), and for each noise_std the statistics of
-    ``signal_stats`` with its seconds. ``genotypes`` [80, 5], ``filled`` [80]."""
-    k_delta, k_sets, k_ref = jax.random.split(key, 3)
+    ``signal_stats`` with its seconds (and with ``line_fn`` and ``line_norms`` the
+    held-out ``line_check``). ``genotypes`` [80, 5], ``filled`` [80]."""
+    k_delta, k_sets, k_ref, k_line = jax.random.split(key, 4)
     deltas = jax.random.normal(k_delta, (num_directions, jnp.shape(theta)[0]))
     cells, keys = sets if sets is not None else draw_sets(k_sets, filled, num_directions)
     cells = jnp.asarray(cells, jnp.int32)
@@ -397,13 +487,30 @@ def measure(
         rp, rm, fp, fm = jax.block_until_ready(
             pair_fn(theta, normalizer, deltas, jnp.float32(nu), genos, cells, keys)
         )
-        stats = signal_stats(deltas, rp, rm, fp, fm, float(nu), cfg, k_ref, config)
+        row = signal_stats(deltas, rp, rm, fp, fm, float(nu), cfg, k_ref, config)
+        seconds = round(time.time() - t0, 1)
+        if line_fn is not None and len(line_norms):
+            row["line"] = line_check(
+                line_fn,
+                theta,
+                normalizer,
+                deltas,
+                np.asarray(rp),
+                np.asarray(rm),
+                genos,
+                cells,
+                keys,
+                float(nu),
+                cfg,
+                line_norms,
+                k_line,
+            )
         out.append(
             {
                 "noise_std": float(nu),
                 "episodes": int(2 * cells.size),
-                "seconds": round(time.time() - t0, 1),
-                **stats,
+                "seconds": seconds,
+                **row,
                 "raw": {
                     "cells": np.asarray(cells).tolist(),
                     "r_plus": np.asarray(rp).tolist(),
@@ -466,7 +573,9 @@ def load_point(run_path: Path, point: str, cfg, pieces, name: str):
     )
 
 
-def run_signal(run_path, points, noise_stds, num_directions=128, seed=0, overrides=()) -> dict:
+def run_signal(
+    run_path, points, noise_stds, num_directions=128, seed=0, overrides=(), line_norms=()
+) -> dict:
     """Every point x noise_std of one run directory (see the module docstring)."""
     run_path = Path(run_path)
     name, saved = driver.load_run_config(run_path)
@@ -475,6 +584,7 @@ def run_signal(run_path, points, noise_stds, num_directions=128, seed=0, overrid
     pieces = ALGORITHMS[name].build(cfg)
     env, net = pieces.env, pieces.policy.net
     pair_fn = make_pair_fn(env, net, noise=cfg.ars_noise)
+    line_fn = make_line_fn(env, net, noise=cfg.ars_noise) if len(line_norms) else None
     out = {
         "run": str(run_path),
         "algorithm": name,
@@ -507,12 +617,28 @@ def run_signal(run_path, points, noise_stds, num_directions=128, seed=0, overrid
             cfg.ars,
             num_directions,
             noise_stds,
+            line_fn=line_fn,
+            line_norms=line_norms,
         )
         for s in settings:
             print(
                 f"  noise {s['noise_std']}: corr_ab {_f(s['corr_ab']['r'])} "
                 f"corr_ac {_f(s['corr_ac']['r'])} cos_top_ab {_f(s['cos_top']['ab'])} "
-                f"flips {_f(s['flip_fraction']['a'])} ({s['seconds']} s)",
+                f"flips {_f(s['flip_fraction']['a'])} ({s['seconds']} s)"
+                + (
+                    " line: "
+                    + " ".join(
+                        f"{a:g}: {_f(x['mean'])}/{_f(y['mean'])}"
+                        for a, x, y in zip(
+                            s["line"]["norms"],
+                            s["line"]["along_step"],
+                            s["line"]["random"],
+                            strict=True,
+                        )
+                    )
+                    if "line" in s
+                    else ""
+                ),
                 file=sys.stderr,
                 flush=True,
             )
@@ -606,7 +732,28 @@ def markdown(results: list[dict]) -> str:
                     f"| {Path(res['run']).name} | {_where(p)} | {a:g} vs {b:g} "
                     f"| {_ci(row['a'])} | {_ci(row['b'])} |"
                 )
-    return "\n".join(t1 + [""] + t2 + [""] + t3) + "\n"
+    t4 = [
+        "| run | point | noise_std | return of theta on B | exploring's cost on B "
+        "| length | change along A's step [95 %] | first-order prediction "
+        "| change along a random direction [95 %] | falls: step / random / theta |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for res in results:
+        for p in res["points"]:
+            for s in p["settings"]:
+                if "line" not in s:
+                    continue
+                ln = s["line"]
+                for a, x, pr, y in zip(
+                    ln["norms"], ln["along_step"], ln["predicted"], ln["random"], strict=True
+                ):
+                    t4.append(
+                        f"| {Path(res['run']).name} | {_where(p)} | {s['noise_std']:g} "
+                        f"| {ln['return_theta_on_b']:.2f} | {_f(ln['perturbation_cost_on_b'])} "
+                        f"| {a:g} | {_range(x)} | {_f(pr)} | {_range(y)} "
+                        f"| {x['fell']:.2f} / {y['fell']:.2f} / {ln['fell_theta_on_b']:.2f} |"
+                    )
+    return "\n".join(t1 + [""] + t2 + [""] + t3 + [""] + t4) + "\n"
 
 
 def main(argv: list[str]) -> None:
@@ -623,14 +770,21 @@ def main(argv: list[str]) -> None:
         metavar="KEY=VALUE",
         help="a config override of the run's own config.json (repeatable)",
     )
+    p.add_argument(
+        "--line-norms",
+        default="0.1,0.3,1.0",
+        help="lengths of the held-out check along A's step and a random direction ('' = off)",
+    )
     p.add_argument("--json", type=Path)
     p.add_argument("--md", type=Path)
     args = p.parse_args(argv)
     enable_compile_cache()
     points = [s for s in args.points.split(",") if s]
     noise = [float(s) for s in args.noise_stds.split(",") if s]
+    norms = [float(s) for s in args.line_norms.split(",") if s]
     results = [
-        run_signal(r, points, noise, args.directions, args.seed, args.set) for r in args.run_dirs
+        run_signal(r, points, noise, args.directions, args.seed, args.set, norms)
+        for r in args.run_dirs
     ]
     table = markdown(results)
     if args.json:

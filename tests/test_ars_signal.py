@@ -47,7 +47,8 @@ def tiny():
     genotypes = tg.random_genotypes(jax.random.key(2), 80)
     filled = jnp.ones(80, bool).at[jnp.arange(0, 80, 3)].set(False)
     pair_fn = sig.make_pair_fn(env, net, noise=True)
-    return sig, env, net, config, state, genotypes, filled, pair_fn
+    line_fn = sig.make_line_fn(env, net, noise=True)
+    return sig, env, net, config, state, genotypes, filled, pair_fn, line_fn
 
 
 def test_halves_hold_every_type_and_are_disjoint():
@@ -69,7 +70,7 @@ def test_halves_hold_every_type_and_are_disjoint():
 
 
 def test_same_cells_and_keys_correlate_exactly(tiny):
-    sig, env, net, config, state, genotypes, filled, pair_fn = tiny
+    sig, env, net, config, state, genotypes, filled, pair_fn, line_fn = tiny
     cells, keys = sig.draw_sets(jax.random.key(5), filled, N)
     # B = A: the same cells and the same episode keys; C: A's cells with C's own key.
     same = (jnp.stack([cells[0], cells[0], cells[0]]), jnp.stack([keys[0], keys[0], keys[2]]))
@@ -84,6 +85,8 @@ def test_same_cells_and_keys_correlate_exactly(tiny):
         N,
         [0.005, 0.05],
         sets=same,
+        line_fn=line_fn,
+        line_norms=[0.0, 0.5],
     )
     assert len(out) == 2 and [s["noise_std"] for s in out] == [0.005, 0.05]
     for s in out:
@@ -113,6 +116,11 @@ def test_same_cells_and_keys_correlate_exactly(tiny):
         assert s["preset_step"]["cos_ab"]["mean"] == pytest.approx(1.0, abs=1e-6)
         assert abs(s["noise_reference"]["cos_all"]["mean"]) < 0.5
         assert np.std(np.subtract(raw["r_plus"][0], raw["r_minus"][0])) > 0  # the deltas act
+        line = s["line"]
+        assert line["episodes"] == 5 * N and line["norms"] == [0.0, 0.5]
+        # length 0 is theta itself on the same episodes: no change at all
+        assert line["along_step"][0]["mean"] == 0.0 and line["random"][0]["mean"] == 0.0
+        assert line["along_step"][1]["mean"] != 0.0 and line["predicted"][0] == 0.0
     # the pure-noise reference is about 0 for many directions: permutations break pairing
     rng = np.random.default_rng(0)
     dl = jnp.asarray(rng.normal(size=(256, 50)), jnp.float32)
@@ -127,7 +135,7 @@ def test_same_cells_and_keys_correlate_exactly(tiny):
 
 def test_pairs_are_ars_training_episodes(tiny):
     """Set A's returns are those make_ars_evaluate_fn gives the same population."""
-    sig, env, net, config, state, genotypes, filled, pair_fn = tiny
+    sig, env, net, config, state, genotypes, filled, pair_fn, line_fn = tiny
     cells, keys = sig.draw_sets(jax.random.key(7), filled, N)
     deltas = jax.random.normal(jax.random.key(8), (N, net.num_params))
     genos = genotypes[cells]
