@@ -1,9 +1,10 @@
 """ARS's update at the small budgets: signal or drift? (issue 31 item 3)
 
 At one point of a grid run's ARS (its start, as ``ars_start`` makes it with the run's own
-key, or a kept checkpoint), N directions delta_k are drawn once and the antithetic
-differences d_k = r(theta + nu delta_k) - r(theta - nu delta_k) are measured with the SAME
-deltas on three sets of episodes:
+key; those parameters with the last normaliser, "start+norm"; or a kept checkpoint), N
+directions delta_k are drawn once and the antithetic differences
+d_k = r(theta + nu delta_k) - r(theta - nu delta_k) are measured with the SAME deltas on
+three sets of episodes:
 
   * A: each direction in a cell drawn uniformly among the filled cells of one half of the
     4 x 20 grid (the even columns, variants 0, 2, ..., 18 of every type), with that cell's
@@ -32,10 +33,16 @@ unrelated. Reported per noise_std (the same deltas, cells and keys at each):
     run's step size, its norm (the history's ars/update_norm), the cosine of A's and B's
     steps, and its first-order gain in return measured on B (sum_k c_k d^B_k / (2 nu));
   * per point, corr(d^A) between two noise_stds (the same deltas, cells and keys): near 1
-    where the return responds smoothly to the perturbation's size.
+    where the return responds smoothly to the perturbation's size;
+  * the held-out check (``line_check``, ``--line-norms``): theta moved by 0.1, 0.3, 1.0
+    along A's V2-t step of all N directions and along a random direction, each rolled
+    out on B's episodes beside theta: the paired change of return against the
+    first-order prediction, and the return of theta itself there (so also what
+    exploring at that noise_std costs: the perturbed pairs' mean less theta's).
 
 At ``--directions`` N the perturbed rollouts are 2 x 3 x N episodes a noise_std, one
-rollout call (MuJoCo C at the run's solver unless ``--set`` says otherwise).
+rollout call, and the held-out check (1 + 2 x 3) x N more (MuJoCo C at the run's solver
+unless ``--set`` says otherwise).
 
     python experiments/ars_signal.py results/eetg-small-s0 --points start,last \\
         --noise-stds 0.005,0.02,0.05 --json out.json --md out.md [--set env.solver_iterations=10]
@@ -526,8 +533,11 @@ def measure(
 # ------------------------------------------------------------------ the run's points
 def load_point(run_path: Path, point: str, cfg, pieces, name: str):
     """(ARS state, the repertoire, description) at ``point``: "start" (ars_start with the
-    key run_io.run_phases gives the ARS phase), "last" (the newest checkpoint) or
-    "chunk:C" (the checkpoint after ARS chunk C, if the run kept it: it keeps two)."""
+    key run_io.run_phases gives the ARS phase: ARS's first iteration, its normaliser still
+    the identity), "start+norm" (those parameters with the newest checkpoint's
+    normaliser: the start as the later iterations see their inputs), "last" (the newest
+    checkpoint) or "chunk:C" (the checkpoint after ARS chunk C, if the run kept it: it
+    keeps two)."""
     algo = ALGORITHMS[name]
     template = algo.initial_state(cfg, pieces)
     if not isinstance(template, GridPolicyState):
@@ -537,7 +547,7 @@ def load_point(run_path: Path, point: str, cfg, pieces, name: str):
     before = sum(p.num_chunks for p in phases[:p_idx])
     run = RunDir(run_path, resume=True)
     steps = sorted(run.ckpt.all_steps())
-    if point == "last" or point == "start":
+    if point in ("last", "start", "start+norm"):
         step = steps[-1]
     elif point.startswith("chunk:"):
         step = before + int(point.split(":", 1)[1]) + 1
@@ -545,7 +555,7 @@ def load_point(run_path: Path, point: str, cfg, pieces, name: str):
             kept = ", ".join(f"chunk:{s - before - 1}" for s in steps if s > before)
             raise ValueError(f"{run_path}: no checkpoint after {point} (kept: {kept or 'none'})")
     else:
-        raise ValueError(f"point {point!r}: start, last or chunk:C")
+        raise ValueError(f"point {point!r}: start, start+norm, last or chunk:C")
     restored = run.ckpt.restore(
         step,
         args=ocp.args.Composite(
@@ -556,9 +566,12 @@ def load_point(run_path: Path, point: str, cfg, pieces, name: str):
     state = jax.tree.map(_as_fresh, restored["state"], template)
     position = restored["meta"]["position"]
     rep = state.me.repertoire
-    if point == "start":
+    if point.startswith("start"):
         key_p = jax.random.fold_in(jax.random.key(cfg.seed), p_idx)
         a = ars_start(jax.random.fold_in(key_p, 1_000_000), pieces.env, pieces.policy.net, cfg.ars)
+        if point == "start+norm":
+            a = a.replace(normalizer=state.ars.normalizer)
+            return a, rep, {"point": point, "ars_iterations": 0, "checkpoint_step": int(step)}
         return a, rep, {"point": "start", "ars_iterations": 0, "checkpoint_step": None}
     chunk = position[1] if position[0] == p_idx else None
     return (
@@ -675,6 +688,8 @@ def _ci(c) -> str:
 
 
 def _where(p: dict) -> str:
+    if p["point"] == "start+norm":
+        return "start, last normaliser"
     return p["point"] if p["point"] == "start" else f"{p['point']} (ARS it. {p['ars_iterations']})"
 
 
@@ -759,7 +774,9 @@ def markdown(results: list[dict]) -> str:
 def main(argv: list[str]) -> None:
     p = argparse.ArgumentParser(prog="ars_signal.py", description=__doc__.splitlines()[0])
     p.add_argument("run_dirs", nargs="+", type=Path)
-    p.add_argument("--points", default="start,last", help="start, last, chunk:C (comma list)")
+    p.add_argument(
+        "--points", default="start,last", help="start, start+norm, last, chunk:C (comma list)"
+    )
     p.add_argument("--noise-stds", default="0.005,0.02,0.05")
     p.add_argument("--directions", type=int, default=128)
     p.add_argument("--seed", type=int, default=0, help="the deltas', cells' and keys' seed")

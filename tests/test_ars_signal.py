@@ -134,9 +134,10 @@ def test_same_cells_and_keys_correlate_exactly(tiny):
 
 
 def test_pairs_are_ars_training_episodes(tiny):
-    """Set A's returns are those make_ars_evaluate_fn gives the same population."""
+    """Set A's returns are those make_ars_evaluate_fn gives the same population, and the
+    held-out check's episode k of set B is direction k's of the pairs."""
     sig, env, net, config, state, genotypes, filled, pair_fn, line_fn = tiny
-    cells, keys = sig.draw_sets(jax.random.key(7), filled, N)
+    cells, keys = sig.draw_sets(jax.random.key(7), filled, N)  # B: episode k = direction k
     deltas = jax.random.normal(jax.random.key(8), (N, net.num_params))
     genos = genotypes[cells]
     rp, rm, _, _ = pair_fn(
@@ -148,6 +149,11 @@ def test_pairs_are_ars_training_episodes(tiny):
     ret, _, _ = ev(keys[0], batch, state.normalizer, cells[0], genos[0])
     np.testing.assert_allclose(np.asarray(rp[0]), np.asarray(ret[:N]), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.asarray(rm[0]), np.asarray(ret[N:]), rtol=1e-5, atol=1e-5)
+    # the held-out check rolls a parameter vector out on a set's own episodes
+    plus = state.policy_params + 0.05 * deltas[:2]
+    line, _ = line_fn(plus, state.normalizer, genos[1], cells[1], keys[1])
+    for k in range(2):
+        np.testing.assert_allclose(np.asarray(line[k, k]), np.asarray(rp[1, k]), rtol=1e-5)
 
 
 @pytest.mark.parametrize("rank_by", ["max", "spread"])
@@ -168,3 +174,29 @@ def test_v2t_coefficients_are_ars_update(rank_by):
     need = sig.directions_needed(0.2)
     assert need["for_snr_1"] == 6 and need["for_snr_2"] == 24
     assert sig.directions_needed(-0.1)["for_snr_1"] is None
+
+
+def test_points_of_the_committed_run():
+    """The ARS start is rebuilt with the run's own key: the last checkpoint lies within
+    a random walk of 32 steps of it (|theta_last - theta_start| < 2), while another key's
+    initial parameters are about sqrt(2) |theta| (~16) away."""
+    from eetg_jax import driver
+    from eetg_jax.algorithms.registry import ALGORITHMS
+
+    sig = _module()
+    run = ROOT / "results/eetg-small-s0"
+    name, cfg = driver.load_run_config(run)
+    pieces = ALGORITHMS[name].build(cfg)
+    start, rep, d0 = sig.load_point(run, "start", cfg, pieces, name)
+    norm, _, d1 = sig.load_point(run, "start+norm", cfg, pieces, name)
+    last, rep_last, d2 = sig.load_point(run, "last", cfg, pieces, name)
+    assert d0["ars_iterations"] == 0 and d2["ars_iterations"] == 32 and d2["ars_chunk"] == 7
+    assert int(start.normalizer.count) == 0 and int(norm.normalizer.count) > 0
+    np.testing.assert_array_equal(np.asarray(norm.policy_params), np.asarray(start.policy_params))
+    np.testing.assert_array_equal(np.asarray(norm.normalizer.std), np.asarray(last.normalizer.std))
+    np.testing.assert_array_equal(np.asarray(rep.genotypes), np.asarray(rep_last.genotypes))
+    gap = float(jnp.linalg.norm(last.policy_params - start.policy_params))
+    other = pieces.policy.net.init(jax.random.key(12345))
+    assert gap < 2.0 < float(jnp.linalg.norm(last.policy_params - other)), gap
+    with pytest.raises(ValueError, match="kept"):
+        sig.load_point(run, "chunk:2", cfg, pieces, name)
