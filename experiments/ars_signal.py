@@ -57,6 +57,7 @@ import argparse
 import dataclasses
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -771,6 +772,14 @@ def markdown(results: list[dict]) -> str:
     return "\n".join(t1 + [""] + t2 + [""] + t3 + [""] + t4) + "\n"
 
 
+def dumps(results) -> str:
+    """JSON with two-space indents and every list of numbers on one line."""
+    text = json.dumps(results, indent=2)
+    return re.sub(
+        r"\[\s+([^\[\]{}\"]*?)\s+\]", lambda m: "[" + re.sub(r",\s+", ", ", m[1]) + "]", text
+    )
+
+
 def main(argv: list[str]) -> None:
     p = argparse.ArgumentParser(prog="ars_signal.py", description=__doc__.splitlines()[0])
     p.add_argument("run_dirs", nargs="+", type=Path)
@@ -805,7 +814,7 @@ def main(argv: list[str]) -> None:
     ]
     table = markdown(results)
     if args.json:
-        args.json.write_text(json.dumps(results, indent=2) + "\n")
+        args.json.write_text(dumps(results) + "\n")
     if args.md:
         args.md.write_text(table)
     print(table)
