@@ -652,12 +652,20 @@ def parity_pairs(runs: dict, reference: str = "30/30") -> list[tuple[tuple, tupl
     settings against its ``reference`` (the reference against a subset run too, e.g. its
     50/50 convergence check)."""
     out = []
+    for e, s in runs:  # MJX against C at its setting (a subset against C's full run too)
+        if e == "mjx":
+            full = s.partition("@")[0]
+            c = next((("c", x) for x in (s, full) if ("c", x) in runs), None)
+            if c is not None:
+                out.append((("mjx", s), c))
     for e, s in runs:
-        if e == "c" and ("mjx", s) in runs:
-            out.append((("mjx", s), ("c", s)))
-    for e, s in runs:
-        if s != reference and (e, reference) in runs:
-            out.append(((e, s), (e, reference)))
+        # A subset run (``3/6@16``) against the reference of the same subset where there is
+        # one (``30/30@16``), else against the full reference.
+        sub = s.partition("@")[2]
+        refs = ([f"{reference}@{sub}"] if sub else []) + [reference]
+        ref = next((r for r in refs if (e, r) in runs), None)
+        if ref is not None and s != ref:
+            out.append(((e, s), (e, ref)))
     return out
 
 
