@@ -141,7 +141,7 @@ def _figure(curve: dict, path: Path) -> None:
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=name)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xscale("log")
-    ax.set_xlabel("training episodes (TG + policy; the paper's EETG: 4,992,000)")
+    ax.set_xlabel(f"training episodes (TG + policy; the paper's EETG: {TOTAL_PAPER_EPISODES:,})")
     ax.set_ylabel("policy - TG alone, median return")
     seeds = sorted({p["seeds"] for p in pts})
     ax.set_title(

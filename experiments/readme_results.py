@@ -311,6 +311,32 @@ def gain_text(gains: list[dict]) -> str:
     return "; ".join(one(g) for g in gains)
 
 
+def _learning_curve_line() -> list[str]:
+    """The policy's gain per type against budget (results/learning_curve/curve.json, written
+    by experiments/learning_curve.py summary), one clause per budget with >= MIN_SEEDS seeds."""
+    from eetg_jax import claims
+
+    path = RESULTS / "learning_curve" / "curve.json"
+    if not path.exists():
+        return []
+    c = _json(path)
+    parts = [
+        f"{p['episodes']['total']:,} episodes (x {p['scale']:g}, {p['seeds']} seeds): "
+        + gain_text(p["gains"])
+        for p in c["points"]
+        if p["gains"] and p["seeds"] >= claims.MIN_SEEDS
+    ]
+    if not parts:
+        return []
+    return [
+        "",
+        "EETG's learning curve (the small preset at Table I x S, "
+        f"[`results/learning_curve`](results/learning_curve), {c['date']}, commit "
+        f"{c['commit']}, {', '.join(c['points'][0]['devices'])}): policy minus TG alone per "
+        "type, 95 % paired t over seeds: " + "; ".join(parts) + ".",
+    ]
+
+
 def _claims_lines() -> list[str]:
     """The paper's four claims as decided over seeds (claims.json of a `table` output
     directory under results/), with the budget and the devices they hold at."""
@@ -399,6 +425,7 @@ def headline() -> str:
             "|---|---|---:|---:|---:|---:|---:|---:|",
             *rows,
             *_small_seed_line(),
+            *_learning_curve_line(),
             *_claims_lines(),
             "",
             "At these budgets the numbers show that the whole pipeline runs, not a "
