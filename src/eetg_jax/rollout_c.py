@@ -29,6 +29,7 @@ that step on, so it is flagged exactly like an MJX NaN.
 
 from __future__ import annotations
 
+import collections
 import copy
 import functools
 import os
@@ -42,7 +43,7 @@ import mujoco  # compiled, no type stubs: hence the pyright ignores below
 import mujoco.rollout
 import numpy as np
 
-from eetg_jax import episode
+from eetg_jax import c_kernel, episode
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import MODELS_DIR, A1Env, free_ramp
@@ -54,6 +55,9 @@ T0 = 1.0  # s, the clock every simulate call starts from (nothing in the model r
 # C's own heightfield collision makes ghost contacts (issue 21, docs/benchmarks.md).
 # Uneven terrain needs about 175; the rest are parked.
 MAX_BOXES = 256
+# Terrains kept by CPhysics.register (at least 4 batches): a rollout's worlds stay while
+# other rollouts interleave their calls with its (each world's vector is about 32 kB).
+REGISTRY_WORLDS = 1024
 
 
 class QData(NamedTuple):
@@ -118,7 +122,14 @@ class CPhysics:
     """A pool of per-world MjModels and C threads; ``simulate`` runs control steps.
 
     Not jittable itself (numpy in, numpy out); ``make_rollout`` calls it through
-    ``jax.pure_callback``. Thread-safe (one simulate at a time).
+    ``jax.pure_callback``. Thread-safe (one simulate at a time). The physics runs in the
+    C kernel of ``c_kernel.py`` where it can be built, else through ``mujoco.rollout``
+    (``EETG_C_KERNEL=0`` forces that): the same states, bit for bit.
+
+    Terrains: ``register`` keeps each world's terrain vector under its fingerprint (once
+    per episode, from the episode's first callback), so the per-step callbacks carry
+    fingerprints, not terrains; a slot whose loaded fingerprint differs from its world's
+    is reloaded from there.
     """
 
     def __init__(self, config: EnvConfig):
@@ -126,11 +137,19 @@ class CPhysics:
         self.base = load_c_model(config)
         self.nthread = default_threads(config)
         self.models: list[mujoco.MjModel] = []  # pyright: ignore[reportAttributeAccessIssue]
+        self.model_ptrs = np.zeros((0,), np.uintp)  # MjModel._address of each slot
         self.fingerprints = np.zeros((0,), np.float64)
+        self.registry: collections.OrderedDict[float, np.ndarray] = collections.OrderedDict()
         self.boxes = np.array([self.base.geom(f"column{i}").id for i in range(MAX_BOXES)])
         self.ramp = self.base.geom("ramp").id
         self.datas = [mujoco.MjData(self.base) for _ in range(max(1, self.nthread))]  # pyright: ignore[reportAttributeAccessIssue]
-        self.pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self.data_ptrs = np.array([d._address for d in self.datas], np.uintp)
+        self.kernel = c_kernel.load()
+        self.pool = (
+            None
+            if self.kernel is not None
+            else mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        )
         self.lock = threading.Lock()
         template = mujoco.MjData(self.base)  # pyright: ignore[reportAttributeAccessIssue]
         self.nstate = mujoco.mj_stateSize(self.base, mujoco.mjtState.mjSTATE_FULLPHYSICS)  # pyright: ignore[reportAttributeAccessIssue]
@@ -155,23 +174,46 @@ class CPhysics:
         m.geom_rbound[self.boxes] = np.linalg.norm(boxes[:, 3:], axis=1)
         m.geom_aabb[self.boxes] = np.concatenate([np.zeros((MAX_BOXES, 3)), boxes[:, 3:]], 1)
 
-    def _load_terrain(self, hfields: np.ndarray, fingerprints: np.ndarray):
+    def register(self, worlds: np.ndarray, fingerprints: np.ndarray) -> None:
+        """Keeps each world's terrain vector under its fingerprint (the most recent
+        ``REGISTRY_WORLDS`` or 4 batches, whichever is more) and loads the slots."""
+        with self.lock:
+            for w, f in zip(worlds, fingerprints.tolist(), strict=True):
+                self.registry[f] = np.array(w)
+                self.registry.move_to_end(f)
+            keep = max(REGISTRY_WORLDS, 4 * worlds.shape[0])
+            while len(self.registry) > keep:
+                self.registry.popitem(last=False)
+            self._load_terrain(fingerprints)
+
+    def _load_terrain(self, fingerprints: np.ndarray):
         """Grows the model pool to the batch and loads each changed terrain."""
-        n = hfields.shape[0]
+        n = fingerprints.shape[0]
         while len(self.models) < n:
             self.models.append(copy.deepcopy(self.base))
+        if self.model_ptrs.shape[0] < n:
+            self.model_ptrs = np.array([m._address for m in self.models], np.uintp)
         if self.fingerprints.shape[0] < n:
             self.fingerprints = np.concatenate(
                 [self.fingerprints, np.full(n - self.fingerprints.shape[0], np.nan)]
             )
         for i in np.nonzero(self.fingerprints[:n] != fingerprints)[0]:
-            self._set_terrain(self.models[i], np.asarray(hfields[i], np.float64))
+            world = self.registry.get(float(fingerprints[i]))
+            if world is None:
+                raise RuntimeError(
+                    f"C backend: no terrain registered for world {i} (fingerprint "
+                    f"{fingerprints[i]!r}); more rollouts ran interleaved than the registry "
+                    f"keeps ({len(self.registry)} worlds)"
+                )
+            self._set_terrain(self.models[i], np.asarray(world, np.float64))
             self.fingerprints[i] = fingerprints[i]
 
     def _rollout(self, models, state0, ctrl, warm0):
         """mujoco.rollout in calls of ``C_CALL_STEPS`` physics steps, the state and warm
         start carried between them (measured: long calls did not use the second thread
-        here, calls of one control step did; docs/benchmarks.md)."""
+        here, calls of one control step did; docs/benchmarks.md). The kernel path
+        (``_kernel_rollout``) reproduces it bit for bit."""
+        assert self.pool is not None
         n, total = ctrl.shape[:2]
         nq, nv = self.base.nq, self.base.nv
         states, sens = [], []
@@ -197,17 +239,33 @@ class CPhysics:
             warm = np.ascontiguousarray((state[:, 1 + nq : 1 + nq + nv] - prev) / dt)
         return np.concatenate(states, 1), np.concatenate(sens, 1)
 
+    def _kernel_rollout(self, idx, state0, ctrl, warm0):
+        """``_rollout``'s states and sensors from the C kernel, in one call."""
+        assert self.kernel is not None
+        n, total = ctrl.shape[:2]
+        states = np.empty((n, total, self.nstate))
+        sens = np.empty((n, total, self.base.nsensordata))
+        ptrs = np.ascontiguousarray(self.model_ptrs[idx])
+        dt = self.base.opt.timestep
+        self.kernel.rollout(
+            ptrs, self.data_ptrs, state0, warm0, ctrl, C_CALL_STEPS, dt, states, sens
+        )
+        return states, sens
+
     def simulate(self, qpos, qvel, warm, targets, hfields, fingerprints, live):
         """Runs ``targets.shape[1]`` control steps of ``substeps`` physics steps each.
 
         Args: qpos [B, nq], qvel [B, nv], warm [B, nv] (qacc_warmstart) float64;
         targets [B, S, 12] joint targets; hfields [B, nhfield + 7] terrain vectors
-        (``terrain.terrain_vector``); fingerprints [B] (a world whose fingerprint is unchanged
+        (``terrain.terrain_vector``), or None for the terrains ``register`` keeps under
+        these fingerprints; fingerprints [B] (a world whose fingerprint is unchanged
         keeps its loaded terrain); live [B] bool
         (others are returned unchanged). Returns float64 qpos [B, S, nq], qvel [B, S, nv]
         (NaN from a step with a MuJoCo warning on), tau_sq [B, S] (mean over substeps of
         the summed squared applied torques) and the final warmstart [B, nv].
         """
+        if hfields is not None:
+            self.register(np.asarray(hfields), np.asarray(fingerprints, np.float64))
         b, s = targets.shape[:2]
         k = self.config.substeps
         nq, nv = self.base.nq, self.base.nv
@@ -225,9 +283,12 @@ class CPhysics:
         ctrl = np.ascontiguousarray(np.repeat(targets[idx], k, axis=1), np.float64)
         warm0 = np.ascontiguousarray(warm[idx], np.float64)
         with self.lock:
-            self._load_terrain(hfields, fingerprints)
-            models = [self.models[i] for i in idx]
-            states, sens = self._rollout(models, state0, ctrl, warm0)
+            self._load_terrain(np.asarray(fingerprints, np.float64))
+            if self.kernel is not None:
+                states, sens = self._kernel_rollout(idx, state0, ctrl, warm0)
+            else:
+                models = [self.models[i] for i in idx]
+                states, sens = self._rollout(models, state0, ctrl, warm0)
         dt = self.base.opt.timestep
         ok = np.abs(states[:, :, 0] - T0 - dt * np.arange(1, s * k + 1)) < 0.25 * dt
         ok = np.logical_and.accumulate(ok, axis=1)[:, k - 1 :: k]  # [n, S]
@@ -258,55 +319,76 @@ def _join(hi, lo) -> np.ndarray:
     return np.asarray(hi, np.float64) + np.asarray(lo, np.float64)
 
 
-def _physics_call(phys: CPhysics, state, targets, hfields, fingerprints, live):
+def _register_call(phys: CPhysics, world, fingerprints):
+    """Hands the episode's terrain vectors [..., n] to ``CPhysics.register`` once; returns
+    the fingerprints [...] as the token every physics call of the episode takes (so it
+    runs after this one)."""
+
+    def host(world, fingerprints):
+        fp = np.asarray(fingerprints)
+        phys.register(
+            np.asarray(world).reshape((-1, np.shape(world)[-1])),
+            fp.reshape(-1).astype(np.float64),
+        )
+        return fp.astype(np.float32)
+
+    out = jax.ShapeDtypeStruct(fingerprints.shape, jnp.float32)
+    return jax.pure_callback(host, out, world, fingerprints, vmap_method="broadcast_all")
+
+
+def _physics_call(phys: CPhysics, state, targets, token, live):
     """jax side of CPhysics.simulate: state = (qpos, qvel, warm) as (hi, lo) pairs of
-    float32 [..., n]; any leading dims (vmap) are worlds. Returns (new state, qpos
-    [..., S, nq], qvel [..., S, nv], tau_sq [..., S]) in float32."""
+    float32 [..., n]; targets [..., S, 12]; token: the fingerprints ``_register_call``
+    returned [...]; any leading dims (vmap) are worlds. Returns (new state, qpos
+    [..., S, nq], qvel [..., S, nv], tau_sq [..., S]) in float32.
+
+    Everything crosses the callback packed into one float32 array each way (each operand
+    of a callback costs its own conversion), and the terrains stay on the host."""
     nq, nv = phys.base.nq, phys.base.nv
     lead, s = targets.shape[:-2], targets.shape[-2]
+    nu = targets.shape[-1]
     f32 = jnp.float32
-    out_shapes = (
-        (
-            (jax.ShapeDtypeStruct(lead + (nq,), f32),) * 2,
-            (jax.ShapeDtypeStruct(lead + (nv,), f32),) * 2,
-            (jax.ShapeDtypeStruct(lead + (nv,), f32),) * 2,
-        ),
-        jax.ShapeDtypeStruct(lead + (s, nq), f32),
-        jax.ShapeDtypeStruct(lead + (s, nv), f32),
-        jax.ShapeDtypeStruct(lead + (s,), f32),
+    sizes = (nq, nq, nv, nv, nv, nv)  # the (hi, lo) pairs of qpos, qvel, warm
+    n_state = sum(sizes)
+    packed = jnp.concatenate(
+        [a.astype(f32) for pair in state for a in pair]
+        + [
+            targets.astype(f32).reshape(lead + (s * nu,)),
+            token.astype(f32)[..., None],
+            live.astype(f32)[..., None],
+        ],
+        axis=-1,
     )
+    n_out = n_state + s * (nq + nv + 1)
 
-    def host(state, targets, hfields, fingerprints, live):
-        lead = np.shape(targets)[:-2]
-
-        def flat(a):
-            return np.asarray(a).reshape((-1,) + np.shape(a)[len(lead) :])
-
-        q, v, w = (flat(_join(hi, lo)) for hi, lo in state)
+    def host(x):
+        x = np.asarray(x)
+        x = x.reshape((-1, x.shape[-1]))
+        cuts = np.cumsum(sizes)
+        hi_lo = np.split(x[:, :n_state], cuts[:-1], axis=1)
+        q, v, w = (_join(hi_lo[i], hi_lo[i + 1]) for i in (0, 2, 4))
+        tg_ = x[:, n_state : n_state + s * nu].reshape(-1, s, nu).astype(np.float64)
         q_s, v_s, tau, w_end = phys.simulate(
-            q,
-            v,
-            w,
-            flat(targets).astype(np.float64),
-            flat(hfields),
-            flat(fingerprints).astype(np.float64),
-            flat(live),
+            q, v, w, tg_, None, x[:, -2].astype(np.float64), x[:, -1] > 0.5
         )
+        out = np.empty((x.shape[0], n_out), np.float32)
+        parts = [*_split(q_s[:, -1]), *_split(v_s[:, -1]), *_split(w_end)]
+        parts += [q_s.reshape(x.shape[0], -1), v_s.reshape(x.shape[0], -1), tau]
+        i = 0
+        for a in parts:
+            out[:, i : i + a.shape[1]] = a  # float64 -> float32: astype's rounding
+            i += a.shape[1]
+        return out.reshape(lead + (n_out,))
 
-        def last(a):
-            return a[:, -1]
-
-        new = (_split(last(q_s)), _split(last(v_s)), _split(w_end))
-        new = jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), new)
-
-        def unflat(a):
-            return a.astype(np.float32).reshape(lead + a.shape[1:])
-
-        return new, unflat(q_s), unflat(v_s), unflat(tau)
-
-    return jax.pure_callback(
-        host, out_shapes, state, targets, hfields, fingerprints, live, vmap_method="broadcast_all"
+    y = jax.pure_callback(
+        host, jax.ShapeDtypeStruct(lead + (n_out,), f32), packed, vmap_method="broadcast_all"
     )
+    cuts = list(np.cumsum(sizes + (s * nq, s * nv)))
+    pieces = jnp.split(y, cuts, axis=-1)
+    new = ((pieces[0], pieces[1]), (pieces[2], pieces[3]), (pieces[4], pieces[5]))
+    q_s = pieces[6].reshape(lead + (s, nq))
+    v_s = pieces[7].reshape(lead + (s, nv))
+    return new, q_s, v_s, pieces[8]
 
 
 def _fingerprint(hfield: jax.Array) -> jax.Array:
@@ -339,7 +421,8 @@ def _open_loop(
     """Open-loop TG episodes: joint targets for the whole episode in one vectorised call,
     then C calls of ``segment_length`` control steps (live worlds only), each followed by
     the env's reward / termination for those steps."""
-    s0, hfield, fp, state = _initial(env, genotypes, tasks, keys, cells)
+    s0, world, fp, state = _initial(env, genotypes, tasks, keys, cells)
+    token = _register_call(phys, world, fp)
     zero_action = jnp.zeros((genotypes.shape[0], env.action_size))
 
     def plan(phase, _):
@@ -362,7 +445,7 @@ def _open_loop(
         s, c_state, ret = carry
         phases, f_res, feet, q_t = xs
         c_state, qpos, qvel, tau_sq = _physics_call(
-            phys, c_state, jnp.swapaxes(q_t, 0, 1), hfield, fp, s.done == 0
+            phys, c_state, jnp.swapaxes(q_t, 0, 1), token, s.done == 0
         )
         per_step = (*(jnp.swapaxes(a, 0, 1) for a in (qpos, qvel, tau_sq)), phases, f_res, feet)
         (s, ret), out = jax.lax.scan(step, (s, ret), per_step)
@@ -390,7 +473,8 @@ def _closed_loop(
 ):
     """Policy episodes: every control step, the batched policy (jitted) then one C call
     that steps all live worlds by one control step."""
-    s0, hfield, fp, state = _initial(env, genotypes, tasks, keys, cells)
+    s0, world, fp, state = _initial(env, genotypes, tasks, keys, cells)
+    token = _register_call(phys, world, fp)
     policy = jax.vmap(policy_fn, in_axes=(params_axis, 0))
 
     def body(carry, _):
@@ -399,7 +483,7 @@ def _closed_loop(
         phase, f_res, feet, q_t = jax.vmap(env.control)(
             s.genotype, s.phase, policy(policy_params, obs)
         )
-        c_state, q, v, tau = _physics_call(phys, c_state, q_t[:, None], hfield, fp, s.done == 0)
+        c_state, q, v, tau = _physics_call(phys, c_state, q_t[:, None], token, s.done == 0)
         s = jax.vmap(env.finish_step)(s, QData(q[:, 0], v[:, 0]), phase, f_res, feet, tau[:, 0])
         return (s, c_state, ret + s.reward), (
             (obs, alive) if keep_obs else None,
