@@ -205,39 +205,40 @@ def column_boxes(h: np.ndarray, max_boxes: int) -> np.ndarray:
     """Column heights (NX, NY) -> boxes [max_boxes, 6] (centre x, y, z, half sizes) that
     fill the same solid: each run of equal columns along y is one box, and consecutive x
     rows that are equal share theirs (MuJoCo C has a broadphase, so a few hundred static
-    boxes cost little; numpy run lengths, as the C backend loads terrain per world). Unused
-    rows are 1 mm boxes parked at RAMP_PARK_Z (not zero-sized: MuJoCo reads a bounding
-    radius of 0 as unbounded). Raises ValueError if the terrain needs more."""
+    boxes cost little; vectorised numpy run lengths, as the C backend loads terrain per
+    world). Unused rows are 1 mm boxes parked at RAMP_PARK_Z (not zero-sized: MuJoCo reads
+    a bounding radius of 0 as unbounded). Raises ValueError if the terrain needs more."""
     h = np.asarray(h, np.float32)
     xe = np.concatenate([[X_MIN], (XS[1:] + XS[:-1]) / 2, [X_MAX]])  # column edges
     ye = np.concatenate([[Y_MIN], (YS[1:] + YS[:-1]) / 2, [Y_MAX]])
     new_row = np.concatenate([[True], np.any(h[1:] != h[:-1], axis=1)])
     i0s = np.flatnonzero(new_row)
-    out = []
-    for i0, i1 in zip(i0s, np.append(i0s[1:], NX), strict=True):
-        row = h[i0]
-        j0s = np.concatenate([[0], np.flatnonzero(row[1:] != row[:-1]) + 1])
-        for j0, j1 in zip(j0s, np.append(j0s[1:], NY), strict=True):
-            v = row[j0]  # float32, as the box sizes have always been computed
-            if v <= Z_BASE + 1e-6:  # the heightfield's floor: nothing to stand on
-                continue
-            x0, x1, y0, y1 = xe[i0], xe[i1], ye[j0], ye[j1]
-            out.append(
-                [
-                    (x0 + x1) / 2,
-                    (y0 + y1) / 2,
-                    (v + Z_BASE) / 2,
-                    (x1 - x0) / 2,
-                    (y1 - y0) / 2,
-                    (v - Z_BASE) / 2,
-                ]
-            )
+    i1s = np.append(i0s[1:], NX)
+    rows = h[i0s]  # [R, NY]: one per block of equal x rows
+    starts = np.concatenate([np.ones((rows.shape[0], 1), bool), rows[:, 1:] != rows[:, :-1]], 1)
+    r, j0 = np.nonzero(starts)  # runs along y, row by row (row-major: the boxes' order)
+    j1 = np.append(j0[1:], NY)
+    j1[np.append(r[1:] != r[:-1], True)] = NY  # a row's last run ends at its edge
+    v = rows[r, j0]  # float32, as the box sizes have always been computed
+    keep = ~(v <= Z_BASE + 1e-6)  # the heightfield's floor: nothing to stand on
+    r, j0, j1, v = r[keep], j0[keep], j1[keep], v[keep]
+    x0, x1, y0, y1 = xe[i0s[r]], xe[i1s[r]], ye[j0], ye[j1]
+    out = np.stack(
+        [
+            (x0 + x1) / 2,
+            (y0 + y1) / 2,
+            ((v + Z_BASE) / 2).astype(np.float64),
+            (x1 - x0) / 2,
+            (y1 - y0) / 2,
+            ((v - Z_BASE) / 2).astype(np.float64),
+        ],
+        axis=1,
+    )
     if len(out) > max_boxes:
         raise ValueError(f"terrain needs {len(out)} boxes; the C model holds {max_boxes}")
     boxes = np.full((max_boxes, 6), 0.001)
     boxes[:, :3] = [0.0, 0.0, RAMP_PARK_Z]
-    if out:
-        boxes[: len(out)] = out
+    boxes[: len(out)] = out
     return boxes
 
 
