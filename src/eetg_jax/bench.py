@@ -213,6 +213,132 @@ def _tg_joint_targets(env: A1Env, genotype, phase0, num_steps: int) -> jax.Array
     return _ik_targets(genotype, phases, hip_y, env.config.foot_height)
 
 
+# ------------------------------------------------- the C path against bare C
+def bare_inputs(env: A1Env, batch: int, args):
+    """The C-path comparison's worlds: ``batch`` worlds of cell ``--c-bare-env`` with
+    parameter noise (each its own terrain), all on ``args.tg`` (``STEP_TG`` when random:
+    no world falls, so bare C and the project simulate the same worlds to the end)."""
+    task, nominal = terrain.spec_task(args.c_bare_env)
+    del task
+    cells = jnp.full((batch,), nominal, jnp.int32)
+    tasks, keys = R.cell_batch(cells, jax.random.key(args.seed), noise=True)
+    spec = STEP_TG if args.tg == "random" else args.tg
+    genotypes = jnp.broadcast_to(jnp.asarray(tg.parse_tg(spec)), (batch, 5))
+    return genotypes, tasks, keys, cells
+
+
+class BareC:
+    """Bare ``mujoco.rollout`` on the C backend's own per-world models (their terrains
+    loaded by a project rollout of the same worlds), from the same spawn states, with
+    the open-loop TG's joint targets, on a pool of the same number of threads: one call
+    per episode (``one_call``), or calls of one control step with the state and the warm
+    start carried (``per_step``, the most a closed loop can reach without the policy in
+    the physics threads)."""
+
+    def __init__(self, env: A1Env, inputs):
+        import mujoco
+        import mujoco.rollout
+
+        cfg = env.config
+        phys = rollout_c.physics_for(cfg)
+        g = inputs[0]
+        s0, world, fp, _ = jax.jit(lambda *a: rollout_c._initial(env, *a))(*inputs)
+        phys.register(np.asarray(world), np.asarray(fp, np.float64))
+        n = g.shape[0]
+        nq, nv = phys.base.nq, phys.base.nv
+        state0 = np.tile(phys.state_template, (n, 1))
+        state0[:, 0] = rollout_c.T0
+        state0[:, 1 : 1 + nq] = np.asarray(s0.data.qpos, np.float64)
+        state0[:, 1 + nq : 1 + nq + nv] = np.asarray(s0.data.qvel, np.float64)
+
+        def plan(phase, _):
+            phase, _, _, q = jax.vmap(env.control)(g, phase, jnp.zeros((n, env.action_size)))
+            return phase, q
+
+        _, q_t = jax.jit(lambda p: jax.lax.scan(plan, p, None, length=cfg.episode_steps))(s0.phase)
+        targets = np.swapaxes(np.asarray(q_t, np.float64), 0, 1)
+        self.ctrl = np.ascontiguousarray(np.repeat(targets, cfg.substeps, axis=1))
+        self.state0, self.nq, self.nv, self.k = state0, nq, nv, cfg.substeps
+        self.dt = phys.base.opt.timestep
+        self.models = [phys.models[i] for i in range(n)]
+        self.threads = phys.nthread
+        self.pool = mujoco.rollout.Rollout(nthread=phys.nthread if phys.nthread > 1 else 0)
+        self.datas = [mujoco.MjData(phys.base) for _ in range(max(1, phys.nthread))]  # pyright: ignore[reportAttributeAccessIssue]
+        self.physics_steps = n * self.ctrl.shape[1]
+
+    def one_call(self):
+        self.pool.rollout(self.models, self.datas, self.state0, self.ctrl)
+
+    def per_step(self):
+        state, warm = self.state0, np.zeros((self.state0.shape[0], self.nv))
+        v = slice(1 + self.nq, 1 + self.nq + self.nv)
+        for a in range(0, self.ctrl.shape[1], self.k):
+            st, _ = self.pool.rollout(
+                self.models,
+                self.datas,
+                state,
+                self.ctrl[:, a : a + self.k],
+                initial_warmstart=warm,
+            )
+            st = np.asarray(st)
+            state = st[:, -1]
+            warm = (st[:, -1, v] - st[:, -2, v]) / self.dt
+
+
+def c_vs_bare(env: A1Env, batch: int, args) -> dict[str, Any]:
+    """One batch size: bare C (one call per episode / calls of one control step) beside
+    the project's C rollouts (open-loop TG / a random MLP per world) on the same worlds
+    and threads, interleaved (bare, TG, bare per step, policy) over ``--c-bare-rounds``
+    rounds, so a load swing hits all four alike; ratios are medians of the per-round ones."""
+    inputs = bare_inputs(env, batch, args)
+    tg_fn = R.make_rollout(env)
+    policy_fn, params = random_policy(env, jax.random.key(args.seed + 1), batch, args.policy_noise)
+    pol_fn = R.make_rollout(env, policy_fn=policy_fn, params_axis=0)
+    t0 = time.perf_counter()
+    tg_c = tg_fn.lower(*inputs).compile()
+    pol_c = pol_fn.lower(*inputs, params).compile()
+    compile_s = time.perf_counter() - t0
+    res_tg = jax.block_until_ready(tg_c(*inputs))  # loads the terrains, warms up
+    res_pol = jax.block_until_ready(pol_c(*inputs, params))
+    bare = BareC(env, inputs)
+    runs = {
+        "bare_one_call": bare.one_call,
+        "project_tg": lambda: jax.block_until_ready(tg_c(*inputs)),
+        "bare_per_step": bare.per_step,
+        "project_policy": lambda: jax.block_until_ready(pol_c(*inputs, params)),
+    }
+    for fn in runs.values():  # one untimed call each
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(args.c_bare_rounds):
+        for name, fn in runs.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+
+    def ratio(project: str, base: str) -> float:
+        return statistics.median(b / p for b, p in zip(times[base], times[project], strict=True))
+
+    steps = bare.physics_steps
+    row: dict[str, Any] = {
+        "env": args.c_bare_env,
+        "batch": batch,
+        "threads": bare.threads,
+        "physics_steps": steps,
+        "rounds": args.c_bare_rounds,
+        "compile_s": compile_s,
+        "kernel": rollout_c.physics_for(env.config).kernel is not None,
+        "tg_fell_rate": float(np.mean(np.asarray(res_tg.fell))),
+        "policy_fell_rate": float(np.mean(np.asarray(res_pol.fell))),
+        "times_s": times,
+    }
+    for name, ts in times.items():
+        row[f"{name}_steps_per_s"] = steps / statistics.median(ts)
+    row["tg_ratio"] = ratio("project_tg", "bare_one_call")
+    row["policy_ratio"] = ratio("project_policy", "bare_per_step")
+    return row
+
+
 # ---------------------------------------------------------------- fall-through
 def _clearance(state) -> tuple[jax.Array, jax.Array]:
     """(lowest foot-centre height above the terrain, trunk height above it)."""
@@ -380,6 +506,19 @@ FALL_COLUMNS = [
 ]
 
 
+BARE_COLUMNS = [
+    ("batch", "batch", "d"),
+    ("threads", "threads", "d"),
+    ("bare 1 call", "bare_one_call_steps_per_s", ",.0f"),
+    ("project TG", "project_tg_steps_per_s", ",.0f"),
+    ("TG / bare", "tg_ratio", ".3f"),
+    ("bare per step", "bare_per_step_steps_per_s", ",.0f"),
+    ("project policy", "project_policy_steps_per_s", ",.0f"),
+    ("policy / bare", "policy_ratio", ".3f"),
+    ("policy fell", "policy_fell_rate", ".2f"),
+]
+
+
 def environment_info() -> dict[str, Any]:
     def version(name):
         try:
@@ -419,6 +558,16 @@ def report(result: dict[str, Any]) -> str:
         out.append(
             f"C backend / MJX, {mode} rollouts, best batch of each: {x:.2f}x physics steps/s"
         )
+    bare = result.get("c_vs_bare")
+    if bare:
+        out += [
+            "",
+            f"the C path against bare mujoco.rollout ({bare[0]['env']} with noise, one terrain "
+            f"per world, same worlds and threads; median physics steps/s over "
+            f"{bare[0]['rounds']} interleaved rounds; ratios: medians of the per-round ratios; "
+            "TG against one call per episode, policy against calls of one control step):",
+            _table(bare, BARE_COLUMNS),
+        ]
     c = result.get("mujoco_c")
     if c:
         out += [
@@ -471,6 +620,11 @@ def run(args, status: Callable[..., None] | None = None) -> dict[str, Any]:
     c_env = A1Env(dataclasses.replace(cfg, backend="c"))
     c_sizes = args.c_batch_sizes or args.batch_sizes
     c_rows = [timed(c_env, m, b, "c") for m in modes for b in c_sizes] if "c" in backends else []
+    bare_rows = []
+    if "c" in backends and not args.no_c_bare:
+        for b in args.c_bare_batch_sizes or c_sizes:
+            status(f"C path against bare mujoco.rollout, batch {b} ({args.c_bare_rounds} rounds)")
+            bare_rows.append(c_vs_bare(c_env, b, args))
     if not args.no_c:
         status("MuJoCo C reference")
     mujoco_c = None if args.no_c else c_reference(env, args)
@@ -486,6 +640,7 @@ def run(args, status: Callable[..., None] | None = None) -> dict[str, Any]:
         "mjx": mjx_rows,
         "c_backend": c_rows,
         "c_speedup": _speedups(mjx_rows, c_rows),
+        "c_vs_bare": bare_rows,
         "mujoco_c": mujoco_c,
         "fall_through": [fall(n) for n in args.solver_iterations] if args.fall_through else None,
     }

@@ -99,6 +99,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-c", action="store_true", help="skip the MuJoCo C reference")
     p.add_argument(
+        "--c-bare-batch-sizes",
+        type=_int_list,
+        default=None,
+        help="with --backends c: batch sizes at which the C path is timed against bare "
+        "mujoco.rollout on the same worlds and threads (default: --c-batch-sizes)",
+    )
+    p.add_argument(
+        "--c-bare-env",
+        default="uneven:10",
+        help="cell of the bare-C comparison's worlds, each with parameter noise (default "
+        "uneven:10)",
+    )
+    p.add_argument(
+        "--c-bare-rounds",
+        type=int_in("--c-bare-rounds", 1, 1000),
+        default=5,
+        help="interleaved rounds of the bare-C comparison; medians reported (default 5)",
+    )
+    p.add_argument(
+        "--no-c-bare", action="store_true", help="skip the comparison with bare mujoco.rollout"
+    )
+    p.add_argument(
         "--fall-through", action="store_true", help="run the contact-solver fall-through check"
     )
     p.add_argument(
@@ -166,6 +188,7 @@ def check_args(args) -> None:
     if args.tg != "random":
         tg.parse_tg(args.tg)
     terrain.parse_env(args.c_env)
+    terrain.parse_env(args.c_bare_env)
     _names("--backends", args.backends, ("mjx", "c"))
     if args.rollouts != "none":
         _names("--rollouts", args.rollouts, ("tg", "policy", "none"))
