@@ -26,6 +26,8 @@ def test_bench_writes_rates_for_mjx_mujoco_c_and_fall_through(tmp_path, capsys):
             "2",
             "--c-min-steps",
             "2000",
+            "--c-bare-rounds",
+            "1",
             "--json",
             str(out),
         ]
@@ -37,10 +39,16 @@ def test_bench_writes_rates_for_mjx_mujoco_c_and_fall_through(tmp_path, capsys):
     assert row["mode"] == "policy" and row["batch"] == 4 and row["steps_per_s"] > 0
     assert row["physics_steps"] == 4 * 6 * 4
     assert result["mujoco_c"]["steps_per_s"] > 0
+    (bare,) = result["c_vs_bare"]  # the C path against bare mujoco.rollout
+    assert bare["batch"] == 4 and bare["physics_steps"] == 4 * 6 * 4 and bare["threads"] >= 1
+    for key in ("bare_one_call", "project_tg", "bare_per_step", "project_policy"):
+        assert bare[f"{key}_steps_per_s"] > 0 and len(bare["times_s"][key]) == 1
+    assert bare["tg_ratio"] > 0 and bare["policy_ratio"] > 0
     (fall,) = result["fall_through"]
     assert fall["solver_iterations"] == 2 and fall["steps_per_s"] > 0
     assert 0.0 <= fall["fall_through_rate"] <= 1.0
-    assert "physics steps/s" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "physics steps/s" in printed and "TG / bare" in printed
 
 
 def test_ground_height_is_the_column_or_the_ramp():
