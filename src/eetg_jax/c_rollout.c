@@ -3,6 +3,7 @@
 // (python/mujoco/rollout.cc's _unsafe_rollout), the state and the rebuilt warm start carried
 // from call to call as CPhysics did in Python, but in one C call: each world runs all its steps
 // on one thread (its model and data stay in cache), and the calling thread works too.
+// One call at a time (call_mu), whichever CPhysics makes it.
 //
 // Bit for bit the old loop: per "call" the state is set from the last one recorded, the warm
 // start is (qvel after the last step - qvel after the one before) / dt (the initial warm start
@@ -24,11 +25,6 @@ typedef struct {
   mjtNum dt;
   atomic_int next;
 } Job;
-
-typedef struct {
-  Job* job;
-  int id;
-} Worker;
 
 static int any_warning(const mjData* d) {
   for (int i = 0; i < mjNWARNING; i++) {
@@ -87,41 +83,96 @@ static void run_world(const Job* j, mjData* d, int r) {
   }
 }
 
-static void* work(void* arg) {
-  Worker* w = (Worker*)arg;
-  Job* j = w->job;
+// Claims worlds until none is left. Worker `id` steps on data d[id].
+static void work(Job* j, int id) {
   for (;;) {
     int r = atomic_fetch_add(&j->next, 1);
     if (r >= j->nroll) break;
-    run_world(j, j->d[w->id], r);
+    run_world(j, j->d[id], r);
+  }
+}
+
+// A pool of helper threads that sleep between calls. A call publishes its job, works on it
+// itself, then withdraws it and waits only for the helpers that took it: a helper the
+// scheduler wakes late finds nothing and sleeps again (on a loaded machine the caller may
+// do most of the worlds itself, rather than wait for a thread to start).
+enum { MAX_THREADS = 256 };
+static pthread_mutex_t call_mu = PTHREAD_MUTEX_INITIALIZER;  // one call at a time
+static pthread_mutex_t mu = PTHREAD_MUTEX_INITIALIZER;
+static pthread_cond_t cv_work = PTHREAD_COND_INITIALIZER;
+static pthread_cond_t cv_done = PTHREAD_COND_INITIALIZER;
+static Job* current = NULL;  // the published job, or NULL
+static unsigned long generation = 0;  // bumped per published job
+static int nhelpers = 0;  // helpers started (ids 1..nhelpers)
+static int active = 0;  // helpers working on the current job
+static int nallowed = 0;  // helpers the current call may use (its nthread - 1)
+
+static void* helper(void* arg) {
+  int id = (int)(intptr_t)arg;
+  unsigned long seen = 0;
+  pthread_mutex_lock(&mu);
+  for (;;) {
+    while (current == NULL || generation == seen || id > nallowed) {
+      if (current != NULL) seen = generation;  // not for this helper: skip it
+      pthread_cond_wait(&cv_work, &mu);
+    }
+    seen = generation;
+    Job* j = current;
+    active++;
+    pthread_mutex_unlock(&mu);
+    work(j, id);
+    pthread_mutex_lock(&mu);
+    if (--active == 0) pthread_cond_signal(&cv_done);
   }
   return NULL;
 }
 
-// Runs nroll worlds for nstep physics steps on nthread threads (the caller's among them);
-// m: nroll models, d: nthread datas; state0 (nroll x nstate), warm0 (nroll x nv), ctrl
+static void reset_after_fork(void) {  // the child has none of the parent's helpers
+  pthread_mutex_init(&call_mu, NULL);
+  pthread_mutex_init(&mu, NULL);
+  pthread_cond_init(&cv_work, NULL);
+  pthread_cond_init(&cv_done, NULL);
+  current = NULL;
+  nhelpers = active = nallowed = 0;
+}
+
+// Runs nroll worlds for nstep physics steps on up to nthread threads (the caller's among
+// them); m: nroll models, d: nthread datas; state0 (nroll x nstate), warm0 (nroll x nv), ctrl
 // (nroll x nstep x nu) in; state (nroll x nstep x nstate), sens (nroll x nstep x nsensordata)
-// out. Returns the number of threads used.
+// out. Returns the number of helper threads the pool holds.
 int eetg_rollout(const mjModel* const* m, mjData* const* d, int nthread, int nroll, int nstep,
                  int call_steps, const mjtNum* state0, const mjtNum* warm0, const mjtNum* ctrl,
                  mjtNum* state, mjtNum* sens, mjtNum dt) {
-  enum { MAX_THREADS = 256 };
+  static int atfork = 0;
   Job job = {m, d, nroll, nstep, call_steps, state0, warm0, ctrl, state, sens, dt, 0};
-  Worker workers[MAX_THREADS];
-  pthread_t threads[MAX_THREADS];
   if (nthread > nroll) nthread = nroll;
   if (nthread > MAX_THREADS) nthread = MAX_THREADS;
   if (nthread < 1) nthread = 1;
-  int started = 1;
-  for (int i = 1; i < nthread; i++) {
-    workers[i].job = &job;
-    workers[i].id = i;
-    if (pthread_create(&threads[i], NULL, work, &workers[i]) != 0) break;
-    started++;
+  pthread_mutex_lock(&call_mu);
+  pthread_mutex_lock(&mu);
+  if (!atfork) {
+    pthread_atfork(NULL, NULL, reset_after_fork);
+    atfork = 1;
   }
-  workers[0].job = &job;
-  workers[0].id = 0;
-  work(&workers[0]);
-  for (int i = 1; i < started; i++) pthread_join(threads[i], NULL);
-  return started;
+  while (nhelpers < nthread - 1) {
+    pthread_t t;
+    if (pthread_create(&t, NULL, helper, (void*)(intptr_t)(nhelpers + 1)) != 0) break;
+    pthread_detach(t);
+    nhelpers++;
+  }
+  if (nthread > 1) {
+    nallowed = nthread - 1;
+    current = &job;
+    generation++;
+    pthread_cond_broadcast(&cv_work);
+  }
+  pthread_mutex_unlock(&mu);
+  work(&job, 0);
+  pthread_mutex_lock(&mu);
+  current = NULL;
+  while (active > 0) pthread_cond_wait(&cv_done, &mu);
+  int n = nhelpers;
+  pthread_mutex_unlock(&mu);
+  pthread_mutex_unlock(&call_mu);
+  return n;
 }

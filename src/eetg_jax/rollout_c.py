@@ -1,8 +1,9 @@
 """The MuJoCo C backend: the same episodes as ``rollout.make_rollout``, physics in C.
 
 ``EnvConfig.backend = "c"`` (or "auto" on a CPU) sends every rollout here. One MjModel
-per world carries that world's heightfield; ``mujoco.rollout`` steps them on a pool of
-C threads (``EnvConfig.c_threads``, 0 = the machine's cores). The feet collide with that
+per world carries that world's heightfield; the C kernel of ``c_kernel.py`` (or, without
+a C compiler, ``mujoco.rollout``: the same states bit for bit) steps them on a pool of C
+threads (``EnvConfig.c_threads``, 0 = the machine's cores). The feet collide with that
 heightfield's columns as boxes and with the slope's ramp, the geometry MJX's column
 contact sees (envs/a1/contact.py, issue 21). Everything that is not physics is the MJX
 path's own JAX code: ``A1Env.spawn`` (terrain, TG pose, spawn
@@ -22,7 +23,8 @@ Jit: the physics is a ``jax.pure_callback`` inside a ``lax.scan`` (one call per
 worlds that fell are not simulated further), so the returned rollout is jittable
 and runs inside MAP-Elites / CMA-ES / ARS scans and under ``vmap`` (batch dimensions are
 flattened into worlds). The float64 C state crosses the callback as float32 (hi, lo)
-pairs, so it is carried at full precision. A MuJoCo warning (contact-buffer overflow,
+pairs, so it is carried at full precision, packed with the joint targets into one array
+each way; the terrains cross once per episode (``CPhysics.register``). A MuJoCo warning (contact-buffer overflow,
 bad accelerations: mujoco.rollout stops that world) sets the world's state to NaN from
 that step on, so it is flagged exactly like an MJX NaN.
 """
