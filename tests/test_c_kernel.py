@@ -171,3 +171,17 @@ def test_vectorised_column_boxes_equal_the_loop_on_every_cell():
     ragged[::7, ::5] = 0.05
     for h in [*hs, flat, floor, ragged]:
         np.testing.assert_array_equal(T.column_boxes(h, 1024), _column_boxes_loop(h, 1024))
+
+
+@pytest.mark.slow
+def test_a_vmapped_c_rollout_is_the_flat_one(c_env1):
+    """Under vmap (the Ind. baselines) the packed callbacks see the batch dimensions too:
+    2 x 3 worlds vmapped return what the 6 worlds return in one call."""
+    g, tasks, keys, cells = bench.world_batch(jax.random.key(4), 6, "random")
+    policy_fn, params = bench.random_policy(c_env1, jax.random.key(1), 6, 0.05)
+    run = R.make_rollout(c_env1, num_steps=8, policy_fn=policy_fn, params_axis=0)
+    flat = run(g, tasks, keys, cells, params)
+    split = jax.tree.map(lambda a: a.reshape((2, 3) + a.shape[1:]), (g, tasks, keys, cells, params))
+    nested = jax.jit(jax.vmap(run))(*split)
+    np.testing.assert_array_equal(np.asarray(nested.ret).reshape(-1), np.asarray(flat.ret))
+    np.testing.assert_array_equal(np.asarray(nested.steps).reshape(-1), np.asarray(flat.steps))

@@ -24,9 +24,9 @@ worlds that fell are not simulated further), so the returned rollout is jittable
 and runs inside MAP-Elites / CMA-ES / ARS scans and under ``vmap`` (batch dimensions are
 flattened into worlds). The float64 C state crosses the callback as float32 (hi, lo)
 pairs, so it is carried at full precision, packed with the joint targets into one array
-each way; the terrains cross once per episode (``CPhysics.register``). A MuJoCo warning (contact-buffer overflow,
-bad accelerations: mujoco.rollout stops that world) sets the world's state to NaN from
-that step on, so it is flagged exactly like an MJX NaN.
+each way; the terrains cross once per episode (``CPhysics.register``). A MuJoCo warning
+(contact-buffer overflow, bad accelerations: MuJoCo stops that world) sets the world's
+state to NaN from that step on, so it is flagged exactly like an MJX NaN.
 """
 
 from __future__ import annotations
@@ -365,6 +365,7 @@ def _physics_call(phys: CPhysics, state, targets, token, live):
 
     def host(x):
         x = np.asarray(x)
+        worlds = x.shape[:-1]  # under vmap more than the traced ``lead``
         x = x.reshape((-1, x.shape[-1]))
         cuts = np.cumsum(sizes)
         hi_lo = np.split(x[:, :n_state], cuts[:-1], axis=1)
@@ -380,7 +381,7 @@ def _physics_call(phys: CPhysics, state, targets, token, live):
         for a in parts:
             out[:, i : i + a.shape[1]] = a  # float64 -> float32: astype's rounding
             i += a.shape[1]
-        return out.reshape(lead + (n_out,))
+        return out.reshape(worlds + (n_out,))
 
     y = jax.pure_callback(
         host, jax.ShapeDtypeStruct(lead + (n_out,), f32), packed, vmap_method="broadcast_all"
