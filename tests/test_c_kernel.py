@@ -114,6 +114,37 @@ def test_the_kernel_steps_bit_for_bit_as_mujoco_rollout(monkeypatch):
         np.testing.assert_array_equal(a, r)
 
 
+@needs_cc
+@pytest.mark.parametrize("steps", [1, 15])
+def test_the_packed_step_is_bit_for_bit_the_numpy_one(monkeypatch, steps):
+    """CPhysics.step_packed (what every physics callback runs) decoding, stepping and
+    encoding each world in C gives the very bits (NaNs included) of its numpy path around
+    simulate: one control step (the policy path) and a segment of 15 (open loop)."""
+    config = EnvConfig(episode_seconds=1.0, backend="c", c_threads=2)
+    kern, ref = _physics_pair(monkeypatch, config)
+    env = A1Env(config)
+    g, tasks, keys, cells = bench.world_batch(jax.random.key(6), 9, "random")
+    s0, world, fp, _ = RC._initial(env, g, tasks, keys, cells)
+    for phys in (kern, ref):
+        phys.register(np.asarray(world), np.asarray(fp, np.float64))
+    b, nv = g.shape[0], env.mj_model.nv
+    rng = np.random.default_rng(1)
+    qpos = np.asarray(s0.data.qpos, np.float64)
+    qvel = np.asarray(s0.data.qvel, np.float64) + rng.normal(0.0, 0.1, (b, nv))
+    qvel[2, 0] = 1e11  # a MuJoCo warning: this world resets, NaN from then on
+    warm = rng.normal(0.0, 5.0, (b, nv))
+    targets = (qpos[:, None, 7:] + rng.uniform(-0.5, 0.5, (b, steps, 12))).astype(np.float32)
+    live = np.ones(b, bool)
+    live[[0, 5]] = False
+    cols = [a for x in (qpos, qvel, warm) for a in RC._split(x)]
+    cols += [targets.reshape(b, -1), np.asarray(fp, np.float32)[:, None], live[:, None]]
+    x = np.concatenate([np.asarray(c, np.float32) for c in cols], axis=1)
+    a, r = kern.step_packed(x, steps), ref.step_packed(x, steps)
+    assert a.shape == r.shape == (b, kern.packed_sizes(steps)[2])
+    np.testing.assert_array_equal(a.view(np.uint32), r.view(np.uint32))
+    assert np.isnan(a[2]).any() and np.isfinite(np.delete(a, 2, axis=0)).all()
+
+
 def test_a_terrain_missing_from_the_registry_is_an_error_naming_it():
     phys = RC.CPhysics(dataclasses.replace(EnvConfig(backend="c"), c_threads=1))
     with pytest.raises(RuntimeError, match="no terrain registered for world 0"):

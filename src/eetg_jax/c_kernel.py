@@ -89,6 +89,11 @@ class Kernel:
         f.argtypes += [ptr] * 5 + [ctypes.c_double]
         f.restype = ctypes.c_int
         self.fn = f
+        g = self.lib.eetg_step_packed
+        g.argtypes = [ptr, ptr] + [ctypes.c_int] * 6 + [ptr, ctypes.c_int, ptr, ctypes.c_int]
+        g.argtypes += [ptr, ctypes.c_double, ctypes.c_double] + [ptr] * 5
+        g.restype = ctypes.c_int
+        self.packed_fn = g
 
     def rollout(
         self,
@@ -126,6 +131,55 @@ class Kernel:
             state.ctypes.data,
             sens.ctypes.data,
             dt,
+        )
+
+    def step_packed(
+        self,
+        model_ptrs: np.ndarray,
+        data_ptrs: np.ndarray,
+        x: np.ndarray,
+        out: np.ndarray,
+        nsteps: int,
+        substeps: int,
+        call_steps: int,
+        template_state: np.ndarray,
+        t0: float,
+        dt: float,
+        scratch: tuple[np.ndarray, ...],
+    ) -> None:
+        """``CPhysics.step_packed`` for n worlds: x [n, n_in] float32 rows in, out [n, n_out]
+        float32 rows (all but the torque columns) filled; scratch = (state0 [n, nstate],
+        warm0 [n, nv], ctrl [n, T, nu], state [n, T, nstate], sens [n, T, nsensordata])
+        float64, T = nsteps x substeps; sens holds the live worlds' sensors after."""
+        n = x.shape[0]
+        state0, warm0, ctrl, state, sens = scratch
+        arrays = (model_ptrs, data_ptrs, x, out, template_state, *scratch)
+        for a in arrays:
+            assert a.flags.c_contiguous, "kernel arrays must be C-contiguous"
+        assert x.dtype == out.dtype == np.float32 and model_ptrs.shape[0] == n
+        assert all(a.shape[0] == n and a.dtype == np.float64 for a in scratch)
+        assert ctrl.shape[1] == state.shape[1] == sens.shape[1] == nsteps * substeps
+        self.packed_fn(
+            model_ptrs.ctypes.data,
+            data_ptrs.ctypes.data,
+            data_ptrs.shape[0],
+            n,
+            nsteps,
+            substeps,
+            call_steps,
+            ctrl.shape[2],
+            x.ctypes.data,
+            x.shape[1],
+            out.ctypes.data,
+            out.shape[1],
+            template_state.ctypes.data,
+            t0,
+            dt,
+            state0.ctypes.data,
+            warm0.ctypes.data,
+            ctrl.ctypes.data,
+            state.ctypes.data,
+            sens.ctypes.data,
         )
 
 

@@ -304,6 +304,77 @@ class CPhysics:
         warm_out[idx] = (states[:, -1, 1 + nq : 1 + nq + nv] - prev) / dt
         return out_q, out_v, tau_sq, warm_out
 
+    def packed_sizes(self, s: int) -> tuple[tuple[int, ...], int, int]:
+        """(sizes of the state's (hi, lo) pieces, row width in, row width out) of a packed
+        step of ``s`` control steps (``_physics_call``'s layout)."""
+        nq, nv, nu = self.base.nq, self.base.nv, self.base.nu
+        sizes = (nq, nq, nv, nv, nv, nv)  # the (hi, lo) pairs of qpos, qvel, warm
+        return sizes, sum(sizes) + s * nu + 2, sum(sizes) + s * (nq + nv + 1)
+
+    def step_packed(self, x: np.ndarray, s: int) -> np.ndarray:
+        """``simulate`` on packed float32 rows (``_physics_call``'s layout, one per world:
+        qpos, qvel and warm start as (hi, lo) pairs, the joint targets [s, nu], the
+        fingerprint, live) into packed rows (the new pairs, qpos [s, nq], qvel [s, nv],
+        tau_sq [s]). In the C kernel when built (decoding, stepping and encoding each world
+        on its thread), else in numpy around ``simulate``: the same bits either way."""
+        sizes, n_in, n_out = self.packed_sizes(s)
+        assert x.shape[1] == n_in, (x.shape, n_in)
+        if self.kernel is None:
+            return self._step_packed_numpy(x, s)
+        nq, nv, nu, k = self.base.nq, self.base.nv, self.base.nu, self.config.substeps
+        assert max(nq, nv) <= 512  # c_rollout.c's per-world buffers
+        b, t = x.shape[0], s * k
+        x = np.ascontiguousarray(x, np.float32)
+        out = np.empty((b, n_out), np.float32)
+        scratch = (
+            np.empty((b, self.nstate)),
+            np.empty((b, nv)),
+            np.empty((b, t, nu)),
+            np.empty((b, t, self.nstate)),
+            np.empty((b, t, self.base.nsensordata)),
+        )
+        live = x[:, -1] > 0.5
+        with self.lock:
+            self._load_terrain(x[:, -2].astype(np.float64))
+            self.kernel.step_packed(
+                np.ascontiguousarray(self.model_ptrs[:b]),
+                self.data_ptrs,
+                x,
+                out,
+                s,
+                k,
+                C_CALL_STEPS,
+                self.state_template,
+                T0,
+                self.base.opt.timestep,
+                scratch,
+            )
+        idx = np.nonzero(live)[0]
+        tau_sq = np.zeros((b, s))
+        sens = scratch[4][idx]
+        tau_sq[idx] = np.mean(np.sum(np.square(sens), -1).reshape(idx.size, s, k), -1)
+        out[:, n_out - s :] = tau_sq
+        return out
+
+    def _step_packed_numpy(self, x: np.ndarray, s: int) -> np.ndarray:
+        sizes, n_in, n_out = self.packed_sizes(s)
+        nu, n_state = self.base.nu, sum(sizes)
+        cuts = np.cumsum(sizes)
+        hi_lo = np.split(x[:, :n_state], cuts[:-1], axis=1)
+        q, v, w = (_join(hi_lo[i], hi_lo[i + 1]) for i in (0, 2, 4))
+        targets = x[:, n_state : n_state + s * nu].reshape(-1, s, nu).astype(np.float64)
+        q_s, v_s, tau, w_end = self.simulate(
+            q, v, w, targets, None, x[:, -2].astype(np.float64), x[:, -1] > 0.5
+        )
+        out = np.empty((x.shape[0], n_out), np.float32)
+        parts = [*_split(q_s[:, -1]), *_split(v_s[:, -1]), *_split(w_end)]
+        parts += [q_s.reshape(x.shape[0], -1), v_s.reshape(x.shape[0], -1), tau]
+        i = 0
+        for a in parts:
+            out[:, i : i + a.shape[1]] = a  # float64 -> float32: astype's rounding
+            i += a.shape[1]
+        return out
+
 
 @functools.lru_cache(maxsize=8)
 def physics_for(config: EnvConfig) -> CPhysics:
@@ -339,7 +410,7 @@ def _register_call(phys: CPhysics, world, fingerprints):
 
 
 def _physics_call(phys: CPhysics, state, targets, token, live):
-    """jax side of CPhysics.simulate: state = (qpos, qvel, warm) as (hi, lo) pairs of
+    """jax side of CPhysics.step_packed: state = (qpos, qvel, warm) as (hi, lo) pairs of
     float32 [..., n]; targets [..., S, 12]; token: the fingerprints ``_register_call``
     returned [...]; any leading dims (vmap) are worlds. Returns (new state, qpos
     [..., S, nq], qvel [..., S, nv], tau_sq [..., S]) in float32.
@@ -349,9 +420,9 @@ def _physics_call(phys: CPhysics, state, targets, token, live):
     nq, nv = phys.base.nq, phys.base.nv
     lead, s = targets.shape[:-2], targets.shape[-2]
     nu = targets.shape[-1]
+    assert nu == phys.base.nu, (nu, phys.base.nu)
     f32 = jnp.float32
-    sizes = (nq, nq, nv, nv, nv, nv)  # the (hi, lo) pairs of qpos, qvel, warm
-    n_state = sum(sizes)
+    sizes, _, n_out = phys.packed_sizes(s)
     packed = jnp.concatenate(
         [a.astype(f32) for pair in state for a in pair]
         + [
@@ -361,26 +432,11 @@ def _physics_call(phys: CPhysics, state, targets, token, live):
         ],
         axis=-1,
     )
-    n_out = n_state + s * (nq + nv + 1)
 
     def host(x):
         x = np.asarray(x)
         worlds = x.shape[:-1]  # under vmap more than the traced ``lead``
-        x = x.reshape((-1, x.shape[-1]))
-        cuts = np.cumsum(sizes)
-        hi_lo = np.split(x[:, :n_state], cuts[:-1], axis=1)
-        q, v, w = (_join(hi_lo[i], hi_lo[i + 1]) for i in (0, 2, 4))
-        tg_ = x[:, n_state : n_state + s * nu].reshape(-1, s, nu).astype(np.float64)
-        q_s, v_s, tau, w_end = phys.simulate(
-            q, v, w, tg_, None, x[:, -2].astype(np.float64), x[:, -1] > 0.5
-        )
-        out = np.empty((x.shape[0], n_out), np.float32)
-        parts = [*_split(q_s[:, -1]), *_split(v_s[:, -1]), *_split(w_end)]
-        parts += [q_s.reshape(x.shape[0], -1), v_s.reshape(x.shape[0], -1), tau]
-        i = 0
-        for a in parts:
-            out[:, i : i + a.shape[1]] = a  # float64 -> float32: astype's rounding
-            i += a.shape[1]
+        out = phys.step_packed(x.reshape((-1, x.shape[-1])), s)
         return out.reshape(worlds + (n_out,))
 
     y = jax.pure_callback(
