@@ -1,6 +1,6 @@
 """Throughput and contact-solver benchmark: MJX (batched, jitted) against MuJoCo C.
 
-``python -m eetg_jax bench --help`` (the command line is cli/bench.py). Four measurements,
+``python -m eetg_jax bench --help`` (the command line is cli/bench.py). Five measurements,
 all on the same A1 model:
 
 1. **Rollouts** (``rollout.make_rollout``) for each backend (``--backends``: MJX, and the
@@ -13,6 +13,10 @@ all on the same A1 model:
    heightfield of one cell and the same PD law. The joint targets (TG + IK at 60 Hz)
    are precomputed with the env's own jitted functions; only the physics + PD loop is
    timed.
+2b. **The C path against bare C** (with ``--backends c``; ``c_vs_bare``): bare
+   ``mujoco.rollout`` on the C backend's own per-world models, in one call per episode and
+   in calls of one control step, beside the project's TG and policy rollouts on the same
+   worlds and threads, in interleaved rounds; the ratios are the issue-31 figures.
 3. **Fall-through check** (``--fall-through``): for each solver iteration count,
    standing and gently stepping robots on stairs and uneven cells (both signs); a world
    has "fallen through" if a foot centre is ever more than ``--fall-tol`` below the
