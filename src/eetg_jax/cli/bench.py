@@ -26,8 +26,9 @@ def _int_list(s: str) -> list[int]:
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(
         prog="eetg_jax bench",
-        description="MJX physics steps/s and episodes/s against batch size, a MuJoCo C "
-        "reference on the same model, and a contact-solver fall-through check.",
+        description="MJX and MuJoCo C backend physics steps/s and episodes/s against batch "
+        "size, the C backend against bare mujoco.rollout on the same worlds and threads, a "
+        "MuJoCo C reference on the same model, and a contact-solver fall-through check.",
         epilog="Each batch size and solver setting is one compile (20-60 s on a GPU). GPU "
         "example (4 compiles): --batch-sizes 16384 --fall-through --solver-iterations 1,2 "
         "--fall-batch 4096 --repeats 3 --no-compile-cache --json bench_gpu.json",
