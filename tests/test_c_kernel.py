@@ -21,7 +21,8 @@ needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler 
 # random TGs), 1 s episodes, the suite's XLA flags (conftest.py: -O0 changes float32 JAX
 # arithmetic in the last bits, so these hold under them only); the policy path's MLP is
 # bench.random_policy(env, key(1), 12, 0.05). float.hex of the float32 values, recorded at
-# 9f6ad3a, before the kernel, the packed callback and the terrain registry.
+# 9f6ad3a, before the kernel, the packed callback and the terrain registry, at that code's
+# solver (3 iterations / 6 line-search; the default is 10 / 20 since issue 29).
 OLD = {
     "tg": {
         "ret": "-0x1.edcef2p+0 0x1.b56ab0p-2 0x1.3b9cc6p-2 -0x1.aaaacap+1 0x1.c3ff80p-5 "
@@ -50,7 +51,9 @@ def _hex(s: str) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def c_env1():
-    return A1Env(EnvConfig(episode_seconds=1.0, backend="c"))
+    return A1Env(
+        EnvConfig(episode_seconds=1.0, backend="c", solver_iterations=3, ls_iterations=6)
+    )
 
 
 @pytest.mark.slow
