@@ -433,6 +433,27 @@ def test_adapt_needs_a_finished_repertoire(tmp_path):
     assert r.returncode == 2 and "no finished repertoire" in r.stderr.strip().splitlines()[-1]
 
 
+def test_unseen_worlds_are_in_other_cells_than_the_map():
+    """--cells-per-type K: the unseen worlds' K cells per type are not the map's (before the
+    fix, 4 of the 20 were at K = 5 with adapt's default seed) wherever a type has K others;
+    draws that met none of the map's cells are unchanged (make eetg's K = 1 study)."""
+    from eetg_jax.adapt.driver import study_cells
+
+    v = terrain.NUM_VARIANTS
+    for per_type in (1, 2, 3, 5, 8, 10):
+        map_, env = study_cells(0, per_type)
+        assert env is not None and not set(map_.tolist()) & set(env.tolist()), per_type
+        assert np.array_equal(np.bincount(env // v, minlength=4), np.full(4, per_type))
+        assert np.unique(env).size == env.size
+    for per_type in (1, 2, 3):  # these draws never met the map's cells
+        assert np.array_equal(
+            study_cells(0, per_type)[1], transfer.map_cells(jax.random.key(60_000), per_type)
+        )
+    map_, env = study_cells(0, 15)  # 5 others per type: 10 of the map's must be taken
+    assert len(set(map_.tolist()) & set(env.tolist())) == 4 * (15 - (v - 15))
+    assert study_cells(0, v)[1] is None and study_cells(0, v)[0].size == K
+
+
 @pytest.mark.slow
 def test_cheap_study_over_a_subset_of_cells(tiny_run, tiny_rep):
     """--cells-per-type 1: a map over 4 cells plus each elite in its own cell, unseen

@@ -93,6 +93,16 @@ def load_or_make_maps(
     return maps
 
 
+def study_cells(seed: int, cells_per_type: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """(the transfer map's cells, the unseen worlds' cells or None for all 80): per type,
+    cells_per_type random cells each, the worlds' other than the map's where the type has
+    enough (cells_per_type <= 10); for cells_per_type >= 20 the full map and every cell."""
+    cells = transfer.map_cells(jax.random.key(seed + 50_000), cells_per_type)
+    if cells_per_type >= terrain.NUM_VARIANTS:
+        return cells, None
+    return cells, transfer.map_cells(jax.random.key(seed + 60_000), cells_per_type, exclude=cells)
+
+
 def adapt(
     run_dir,
     trials: int = 10,
@@ -128,7 +138,7 @@ def adapt(
     player = transfer.Player(rep.env, rep.policy_fn)
     if cells_per_type <= 0:
         raise ValueError(f"cells-per-type must be > 0, got {cells_per_type}")
-    map_cells = transfer.map_cells(jax.random.key(seed + 50_000), cells_per_type)
+    map_cells, env_cells = study_cells(seed, cells_per_type)
     status(f"transfer map over {map_cells.shape[0]} cells (reused when it matches)")
     maps = load_or_make_maps(rep, player, run, replications, recompute, open_loop, map_cells)
     cfg = ite.ITEConfig(max_trials=trials, kappa=kappa, alpha=alpha, lengthscale=lengthscale)
@@ -142,11 +152,6 @@ def adapt(
     amp, noise, floor = transfer.gp_scales(maps["policy"], np.nan_to_num(pmean), valid)
     params = ite.make_params(
         rep.genotypes, np.where(valid, pmean, floor), valid, amp, noise, floor, cfg
-    )
-    env_cells = (
-        None
-        if cells_per_type >= terrain.NUM_VARIANTS
-        else transfer.map_cells(jax.random.key(seed + 60_000), cells_per_type)
     )
     cells, envs = compare.unseen_envs(
         jax.random.key(seed + 30_000), envs_per_cell, env_cells

@@ -159,17 +159,21 @@ def world_returns(
     return ret.reshape(m, k)
 
 
-def map_cells(key, per_type: int) -> np.ndarray:
+def map_cells(key, per_type: int, exclude=None) -> np.ndarray:
     """[4 x per_type] cells, sorted: per_type distinct random variants of each type (all
-    80 for per_type >= 20)."""
+    80 for per_type >= 20). Cells in ``exclude`` (the map's, when drawing the unseen
+    worlds' cells) are taken only where a type has fewer than per_type others; without
+    ``exclude``, or where the draw meets none of it, the cells are the same as without."""
     v = terrain.NUM_VARIANTS
     if per_type >= v:
         return np.arange(terrain.NUM_CELLS, dtype=np.int32)
+    excluded = set() if exclude is None else {int(c) for c in np.asarray(exclude).ravel()}
     keys = jax.random.split(key, terrain.NUM_TYPES)
-    picks = [
-        t * v + np.sort(np.asarray(jax.random.permutation(keys[t], v))[:per_type])
-        for t in range(terrain.NUM_TYPES)
-    ]
+    picks = []
+    for t in range(terrain.NUM_TYPES):
+        order = (t * v + np.asarray(jax.random.permutation(keys[t], v))).tolist()
+        ranked = [c for c in order if c not in excluded] + [c for c in order if c in excluded]
+        picks.append(np.sort(ranked[:per_type]))
     return np.concatenate(picks).astype(np.int32)
 
 
