@@ -179,6 +179,8 @@ def adapt(
     info = {
         "run": str(run),
         "envs": int(cells.shape[0]),
+        "seed": seed,  # adapt's: it draws the cells and worlds (not the run's seed)
+        "envs_per_cell": envs_per_cell,
         "map_cells": int(maps["cells"].shape[0]),
         "env_cells": terrain.NUM_CELLS if env_cells is None else int(env_cells.shape[0]),
         "prior": prior,
