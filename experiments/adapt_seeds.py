@@ -2,6 +2,9 @@
 
     python experiments/adapt_seeds.py OUT.md RUN [RUN ...]
 
+(OUT.md = STUDY/adaptation_seeds.md beside the runs' directories: readme_results.py then
+quotes it, with STUDY/NOTE.md, in place of the runs' own adaptation.md.)
+
 Each RUN is a directory where `adapt` wrote adaptation.{npz,json} and transfer.npz (one
 seed's repertoire). Writes OUT.md (and OUT with .json): per type,
 
