@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from eetg_jax import config as cfgmod
-from eetg_jax import report
+from eetg_jax import multihost, report
 from eetg_jax.algorithms import base, fixed_eval
 from eetg_jax.algorithms.base import GridPolicyState
 from eetg_jax.algorithms.registry import ALGORITHMS
@@ -74,10 +74,14 @@ def existing_run(run_dir: str | Path, name: str, cfg, option: str = "--reuse") -
     configuration's killed run). A run of another configuration is a ValueError naming
     the keys that differ (check_same_config)."""
     p = Path(run_dir)
-    if not (p.is_dir() and (p / "config.json").is_file()):
-        return "new"
-    check_same_config(p, name, json.loads(json.dumps(cfgmod.to_dict(cfg))), option=option)
-    return "finished" if (p / "summary.json").is_file() else "resume"
+
+    def look() -> str:  # process 0 reads the run directory, for every process
+        if not (p.is_dir() and (p / "config.json").is_file()):
+            return "new"
+        check_same_config(p, name, json.loads(json.dumps(cfgmod.to_dict(cfg))), option=option)
+        return "finished" if (p / "summary.json").is_file() else "resume"
+
+    return multihost.lead_value(look)
 
 
 def planned_episodes(phases: list[Phase]) -> dict[str, int]:
@@ -101,7 +105,7 @@ def spent_episodes(rows: list[dict], phases: list[Phase]) -> dict[str, int]:
 
 
 def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
-    check_same_config(run.path, name, cfg_dict)
+    multihost.lead_value(lambda: check_same_config(run.path, name, cfg_dict))
 
 
 def check_same_config(run_path: Path, name: str, cfg_dict: dict, option: str = "--resume") -> None:
@@ -148,10 +152,15 @@ def resolved_backend(cfg, run_path: str | Path | None = None):
     if cfg.env.backend != "auto":
         return cfg
     saved = Path(run_path) / "config.json" if run_path is not None else None
-    if saved is not None and saved.is_file():
-        backend = read_config_json(saved).get("env", {}).get("backend", "auto")
-        if backend != "auto":
-            return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend=backend))
+
+    def saved_backend() -> str:  # process 0 reads the run directory
+        if saved is None or not saved.is_file():
+            return "auto"
+        return read_config_json(saved).get("env", {}).get("backend", "auto")
+
+    backend = multihost.lead_value(saved_backend)
+    if backend != "auto":
+        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend=backend))
     return dataclasses.replace(cfg, env=concrete(cfg.env, getattr(cfg, "num_devices", 1)))
 
 
@@ -197,11 +206,13 @@ def run_algorithm(
     )
     if len(rows) < sum(p.num_chunks for p in phases):
         return {"stopped_after": len(rows), "state": state}
-    report.write_run_plots(run.path, rows, state, phases)
+    if run.lead:
+        report.write_run_plots(run.path, rows, state, phases)
     spent = spent_episodes(rows, phases)
     summary = {
         "algorithm": name,
         "device": jax.devices()[0].device_kind,
+        **({"processes": jax.process_count()} if jax.process_count() > 1 else {}),
         "wall_seconds": round(time.time() - t0, 1),
         "episodes": {
             **spent,
@@ -272,7 +283,7 @@ def read_config_json(path: Path) -> dict:
 def load_run_config(run_path: Path):
     """(algorithm name, its config) from a run's config.json."""
     path = Path(run_path) / "config.json"
-    saved = read_config_json(path)
+    saved = multihost.lead_value(lambda: read_config_json(path))  # process 0 reads the run
     name = saved.pop("algorithm", None)
     if name not in ALGORITHMS:
         raise ValueError(
@@ -335,7 +346,8 @@ def evaluate_run(
             tg_only_fell=alone["fell"],
             tg_only_nan=alone["nan"],
         )
-    np.savez(run_path / f"evaluation{tag}.npz", **arrays)
+    if multihost.is_lead():  # every process has the arrays; one writes them
+        np.savez(run_path / f"evaluation{tag}.npz", **arrays)
     out = {
         "algorithm": name,
         "replications": reps,
@@ -349,7 +361,8 @@ def evaluate_run(
         out["median_return_tg_only"] = per_type_medians(arrays["tg_only"])
         out["fall_rate_tg_only"] = per_type_means(arrays["tg_only_fell"])
         out["nan_episodes_tg_only"] = nan_counts(arrays["tg_only"])
-    (run_path / f"evaluation{tag}.json").write_text(json.dumps(out, indent=2))
+    if multihost.is_lead():
+        (run_path / f"evaluation{tag}.json").write_text(json.dumps(out, indent=2))
     return {
         k: out[k]
         for k in (

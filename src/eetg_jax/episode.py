@@ -57,12 +57,14 @@ def resolve_backend(config, num_devices: int = 1) -> str:
 
     "auto" (the default) is the faster engine that can do the job: MuJoCo C when JAX runs
     on the CPU (4-7x there, docs/benchmarks.md), MJX on an accelerator, and MJX wherever
-    only MJX can: SPMD over several devices (``num_devices > 1``) and
-    ``reward.form='qd_pmtg'`` (the C physics returns sum tau^2 only). An explicit "c" that
-    cannot do the job is refused where it is used, with the reason."""
+    only MJX can: SPMD over several devices of one process (``num_devices`` above the
+    process count) and ``reward.form='qd_pmtg'`` (the C physics returns sum tau^2 only).
+    A run of several processes with one device each is C's: each process simulates its
+    share of the worlds on its own cores (docs/scaling.md). An explicit "c" that cannot
+    do the job is refused where it is used, with the reason."""
     if config.backend != "auto":
         return config.backend
-    if jax.default_backend() != "cpu" or num_devices > 1:
+    if jax.default_backend() != "cpu" or num_devices > jax.process_count():
         return "mjx"
     return "c" if config.reward.form == "tent" else "mjx"
 
@@ -70,12 +72,20 @@ def resolve_backend(config, num_devices: int = 1) -> str:
 def concrete(config, num_devices: int = 1):
     """``config`` (an EnvConfig) with ``backend`` "auto" replaced by the engine
     ``resolve_backend`` picks for ``num_devices``: what an algorithm builds its env with.
-    An explicit "c" with several devices is a ValueError: MuJoCo C runs on CPU threads,
-    and its callback under SPMD deadlocks the devices' collectives."""
-    if config.backend == "c" and num_devices > 1:
+    An explicit "c" with several devices in one process is a ValueError: MuJoCo C runs
+    on CPU threads, one callback per process, and two devices' callbacks in one process
+    deadlock their collectives."""
+    procs = jax.process_count()
+    if config.backend == "c" and num_devices > procs:
+        where = "" if procs == 1 else f" over {procs} processes"
+        fix = (
+            "use env.backend=mjx or auto for several devices"
+            if procs == 1
+            else f"use num_devices={procs} (one device a process) or env.backend=mjx"
+        )
         raise ValueError(
-            f"env.backend=c with num_devices={num_devices}: the C backend runs on CPU threads "
-            "(env.c_threads), not on devices; use env.backend=mjx or auto for several devices"
+            f"env.backend=c with num_devices={num_devices}{where}: the C backend runs on "
+            f"CPU threads (env.c_threads), one device a process, not on devices; {fix}"
         )
     if config.backend != "auto":
         return config

@@ -53,10 +53,13 @@ def nan_counts(returns) -> dict[str, int]:
     return {name: int(n[i]) for i, name in enumerate(terrain.ENV_TYPES)}
 
 
-def _spread(rollout_fn, mesh, params_axis=None):
+def _spread(rollout_fn, mesh, params_axis=None, per_device: bool = False):
     """rollout_fn with its worlds over the mesh's devices (any batch size: shard_rollout
-    pads it), or unchanged without a mesh."""
-    return rollout_fn if mesh is None else sharding.shard_rollout(rollout_fn, mesh, params_axis)
+    pads it; ``per_device``: MuJoCo C, each process its own worlds), or unchanged
+    without a mesh."""
+    if mesh is None:
+        return rollout_fn
+    return sharding.shard_rollout(rollout_fn, mesh, params_axis, per_device)
 
 
 class Deployment:
@@ -67,7 +70,8 @@ class Deployment:
     distance_x (m walked along +x), fell (0/1: a fall or a NaN episode) and nan (0/1),
     each [80, R]. policy_params is ``(flat [P] or [80, P], normalizer)``; per_cell
     selects one parameter vector per cell (Ind. baselines). With ``num_devices > 1``
-    each batch is spread over that many local devices (padded to a multiple of them).
+    each batch is spread over that many devices (of every process in a multi-process
+    run; padded to a multiple of them).
     """
 
     def __init__(
@@ -81,10 +85,11 @@ class Deployment:
         self.env, self.net, self.replications = env, net, replications
         self.batch_size = min(batch_size, terrain.NUM_CELLS * replications)
         mesh = sharding.device_mesh(num_devices, {})  # None for one; any batch (padded)
-        self._open_loop = _spread(R.make_rollout(env), mesh)
+        per_device = R.resolve_backend(env.config) == "c"
+        self._open_loop = _spread(R.make_rollout(env), mesh, per_device=per_device)
         if net is not None:
             ro = R.make_rollout(env, policy_fn=scoring.policy_fn(net), params_axis=(0, None))
-            self._policy = _spread(ro, mesh, params_axis=(0, None))
+            self._policy = _spread(ro, mesh, (0, None), per_device)
 
     def evaluate(
         self,

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from eetg_jax import multihost
 from eetg_jax.utils import StatusLine, bar
 
 TG_OPTIMISATION = "tg_optimisation"
@@ -140,10 +141,35 @@ def _scalar(v) -> float | str:
 
 
 class RunDir:
-    """runs/<name>/: config.json, history.csv, summary.json, checkpoints/, plots."""
+    """runs/<name>/: config.json, history.csv, summary.json, checkpoints/, plots.
+
+    In a multi-process run only process 0 touches the directory (``multihost``): it
+    checks and creates it, writes every file and checkpoint and reads the checkpoint on
+    resume, which it hands to the others (``restore``), so the other processes need the
+    directory neither shared nor at all. Opening, ``save`` and ``restore`` are then
+    collectives: every process calls them, in the same order; an error of process 0's
+    (a directory that exists, no checkpoint) is raised on every process.
+    """
 
     def __init__(self, path: str | os.PathLike, resume: bool = False):
         self.path = Path(path).resolve()
+        self.lead = multihost.is_lead()
+        self.ckpt = None
+        multihost.lead_value(lambda: self._open(resume))
+        if self.lead:
+            many = multihost.process_count() > 1
+            # Several processes: the manager is process 0's alone (no barrier with the others).
+            procs = ocp.options.MultiprocessingOptions(primary_host=0, active_processes={0})
+            self.ckpt = ocp.CheckpointManager(
+                self.path / "checkpoints",
+                options=ocp.CheckpointManagerOptions(
+                    max_to_keep=2,
+                    create=True,
+                    **({"multiprocessing_options": procs} if many else {}),
+                ),
+            )
+
+    def _open(self, resume: bool) -> None:
         if self.path.exists() and not self.path.is_dir():
             raise ValueError(
                 f"run directory {self.path} is an existing file, not a directory; give a new one"
@@ -156,17 +182,17 @@ class RunDir:
         if resume and not (self.path / "checkpoints").exists():
             raise FileNotFoundError(f"no checkpoint to resume in {self.path / 'checkpoints'}")
         self.path.mkdir(parents=True, exist_ok=True)
-        self.ckpt = ocp.CheckpointManager(
-            self.path / "checkpoints",
-            options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True),
-        )
 
     def write_json(self, name: str, obj: dict) -> None:
+        if not self.lead:
+            return
         tmp = self.path / (name + ".tmp")
         tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
         tmp.replace(self.path / name)  # never leaves a half-written file behind
 
     def write_history(self, rows: list[dict]) -> None:
+        if not self.lead:
+            return
         cols = HISTORY_COLUMNS + sorted({k for r in rows for k in r} - set(HISTORY_COLUMNS))
         tmp = self.path / "history.csv.tmp"
         with tmp.open("w", newline="") as f:
@@ -178,6 +204,8 @@ class RunDir:
     def repair_history(self, rows: list[dict]) -> None:
         """On resume: a history.csv that is missing, torn or corrupt is rewritten from
         the checkpoint's rows (the damaged file is kept beside it), with a note on stderr."""
+        if not self.lead:
+            return
         path = self.path / "history.csv"
         try:
             note = parse_history(path)[1]
@@ -193,6 +221,10 @@ class RunDir:
         sys.stderr.write(f"warning: {note}; rewrote it from the checkpoint ({len(rows)} rows)\n")
 
     def save(self, step: int, carry: Any, meta: dict) -> None:
+        if multihost.process_count() > 1:
+            carry = _host_tree(carry)  # process 0's orbax saves host arrays only
+        if self.ckpt is None:
+            return
         self.ckpt.save(
             step,
             args=ocp.args.Composite(
@@ -205,11 +237,32 @@ class RunDir:
         """(state, meta) of the newest checkpoint that restores, or None when there is
         none. A checkpoint that fails (a run killed while saving it, damaged files) is
         moved to ``unusable_checkpoints/`` with a message on stderr, and the one before
-        it is used (the manager keeps two); ValueError when none restores."""
+        it is used (the manager keeps two); ValueError when none restores. Several
+        processes: process 0 restores, every process gets its state and meta."""
+        if multihost.process_count() == 1:
+            return self._restore(template)
+        found: list = []
+
+        def lead():
+            out = self._restore(_host_zeros(template))
+            found.append(out)
+            return None if out is None else out[1]
+
+        meta = multihost.lead_value(lead)
+        if meta is None:
+            return None
+        paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+        saved = found[0][0] if found else _host_zeros(template)
+        leaves = multihost.broadcast([_at(saved, _names(p)) for p, _ in paths])
+        state = jax.tree_util.tree_unflatten(treedef, leaves)
+        return jax.tree.map(_as_fresh, state, template), meta
+
+    def _restore(self, template: Any) -> tuple[Any, dict] | None:
+        assert self.ckpt is not None, "process 0 restores"
         steps = sorted(self.ckpt.all_steps(), reverse=True)
         if not steps:
             return None
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
+        abstract = jax.tree.map(_abstract, template)
         args = ocp.args.Composite(
             state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
         )
@@ -229,6 +282,8 @@ class RunDir:
                 )
                 continue
             # Outside the try: only a damaged checkpoint is set aside.
+            if isinstance(template, dict):  # host arrays by field name (several processes)
+                return out["state"], out["meta"]
             return jax.tree.map(_as_fresh, out["state"], template), out["meta"]
         raise ValueError(
             f"no usable checkpoint in {self.path / 'checkpoints'} (the damaged ones are in "
@@ -237,12 +292,63 @@ class RunDir:
         )
 
     def _set_aside(self, step: int) -> None:
+        assert self.ckpt is not None, "process 0 sets checkpoints aside"
         aside = self.path / "unusable_checkpoints"
         aside.mkdir(exist_ok=True)
         src = self.path / "checkpoints" / str(step)
         if src.exists():
             src.replace(aside / f"{step}-{time.strftime('%Y%m%d-%H%M%S')}")
         self.ckpt.reload()
+
+
+def _abstract(leaf: Any) -> Any:
+    """What orbax restores a leaf as: a host array for a host leaf (process 0 of a
+    multi-process run, whose orbax reads host arrays only), else an array's shape."""
+    if isinstance(leaf, np.ndarray):
+        return leaf
+    return ocp.utils.to_shape_dtype_struct(leaf)
+
+
+def _names(path) -> tuple[str, ...]:
+    """A key path's names, as orbax names a checkpoint's entries (field, key, index)."""
+    return tuple(
+        str(next(getattr(k, a) for a in ("name", "key", "idx") if hasattr(k, a))) for k in path
+    )
+
+
+def _nested(paths_leaves) -> dict:
+    out: dict = {}
+    for path, leaf in paths_leaves:
+        *head, last = _names(path)
+        d = out
+        for h in head:
+            d = d.setdefault(h, {})
+        d[last] = leaf
+    return out
+
+
+def _at(d: dict, names: tuple[str, ...]) -> Any:
+    for n in names:
+        d = d[n]
+    return d
+
+
+def _host_tree(tree: Any) -> dict:
+    """The state as host arrays in a nested dict by field name: the checkpoint layout of
+    the state itself (so one-process and multi-process runs resume each other's), but
+    plain numpy (brax's UInt64 would turn numpy fields back into device arrays). A
+    collective (``multihost.to_host``)."""
+    paths, _ = jax.tree_util.tree_flatten_with_path(tree)
+    host = multihost.to_host([leaf for _, leaf in paths])
+    return _nested(zip([p for p, _ in paths], host, strict=True))
+
+
+def _host_zeros(tree: Any) -> dict:
+    """``_host_tree``'s form with zeros: what process 0 restores into."""
+    paths, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return _nested(
+        (p, np.zeros(np.shape(a), a.dtype) if hasattr(a, "dtype") else a) for p, a in paths
+    )
 
 
 def parse_history(path: str | os.PathLike) -> tuple[list[dict], str | None]:
@@ -417,7 +523,7 @@ def run_phases(
             rows = [upgrade_row(r) for r in meta["rows"]]
             run.repair_history(rows)
     total = sum(p.planned_evaluations for p in phases)
-    bar = Progress(total, progress)
+    bar = Progress(total, progress and multihost.is_lead())
     done_now, t_call, longest = 0, time.time(), 0.0
     for p_idx, phase in enumerate(phases):
         if p_idx < pos[0]:
@@ -448,7 +554,9 @@ def run_phases(
             )
             done_now += 1
             longest = max(longest, dt)
-            out_of_time = max_seconds is not None and time.time() - t_call + longest > max_seconds
+            out_of_time = max_seconds is not None and multihost.lead_value(
+                lambda: time.time() - t_call + longest > max_seconds  # process 0's clock for all
+            )
             if (stop_after is not None and done_now >= stop_after) or out_of_time:
                 bar.close()
                 return carry, rows

@@ -15,7 +15,16 @@ from eetg_jax import rollout as R
 from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import ars
 from eetg_jax.networks import PolicyNetwork
-from eetg_jax.sharding import constrain_population
+from eetg_jax.sharding import constrain_population, per_device_rollout
+
+
+def _on_mesh(env: A1Env, ro, mesh, params_axis=None):
+    """``(ro, constrain)``: on the MuJoCo C backend with a mesh, ro as one shard_map (each
+    process simulates its own worlds on its cores) and no constraint; else ro and
+    constrain_population (MJX: the SPMD partitioner splits the batch)."""
+    if mesh is not None and R.resolve_backend(env.config) == "c":
+        return per_device_rollout(ro, mesh, params_axis), lambda tree, mesh: tree
+    return ro, constrain_population
 
 
 def policy_fn(net: PolicyNetwork):
@@ -35,11 +44,11 @@ def make_tg_scoring_fn(env: A1Env, num_steps: int | None = None, noise: bool = F
     with NaN fitness for a simulation that produced NaN (never inserted). With a mesh
     (sharding.device_mesh) the B worlds are spread over its devices.
     """
-    ro = R.make_rollout(env, num_steps)
+    ro, constrain = _on_mesh(env, R.make_rollout(env, num_steps), mesh)
 
     def scoring_fn(key, genotypes, cells):
         tasks, keys = R.cell_batch(cells, key, noise)
-        res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh))
+        res = ro(*constrain((genotypes, tasks, keys, cells), mesh))
         return res.ret, {
             "distance_x": res.distance_x,
             "fell": res.fell.astype(jnp.float32),
@@ -56,11 +65,12 @@ def make_policy_scoring_fn(
     Returns ``scoring_fn(key, genotypes, cells, policy_params=(flat, normalizer))``; with
     a mesh the worlds are spread over its devices (the policy is replicated).
     """
-    ro = R.make_rollout(env, num_steps, policy_fn(net), params_axis=(None, None))
+    axis = (None, None)
+    ro, constrain = _on_mesh(env, R.make_rollout(env, num_steps, policy_fn(net), axis), mesh, axis)
 
     def scoring_fn(key, genotypes, cells, policy_params):
         tasks, keys = R.cell_batch(cells, key, noise)
-        res = ro(*constrain_population((genotypes, tasks, keys, cells), mesh), policy_params)
+        res = ro(*constrain((genotypes, tasks, keys, cells), mesh), policy_params)
         return res.ret, {"distance_x": res.distance_x}
 
     return scoring_fn
@@ -77,7 +87,9 @@ def make_ars_evaluate_fn(
     NaN rollouts return NaN (ARS drops the direction). With a mesh the 2N rollouts are
     spread over its devices.
     """
-    ro = R.make_rollout(env, num_steps, policy_fn(net), params_axis=(0, None), keep_obs=True)
+    axis = (0, None)
+    ro = R.make_rollout(env, num_steps, policy_fn(net), params_axis=axis, keep_obs=True)
+    ro, constrain = _on_mesh(env, ro, mesh, axis)
 
     def evaluate(key, params_batch, normalizer, cells, genotypes):
         tasks, keys = R.cell_batch(cells, key, noise)
@@ -85,7 +97,7 @@ def make_ars_evaluate_fn(
         def tile(a):
             return jnp.concatenate([a, a], axis=0)
 
-        batch = constrain_population(
+        batch = constrain(
             (tile(genotypes), jax.tree.map(tile, tasks), tile(keys), tile(cells), params_batch),
             mesh,
         )

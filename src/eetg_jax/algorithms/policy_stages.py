@@ -176,10 +176,11 @@ class PolicyStage:
             PolicyStage.SHARED_ONE_TG: _one_tg_scan,
             PolicyStage.PER_CELL: _per_cell_scan,
         }[mode]
-        chunk = jax.jit(
+        chunk = sharding.jit_replicated(
             functools.partial(
                 scan, evaluate_fn=evaluate_fn, config=config, num_steps=steps_per_chunk
-            )
+            ),
+            mesh,
         )
         return PolicyStage(env, net, config, mode, steps_per_chunk, evaluate_fn, chunk)
 

@@ -79,17 +79,19 @@ class MapElitesStage:
     ) -> MapElitesStage:
         if not policy_scoring:
             score = scoring.make_tg_scoring_fn(env, noise=noise, mesh=mesh)
-            start = jax.jit(
-                functools.partial(qd.me_init, scoring_fn=score, config=config, grid=TG_GRID)
+            start = sharding.jit_replicated(
+                functools.partial(qd.me_init, scoring_fn=score, config=config, grid=TG_GRID),
+                mesh,
             )
-            chunk = jax.jit(
+            chunk = sharding.jit_replicated(
                 functools.partial(
                     qd.me_scan,
                     scoring_fn=score,
                     config=config,
                     grid=TG_GRID,
                     num_steps=steps_per_chunk,
-                )
+                ),
+                mesh,
             )
             return MapElitesStage(
                 config,
@@ -117,7 +119,12 @@ class MapElitesStage:
                 num_steps=steps_per_chunk,
             )
 
-        return MapElitesStage(config, steps_per_chunk, jax.jit(start_under), jax.jit(chunk_under))
+        return MapElitesStage(
+            config,
+            steps_per_chunk,
+            sharding.jit_replicated(start_under, mesh),
+            sharding.jit_replicated(chunk_under, mesh),
+        )
 
     @staticmethod
     def template() -> qd.MEState:
@@ -242,10 +249,12 @@ class CMAStage:
             return cma_es.cma_init(k, es, params, tg.GENOTYPE_SIZE)
 
         if independent:
-            start = jax.jit(lambda key: jax.vmap(init)(jax.random.split(key, NUM_CELLS)))
+            start = sharding.jit_replicated(
+                lambda key: jax.vmap(init)(jax.random.split(key, NUM_CELLS)), mesh
+            )
         else:
-            start = jax.jit(init)
-        chunk = jax.jit(
+            start = sharding.jit_replicated(init, mesh)
+        chunk = sharding.jit_replicated(
             functools.partial(
                 cma_scan,
                 es=es,
@@ -254,7 +263,8 @@ class CMAStage:
                 config=config,
                 independent=independent,
                 num_steps=steps_per_chunk,
-            )
+            ),
+            mesh,
         )
         return CMAStage(config, independent, steps_per_chunk, start, chunk)
 

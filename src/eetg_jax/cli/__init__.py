@@ -7,7 +7,9 @@ A new command is a module here with ``main(argv)``, named in _MODULES and _HELP.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+import traceback
 
 # command -> module of eetg_jax.cli (imported when the command runs: jax loads lazily)
 _MODULES = (
@@ -63,6 +65,7 @@ def main(argv=None):
     enable_compile_cache()
     stdout = sys.stdout
     sys.stdout = QuietStdout(stdout)  # --quiet (parsed by the command) drops what it prints
+    code = 0
     try:
         command_main(name)(argv[1:])
     except (
@@ -75,8 +78,31 @@ def main(argv=None):
     ) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"error: {msg}", file=sys.stderr)
-        return 2
+        code = 2
+    except BaseException:
+        if not _several_processes():
+            raise
+        traceback.print_exc()
+        code = 1
     finally:
         sys.stdout = stdout
         set_quiet(False)
-    return 0
+    if code and _several_processes():
+        _exit_now(code)
+    return code
+
+
+def _several_processes() -> bool:
+    """This process joined a run of several (jax.distributed)."""
+    jax = sys.modules.get("jax")
+    return jax is not None and jax.distributed.is_initialized()
+
+
+def _exit_now(code: int) -> None:
+    """Ends a process of a multi-process run at once on an error. A normal exit would
+    wait in jax.distributed's shutdown barrier (up to 300 s) for peers that are blocked in
+    a collective with this process; exiting ends that collective and their heartbeat
+    check, so every process stops with an error instead of hanging."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

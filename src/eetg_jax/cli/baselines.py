@@ -6,7 +6,14 @@ import json
 from pathlib import Path
 
 from eetg_jax.algorithms.registry import ALGORITHMS
-from eetg_jax.cli.common import Parser, add_training_args, check_run_dir
+from eetg_jax.cli.common import (
+    Parser,
+    add_distributed_args,
+    add_training_args,
+    check_run_dir,
+    start_processes,
+    with_all_devices,
+)
 
 
 def main(argv):
@@ -30,6 +37,7 @@ def main(argv):
     )
     add_training_args(p, f"Table I budgets x this factor (default {small} for small, 1 for paper)")
     p.add_argument("--runs-root", default="runs")
+    add_distributed_args(p)
     args = p.parse_args(argv)
     names = [n.strip() for n in args.algos.split(",") if n.strip()]
     bad = [n for n in names if n not in ALGORITHMS]
@@ -41,6 +49,8 @@ def main(argv):
         p.error(f"--algos {args.algos!r} names an algorithm twice")
     if Path(args.runs_root).exists() and not Path(args.runs_root).is_dir():
         p.error(f"--runs-root {args.runs_root!r} is a file, not a directory")
+    args.set = with_all_devices(args.set, start_processes(args))  # before any other JAX call
+    from eetg_jax import multihost
     scale = (
         args.budget_scale
         if args.budget_scale is not None
@@ -52,7 +62,13 @@ def main(argv):
     plan = {}  # every run directory checked before the first run starts
     for name in names:
         cfg = configs[name]
-        run_dir = run_dir_for(Path(args.runs_root), name, args.config, args.seed, scale, cfg)
+        run_dir = Path(  # process 0 looks at the runs root, for every process
+            multihost.lead_value(
+                lambda name=name, cfg=cfg: str(
+                    run_dir_for(Path(args.runs_root), name, args.config, args.seed, scale, cfg)
+                )
+            )
+        )
         try:
             found = driver.existing_run(run_dir, name, cfg, option=f"--algos {name}")
         except ValueError as e:

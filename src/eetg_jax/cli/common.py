@@ -218,7 +218,14 @@ def add_training_args(p: argparse.ArgumentParser, budget_help: str) -> None:
 
 def check_run_dir(run_dir: str, resume: bool, option: str) -> None:
     """ValueError for a run directory that cannot be written: a file, or (without
-    --resume) one that already holds something. Nothing is created here."""
+    --resume) one that already holds something. Nothing is created here. Several
+    processes: process 0 looks, and its error stops all of them."""
+    from eetg_jax import multihost
+
+    multihost.lead_value(lambda: _check_run_dir(run_dir, resume, option))
+
+
+def _check_run_dir(run_dir: str, resume: bool, option: str) -> None:
     p = Path(run_dir)
     if p.exists() and not p.is_dir():
         raise ValueError(
@@ -250,7 +257,8 @@ def add_evaluation_args(p: argparse.ArgumentParser, whose: str) -> None:
         "--num-devices",
         type=int_in("--num-devices", 1, 4096),
         default=None,
-        help=f"local devices to spread the evaluation over (default: {whose} config)",
+        help=f"devices to spread the evaluation over (default: {whose} config; with several "
+        "processes every device of all of them)",
     )
     add_sim_to_sim_args(p)
 
@@ -265,3 +273,78 @@ def add_sim_to_sim_args(p: argparse.ArgumentParser) -> None:
         "--backend c --set env.solver_iterations=50), beside the run's own evaluation",
     )
     add_set(p, "run-config override for the re-scoring, e.g. env.solver_iterations=50")
+
+
+def add_distributed_args(p: argparse.ArgumentParser) -> None:
+    """--coordinator / --num-processes / --process-id (and their timeouts): one run over
+    several processes with jax.distributed (docs/scaling.md)."""
+    g = p.add_argument_group(
+        "several processes (jax.distributed; docs/scaling.md)",
+        "Start the same command, with the same options, once per process. Without these "
+        "flags: EETG_COORDINATOR, EETG_NUM_PROCESSES and EETG_PROCESS_ID, else a SLURM "
+        "step or Open MPI job of several tasks (jax finds all three itself), else one process.",
+    )
+    g.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        default=None,
+        help="process 0's address and a free port, the same for every process "
+        "(default: JAX_COORDINATOR_ADDRESS)",
+    )
+    g.add_argument(
+        "--num-processes",
+        type=int_in("--num-processes", 1, 65536),
+        default=None,
+        help="processes in the run",
+    )
+    g.add_argument(
+        "--process-id",
+        type=int_in("--process-id", 0, 65535),
+        default=None,
+        help="this process, 0..N-1 (0 writes the run directory)",
+    )
+    g.add_argument(
+        "--init-timeout",
+        type=int_in("--init-timeout", 1, 86400),
+        default=300,
+        help="seconds to wait for every process to join (default 300)",
+    )
+    g.add_argument(
+        "--heartbeat-timeout",
+        type=int_in("--heartbeat-timeout", 1, 86400),
+        default=100,
+        help="seconds without a heartbeat after which a process counts as dead and the "
+        "others stop with an error (default 100)",
+    )
+
+
+def start_processes(args) -> int:
+    """Joins the run of several processes the options (or environment) name, before any
+    other JAX call; returns the process count (1: nothing done). Processes other than 0
+    print nothing (``--quiet``): process 0 speaks for the run."""
+    from eetg_jax import multihost
+    from eetg_jax.utils import set_quiet
+
+    cfg = multihost.init_config(
+        args.coordinator,
+        args.num_processes,
+        args.process_id,
+        init_timeout=args.init_timeout,
+        heartbeat_timeout=args.heartbeat_timeout,
+    )
+    if not multihost.initialize(cfg):
+        return 1
+    if not multihost.is_lead():
+        set_quiet(True)
+    return multihost.process_count()
+
+
+def with_all_devices(sets: list[str], processes: int) -> list[str]:
+    """--set overrides with ``num_devices`` = every device of the run's processes, unless
+    the user set it (a run of several processes spans them all; sharding.mesh_devices
+    checks a value given)."""
+    if processes == 1 or any(s.split("=", 1)[0].strip() == "num_devices" for s in sets):
+        return list(sets)
+    import jax
+
+    return [*sets, f"num_devices={jax.device_count()}"]

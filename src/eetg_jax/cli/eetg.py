@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import json
 
-from eetg_jax.cli.common import Parser, add_training_args, check_run_dir
+from eetg_jax.cli.common import (
+    Parser,
+    add_distributed_args,
+    add_training_args,
+    check_run_dir,
+    start_processes,
+    with_all_devices,
+)
 
 
 def default_run_dir(config: str, seed: int, budget_scale: float | None = None) -> str:
@@ -54,11 +61,14 @@ def main(argv):
         action="store_true",
         help="print the run directory these options name and exit (make eetg uses it)",
     )
+    add_distributed_args(p)
     args = p.parse_args(argv)
     run_dir = args.run_dir or default_run_dir(args.config, args.seed, args.budget_scale)
     if args.print_run_dir:
         print(run_dir)
         return
+    processes = start_processes(args)  # before any other JAX call
+    args.set = with_all_devices(args.set, processes)
     from eetg_jax import driver
 
     cfg = driver.resolve_config("eetg", args.config, args.seed, args.budget_scale, tuple(args.set))
@@ -73,7 +83,7 @@ def main(argv):
 
     (me_n, me_k), (ars_n, ars_k) = cfg.me_plan(), cfg.ars_plan()
     print(
-        f"EETG ({args.config}) on {jax.devices()[0].device_kind}: "
+        f"EETG ({args.config}) on {jax.devices()[0].device_kind}{over_processes(processes)}: "
         f"MAP-Elites {me_n}x{me_k} steps of {cfg.me.batch_size}, "
         f"ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}"
     )
@@ -118,6 +128,15 @@ def main(argv):
     )
     if "elite_walk" in s:
         print(figures_line(s))
+
+
+def over_processes(processes: int) -> str:
+    """ " x 4 devices of 2 processes" for a run of several processes, else ""."""
+    if processes == 1:
+        return ""
+    import jax
+
+    return f" x {jax.device_count()} devices of {processes} processes"
 
 
 def figures_line(s: dict) -> str:

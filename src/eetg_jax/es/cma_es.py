@@ -12,7 +12,6 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from evosax.algorithms import CMA_ES
 
 from eetg_jax.config import POSITIVE, Range, check_ranges
 
@@ -51,6 +50,10 @@ def negated_fitness(returns: jax.Array) -> jax.Array:
 
 def make_cma(config: CMAConfig, num_genes: int):
     """(strategy, params) of a CMA-ES over u in [0, 1]^num_genes."""
+    # Imported here: importing evosax starts JAX's backend, which a multi-process run
+    # must start itself, after jax.distributed.initialize (multihost.py).
+    from evosax.algorithms import CMA_ES
+
     es = CMA_ES(population_size=config.population_size, solution=jnp.zeros(num_genes))
     params = es.default_params.replace(std_init=jnp.asarray(config.std_init, jnp.float32))
     return es, params

@@ -120,8 +120,11 @@ class A1Env:
                 f"{contact.FOOT_RADIUS_MAX} m that envs/a1/contact.py reaches"
             )
         self.ramp_geom = self.mj_model.geom("ramp").id
-        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
-        self._data0 = mjx.make_data(self.mjx_model)
+        # This process's first device: MJX's default, jax.devices()[0], belongs to process
+        # 0 in a multi-process run (multihost.py).
+        device = jax.local_devices()[0]
+        self.mjx_model = mjx.put_model(self.mj_model, device=device, impl="jax")
+        self._data0 = mjx.make_data(self.mjx_model, device=device)
         self._kp = jnp.tile(jnp.asarray(config.kp, jnp.float32), 4)
         self._kd = jnp.tile(jnp.asarray(config.kd, jnp.float32), 4)
         self._hip_y = jnp.asarray(kinematics.L_HIP)
