@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import rollout as R
-from eetg_jax import scoring, sharding
+from eetg_jax import multihost, scoring, sharding
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 
@@ -119,7 +119,10 @@ class Deployment:
         """``evaluate`` on episodes drawn before (``draw``): the same set every call."""
         cells, tasks, keys = episodes
         n = terrain.NUM_CELLS * self.replications
-        genotypes = jnp.asarray(genotypes)
+        # Host copies: a run's state may be committed to its training mesh (an Ind. run's
+        # (cells, pop) grid), and one program takes arrays of one mesh only.
+        genotypes = jnp.asarray(multihost.to_host(genotypes))
+        policy_params = multihost.to_host(policy_params)
         out = {"returns": [], "distance_x": [], "fell": [], "nan": []}
         for start in range(0, n, self.batch_size):
             idx = jnp.arange(start, start + self.batch_size) % n  # pad the last batch by wrapping

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 import sys
 import traceback
 
@@ -77,7 +78,7 @@ def main(argv=None):
         GLUnavailableError,
     ) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-        print(f"error: {msg}", file=sys.stderr)
+        print(f"error: {msg}{_peer_hint(e)}", file=sys.stderr)
         code = 2
     except BaseException:
         if not _several_processes():
@@ -90,6 +91,18 @@ def main(argv=None):
     if code and _several_processes():
         _exit_now(code)
     return code
+
+
+def _peer_hint(e: BaseException) -> str:
+    """What an XLA runtime error (``UNKNOWN: Gloo all-reduce failed ...``: a status code
+    first) means in a run of several processes: most likely another process died."""
+    if not (_several_processes() and re.match(r"[A-Z_]+: ", str(e))):
+        return ""
+    return (
+        "\n(a collective with another process of this run failed: when one process stops, "
+        "every process stops; start them all again with --resume to continue from the last "
+        "checkpoint)"
+    )
 
 
 def _several_processes() -> bool:
