@@ -83,7 +83,8 @@ def _result(outcome) -> dict:
 # process 0), which a directory only process 0 has shows.
 TRAIN = r"""
 import json, sys
-n, i, port, root, backend = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5]
+n, i, port, root, backend = int(sys.argv[1]), int(sys.argv[2]), *sys.argv[3:6]
+plan = json.loads(sys.argv[6])  # algorithm -> {"resume": bool, "evaluate": bool}
 from eetg_jax import multihost
 if n > 1:
     multihost.initialize(multihost.DistributedConfig(f"localhost:{port}", n, i))
@@ -96,45 +97,53 @@ from eetg_jax import driver
 from eetg_jax.algorithms.registry import ALGORITHMS
 
 # 15-step episodes. EETG: 8 random cells, 1 MAP-Elites step of 8 offspring, 1 ARS
-# iteration of 4 rollouts, then the evaluation (80 cells x 1). PMTG (Ind.): 1 ARS
-# iteration of 80 cells x 2 rollouts. Each is stopped after its first chunk and resumed.
+# iteration of 4 rollouts. PMTG (Ind.): 1 ARS iteration of 80 cells x 2 rollouts. The
+# evaluation: 80 cells x 1. "resume": stopped after the first chunk, then resumed.
 TINY = {
     "eetg": ("tg_episodes=16", "policy_episodes=8", "me.batch_size=8", "me.init_fraction=0.1",
-             "me_chunk=1", "ars.num_directions=2", "ars.top_directions=1", "ars_chunk=1",
-             "eval_replications=1", "eval_batch=80"),
-    "pmtg_ind": ("policy_episodes=320", "ars.num_directions=1", "ars.top_directions=1",
+             "me_chunk=1", "ars.num_directions=2", "ars.top_directions=1", "ars_chunk=1"),
+    "pmtg_ind": ("policy_episodes=160", "ars.num_directions=1", "ars.top_directions=1",
                  "ars_chunk=1"),
 }
-algos = sys.argv[6].split(",")
 out = {"processes": jax.process_count(), "devices": jax.device_count()}
-for name in algos:
+for name, how in plan.items():
     sets = ("env.episode_seconds=0.25", f"env.backend={backend}", "fixed_eval_replications=0",
-            f"num_devices={jax.device_count()}") + TINY[name]
-    cfg = driver.resolve_config(name, "small", overrides=sets)
+            "eval_replications=1", "eval_batch=80", f"num_devices={jax.device_count()}")
+    cfg = driver.resolve_config(name, "small", overrides=sets + TINY[name])
     pieces = ALGORITHMS[name].build(cfg)
     run = f"{root}/p{i}/{name}"
-    first = driver.run_algorithm(name, cfg, run, progress=False, stop_after=1, evaluate=False,
-                                 pieces=pieces)
-    evaluate = name == "eetg"
-    s = driver.run_algorithm(name, cfg, run, resume=True, progress=False, evaluate=evaluate,
-                             pieces=pieces)
+    stopped = None
+    if how["resume"]:
+        stopped = driver.run_algorithm(name, cfg, run, progress=False, stop_after=1,
+                                       evaluate=False, pieces=pieces)["stopped_after"]
+    s = driver.run_algorithm(name, cfg, run, resume=how["resume"], progress=False,
+                             evaluate=False, pieces=pieces)
     leaves = jax.tree_util.tree_leaves_with_path(multihost.to_host(s["state"]))
     out[name] = {
         "state": {jax.tree_util.keystr(p): np.nan_to_num(np.asarray(v, float), neginf=-1e9).tolist()
                   for p, v in leaves},
-        "stopped_after": first.get("stopped_after"),
-        "evaluation": s.get("evaluation", {}).get("median_return"),
+        "stopped_after": stopped,
         "backend": cfg.env.backend,
     }
+    if how["evaluate"]:  # the run's own config (its devices), from its checkpoint
+        ev = driver.evaluate_run(run)
+        out[name]["evaluation"] = ev["median_return"]
+        out[name]["evaluation_tg_only"] = ev.get("median_return_tg_only")
 print("RESULT " + json.dumps(out))
 """
 
 
 @pytest.fixture(scope="module")
 def c_runs(tmp_path_factory):
-    """EETG and PMTG (Ind.) in MuJoCo C: one process, then two (one device each)."""
+    """EETG (stopped and resumed) and PMTG (Ind., evaluated) in MuJoCo C: one process,
+    then two of one device each. (C programs hold a host callback, which JAX's persistent
+    cache does not keep: each process compiles them, ~20 s.)"""
     root = tmp_path_factory.mktemp("c_runs")
-    args = lambda name: [str(root / name), "c", "eetg,pmtg_ind"]  # noqa: E731
+    plan = {
+        "eetg": {"resume": True, "evaluate": False},
+        "pmtg_ind": {"resume": False, "evaluate": True},
+    }
+    args = lambda name: [str(root / name), "c", json.dumps(plan)]  # noqa: E731
     one = _result(_launch(TRAIN, 1, args("one"))[0])
     two = [_result(o) for o in _launch(TRAIN, 2, args("two"))]
     return root, one, two
@@ -166,17 +175,28 @@ def test_two_c_processes_end_where_one_process_ends(c_runs):
         assert eetg_2["state"][k] == eetg_1["state"][k], k
     # The policy's MLP runs in each process's shard of the batch (another XLA program), a
     # few float32 ulps that contact amplifies: test_sharding's tolerances.
-    _close(eetg_1["state"][".ars.policy_params"], eetg_2["state"][".ars.policy_params"], 1e-3, 1e-4,
-           "policy")
-    _close(eetg_1["state"][".ars.normalizer.mean"], eetg_2["state"][".ars.normalizer.mean"],
-           1e-3, 1e-3, "observation mean")
-    for t, m in eetg_1["evaluation"].items():  # the evaluation's 80 worlds over both processes
-        assert abs(eetg_2["evaluation"][t] - m) <= 1e-3 * abs(m) + 1e-3, (t, m, eetg_2["evaluation"])
+    _close(
+        eetg_1["state"][".ars.policy_params"],
+        eetg_2["state"][".ars.policy_params"],
+        1e-3,
+        1e-4,
+        "policy",
+    )
+    _close(
+        eetg_1["state"][".ars.normalizer.mean"],
+        eetg_2["state"][".ars.normalizer.mean"],
+        1e-3,
+        1e-3,
+        "observation mean",
+    )
     # PMTG (Ind.): 80 per-cell ARS vmapped over the (cells, pop) mesh, C per process.
     ind_1, ind_2 = one["pmtg_ind"], two[0]["pmtg_ind"]
     assert ind_2["state"][".tg"] == ind_1["state"][".tg"]
     for k in (".ars.policy_params", ".ars.normalizer.mean"):
         _close_in_most_cells(ind_2["state"][k], ind_1["state"][k], k)
+    # Its evaluation: 80 worlds split over the processes (each simulates its own in C).
+    for t, m in ind_1["evaluation"].items():
+        assert abs(ind_2["evaluation"][t] - m) <= 1e-3 * abs(m) + 1e-3, (t, m, ind_2["evaluation"])
 
 
 @pytest.mark.multiprocess
@@ -187,24 +207,24 @@ def test_only_process_0_touches_the_run_directory(c_runs):
     for name in ("eetg", "pmtg_ind"):
         files = {p.name for p in (lead / name).iterdir()}
         assert {"config.json", "history.csv", "summary.json", "checkpoints"} <= files, files
-    assert (lead / "eetg" / "evaluation.npz").is_file()
-    # Process 1 was given its own path, never created: it resumed from process 0's
-    # checkpoint without a directory of its own (a run directory on process 0 alone).
+    assert (lead / "pmtg_ind" / "evaluation.npz").is_file()
+    # Process 1 was given its own path, never created: it resumed (EETG) and evaluated
+    # (PMTG) from process 0's checkpoints without a directory of its own.
     assert not (root / "two" / "p1").exists()
     summary = json.loads((lead / "eetg" / "summary.json").read_text())
     assert summary["processes"] == 2
-
-
-MJX_2X2 = "eetg"
 
 
 @pytest.mark.multiprocess
 @pytest.mark.multidevice
 @pytest.mark.slow
 def test_two_processes_of_two_devices_end_where_one_device_ends(tmp_path):
-    """MJX (SPMD over the 4 devices of 2 processes) against one process of one device."""
-    one = _result(_launch(TRAIN, 1, [str(tmp_path / "one"), "mjx", MJX_2X2])[0])
-    outs = _launch(TRAIN, 2, [str(tmp_path / "two"), "mjx", MJX_2X2], devices_per_process=2)
+    """EETG in MJX, SPMD over the 4 devices of 2 processes, stopped, resumed and
+    evaluated, against one process of one device (MJX's programs are in the persistent
+    compile cache after the first run)."""
+    plan = json.dumps({"eetg": {"resume": True, "evaluate": True}})
+    one = _result(_launch(TRAIN, 1, [str(tmp_path / "one"), "mjx", plan])[0])
+    outs = _launch(TRAIN, 2, [str(tmp_path / "two"), "mjx", plan], devices_per_process=2)
     two = [_result(o) for o in outs]
     assert [(r["processes"], r["devices"]) for r in two] == [(2, 4), (2, 4)]
     assert two[0] == two[1]
@@ -213,8 +233,9 @@ def test_two_processes_of_two_devices_end_where_one_device_ends(tmp_path):
     _close(a[".me.repertoire.genotypes"], b[".me.repertoire.genotypes"], 1e-5, 1e-5, "elites")
     _close(a[".me.repertoire.fitnesses"], b[".me.repertoire.fitnesses"], 1e-2, 1e-5, "fitness")
     _close(a[".ars.policy_params"], b[".ars.policy_params"], 1e-3, 1e-4, "policy")
-    for t, m in one["eetg"]["evaluation"].items():
-        assert abs(two[0]["eetg"]["evaluation"][t] - m) <= 1e-2 * abs(m) + 1e-3, t
+    for k in ("evaluation", "evaluation_tg_only"):  # 80 worlds over the 4 devices
+        for t, m in one["eetg"][k].items():
+            assert abs(two[0]["eetg"][k][t] - m) <= 1e-2 * abs(m) + 1e-3, (k, t)
 
 
 # ---------------------------------------------------------------- the primitives, 4 processes
@@ -271,7 +292,8 @@ from eetg_jax import multihost
 
 
 def command(argv):
-    multihost.initialize(multihost.DistributedConfig(f"localhost:{port}", 2, i, heartbeat_timeout=60))
+    peers = multihost.DistributedConfig(f"localhost:{port}", 2, i, heartbeat_timeout=60)
+    multihost.initialize(peers)
     import numpy as np
     for step in range(1000):
         if i == 1 and step == 3:
@@ -301,20 +323,38 @@ def test_a_dead_peer_stops_the_others_with_an_error_not_a_hang():
 def test_one_process_without_flags_or_environment():
     assert multihost.init_config(environ={}) is None
     assert multihost.init_config(num_processes=1, environ={}) is None
-    assert multihost.init_config(environ={"SLURM_NTASKS": "1", "SLURM_JOB_ID": "5",
-                                          "SLURM_STEP_NODELIST": "n1", "SLURM_PROCID": "0"}) is None
+    assert (
+        multihost.init_config(
+            environ={
+                "SLURM_NTASKS": "1",
+                "SLURM_JOB_ID": "5",
+                "SLURM_STEP_NODELIST": "n1",
+                "SLURM_PROCID": "0",
+            }
+        )
+        is None
+    )
 
 
 def test_flags_then_our_variables_then_the_launchers():
     c = multihost.init_config("localhost:1234", 2, 1, environ={})
-    assert (c.coordinator, c.num_processes, c.process_id, c.source) == ("localhost:1234", 2, 1, "flags")
+    assert (c.coordinator, c.num_processes, c.process_id, c.source) == (
+        "localhost:1234",
+        2,
+        1,
+        "flags",
+    )
     c = multihost.init_config(None, 2, 0, environ={"JAX_COORDINATOR_ADDRESS": "h:9"})
     assert c.coordinator == "h:9"
     env = {"EETG_COORDINATOR": "h:1", "EETG_NUM_PROCESSES": "4", "EETG_PROCESS_ID": "3"}
     c = multihost.init_config(environ=env)
     assert (c.coordinator, c.num_processes, c.process_id) == ("h:1", 4, 3)
-    slurm = {"SLURM_NTASKS": "8", "SLURM_JOB_ID": "5", "SLURM_STEP_NODELIST": "n[1-2]",
-             "SLURM_PROCID": "3"}
+    slurm = {
+        "SLURM_NTASKS": "8",
+        "SLURM_JOB_ID": "5",
+        "SLURM_STEP_NODELIST": "n[1-2]",
+        "SLURM_PROCID": "3",
+    }
     c = multihost.init_config(environ=slurm)  # jax.distributed reads SLURM's values itself
     assert (c.coordinator, c.num_processes, c.process_id, c.source) == (None, None, None, "SLURM")
     c = multihost.init_config(environ={"OMPI_COMM_WORLD_SIZE": "2", "OMPI_COMM_WORLD_RANK": "1"})
@@ -326,11 +366,18 @@ def test_flags_then_our_variables_then_the_launchers():
     [
         (dict(num_processes=2, process_id=0), {}, "missing --coordinator"),
         (dict(coordinator="h:1", num_processes=2), {}, "missing --process-id"),
-        (dict(coordinator="h:1", num_processes=2, process_id=2), {}, r"--process-id 2: allowed 0\.\.1"),
+        (
+            dict(coordinator="h:1", num_processes=2, process_id=2),
+            {},
+            r"--process-id 2: allowed 0\.\.1",
+        ),
         (dict(coordinator="nohost", num_processes=2, process_id=0), {}, "give HOST:PORT"),
         ({}, {"EETG_COORDINATOR": "h:1"}, "missing EETG_NUM_PROCESSES, EETG_PROCESS_ID"),
-        ({}, {"EETG_COORDINATOR": "h:1", "EETG_NUM_PROCESSES": "two", "EETG_PROCESS_ID": "0"},
-         "EETG_NUM_PROCESSES='two' is not an integer"),
+        (
+            {},
+            {"EETG_COORDINATOR": "h:1", "EETG_NUM_PROCESSES": "two", "EETG_PROCESS_ID": "0"},
+            "EETG_NUM_PROCESSES='two' is not an integer",
+        ),
     ],
 )
 def test_bad_configurations_name_the_value(kw, env, match):
@@ -349,18 +396,31 @@ def test_the_commands_do_not_start_jax_before_joining():
         "from jax._src import xla_bridge\n"
         "print(xla_bridge.backends_are_initialized())\n"
     )
-    out = subprocess.run([sys.executable, "-c", script], env=_env(), capture_output=True,
-                         text=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", script], env=_env(), capture_output=True, text=True, timeout=300
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[-1] == "False"
 
 
 def test_cli_refuses_half_a_distributed_configuration(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "eetg_jax", "eetg", "--run-dir", str(tmp_path / "r"),
-         "--num-processes", "2", "--process-id", "0"],
+        [
+            sys.executable,
+            "-m",
+            "eetg_jax",
+            "eetg",
+            "--run-dir",
+            str(tmp_path / "r"),
+            "--num-processes",
+            "2",
+            "--process-id",
+            "0",
+        ],
         env={k: v for k, v in _env().items() if k != "JAX_COORDINATOR_ADDRESS"},
-        capture_output=True, text=True, timeout=300,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert out.returncode == 2
     assert "missing --coordinator" in out.stderr

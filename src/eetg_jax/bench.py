@@ -445,6 +445,95 @@ def report(result: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+# ------------------------------------------------------------------ processes
+def scaling_point(env: A1Env, batch: int, repeats: int, tg_spec: str, seed: int) -> dict:
+    """The open-loop rollout of ``batch`` worlds over every device of every process of
+    this job (``sharding.population_sharding``; one process: its devices), each device
+    simulating its share: one point of the scaling table (``bench --scaling``).
+
+    Each process times its own share, until its own worlds are done (the outputs stay
+    split over the processes, nothing is gathered inside the timed call), so a slow
+    process shows as itself. Returns, on every process: processes, devices, worlds,
+    backend, the physics steps of one call, ``per_process`` (process, worlds, best_s,
+    median_s, steps_per_s, compile_s) and ``steps_per_s``: all worlds over the slowest
+    process's best time.
+
+    Raises:
+      ValueError: when the job's devices do not divide ``batch``.
+    """
+    from jax.experimental import multihost_utils
+
+    from eetg_jax import sharding
+
+    mesh, _ = sharding.population_sharding()
+    devices = mesh.devices.size
+    if batch % devices:
+        raise ValueError(
+            f"--batch-sizes {batch}: the scaling bench splits the batch evenly over this "
+            f"job's {devices} devices; give a multiple of {devices}"
+        )
+    backend = R.resolve_backend(env.config)
+    spread = sharding.spread_rollout(R.make_rollout(env), mesh, per_device=backend == "c")
+    timing = time_jitted(
+        jax.jit(spread), world_batch(jax.random.key(seed), batch, tg_spec), repeats
+    )
+    steps = env.config.episode_steps * env.config.substeps  # physics steps of one world
+    mine = np.array([timing["best_s"], timing["median_s"], timing["compile_s"]])
+    times = np.asarray(multihost_utils.process_allgather(mine)).reshape(-1, 3)
+    procs = jax.process_count()
+    worlds = batch // procs  # every process holds the same number of devices
+    per_process = [
+        {
+            "process": p,
+            "worlds": worlds,
+            "best_s": float(best),
+            "median_s": float(median),
+            "compile_s": float(comp),
+            "steps_per_s": worlds * steps / best,
+        }
+        for p, (best, median, comp) in enumerate(times)
+    ]
+    return {
+        "processes": procs,
+        "devices": devices,
+        "worlds": batch,
+        "backend": backend,
+        "threads": rollout_c.default_threads(env.config) if backend == "c" else None,
+        "physics_steps": batch * steps,
+        "per_process": per_process,
+        "steps_per_s": batch * steps / float(times[:, 0].max()),
+    }
+
+
+def scaling_efficiency(points: list[dict]) -> list[dict]:
+    """``points`` (one per process count) with ``efficiency``: steps/s per process over
+    that of the fewest processes measured (1.0: perfect scaling)."""
+    base = min(points, key=lambda p: p["processes"])
+    per = base["steps_per_s"] / base["processes"]
+    return [{**p, "efficiency": p["steps_per_s"] / p["processes"] / per} for p in points]
+
+
+SCALING_COLUMNS = [
+    ("processes", "processes", "d"),
+    ("devices", "devices", "d"),
+    ("worlds", "worlds", "d"),
+    ("backend", "backend", "s"),
+    ("C threads", "threads", "d"),
+    ("physics steps/s per process", "per_process_rates", "s"),
+    ("in all", "steps_per_s", ",.0f"),
+    ("efficiency", "efficiency", ".2f"),
+]
+
+
+def scaling_report(points: list[dict]) -> str:
+    """The scaling table: steps/s per process and in all, and the efficiency."""
+    rows = [
+        {**p, "per_process_rates": " / ".join(f"{q['steps_per_s']:,.0f}" for q in p["per_process"])}
+        for p in scaling_efficiency(points)
+    ]
+    return _table(rows, SCALING_COLUMNS)
+
+
 def run(args, status: Callable[..., None] | None = None) -> dict[str, Any]:
     """Runs the benchmark described by parsed ``args``; returns the JSON-able result.
     ``status(text)`` hears of each measurement before it starts (a progress line)."""

@@ -20,8 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eetg_jax import rollout as R
 from eetg_jax import multihost, scoring, sharding
+from eetg_jax import rollout as R
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 

@@ -554,8 +554,10 @@ def run_phases(
             )
             done_now += 1
             longest = max(longest, dt)
+            spent = time.time() - t_call + longest
+            # Several processes stop at one chunk: process 0's clock decides for all.
             out_of_time = max_seconds is not None and multihost.lead_value(
-                lambda: time.time() - t_call + longest > max_seconds  # process 0's clock for all
+                lambda spent=spent: spent > max_seconds
             )
             if (stop_after is not None and done_now >= stop_after) or out_of_time:
                 bar.close()

@@ -229,12 +229,13 @@ def per_device_rollout(rollout_fn: Callable, mesh: Mesh, params_axis: Any = None
         specs = (P(AXIS),) * 4
         args: tuple = (genotypes, tasks, keys, cells)
         if policy_params is not None:
-            specs, args = specs + (_params_specs(policy_params, params_axis),), args + (
-                policy_params,
+            specs, args = (
+                specs + (_params_specs(policy_params, params_axis),),
+                args + (policy_params,),
             )
-        res = jax.shard_map(
-            body, mesh=mesh, in_specs=specs, out_specs=P(AXIS), check_vma=False
-        )(*args)
+        res = jax.shard_map(body, mesh=mesh, in_specs=specs, out_specs=P(AXIS), check_vma=False)(
+            *args
+        )
         return _swap_time(res)
 
     return run

@@ -51,6 +51,7 @@ def main(argv):
         p.error(f"--runs-root {args.runs_root!r} is a file, not a directory")
     args.set = with_all_devices(args.set, start_processes(args))  # before any other JAX call
     from eetg_jax import multihost
+
     scale = (
         args.budget_scale
         if args.budget_scale is not None

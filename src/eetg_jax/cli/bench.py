@@ -8,7 +8,16 @@ import json
 from typing import Any
 
 from eetg_jax import bench
-from eetg_jax.cli.common import SEED, Parser, add_set, float_in, int_in, out_file
+from eetg_jax.cli.common import (
+    SEED,
+    Parser,
+    add_distributed_args,
+    add_set,
+    float_in,
+    int_in,
+    out_file,
+    start_processes,
+)
 
 
 def _int_list(s: str) -> list[int]:
@@ -53,8 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--backends",
-        default="mjx,c",
-        help="which rollout backends to time, comma-separated: mjx, c (default mjx,c)",
+        default=None,
+        help="which rollout backends to time, comma-separated: mjx, c (default mjx,c; "
+        "--scaling: env.backend=auto)",
     )
     p.add_argument(
         "--c-batch-sizes",
@@ -147,6 +157,28 @@ def build_parser() -> argparse.ArgumentParser:
         type=out_file("--json", (".json",)),
         help="write every number, the config and versions as JSON",
     )
+    g = p.add_argument_group(
+        "scaling over processes (docs/scaling.md)",
+        "The open-loop rollout of the first --batch-sizes worlds spread over every device of "
+        "every process; each process times its own share: physics steps/s per process and "
+        "in all. Backend: --backends if it names one, else env.backend=auto (MuJoCo C, one "
+        "device a process, on CPUs; MJX on GPUs).",
+    )
+    g.add_argument(
+        "--scaling",
+        action="store_true",
+        help="measure this job (the processes of --coordinator/--num-processes/--process-id, "
+        "SLURM or Open MPI; one process without them); process 0 prints the row",
+    )
+    g.add_argument(
+        "--processes",
+        type=_int_list,
+        default=None,
+        metavar="N,...",
+        help="on this host: run --scaling in each number of local processes (their CPU cores "
+        "split between them) and print the table with the efficiency against the fewest",
+    )
+    add_distributed_args(p)
     return p
 
 
@@ -166,7 +198,7 @@ def check_args(args) -> None:
     if args.tg != "random":
         tg.parse_tg(args.tg)
     terrain.parse_env(args.c_env)
-    _names("--backends", args.backends, ("mjx", "c"))
+    _names("--backends", args.backends or "mjx,c", ("mjx", "c"))
     if args.rollouts != "none":
         _names("--rollouts", args.rollouts, ("tg", "policy", "none"))
     apply_overrides(EnvConfig(episode_seconds=args.seconds), args.set or [])
@@ -174,13 +206,134 @@ def check_args(args) -> None:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point (``python -m eetg_jax bench``); prints a table, writes --json."""
+    argv = list(argv or [])
     args = build_parser().parse_args(argv)
     check_args(args)
+    if args.processes:
+        return _local_scaling(args, argv)
+    processes = start_processes(args)  # before any other JAX call
+    if args.scaling or processes > 1:
+        return _scaling(args)
+    args.backends = args.backends or "mjx,c"
     from eetg_jax.utils import Stages
 
     with Stages("bench") as stages:
         result = bench.run(args, status=stages.stage)
     print(bench.report(result))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=1)
+        print(f"wrote {args.json}")
+    return result
+
+
+def _scaling_env(args):
+    """The A1Env of --seconds / --set on the scaling bench's backend."""
+    import dataclasses
+
+    import jax
+
+    from eetg_jax.config import EnvConfig, apply_overrides
+    from eetg_jax.envs.a1.env import A1Env
+    from eetg_jax.episode import concrete
+
+    cfg = apply_overrides(EnvConfig(episode_seconds=args.seconds), args.set or [])
+    if args.backends is not None:
+        names = [b for b in args.backends.split(",") if b]
+        if len(names) != 1:
+            raise ValueError(f"--scaling times one backend: --backends {args.backends!r}")
+        cfg = dataclasses.replace(cfg, backend=names[0])
+    return A1Env(concrete(cfg, jax.device_count()))
+
+
+def _scaling(args) -> dict[str, Any]:
+    """``--scaling``: this job's point; process 0 prints it and writes --json."""
+    from eetg_jax import multihost
+
+    if args.no_compile_cache:
+        import jax
+
+        jax.config.update("jax_enable_compilation_cache", False)
+    point = bench.scaling_point(
+        _scaling_env(args), args.batch_sizes[0], args.repeats, args.tg, args.seed
+    )
+    result = {"environment": bench.environment_info(), "scaling": [point]}
+    print(bench.scaling_report([point]))
+    if args.json and multihost.is_lead():
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=1)
+        print(f"wrote {args.json}")
+    return result
+
+
+def _without(argv: list[str], options: tuple[str, ...]) -> list[str]:
+    """argv without ``options`` and their values (``--x v`` and ``--x=v``)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a in options:
+            skip = True
+        elif not a.startswith(tuple(o + "=" for o in options)):
+            out.append(a)
+    return out
+
+
+def _local_scaling(args, argv: list[str]) -> dict[str, Any]:
+    """``--processes N,...``: ``bench --scaling`` in N local processes for each N (a free
+    localhost port; the CPU cores split between the processes, so that C threads do not
+    compete), then the table of all of them."""
+    import os
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+
+    if any(getattr(args, k) is not None for k in ("coordinator", "num_processes", "process_id")):
+        raise ValueError(
+            "--processes starts local processes itself: drop --coordinator, --num-processes "
+            "and --process-id (or drop --processes and start them yourself with --scaling)"
+        )
+    base = _without(argv, ("--processes", "--json", "--coordinator", "--num-processes"))
+    cores = sorted(os.sched_getaffinity(0))
+    points, environment = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.processes:
+            with socket.socket() as sock:
+                sock.bind(("localhost", 0))
+                port = sock.getsockname()[1]
+            out = os.path.join(tmp, f"scaling-{n}.json")
+            procs = []
+            for i in range(n):
+                mine = cores[i::n] if n <= len(cores) else cores
+
+                def pin(mine=mine):
+                    os.sched_setaffinity(0, mine)
+
+                join = [] if n == 1 else ["--coordinator", f"localhost:{port}"]
+                join += [] if n == 1 else ["--num-processes", str(n), "--process-id", str(i)]
+                cmd = [sys.executable, "-m", "eetg_jax", "bench", *base, "--scaling"]
+                procs.append(
+                    subprocess.Popen(
+                        [*cmd, "--json", out, "-q", *join],
+                        preexec_fn=pin,
+                        stderr=subprocess.PIPE,
+                        text=True,
+                    )
+                )
+            errors = [(p.wait(), p.stderr.read() if p.stderr else "") for p in procs]
+            bad = [(i, e) for i, (rc, e) in enumerate(errors) if rc != 0]
+            if bad:
+                i, err = bad[0]
+                raise ValueError(
+                    f"bench --scaling in {n} processes: process {i} failed: {err[-800:]}"
+                )
+            with open(out) as f:
+                saved = json.load(f)
+            points.append(saved["scaling"][0])
+            environment = environment or saved["environment"]
+    result = {"environment": environment, "scaling": bench.scaling_efficiency(points)}
+    print(bench.scaling_report(points))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=1)
