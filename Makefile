@@ -39,10 +39,10 @@ test: $(STAMP)
 	@.ci/system-packages gl browser
 	$(BIN)/python -m pytest tests $(XDIST) $(ARGS)
 
-# The tests not marked slow or multidevice (pyproject.toml), same workers.
+# The tests not marked slow, multidevice or multiprocess (pyproject.toml), same workers.
 test-fast: $(STAMP)
 	@.ci/system-packages gl browser
-	$(BIN)/python -m pytest tests $(XDIST) -m "not slow and not multidevice" $(ARGS)
+	$(BIN)/python -m pytest tests $(XDIST) -m "not slow and not multidevice and not multiprocess" $(ARGS)
 
 # The run goes to EETG_RUN (default: eetg's own, runs/eetg-<config>-s<seed>, so ARGS="--seed 1"
 # starts another; with --budget-scale S, runs/eetg-<config>-xS-s<seed>). Typed again, it reuses the finished run of the same options (adapt and report

@@ -84,7 +84,7 @@ def _result(outcome) -> dict:
 TRAIN = r"""
 import json, sys
 n, i, port, root, backend = int(sys.argv[1]), int(sys.argv[2]), *sys.argv[3:6]
-plan = json.loads(sys.argv[6])  # algorithm -> {"resume": bool, "evaluate": bool}
+plan = json.loads(sys.argv[6])  # algorithm -> {"resume", "evaluate", "fixed_eval": bool}
 from eetg_jax import multihost
 if n > 1:
     multihost.initialize(multihost.DistributedConfig(f"localhost:{port}", n, i))
@@ -107,8 +107,9 @@ TINY = {
 }
 out = {"processes": jax.process_count(), "devices": jax.device_count()}
 for name, how in plan.items():
-    sets = ("env.episode_seconds=0.25", f"env.backend={backend}", "fixed_eval_replications=0",
-            "eval_replications=1", "eval_batch=80", f"num_devices={jax.device_count()}")
+    sets = ("env.episode_seconds=0.25", f"env.backend={backend}", "eval_replications=1",
+            "eval_batch=80", f"fixed_eval_replications={int(how.get('fixed_eval', False))}",
+            f"num_devices={jax.device_count()}")
     cfg = driver.resolve_config(name, "small", overrides=sets + TINY[name])
     pieces = ALGORITHMS[name].build(cfg)
     run = f"{root}/p{i}/{name}"
@@ -124,6 +125,7 @@ for name, how in plan.items():
                   for p, v in leaves},
         "stopped_after": stopped,
         "backend": cfg.env.backend,
+        "final": {k: v for k, v in s["final"].items() if k.startswith("fixed_eval/")},
     }
     if how["evaluate"]:  # the run's own config (its devices), from its checkpoint
         ev = driver.evaluate_run(run)
@@ -222,7 +224,7 @@ def test_two_processes_of_two_devices_end_where_one_device_ends(tmp_path):
     """EETG in MJX, SPMD over the 4 devices of 2 processes, stopped, resumed and
     evaluated, against one process of one device (MJX's programs are in the persistent
     compile cache after the first run)."""
-    plan = json.dumps({"eetg": {"resume": True, "evaluate": True}})
+    plan = json.dumps({"eetg": {"resume": True, "evaluate": True, "fixed_eval": True}})
     one = _result(_launch(TRAIN, 1, [str(tmp_path / "one"), "mjx", plan])[0])
     outs = _launch(TRAIN, 2, [str(tmp_path / "two"), "mjx", plan], devices_per_process=2)
     two = [_result(o) for o in outs]
@@ -236,6 +238,11 @@ def test_two_processes_of_two_devices_end_where_one_device_ends(tmp_path):
     for k in ("evaluation", "evaluation_tg_only"):  # 80 worlds over the 4 devices
         for t, m in one["eetg"][k].items():
             assert abs(two[0]["eetg"][k][t] - m) <= 1e-2 * abs(m) + 1e-3, (k, t)
+    # The fixed evaluation set after each chunk (the training curves), the same way.
+    fixed_1, fixed_2 = one["eetg"]["final"], two[0]["eetg"]["final"]
+    assert fixed_1.keys() == fixed_2.keys() and "fixed_eval/mean_return" in fixed_1
+    for k, m in fixed_1.items():
+        assert abs(fixed_2[k] - m) <= 1e-2 * abs(m) + 1e-3, (k, m, fixed_2[k])
 
 
 # ---------------------------------------------------------------- the primitives, 4 processes
@@ -282,22 +289,26 @@ def test_four_processes_share_values_through_jax_collectives():
     assert "num_devices=5 in a run of 4 processes" in res[0]["mesh_error"]
 
 
-# A peer that dies: process 1 exits in the middle of a loop of collectives, run as a
-# command of the CLI (its error handling: one message, then an exit without waiting).
-DEAD_PEER = r"""
+# A peer that dies (process 1 exits in the middle of a loop of collectives) or hangs
+# (it sleeps, alive, its heartbeats going on), run as a command of the CLI: its error
+# handling prints one message and exits without waiting for the dead.
+BAD_PEER = r"""
 import os, sys, time
-n, i, port = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+n, i, port, how = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4]
 import eetg_jax.cli as cli
 from eetg_jax import multihost
 
 
 def command(argv):
-    peers = multihost.DistributedConfig(f"localhost:{port}", 2, i, heartbeat_timeout=60)
+    peers = multihost.DistributedConfig(f"localhost:{port}", 2, i, heartbeat_timeout=60,
+                                        collective_timeout=8)
     multihost.initialize(peers)
     import numpy as np
     for step in range(1000):
         if i == 1 and step == 3:
-            os._exit(3)  # killed: no shutdown, no goodbye
+            if how == "exit":
+                os._exit(3)  # killed: no shutdown, no goodbye
+            time.sleep(120)  # stuck, but alive
         multihost.broadcast(np.arange(4.0))
         time.sleep(0.2)
 
@@ -309,7 +320,7 @@ sys.exit(cli.main(["evaluate"]))
 
 @pytest.mark.multiprocess
 def test_a_dead_peer_stops_the_others_with_an_error_not_a_hang():
-    (rc0, _, err0, t0), (rc1, _, _, t1) = _launch(DEAD_PEER, 2, [], timeout=300)
+    (rc0, _, err0, t0), (rc1, _, _, t1) = _launch(BAD_PEER, 2, ["exit"], timeout=300)
     assert rc1 == 3
     assert rc0 == 2, err0[-2000:]  # the CLI's error exit, not a crash, not a hang
     # Its collective failed on the closed connection at once: neither the heartbeat
@@ -317,6 +328,55 @@ def test_a_dead_peer_stops_the_others_with_an_error_not_a_hang():
     assert t0 - t1 < 30, f"process 0 stopped {t0 - t1:.0f} s after its peer"
     assert "error: " in err0 and "when one process stops, every process stops" in err0
     assert "--resume" in err0
+
+
+@pytest.mark.multiprocess
+def test_a_hung_peer_fails_the_collective_after_its_timeout():
+    (rc0, _, err0, t0), (rc1, _, _, t1) = _launch(BAD_PEER, 2, ["sleep"], timeout=300)
+    # Process 0 gives up after --collective-timeout (8 s), long before the peer wakes
+    # (120 s); with process 0 goes the coordinator, and JAX ends the sleeping peer too.
+    assert rc0 == 2 and "Timed out waiting 8000ms" in err0, err0[-2000:]
+    assert t0 < 100, f"process 0 took {t0:.0f} s"
+    assert rc1 != 0 and t1 < 110, (rc1, t1)
+
+
+# A peer that freezes (SIGSTOP: its heartbeats stop too, as when a host vanishes without
+# closing its connections): JAX's coordination service declares it dead after the
+# heartbeat timeout and ends the others; no collective waits for it forever.
+FROZEN_PEER = r"""
+import os, signal, sys, time
+n, i, port = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+from eetg_jax import multihost
+multihost.initialize(multihost.DistributedConfig(f"localhost:{port}", 2, i, heartbeat_timeout=5))
+import numpy as np
+for step in range(1000):
+    if i == 1 and step == 3:
+        os.kill(os.getpid(), signal.SIGSTOP)
+    multihost.broadcast(np.arange(4.0))
+    time.sleep(0.2)
+"""
+
+
+@pytest.mark.multiprocess
+def test_a_frozen_peer_is_declared_dead_after_the_heartbeat_timeout():
+    port = str(_free_port())
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", FROZEN_PEER, "2", str(i), port],
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
+    try:
+        _, err0 = procs[0].communicate(timeout=240)  # 5 s of missed heartbeats, not forever
+    finally:
+        procs[1].kill()
+        procs[1].communicate()
+    assert procs[0].returncode != 0
+    assert "stopped sending heartbeats" in err0 and "another task died" in err0, err0[-2000:]
 
 
 # ---------------------------------------------------------------- no subprocess

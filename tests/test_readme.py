@@ -15,7 +15,7 @@ from eetg_jax import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-PAGES = (README, ROOT / "docs" / "cli.md", ROOT / "docs" / "runs.md")
+PAGES = (README, ROOT / "docs" / "cli.md", ROOT / "docs" / "runs.md", ROOT / "docs" / "scaling.md")
 
 
 def _script(name):

@@ -55,6 +55,8 @@ class DistributedConfig:
     process_id: int | None
     init_timeout: int = INIT_TIMEOUT
     heartbeat_timeout: int = HEARTBEAT_TIMEOUT
+    # CPU: seconds one collective waits for its peers (XLA's gloo timeout; None: XLA's own)
+    collective_timeout: int | None = None
     source: str = "flags"  # where the values came from, for the error messages
 
     def __post_init__(self):
@@ -69,8 +71,8 @@ class DistributedConfig:
                 f"--coordinator {self.coordinator!r}: give HOST:PORT of process 0, "
                 "e.g. localhost:12345 or node001:12345"
             )
-        for name in ("init_timeout", "heartbeat_timeout"):
-            if getattr(self, name) < 1:
+        for name in ("init_timeout", "heartbeat_timeout", "collective_timeout"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)}: allowed >= 1 (seconds)")
 
 
@@ -93,6 +95,7 @@ def init_config(
     process_id: int | None = None,
     init_timeout: int = INIT_TIMEOUT,
     heartbeat_timeout: int = HEARTBEAT_TIMEOUT,
+    collective_timeout: int | None = None,
     environ: dict[str, str] | None = None,
 ) -> DistributedConfig | None:
     """The job this process belongs to, or None for a one-process run.
@@ -108,7 +111,11 @@ def init_config(
       ValueError: naming what is missing or malformed.
     """
     env = os.environ if environ is None else environ
-    kw = dict(init_timeout=init_timeout, heartbeat_timeout=heartbeat_timeout)
+    kw = dict(
+        init_timeout=init_timeout,
+        heartbeat_timeout=heartbeat_timeout,
+        collective_timeout=collective_timeout,
+    )
     flags = {"--coordinator": coordinator, "--num-processes": num_processes}
     flags["--process-id"] = process_id
     if num_processes == 1 and coordinator is None and process_id in (None, 0):
@@ -151,6 +158,9 @@ def initialize(cfg: DistributedConfig | None) -> bool:
     """
     if cfg is None:
         return False
+    if cfg.collective_timeout is not None:  # read when the CPU backend starts, below
+        flag = f"--xla_cpu_collective_timeout_seconds={cfg.collective_timeout}"
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
     try:
         jax.distributed.initialize(
             coordinator_address=cfg.coordinator,
@@ -168,7 +178,29 @@ def initialize(cfg: DistributedConfig | None) -> bool:
             "start every process with the same --coordinator (process 0's HOST:PORT) and "
             "--num-processes, each with its own --process-id"
         ) from None
+    _connect()
     return True
+
+
+def _connect() -> None:
+    """Opens the collectives' connections while the processes are in step. XLA's CPU
+    collectives (gloo) connect a set of devices on its first collective and wait only
+    30 s there for the other processes (a fixed window; with several devices a process,
+    each new set connects anew): a program that one process reaches later than that,
+    e.g. after a longer compile, would fail. Here every device's set (all devices; the
+    same local device of each process, which ``broadcast`` uses) is connected at once."""
+    from jax.experimental import multihost_utils
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    devices = np.array(jax.devices())
+    mesh = Mesh(devices, ("all",))
+    ones = jax.make_array_from_callback(
+        devices.shape, NamedSharding(mesh, P("all")), lambda idx: np.ones(devices.size)[idx]
+    )
+    total = jax.jit(jax.numpy.sum, out_shardings=NamedSharding(mesh, P()))(ones)
+    multihost_utils.broadcast_one_to_all(np.zeros(1))
+    assert int(total) == devices.size, "the collectives between the processes do not add up"
 
 
 def process_count() -> int:

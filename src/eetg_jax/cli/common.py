@@ -316,6 +316,13 @@ def add_distributed_args(p: argparse.ArgumentParser) -> None:
         help="seconds without a heartbeat after which a process counts as dead and the "
         "others stop with an error (default 100)",
     )
+    g.add_argument(
+        "--collective-timeout",
+        type=int_in("--collective-timeout", 1, 86400),
+        default=None,
+        help="CPU processes: seconds one collective waits for the others before it fails "
+        "(default XLA's); longer than any compile or chunk one process may lag behind",
+    )
 
 
 def start_processes(args) -> int:
@@ -331,6 +338,7 @@ def start_processes(args) -> int:
         args.process_id,
         init_timeout=args.init_timeout,
         heartbeat_timeout=args.heartbeat_timeout,
+        collective_timeout=args.collective_timeout,
     )
     if not multihost.initialize(cfg):
         return 1
