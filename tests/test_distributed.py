@@ -97,11 +97,14 @@ from eetg_jax import driver
 from eetg_jax.algorithms.registry import ALGORITHMS
 
 # 15-step episodes. EETG: 8 random cells, 1 MAP-Elites step of 8 offspring, 1 ARS
-# iteration of 4 rollouts. PMTG (Ind.): 1 ARS iteration of 80 cells x 2 rollouts. The
-# evaluation: 80 cells x 1. "resume": stopped after the first chunk, then resumed.
+# iteration of 4 rollouts. PMTG (Enc.): 2 ARS iterations of 4 rollouts. PMTG (Ind.): 1 ARS
+# iteration of 80 cells x 2 rollouts. The evaluation and the fixed set: 80 cells x 1.
+# "resume": stopped after the first chunk, then resumed.
 TINY = {
     "eetg": ("tg_episodes=16", "policy_episodes=8", "me.batch_size=8", "me.init_fraction=0.1",
              "me_chunk=1", "ars.num_directions=2", "ars.top_directions=1", "ars_chunk=1"),
+    "pmtg_enc": ("policy_episodes=8", "ars.num_directions=2", "ars.top_directions=1",
+                 "ars_chunk=1"),
     "pmtg_ind": ("policy_episodes=160", "ars.num_directions=1", "ars.top_directions=1",
                  "ars_chunk=1"),
 }
@@ -137,12 +140,12 @@ print("RESULT " + json.dumps(out))
 
 @pytest.fixture(scope="module")
 def c_runs(tmp_path_factory):
-    """EETG (stopped and resumed) and PMTG (Ind., evaluated) in MuJoCo C: one process,
-    then two of one device each. (C programs hold a host callback, which JAX's persistent
-    cache does not keep: each process compiles them, ~20 s.)"""
+    """EETG (stopped and resumed, with the fixed set) and PMTG (Ind., evaluated) in MuJoCo
+    C: one process, then two of one device each. (C programs hold a host callback, which
+    JAX's persistent cache does not keep: each process compiles them, ~40 s here.)"""
     root = tmp_path_factory.mktemp("c_runs")
     plan = {
-        "eetg": {"resume": True, "evaluate": False},
+        "eetg": {"resume": True, "evaluate": False, "fixed_eval": True},
         "pmtg_ind": {"resume": False, "evaluate": True},
     }
     args = lambda name: [str(root / name), "c", json.dumps(plan)]  # noqa: E731
@@ -191,6 +194,12 @@ def test_two_c_processes_end_where_one_process_ends(c_runs):
         1e-3,
         "observation mean",
     )
+    # The fixed evaluation set after each chunk (the training curves): 80 worlds split
+    # over the processes inside the training loop, the state read on every process.
+    fixed_1, fixed_2 = eetg_1["final"], eetg_2["final"]
+    assert fixed_1.keys() == fixed_2.keys() and "fixed_eval/tg_mean_return" in fixed_1
+    for k, m in fixed_1.items():
+        assert abs(fixed_2[k] - m) <= 1e-3 * abs(m) + 1e-3, (k, m, fixed_2[k])
     # PMTG (Ind.): 80 per-cell ARS vmapped over the (cells, pop) mesh, C per process.
     ind_1, ind_2 = one["pmtg_ind"], two[0]["pmtg_ind"]
     assert ind_2["state"][".tg"] == ind_1["state"][".tg"]
@@ -221,28 +230,26 @@ def test_only_process_0_touches_the_run_directory(c_runs):
 @pytest.mark.multidevice
 @pytest.mark.slow
 def test_two_processes_of_two_devices_end_where_one_device_ends(tmp_path):
-    """EETG in MJX, SPMD over the 4 devices of 2 processes, stopped, resumed and
-    evaluated, against one process of one device (MJX's programs are in the persistent
-    compile cache after the first run)."""
-    plan = json.dumps({"eetg": {"resume": True, "evaluate": True, "fixed_eval": True}})
+    """PMTG (Enc.) in MJX, SPMD over the 4 devices of 2 processes, stopped, resumed and
+    evaluated, against one process of one device. (MJX's programs are in the persistent
+    compile cache after the first run, but each process traces them, ~10 s a program
+    here: one algorithm, the cheapest; EETG's MJX chunks are test_sharding's, on 2 devices
+    of one process, and EETG runs over processes in the C test above.)"""
+    plan = json.dumps({"pmtg_enc": {"resume": True, "evaluate": True}})
     one = _result(_launch(TRAIN, 1, [str(tmp_path / "one"), "mjx", plan])[0])
     outs = _launch(TRAIN, 2, [str(tmp_path / "two"), "mjx", plan], devices_per_process=2)
     two = [_result(o) for o in outs]
     assert [(r["processes"], r["devices"]) for r in two] == [(2, 4), (2, 4)]
     assert two[0] == two[1]
-    a, b = one["eetg"]["state"], two[0]["eetg"]["state"]
-    # test_sharding's EETG tolerances: the same elites, fitness to 1 %, the policy to 1e-3.
-    _close(a[".me.repertoire.genotypes"], b[".me.repertoire.genotypes"], 1e-5, 1e-5, "elites")
-    _close(a[".me.repertoire.fitnesses"], b[".me.repertoire.fitnesses"], 1e-2, 1e-5, "fitness")
-    _close(a[".ars.policy_params"], b[".ars.policy_params"], 1e-3, 1e-4, "policy")
-    for k in ("evaluation", "evaluation_tg_only"):  # 80 worlds over the 4 devices
-        for t, m in one["eetg"][k].items():
-            assert abs(two[0]["eetg"][k][t] - m) <= 1e-2 * abs(m) + 1e-3, (k, t)
-    # The fixed evaluation set after each chunk (the training curves), the same way.
-    fixed_1, fixed_2 = one["eetg"]["final"], two[0]["eetg"]["final"]
-    assert fixed_1.keys() == fixed_2.keys() and "fixed_eval/mean_return" in fixed_1
-    for k, m in fixed_1.items():
-        assert abs(fixed_2[k] - m) <= 1e-2 * abs(m) + 1e-3, (k, m, fixed_2[k])
+    a, b = one["pmtg_enc"], two[0]["pmtg_enc"]
+    assert b["stopped_after"] == 1 and b["state"][".tg"] == a["state"][".tg"]
+    # test_sharding's tolerances for ARS: the policy and the normaliser to 1e-3.
+    _close(a["state"][".ars.policy_params"], b["state"][".ars.policy_params"], 1e-3, 1e-4, "policy")
+    _close(
+        a["state"][".ars.normalizer.mean"], b["state"][".ars.normalizer.mean"], 1e-3, 1e-4, "obs"
+    )
+    for t, m in a["evaluation"].items():  # 80 worlds over the 4 devices
+        assert abs(b["evaluation"][t] - m) <= 1e-2 * abs(m) + 1e-3, (t, m, b["evaluation"])
 
 
 # ---------------------------------------------------------------- the primitives, 4 processes
@@ -377,6 +384,29 @@ def test_a_frozen_peer_is_declared_dead_after_the_heartbeat_timeout():
         procs[1].communicate()
     assert procs[0].returncode != 0
     assert "stopped sending heartbeats" in err0 and "another task died" in err0, err0[-2000:]
+
+
+@pytest.mark.multiprocess
+def test_bench_times_each_process_and_all(tmp_path):
+    """bench --processes 1,2: each count in its own local job; steps/s per process, in
+    all, and the efficiency against one process."""
+    out = tmp_path / "scaling.json"
+    cmd = [sys.executable, "-m", "eetg_jax", "bench", "--processes", "1,2", "--batch-sizes", "8"]
+    cmd += ["--seconds", "0.05", "--repeats", "1", "--backends", "c", "--json", str(out)]
+    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    points = json.loads(out.read_text())["scaling"]
+    assert [(p["processes"], p["devices"], p["backend"]) for p in points] == [
+        (1, 1, "c"),
+        (2, 2, "c"),
+    ]
+    one, two = points
+    assert [q["worlds"] for q in two["per_process"]] == [4, 4]
+    assert one["efficiency"] == 1.0 and two["efficiency"] > 0
+    # In all: every world over the slowest process's time.
+    slowest = max(q["best_s"] for q in two["per_process"])
+    assert two["steps_per_s"] == pytest.approx(two["physics_steps"] / slowest)
+    assert "efficiency" in r.stdout and "per process" in r.stdout
 
 
 # ---------------------------------------------------------------- no subprocess

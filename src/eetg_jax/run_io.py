@@ -244,7 +244,7 @@ class RunDir:
         found: list = []
 
         def lead():
-            out = self._restore(_host_zeros(template))
+            out = self._restore(_host_zeros(template), host=True)
             found.append(out)
             return None if out is None else out[1]
 
@@ -257,7 +257,9 @@ class RunDir:
         state = jax.tree_util.tree_unflatten(treedef, leaves)
         return jax.tree.map(_as_fresh, state, template), meta
 
-    def _restore(self, template: Any) -> tuple[Any, dict] | None:
+    def _restore(self, template: Any, host: bool = False) -> tuple[Any, dict] | None:
+        """``restore`` of this process (``host``: into host arrays by field name, as
+        ``_host_zeros`` lays them out, not made fresh)."""
         assert self.ckpt is not None, "process 0 restores"
         steps = sorted(self.ckpt.all_steps(), reverse=True)
         if not steps:
@@ -282,7 +284,7 @@ class RunDir:
                 )
                 continue
             # Outside the try: only a damaged checkpoint is set aside.
-            if isinstance(template, dict):  # host arrays by field name (several processes)
+            if host:
                 return out["state"], out["meta"]
             return jax.tree.map(_as_fresh, out["state"], template), out["meta"]
         raise ValueError(

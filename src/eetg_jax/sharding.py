@@ -19,6 +19,13 @@ Inside jitted training chunks the algorithms instead constrain their batches
 independent per-cell populations around those batches; that vmap maps its axis onto the
 mesh's ``"cells"`` axis (``jax.vmap(..., spmd_axis_name=CELLS)``), so the flattened
 [cells x population] batch is split even where one cell's population (CMA-ES: 3) is not.
+
+The meshes span every process of a multi-process job (``multihost``; the same number of
+devices from each): each process holds its share of a batch, and a training chunk's
+state comes back replicated, whole on every process (``jit_replicated``). The MuJoCo C
+backend runs its physics in a host callback, which XLA would run on one device for every
+world; its rollouts are one ``shard_map`` instead (``per_device_rollout``), each device,
+so each process, simulating its own worlds on its own cores.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from eetg_jax import multihost
-from eetg_jax.rollout import RolloutResult
+from eetg_jax.episode import RolloutResult
 
 AXIS = "pop"
 CELLS = "cells"  # the vmapped axis of independent per-cell populations (Ind. baselines)
