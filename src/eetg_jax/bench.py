@@ -479,7 +479,8 @@ def scaling_point(env: A1Env, batch: int, repeats: int, tg_spec: str, seed: int)
     )
     steps = env.config.episode_steps * env.config.substeps  # physics steps of one world
     mine = np.array([timing["best_s"], timing["median_s"], timing["compile_s"]])
-    times = np.asarray(multihost_utils.process_allgather(mine)).reshape(-1, 3)
+    # float32 through the collective (x64 off): microseconds of a second, enough here
+    times = np.asarray(multihost_utils.process_allgather(mine), float).reshape(-1, 3)
     procs = jax.process_count()
     worlds = batch // procs  # every process holds the same number of devices
     per_process = [
@@ -489,7 +490,7 @@ def scaling_point(env: A1Env, batch: int, repeats: int, tg_spec: str, seed: int)
             "best_s": float(best),
             "median_s": float(median),
             "compile_s": float(comp),
-            "steps_per_s": worlds * steps / best,
+            "steps_per_s": float(worlds * steps / best),
         }
         for p, (best, median, comp) in enumerate(times)
     ]
@@ -501,7 +502,7 @@ def scaling_point(env: A1Env, batch: int, repeats: int, tg_spec: str, seed: int)
         "threads": rollout_c.default_threads(env.config) if backend == "c" else None,
         "physics_steps": batch * steps,
         "per_process": per_process,
-        "steps_per_s": batch * steps / float(times[:, 0].max()),
+        "steps_per_s": float(batch * steps / times[:, 0].max()),
     }
 
 

@@ -158,6 +158,12 @@ def initialize(cfg: DistributedConfig | None) -> bool:
     """
     if cfg is None:
         return False
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():  # a bug of the caller, not of the launch
+        raise RuntimeError(
+            "multihost.initialize must come before any JAX computation or device query"
+        )
     if cfg.collective_timeout is not None:  # read when the CPU backend starts, below
         flag = f"--xla_cpu_collective_timeout_seconds={cfg.collective_timeout}"
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()

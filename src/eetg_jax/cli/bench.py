@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from typing import Any
 
 from eetg_jax import bench
@@ -18,6 +19,21 @@ from eetg_jax.cli.common import (
     out_file,
     start_processes,
 )
+
+
+def _core_list(s: str) -> list[int]:
+    """argparse type of --cpu-cores: cores this process may use."""
+    try:
+        cores = [int(v) for v in s.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a comma-separated list of cores") from None
+    allowed = sorted(os.sched_getaffinity(0))
+    bad = [c for c in cores if c not in allowed]
+    if not cores or bad:
+        raise argparse.ArgumentTypeError(
+            f"{s!r}: cores {bad or 'none'} not available; allowed: {','.join(map(str, allowed))}"
+        )
+    return cores
 
 
 def _int_list(s: str) -> list[int]:
@@ -178,6 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="on this host: run --scaling in each number of local processes (their CPU cores "
         "split between them) and print the table with the efficiency against the fewest",
     )
+    g.add_argument(
+        "--cpu-cores",
+        type=_core_list,
+        default=None,
+        metavar="I,...",
+        help="run on these CPU cores only (--processes gives each of its processes its own)",
+    )
     add_distributed_args(p)
     return p
 
@@ -208,10 +231,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     """CLI entry point (``python -m eetg_jax bench``); prints a table, writes --json."""
     argv = list(argv or [])
     args = build_parser().parse_args(argv)
-    check_args(args)
     if args.processes:
+        check_args(args)
         return _local_scaling(args, argv)
-    processes = start_processes(args)  # before any other JAX call
+    if args.cpu_cores:  # before JAX's and MuJoCo's threads start: they inherit it
+        os.sched_setaffinity(0, args.cpu_cores)
+    processes = start_processes(args)  # before any other JAX call (check_args makes some)
+    check_args(args)
     if args.scaling or processes > 1:
         return _scaling(args)
     args.backends = args.backends or "mjx,c"
@@ -283,7 +309,6 @@ def _local_scaling(args, argv: list[str]) -> dict[str, Any]:
     """``--processes N,...``: ``bench --scaling`` in N local processes for each N (a free
     localhost port; the CPU cores split between the processes, so that C threads do not
     compete), then the table of all of them."""
-    import os
     import socket
     import subprocess
     import sys
@@ -294,7 +319,9 @@ def _local_scaling(args, argv: list[str]) -> dict[str, Any]:
             "--processes starts local processes itself: drop --coordinator, --num-processes "
             "and --process-id (or drop --processes and start them yourself with --scaling)"
         )
-    base = _without(argv, ("--processes", "--json", "--coordinator", "--num-processes"))
+    base = _without(
+        argv, ("--processes", "--json", "--coordinator", "--num-processes", "--cpu-cores")
+    )
     cores = sorted(os.sched_getaffinity(0))
     points, environment = [], {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -306,17 +333,13 @@ def _local_scaling(args, argv: list[str]) -> dict[str, Any]:
             procs = []
             for i in range(n):
                 mine = cores[i::n] if n <= len(cores) else cores
-
-                def pin(mine=mine):
-                    os.sched_setaffinity(0, mine)
-
-                join = [] if n == 1 else ["--coordinator", f"localhost:{port}"]
+                join = ["--cpu-cores", ",".join(map(str, mine))]
+                join += [] if n == 1 else ["--coordinator", f"localhost:{port}"]
                 join += [] if n == 1 else ["--num-processes", str(n), "--process-id", str(i)]
                 cmd = [sys.executable, "-m", "eetg_jax", "bench", *base, "--scaling"]
                 procs.append(
                     subprocess.Popen(
                         [*cmd, "--json", out, "-q", *join],
-                        preexec_fn=pin,
                         stderr=subprocess.PIPE,
                         text=True,
                     )
