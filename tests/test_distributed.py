@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eetg_jax import multihost
+from eetg_jax import bench, multihost
 
 # A guard against a hang, not a time limit (the shared 2-core machine ran the C test's
 # processes ~3x slower under load than alone).
@@ -39,28 +39,33 @@ def _env(devices_per_process: int = 1) -> dict:
     return env
 
 
-def _launch(script: str, n: int, args: list[str], devices_per_process: int = 1, timeout=None):
-    """Starts ``script`` as processes 0..n-1 of one job (n = 1: one plain process) and
-    waits for all; returns [(returncode, stdout, stderr, seconds until it ended)] by
-    process id."""
+def _start(script: str, n: int, args: list[str], devices_per_process: int = 1):
+    """Starts ``script`` as processes 0..n-1 of one job (n = 1: one plain process)."""
     port = str(_free_port())
-    procs, t0 = [], time.time()
-    for i in range(n):
-        procs.append(
-            subprocess.Popen(
-                [sys.executable, "-c", script, str(n), str(i), port, *args],
-                env=_env(devices_per_process),
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-            )
+    t0 = time.time()
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", script, str(n), str(i), port, *args],
+            env=_env(devices_per_process),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
+        for i in range(n)
+    ]
+    return procs, t0
+
+
+def _wait(started, timeout=None):
+    """[(returncode, stdout, stderr, seconds until it ended)] of ``_start``'s processes,
+    by process id."""
+    procs, t0 = started
 
     def wait(p):
         stdout, stderr = p.communicate(timeout=timeout or SUBPROCESS_TIMEOUT)
         return p.returncode, stdout, stderr, time.time() - t0  # when this one ended
 
-    with ThreadPoolExecutor(n) as pool:
+    with ThreadPoolExecutor(len(procs)) as pool:
         futures = [pool.submit(wait, p) for p in procs]
         try:
             return [f.result() for f in futures]
@@ -68,6 +73,11 @@ def _launch(script: str, n: int, args: list[str], devices_per_process: int = 1, 
             for q in procs:
                 q.kill()
             raise
+
+
+def _launch(script: str, n: int, args: list[str], devices_per_process: int = 1, timeout=None):
+    """``_start`` then ``_wait``."""
+    return _wait(_start(script, n, args, devices_per_process), timeout)
 
 
 def _result(outcome) -> dict:
@@ -78,13 +88,16 @@ def _result(outcome) -> dict:
 
 
 # ---------------------------------------------------------------- training runs
-# Process i's run directories live under ROOT/p<i>: process 0 must write its own, and the
-# others must neither write theirs nor need to read one (they get everything from
-# process 0), which a directory only process 0 has shows.
+# One job of 2 processes with 2 devices each runs every comparison (each process start,
+# import and trace is paid once): MuJoCo C on one device a process (num_devices=2: C
+# simulates on each process's cores), MJX on all 4. The one-process reference runs the same
+# plan on one device, beside it. Process i's run directories live under ROOT/p<i>: process
+# 0 must write its own, and the others must neither write theirs nor need to read one
+# (they get everything from process 0), which a directory only process 0 has shows.
 TRAIN = r"""
 import json, sys
-n, i, port, root, backend = int(sys.argv[1]), int(sys.argv[2]), *sys.argv[3:6]
-plan = json.loads(sys.argv[6])  # algorithm -> {"resume", "evaluate", "fixed_eval": bool}
+n, i, port, root = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
+plan = json.loads(sys.argv[5])
 from eetg_jax import multihost
 if n > 1:
     multihost.initialize(multihost.DistributedConfig(f"localhost:{port}", n, i))
@@ -93,13 +106,14 @@ from eetg_jax.utils import enable_compile_cache
 enable_compile_cache()
 import jax
 import numpy as np
-from eetg_jax import driver
+from eetg_jax import bench, driver
 from eetg_jax.algorithms.registry import ALGORITHMS
+from eetg_jax.config import EnvConfig
+from eetg_jax.envs.a1.env import A1Env
 
 # 15-step episodes. EETG: 8 random cells, 1 MAP-Elites step of 8 offspring, 1 ARS
 # iteration of 4 rollouts. PMTG (Enc.): 2 ARS iterations of 4 rollouts. PMTG (Ind.): 1 ARS
 # iteration of 80 cells x 2 rollouts. The evaluation and the fixed set: 80 cells x 1.
-# "resume": stopped after the first chunk, then resumed.
 TINY = {
     "eetg": ("tg_episodes=16", "policy_episodes=8", "me.batch_size=8", "me.init_fraction=0.1",
              "me_chunk=1", "ars.num_directions=2", "ars.top_directions=1", "ars_chunk=1"),
@@ -109,49 +123,76 @@ TINY = {
                  "ars_chunk=1"),
 }
 out = {"processes": jax.process_count(), "devices": jax.device_count()}
-for name, how in plan.items():
+for run in plan["runs"]:
+    name, backend = run["algorithm"], run["backend"]
+    # C: one device a process; MJX: every device.
+    devices = jax.process_count() if backend == "c" else jax.device_count()
     sets = ("env.episode_seconds=0.25", f"env.backend={backend}", "eval_replications=1",
-            "eval_batch=80", f"fixed_eval_replications={int(how.get('fixed_eval', False))}",
-            f"num_devices={jax.device_count()}")
+            "eval_batch=80", f"fixed_eval_replications={int(run['fixed_eval'])}",
+            f"num_devices={devices}")
     cfg = driver.resolve_config(name, "small", overrides=sets + TINY[name])
     pieces = ALGORITHMS[name].build(cfg)
-    run = f"{root}/p{i}/{name}"
+    path = f"{root}/p{i}/{name}-{backend}"
     stopped = None
-    if how["resume"]:
-        stopped = driver.run_algorithm(name, cfg, run, progress=False, stop_after=1,
+    if run["resume"]:  # stopped after its first chunk, then resumed
+        stopped = driver.run_algorithm(name, cfg, path, progress=False, stop_after=1,
                                        evaluate=False, pieces=pieces)["stopped_after"]
-    s = driver.run_algorithm(name, cfg, run, resume=how["resume"], progress=False,
+    s = driver.run_algorithm(name, cfg, path, resume=run["resume"], progress=False,
                              evaluate=False, pieces=pieces)
     leaves = jax.tree_util.tree_leaves_with_path(multihost.to_host(s["state"]))
-    out[name] = {
+    res = out[f"{name}-{backend}"] = {
         "state": {jax.tree_util.keystr(p): np.nan_to_num(np.asarray(v, float), neginf=-1e9).tolist()
                   for p, v in leaves},
         "stopped_after": stopped,
-        "backend": cfg.env.backend,
+        "devices": cfg.num_devices,
         "final": {k: v for k, v in s["final"].items() if k.startswith("fixed_eval/")},
     }
-    if how["evaluate"]:  # the run's own config (its devices), from its checkpoint
-        ev = driver.evaluate_run(run)
-        out[name]["evaluation"] = ev["median_return"]
-        out[name]["evaluation_tg_only"] = ev.get("median_return_tg_only")
+    if run["evaluate"]:  # the run's own config (its devices), from its checkpoint
+        res["evaluation"] = driver.evaluate_run(path)["median_return"]
+if plan.get("scaling"):  # bench --scaling's point: 8 C worlds over one device a process
+    env = A1Env(EnvConfig(episode_seconds=0.05, backend="c"))
+    out["scaling"] = bench.scaling_point(env, 8, 1, "random", 0)
 print("RESULT " + json.dumps(out))
 """
+PLAN = {
+    "runs": [
+        {
+            "algorithm": "eetg",
+            "backend": "c",
+            "resume": True,
+            "evaluate": False,
+            "fixed_eval": True,
+        },
+        {
+            "algorithm": "pmtg_ind",
+            "backend": "c",
+            "resume": False,
+            "evaluate": True,
+            "fixed_eval": False,
+        },
+        {
+            "algorithm": "pmtg_enc",
+            "backend": "mjx",
+            "resume": True,
+            "evaluate": True,
+            "fixed_eval": False,
+        },
+    ],
+    "scaling": True,
+}
 
 
 @pytest.fixture(scope="module")
-def c_runs(tmp_path_factory):
-    """EETG (stopped and resumed, with the fixed set) and PMTG (Ind., evaluated) in MuJoCo
-    C: one process, then two of one device each. (C programs hold a host callback, which
-    JAX's persistent cache does not keep: each process compiles them, ~40 s here.)"""
-    root = tmp_path_factory.mktemp("c_runs")
-    plan = {
-        "eetg": {"resume": True, "evaluate": False, "fixed_eval": True},
-        "pmtg_ind": {"resume": False, "evaluate": True},
-    }
-    args = lambda name: [str(root / name), "c", json.dumps(plan)]  # noqa: E731
-    one = _result(_launch(TRAIN, 1, args("one"))[0])
-    two = [_result(o) for o in _launch(TRAIN, 2, args("two"))]
-    return root, one, two
+def runs(tmp_path_factory):
+    """The plan in one process (one device) and in 2 processes of 2 devices, side by side.
+    (C programs hold a host callback, which JAX's persistent cache does not keep: each
+    process compiles them; MJX's are cached, but each process traces them.)"""
+    root = tmp_path_factory.mktemp("runs")
+    plan = json.dumps(PLAN)
+    one = _start(TRAIN, 1, [str(root / "one"), plan])
+    two = _start(TRAIN, 2, [str(root / "two"), plan], devices_per_process=2)
+    one, two = _wait(one), _wait(two)
+    return root, _result(one[0]), [_result(o) for o in two]
 
 
 def _close(a, b, rtol, atol, what):
@@ -166,90 +207,108 @@ def _close_in_most_cells(a, b, what, tol=1e-3, allowed=4):
     assert ok.sum() >= len(ok) - allowed, f"{what}: cells {np.where(~ok)[0].tolist()} differ"
 
 
-@pytest.mark.multiprocess
-@pytest.mark.slow
-def test_two_c_processes_end_where_one_process_ends(c_runs):
-    _, one, two = c_runs
-    assert [r["processes"] for r in (one, *two)] == [1, 2, 2]
-    assert two[0] == two[1]  # every process ends with the whole, same state
-    eetg_1, eetg_2 = one["eetg"], two[0]["eetg"]
-    assert eetg_2["backend"] == "c" and eetg_2["stopped_after"] == 1
-    # MAP-Elites' open-loop episodes are C physics world by world, the same wherever a
-    # world runs: the same grid, to the bit.
-    for k in (".me.repertoire.genotypes", ".me.repertoire.fitnesses", ".me.generation"):
-        assert eetg_2["state"][k] == eetg_1["state"][k], k
-    # The policy's MLP runs in each process's shard of the batch (another XLA program), a
-    # few float32 ulps that contact amplifies: test_sharding's tolerances.
-    _close(
-        eetg_1["state"][".ars.policy_params"],
-        eetg_2["state"][".ars.policy_params"],
-        1e-3,
-        1e-4,
-        "policy",
-    )
-    _close(
-        eetg_1["state"][".ars.normalizer.mean"],
-        eetg_2["state"][".ars.normalizer.mean"],
-        1e-3,
-        1e-3,
-        "observation mean",
-    )
-    # The fixed evaluation set after each chunk (the training curves): 80 worlds split
-    # over the processes inside the training loop, the state read on every process.
-    fixed_1, fixed_2 = eetg_1["final"], eetg_2["final"]
-    assert fixed_1.keys() == fixed_2.keys() and "fixed_eval/tg_mean_return" in fixed_1
-    for k, m in fixed_1.items():
-        assert abs(fixed_2[k] - m) <= 1e-3 * abs(m) + 1e-3, (k, m, fixed_2[k])
-    # PMTG (Ind.): 80 per-cell ARS vmapped over the (cells, pop) mesh, C per process.
-    ind_1, ind_2 = one["pmtg_ind"], two[0]["pmtg_ind"]
-    assert ind_2["state"][".tg"] == ind_1["state"][".tg"]
-    for k in (".ars.policy_params", ".ars.normalizer.mean"):
-        _close_in_most_cells(ind_2["state"][k], ind_1["state"][k], k)
-    # Its evaluation: 80 worlds split over the processes (each simulates its own in C).
-    for t, m in ind_1["evaluation"].items():
-        assert abs(ind_2["evaluation"][t] - m) <= 1e-3 * abs(m) + 1e-3, (t, m, ind_2["evaluation"])
-
-
-@pytest.mark.multiprocess
-@pytest.mark.slow
-def test_only_process_0_touches_the_run_directory(c_runs):
-    root, _, _ = c_runs
-    lead = root / "two" / "p0"
-    for name in ("eetg", "pmtg_ind"):
-        files = {p.name for p in (lead / name).iterdir()}
-        assert {"config.json", "history.csv", "summary.json", "checkpoints"} <= files, files
-    assert (lead / "pmtg_ind" / "evaluation.npz").is_file()
-    # Process 1 was given its own path, never created: it resumed (EETG) and evaluated
-    # (PMTG) from process 0's checkpoints without a directory of its own.
-    assert not (root / "two" / "p1").exists()
-    summary = json.loads((lead / "eetg" / "summary.json").read_text())
-    assert summary["processes"] == 2
+def _medians_close(a: dict, b: dict, tol: float):
+    for t, m in a.items():
+        assert abs(b[t] - m) <= tol * abs(m) + 1e-3, (t, m, b)
 
 
 @pytest.mark.multiprocess
 @pytest.mark.multidevice
 @pytest.mark.slow
-def test_two_processes_of_two_devices_end_where_one_device_ends(tmp_path):
-    """PMTG (Enc.) in MJX, SPMD over the 4 devices of 2 processes, stopped, resumed and
-    evaluated, against one process of one device. (MJX's programs are in the persistent
-    compile cache after the first run, but each process traces them, ~10 s a program
-    here: one algorithm, the cheapest; EETG's MJX chunks are test_sharding's, on 2 devices
-    of one process, and EETG runs over processes in the C test above.)"""
-    plan = json.dumps({"pmtg_enc": {"resume": True, "evaluate": True}})
-    one = _result(_launch(TRAIN, 1, [str(tmp_path / "one"), "mjx", plan])[0])
-    outs = _launch(TRAIN, 2, [str(tmp_path / "two"), "mjx", plan], devices_per_process=2)
-    two = [_result(o) for o in outs]
-    assert [(r["processes"], r["devices"]) for r in two] == [(2, 4), (2, 4)]
+def test_every_process_ends_with_the_same_whole_state(runs):
+    _, one, two = runs
+    assert [(r["processes"], r["devices"]) for r in (one, *two)] == [(1, 1), (2, 4), (2, 4)]
     assert two[0] == two[1]
-    a, b = one["pmtg_enc"], two[0]["pmtg_enc"]
+    assert [two[0][k]["devices"] for k in ("eetg-c", "pmtg_ind-c", "pmtg_enc-mjx")] == [2, 2, 4]
+
+
+@pytest.mark.multiprocess
+@pytest.mark.multidevice
+@pytest.mark.slow
+def test_eetg_over_two_c_processes_ends_where_one_process_ends(runs):
+    _, one, two = runs
+    a, b = one["eetg-c"], two[0]["eetg-c"]
+    assert b["stopped_after"] == 1  # stopped after its first chunk, resumed from process 0's
+    # MAP-Elites' open-loop episodes are C physics world by world, the same wherever a
+    # world runs: the same grid, to the bit.
+    for k in (".me.repertoire.genotypes", ".me.repertoire.fitnesses", ".me.generation"):
+        assert b["state"][k] == a["state"][k], k
+    # The policy's MLP runs in each process's shard of the batch (another XLA program), a
+    # few float32 ulps that contact amplifies: test_sharding's tolerances.
+    _close(a["state"][".ars.policy_params"], b["state"][".ars.policy_params"], 1e-3, 1e-4, "policy")
+    _close(
+        a["state"][".ars.normalizer.mean"], b["state"][".ars.normalizer.mean"], 1e-3, 1e-3, "obs"
+    )
+    # The fixed evaluation set after each chunk (the training curves): 80 worlds split
+    # over the processes inside the training loop, the state read on every process.
+    assert a["final"].keys() == b["final"].keys() and "fixed_eval/tg_mean_return" in a["final"]
+    for k, m in a["final"].items():
+        assert abs(b["final"][k] - m) <= 1e-3 * abs(m) + 1e-3, (k, m, b["final"][k])
+
+
+@pytest.mark.multiprocess
+@pytest.mark.multidevice
+@pytest.mark.slow
+def test_a_per_cell_baseline_over_two_c_processes_ends_where_one_process_ends(runs):
+    """PMTG (Ind.): 80 per-cell ARS vmapped over the (cells, pop) mesh, C per process,
+    then its evaluation, 80 worlds split over the processes."""
+    _, one, two = runs
+    a, b = one["pmtg_ind-c"], two[0]["pmtg_ind-c"]
+    assert b["state"][".tg"] == a["state"][".tg"]
+    for k in (".ars.policy_params", ".ars.normalizer.mean"):
+        _close_in_most_cells(b["state"][k], a["state"][k], k)
+    _medians_close(a["evaluation"], b["evaluation"], 1e-3)
+
+
+@pytest.mark.multiprocess
+@pytest.mark.multidevice
+@pytest.mark.slow
+def test_mjx_over_two_processes_of_two_devices_ends_where_one_device_ends(runs):
+    """PMTG (Enc.) in MJX, SPMD over the 4 devices of 2 processes, stopped, resumed and
+    evaluated (EETG's MJX chunks over devices are test_sharding's, in one process)."""
+    _, one, two = runs
+    a, b = one["pmtg_enc-mjx"], two[0]["pmtg_enc-mjx"]
     assert b["stopped_after"] == 1 and b["state"][".tg"] == a["state"][".tg"]
-    # test_sharding's tolerances for ARS: the policy and the normaliser to 1e-3.
     _close(a["state"][".ars.policy_params"], b["state"][".ars.policy_params"], 1e-3, 1e-4, "policy")
     _close(
         a["state"][".ars.normalizer.mean"], b["state"][".ars.normalizer.mean"], 1e-3, 1e-4, "obs"
     )
-    for t, m in a["evaluation"].items():  # 80 worlds over the 4 devices
-        assert abs(b["evaluation"][t] - m) <= 1e-2 * abs(m) + 1e-3, (t, m, b["evaluation"])
+    _medians_close(a["evaluation"], b["evaluation"], 1e-2)  # 80 worlds over the 4 devices
+
+
+@pytest.mark.multiprocess
+@pytest.mark.multidevice
+@pytest.mark.slow
+def test_only_process_0_touches_the_run_directory(runs):
+    root, _, _ = runs
+    lead = root / "two" / "p0"
+    for name in ("eetg-c", "pmtg_ind-c", "pmtg_enc-mjx"):
+        files = {p.name for p in (lead / name).iterdir()}
+        assert {"config.json", "history.csv", "summary.json", "checkpoints"} <= files, files
+    assert (lead / "pmtg_ind-c" / "evaluation.npz").is_file()
+    # Process 1 was given its own path, never created: it resumed and evaluated from
+    # process 0's checkpoints without a directory of its own.
+    assert not (root / "two" / "p1").exists()
+    assert json.loads((lead / "eetg-c" / "summary.json").read_text())["processes"] == 2
+
+
+@pytest.mark.multiprocess
+@pytest.mark.multidevice
+@pytest.mark.slow
+def test_the_scaling_bench_times_each_process_and_all(runs):
+    _, one, two = runs
+    point = two[0]["scaling"]
+    assert (point["processes"], point["devices"], point["backend"]) == (2, 2, "c")
+    assert [q["worlds"] for q in point["per_process"]] == [4, 4]
+    slowest = max(q["best_s"] for q in point["per_process"])  # in all: over the slowest
+    assert point["steps_per_s"] == pytest.approx(point["physics_steps"] / slowest)
+    p1, p2 = bench.scaling_efficiency([one["scaling"], point])
+    assert p1["efficiency"] == 1.0
+    assert p2["efficiency"] == pytest.approx(
+        point["steps_per_s"] / 2 / one["scaling"]["steps_per_s"]
+    )
+    table = bench.scaling_report([one["scaling"], point])
+    assert "efficiency" in table and "per process" in table
 
 
 # ---------------------------------------------------------------- the primitives, 4 processes
@@ -384,29 +443,6 @@ def test_a_frozen_peer_is_declared_dead_after_the_heartbeat_timeout():
         procs[1].communicate()
     assert procs[0].returncode != 0
     assert "stopped sending heartbeats" in err0 and "another task died" in err0, err0[-2000:]
-
-
-@pytest.mark.multiprocess
-def test_bench_times_each_process_and_all(tmp_path):
-    """bench --processes 1,2: each count in its own local job; steps/s per process, in
-    all, and the efficiency against one process."""
-    out = tmp_path / "scaling.json"
-    cmd = [sys.executable, "-m", "eetg_jax", "bench", "--processes", "1,2", "--batch-sizes", "8"]
-    cmd += ["--seconds", "0.05", "--repeats", "1", "--backends", "c", "--json", str(out)]
-    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-3000:]
-    points = json.loads(out.read_text())["scaling"]
-    assert [(p["processes"], p["devices"], p["backend"]) for p in points] == [
-        (1, 1, "c"),
-        (2, 2, "c"),
-    ]
-    one, two = points
-    assert [q["worlds"] for q in two["per_process"]] == [4, 4]
-    assert one["efficiency"] == 1.0 and two["efficiency"] > 0
-    # In all: every world over the slowest process's time.
-    slowest = max(q["best_s"] for q in two["per_process"])
-    assert two["steps_per_s"] == pytest.approx(two["physics_steps"] / slowest)
-    assert "efficiency" in r.stdout and "per process" in r.stdout
 
 
 # ---------------------------------------------------------------- no subprocess

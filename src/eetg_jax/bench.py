@@ -448,8 +448,9 @@ def report(result: dict[str, Any]) -> str:
 # ------------------------------------------------------------------ processes
 def scaling_point(env: A1Env, batch: int, repeats: int, tg_spec: str, seed: int) -> dict:
     """The open-loop rollout of ``batch`` worlds over every device of every process of
-    this job (``sharding.population_sharding``; one process: its devices), each device
-    simulating its share: one point of the scaling table (``bench --scaling``).
+    this job (``sharding.population_sharding``; one process: its devices; MuJoCo C: one
+    device a process), each device simulating its share: one point of the scaling table
+    (``bench --scaling``).
 
     Each process times its own share, until its own worlds are done (the outputs stay
     split over the processes, nothing is gathered inside the timed call), so a slow
@@ -465,14 +466,14 @@ def scaling_point(env: A1Env, batch: int, repeats: int, tg_spec: str, seed: int)
 
     from eetg_jax import sharding
 
-    mesh, _ = sharding.population_sharding()
+    backend = R.resolve_backend(env.config)
+    mesh, _ = sharding.population_sharding(jax.process_count() if backend == "c" else None)
     devices = mesh.devices.size
     if batch % devices:
         raise ValueError(
             f"--batch-sizes {batch}: the scaling bench splits the batch evenly over this "
             f"job's {devices} devices; give a multiple of {devices}"
         )
-    backend = R.resolve_backend(env.config)
     spread = sharding.spread_rollout(R.make_rollout(env), mesh, per_device=backend == "c")
     timing = time_jitted(
         jax.jit(spread), world_batch(jax.random.key(seed), batch, tg_spec), repeats

@@ -269,7 +269,9 @@ def _scaling_env(args):
         if len(names) != 1:
             raise ValueError(f"--scaling times one backend: --backends {args.backends!r}")
         cfg = dataclasses.replace(cfg, backend=names[0])
-    return A1Env(concrete(cfg, jax.device_count()))
+    # MuJoCo C: one device a process (bench.scaling_point); auto picks MJX beyond that.
+    devices = jax.process_count() if cfg.backend == "c" else jax.device_count()
+    return A1Env(concrete(cfg, devices))
 
 
 def _scaling(args) -> dict[str, Any]:
