@@ -211,9 +211,31 @@ OLD_CONTACT = "Made with the old contact"  # the mark issue 21 put in NOTE.md
 
 
 def _old(run: Path) -> str:
-    """' (old contact)' for a run whose NOTE.md says it predates issue 21's contact."""
+    """' (old contact)' for a run whose NOTE.md says it predates issue 21's contact, else
+    ' (solver 3 / 6)' for one trained at another solver than today's default (issue 29)."""
     note = run / "NOTE.md"
-    return " (old contact)" if note.exists() and OLD_CONTACT in note.read_text() else ""
+    if note.exists() and OLD_CONTACT in note.read_text():
+        return " (old contact)"
+    return _solver_tag(run)
+
+
+def _solver_tag(run: Path) -> str:
+    """' (solver I / L)' when the run (or the first run under a table directory) was trained
+    at other solver iterations than EnvConfig's default."""
+    from eetg_jax.config import EnvConfig
+
+    cfgs = (
+        [run / "config.json"]
+        if (run / "config.json").exists()
+        else sorted(run.glob("*/config.json"))
+    )
+    if not cfgs:
+        return ""
+    env = _json(cfgs[0]).get("env", {})
+    it, ls = env.get("solver_iterations"), env.get("ls_iterations")
+    if (it, ls) == (EnvConfig.solver_iterations, EnvConfig.ls_iterations) or it is None:
+        return ""
+    return f" (solver {it} / {ls})"
 
 
 SMALL = "eetg-small-s"  # results/eetg-small-s<seed>: `make eetg` over seeds (issue 21 item 3)
@@ -249,35 +271,70 @@ def _small_seed_line() -> list[str]:
 
 
 def _policy_gain_intervals(runs: list[Path]) -> str:
-    """Policy minus TG alone per type over the seeds' evaluations: the mean over seeds of the
-    per-seed difference of medians, its 95 % paired t-interval over seeds (claims.py: one
-    model with and without its policy, the same cells and noise draws), the verdict, and
-    the seeds at which the observed difference would be decided (claims.seeds_needed)."""
-    import numpy as np
-
+    """Policy minus TG alone per type over the seeds' evaluations (claims.policy_gain: the
+    per-seed difference of medians averaged over seeds, its 95 % paired t-interval over
+    seeds, the verdict, and the seeds at which it would be decided)."""
     from eetg_jax import claims
 
     if len(runs) < claims.MIN_SEEDS:
         return f"Fewer than {claims.MIN_SEEDS} seeds: no interval."
-    evs = [np.load(r / "evaluation.npz") for r in runs]
-    pol = np.stack([e["returns"] for e in evs])
-    alone = np.stack([e["tg_only"] for e in evs])
-    floor = claims.type_floor({"policy": pol, "alone": alone})
-    parts = []
-    for t, name in enumerate(TYPES):
-        a, b = claims.type_values(pol, t, floor[t]), claims.type_values(alone, t, floor[t])
-        d, lo, hi = claims.difference_interval(a, b, same_cells=True)
-        word = {"win": "above", "loss": "below", "tie": "undecided"}[claims.outcome(lo, hi)]
-        n = claims.seeds_needed(claims.seed_statistics(a), claims.seed_statistics(b), True)
-        need = f"{n} seeds" if n is not None else f"> {claims.MAX_SEEDS} seeds"
-        parts.append(f"{name} {d:+.2f} [{lo:+.2f}, {hi:+.2f}] ({word}; {need} to decide)")
-    reps = int(pol.shape[2])
+    pol, alone, reps = _gain_inputs(runs)
     return (
         "Policy minus TG alone, the per-seed difference of medians averaged over seeds with "
         f"its 95 % paired t-interval over the {len(runs)} seeds (the same cells and noise "
         f"draws; R = {reps}), and the seeds at which that difference, with the observed "
-        "seed spread, would be decided: " + "; ".join(parts) + "."
+        "seed spread, would be decided: " + gain_text(claims.policy_gain(pol, alone)) + "."
     )
+
+
+def _gain_inputs(runs: list[Path]):
+    import numpy as np
+
+    evs = [np.load(r / "evaluation.npz") for r in runs]
+    pol = np.stack([e["returns"] for e in evs])
+    return pol, np.stack([e["tg_only"] for e in evs]), int(pol.shape[2])
+
+
+def gain_text(gains: list[dict]) -> str:
+    """ "slope +0.62 [-0.40, +1.64] (undecided; 5 seeds to decide); ..." """
+    from eetg_jax import claims
+
+    def one(g):
+        word = {"win": "above", "loss": "below", "tie": "undecided"}[g["outcome"]]
+        n = g["seeds_needed"]
+        need = f"{n} seeds" if n is not None else f"> {claims.MAX_SEEDS} seeds"
+        return (
+            f"{g['type']} {g['gain']:+.2f} [{g['lo']:+.2f}, {g['hi']:+.2f}] "
+            f"({word}; {need} to decide)"
+        )
+
+    return "; ".join(one(g) for g in gains)
+
+
+def _learning_curve_line() -> list[str]:
+    """The policy's gain per type against budget (results/learning_curve/curve.json, written
+    by experiments/learning_curve.py summary), one clause per budget with >= MIN_SEEDS seeds."""
+    from eetg_jax import claims
+
+    path = RESULTS / "learning_curve" / "curve.json"
+    if not path.exists():
+        return []
+    c = _json(path)
+    parts = [
+        f"{p['episodes']['total']:,} episodes (x {p['scale']:g}, {p['seeds']} seeds): "
+        + gain_text(p["gains"])
+        for p in c["points"]
+        if p["gains"] and p["seeds"] >= claims.MIN_SEEDS
+    ]
+    if not parts:
+        return []
+    return [
+        "",
+        "EETG's learning curve (the small preset at Table I x S, "
+        f"[`results/learning_curve`](results/learning_curve), {c['date']}, commit "
+        f"{c['commit']}, {', '.join(c['points'][0]['devices'])}): policy minus TG alone per "
+        "type, 95 % paired t over seeds: " + "; ".join(parts) + ".",
+    ]
 
 
 def _claims_lines() -> list[str]:
@@ -289,7 +346,8 @@ def _claims_lines() -> list[str]:
         seeds = "/".join(map(str, sorted(set(c["seeds"].values()))))
         line = (
             f"Table I's four claims (paper Sec. IV-B), decided by `make table` over {seeds} "
-            f"seeds an algorithm at Table I x {c['budget_scale']:.2g} (devices: "
+            f"seeds an algorithm at Table I x {c['budget_scale']:.2g}{_solver_tag(path.parent)} "
+            "(devices: "
             f"{', '.join(c['devices'])}; [`results/{path.parent.name}`]"
             f"(results/{path.parent.name})): "
             + ", ".join(
@@ -367,6 +425,7 @@ def headline() -> str:
             "|---|---|---:|---:|---:|---:|---:|---:|",
             *rows,
             *_small_seed_line(),
+            *_learning_curve_line(),
             *_claims_lines(),
             "",
             "At these budgets the numbers show that the whole pipeline runs, not a "

@@ -122,6 +122,9 @@ TINY = {
     "pmtg_ind": ("policy_episodes=160", "ars.num_directions=1", "ars.top_directions=1",
                  "ars_chunk=1"),
 }
+# The mechanics of processes, not physics: the cheaper contact solver (3 / 6, not
+# EnvConfig's 10 / 20) keeps the episodes fast; both sides of each comparison use it.
+SOLVER = {"solver_iterations": 3, "ls_iterations": 6}
 out = {"processes": jax.process_count(), "devices": jax.device_count()}
 for run in plan["runs"]:
     name, backend = run["algorithm"], run["backend"]
@@ -129,7 +132,7 @@ for run in plan["runs"]:
     devices = jax.process_count() if backend == "c" else jax.device_count()
     sets = ("env.episode_seconds=0.25", f"env.backend={backend}", "eval_replications=1",
             "eval_batch=80", f"fixed_eval_replications={int(run['fixed_eval'])}",
-            f"num_devices={devices}")
+            f"num_devices={devices}", *(f"env.{k}={v}" for k, v in SOLVER.items()))
     cfg = driver.resolve_config(name, "small", overrides=sets + TINY[name])
     pieces = ALGORITHMS[name].build(cfg)
     path = f"{root}/p{i}/{name}-{backend}"
@@ -150,7 +153,7 @@ for run in plan["runs"]:
     if run["evaluate"]:  # the run's own config (its devices), from its checkpoint
         res["evaluation"] = driver.evaluate_run(path)["median_return"]
 if plan.get("scaling"):  # bench --scaling's point: 8 C worlds over one device a process
-    env = A1Env(EnvConfig(episode_seconds=0.05, backend="c"))
+    env = A1Env(EnvConfig(episode_seconds=0.05, backend="c", **SOLVER))
     out["scaling"] = bench.scaling_point(env, 8, 1, "random", 0)
 print("RESULT " + json.dumps(out))
 """

@@ -51,8 +51,9 @@ def _int_list(s: str) -> list[int]:
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(
         prog="eetg_jax bench",
-        description="MJX physics steps/s and episodes/s against batch size, a MuJoCo C "
-        "reference on the same model, and a contact-solver fall-through check.",
+        description="MJX and MuJoCo C backend physics steps/s and episodes/s against batch "
+        "size, the C backend against bare mujoco.rollout on the same worlds and threads, a "
+        "MuJoCo C reference on the same model, and a contact-solver fall-through check.",
         epilog="Each batch size and solver setting is one compile (20-60 s on a GPU). GPU "
         "example (4 compiles): --batch-sizes 16384 --fall-through --solver-iterations 1,2 "
         "--fall-batch 4096 --repeats 3 --no-compile-cache --json bench_gpu.json",
@@ -124,6 +125,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="MuJoCo C: repeat episodes until this many physics steps (default 20000)",
     )
     p.add_argument("--no-c", action="store_true", help="skip the MuJoCo C reference")
+    p.add_argument(
+        "--c-bare-batch-sizes",
+        type=_int_list,
+        default=None,
+        help="with --backends c: batch sizes at which the C path is timed against bare "
+        "mujoco.rollout on the same worlds and threads (default: --c-batch-sizes)",
+    )
+    p.add_argument(
+        "--c-bare-env",
+        default="uneven:10",
+        help="cell of the bare-C comparison's worlds, each with parameter noise (default "
+        "uneven:10)",
+    )
+    p.add_argument(
+        "--c-bare-rounds",
+        type=int_in("--c-bare-rounds", 1, 1000),
+        default=5,
+        help="interleaved rounds of the bare-C comparison; medians reported (default 5)",
+    )
+    p.add_argument(
+        "--no-c-bare", action="store_true", help="skip the comparison with bare mujoco.rollout"
+    )
     p.add_argument(
         "--fall-through", action="store_true", help="run the contact-solver fall-through check"
     )
@@ -221,6 +244,7 @@ def check_args(args) -> None:
     if args.tg != "random":
         tg.parse_tg(args.tg)
     terrain.parse_env(args.c_env)
+    terrain.parse_env(args.c_bare_env)
     _names("--backends", args.backends or "mjx,c", ("mjx", "c"))
     if args.rollouts != "none":
         _names("--rollouts", args.rollouts, ("tg", "policy", "none"))
