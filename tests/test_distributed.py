@@ -195,7 +195,9 @@ def runs(tmp_path_factory):
     one = _start(TRAIN, 1, [str(root / "one"), plan])
     two = _start(TRAIN, 2, [str(root / "two"), plan], devices_per_process=2)
     one, two = _wait(one), _wait(two)
-    return root, _result(one[0]), [_result(o) for o in two]
+    one, two = _result(one[0]), [_result(o) for o in two]
+    (root / "results.json").write_text(json.dumps({"one": one, "two": two}))  # to inspect
+    return root, one, two
 
 
 def _close(a, b, rtol, atol, what):
@@ -449,6 +451,43 @@ def test_a_frozen_peer_is_declared_dead_after_the_heartbeat_timeout():
 
 
 # ---------------------------------------------------------------- no subprocess
+def test_bench_processes_starts_one_scaling_job_per_count_on_split_cores(monkeypatch):
+    """``bench --processes``'s launcher, its processes faked (the scaling point itself is
+    the ``runs`` job's): each count is one job of that many ``bench --scaling``, on this
+    host's cores split between them, the user's options passed on, its own dropped."""
+
+    from eetg_jax.cli import bench as bench_cli
+
+    started = []
+
+    class Failed:
+        def __init__(self, cmd, **_):
+            started.append(cmd)
+            self.stderr = type("E", (), {"read": lambda _: f"boom {len(started)}"})()
+
+        def wait(self):
+            return 1
+
+    monkeypatch.setattr(subprocess, "Popen", Failed)
+    argv = ["--processes", "2,4", "--batch-sizes", "8", "--json=x.json", "--backends", "c"]
+    with pytest.raises(ValueError, match="in 2 processes: process 0 failed: boom 2"):
+        bench_cli.main(argv)
+    assert len(started) == 2  # the first count's job, then the error: no second job
+    cores = sorted(os.sched_getaffinity(0))
+    for i, cmd in enumerate(started):
+        assert cmd[1:4] == ["-m", "eetg_jax", "bench"] and "--scaling" in cmd, cmd
+        assert cmd[4:8] == ["--batch-sizes", "8", "--backends", "c"], cmd  # no --processes
+        assert not any(a.startswith("--json=") for a in cmd)  # its own --json, a temp file
+        opt = dict(zip(cmd, cmd[1:], strict=False))
+        assert opt["--num-processes"] == "2" and opt["--process-id"] == str(i)
+        assert opt["--coordinator"].startswith("localhost:")
+        mine = cores[i::2] if len(cores) >= 2 else cores
+        assert opt["--cpu-cores"] == ",".join(map(str, mine))
+    assert started[0][started[0].index("--coordinator") + 1] in started[1]  # one port
+    with pytest.raises(ValueError, match="--processes starts local processes itself"):
+        bench_cli.main(["--processes", "2", "--coordinator", "localhost:1"])
+
+
 def test_one_process_without_flags_or_environment():
     assert multihost.init_config(environ={}) is None
     assert multihost.init_config(num_processes=1, environ={}) is None
