@@ -236,13 +236,15 @@ def test_eetg_over_two_c_processes_ends_where_one_process_ends(runs):
     assert b["stopped_after"] == 1  # stopped after its first chunk, resumed from process 0's
     # MAP-Elites' open-loop episodes are C physics world by world, the same wherever a
     # world runs: the same grid, to the bit.
-    for k in (".me.repertoire.genotypes", ".me.repertoire.fitnesses", ".me.generation"):
+    me = ("genotypes", "fitnesses", "filled")
+    for k in (*(f".me.repertoire.{k}" for k in me), ".me.generation"):
         assert b["state"][k] == a["state"][k], k
     # The policy's MLP runs in each process's shard of the batch (another XLA program), a
-    # few float32 ulps that contact amplifies: test_sharding's tolerances.
+    # few float32 ulps that contact amplifies: test_sharding's tolerances. (Seen here: the
+    # policy to 3e-8; the observation mean's worst element at 0.57 of this limit.)
     _close(a["state"][".ars.policy_params"], b["state"][".ars.policy_params"], 1e-3, 1e-4, "policy")
     _close(
-        a["state"][".ars.normalizer.mean"], b["state"][".ars.normalizer.mean"], 1e-3, 1e-3, "obs"
+        a["state"][".ars.normalizer.mean"], b["state"][".ars.normalizer.mean"], 1e-3, 1e-4, "obs"
     )
     # The fixed evaluation set after each chunk (the training curves): 80 worlds split
     # over the processes inside the training loop, the state read on every process.
