@@ -339,9 +339,12 @@ def _learning_curve_line() -> list[str]:
 
 def _claims_lines() -> list[str]:
     """The paper's four claims as decided over seeds (claims.json of a `table` output
-    directory under results/), with the budget and the devices they hold at."""
+    directory under results/), with the budget and the devices they hold at; only the
+    tables trained at today's solver when there is one (docs/results.md lists them all)."""
     out = []
-    for path in sorted(RESULTS.glob("*/claims.json")):
+    paths = sorted(RESULTS.glob("*/claims.json"))
+    current = [p for p in paths if not _solver_tag(p.parent)]
+    for path in current or paths:  # a table at today's solver supersedes the others
         c = _json(path)
         seeds = "/".join(map(str, sorted(set(c["seeds"].values()))))
         line = (

@@ -27,7 +27,10 @@ from eetg_jax import rollout as R, sharding, tg
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1.env import A1Env
 
-env = A1Env(EnvConfig(episode_seconds=0.25, backend="mjx"))  # 15 control steps; SPMD is MJX
+# 15 control steps; SPMD is MJX. These tests compare device counts (mechanics, not physics):
+# the cheaper 3 / 6 solver keeps them fast (the default 10 / 20 cost this file ~3x).
+SOLVER = {"solver_iterations": 3, "ls_iterations": 6}
+env = A1Env(EnvConfig(episode_seconds=0.25, backend="mjx", **SOLVER))
 ro = R.make_rollout(env)
 cells = jnp.array([5, 27, 41, 58, 66, 79], jnp.int32)
 tasks, keys = R.cell_batch(cells, jax.random.key(3), noise=True)
@@ -176,7 +179,8 @@ from eetg_jax.algorithms import base, eetg
 from eetg_jax.config import EnvConfig
 
 cfg = eetg.EETGConfig(
-    env=EnvConfig(episode_seconds=0.25, backend="mjx"),  # both device counts in MJX (SPMD)
+    # both device counts in MJX (SPMD); 3 / 6: mechanics, not physics (see SOLVER above)
+    env=EnvConfig(episode_seconds=0.25, backend="mjx", solver_iterations=3, ls_iterations=6),
     me=qd.MEConfig(batch_size=8, qd_offset=-100.0),
     ars=base.ars_config(2),
     tg_episodes=8 + 2 * 8,
@@ -277,7 +281,9 @@ out, cfgs = {"devices": jax.device_count()}, {}
 for name, sets in TINY.items():
     for n in (1, 2):
         # as --set on the CLI; MJX on both (auto would pick MuJoCo C for one device)
-        sets_n = ("env.episode_seconds=0.25", "env.backend=mjx", f"num_devices={n}") + sets
+        # (3 / 6: mechanics, not physics, as SOLVER above)
+        sets_n = ("env.episode_seconds=0.25", "env.backend=mjx", "env.solver_iterations=3",
+                  "env.ls_iterations=6", f"num_devices={n}") + sets
         cfg = cfgs[name, n] = driver.resolve_config(name, "small", overrides=sets_n)
         carry = driver.run_algorithm(
             name, cfg, f"{root}/{name}-{n}", progress=False, evaluate=False
