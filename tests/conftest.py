@@ -42,6 +42,8 @@ _COLD_SECONDS = {
     "test_baselines.py": 340,
     "test_eetg.py": 196,
     "test_backend_c.py": 187,
+    "test_distributed.py": 300,  # 2026-12-18, loaded: its 2 x 2-process job 250-325 s
+    "test_c_kernel.py": 150,  # 2026-12-18, loaded
     "test_env.py": 136,
     "test_report.py": 96,
     "test_bench.py": 57,
