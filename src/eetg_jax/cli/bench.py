@@ -245,7 +245,8 @@ def check_args(args) -> None:
         tg.parse_tg(args.tg)
     terrain.parse_env(args.c_env)
     terrain.parse_env(args.c_bare_env)
-    _names("--backends", args.backends or "mjx,c", ("mjx", "c"))
+    # None: not given (the default); "" given empty is an error like any other bad list
+    _names("--backends", "mjx,c" if args.backends is None else args.backends, ("mjx", "c"))
     if args.rollouts != "none":
         _names("--rollouts", args.rollouts, ("tg", "policy", "none"))
     apply_overrides(EnvConfig(episode_seconds=args.seconds), args.set or [])
@@ -264,7 +265,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     check_args(args)
     if args.scaling or processes > 1:
         return _scaling(args)
-    args.backends = args.backends or "mjx,c"
+    if args.backends is None:
+        args.backends = "mjx,c"
     from eetg_jax.utils import Stages
 
     with Stages("bench") as stages:
