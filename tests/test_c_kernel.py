@@ -51,9 +51,7 @@ def _hex(s: str) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def c_env1():
-    return A1Env(
-        EnvConfig(episode_seconds=1.0, backend="c", solver_iterations=3, ls_iterations=6)
-    )
+    return A1Env(EnvConfig(episode_seconds=1.0, backend="c", solver_iterations=3, ls_iterations=6))
 
 
 @pytest.mark.slow
