@@ -57,6 +57,13 @@ def main() -> None:
     q.add_argument("--seed", type=int, default=0, help="the worlds' key")
     q.add_argument("--random-tgs", type=int, default=48)
     q.add_argument("--elites", type=int, default=10)
+    q.add_argument(
+        "--tgs-from",
+        default="",
+        metavar="JSON",
+        help="take the TG set of an earlier --parity result (its elites came from a "
+        "committed run that may have been re-made since; compare needs the same TGs)",
+    )
     q.add_argument("--parity-cells", default="", help="comma list of cells (default: all 80)")
     q.add_argument(
         "--batch",
@@ -123,7 +130,11 @@ def main() -> None:
 def parity(a) -> None:
     t0 = time.time()
     solvers = [F.parse_solver(v) for v in a.solver.split(",")]
-    tgs = F.parity_tgs(a.random_tgs, a.elites)
+    if a.tgs_from:
+        with open(a.tgs_from) as f:
+            tgs = json.load(f)["tgs"]
+    else:
+        tgs = F.parity_tgs(a.random_tgs, a.elites)
     cells = [int(c) for c in a.parity_cells.split(",")] if a.parity_cells else None
     if len(a.backends.split(",")) != 1:
         raise SystemExit("error: --parity runs one engine: --backends c or --backends mjx")

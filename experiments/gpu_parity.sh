@@ -14,13 +14,13 @@ source "$(dirname "$0")/gpu_step.sh"
 P="python3 experiments/contact_fidelity.py --parity"
 cpid=
 if [ "$END" -gt 0 ]; then
-  (timeout $(( END - $(date +%s) - 20 )) $P --backends c --solver 10/20 --threads 12 \
+  (timeout $(( END - $(date +%s) - 20 )) $P --backends c --solver 10/20 --threads 12 --tgs-from results/contact_parity/c_30x30.json \
     --json "$O/c.json" > "$O/c.log" 2>&1; echo "rc=$? c (background)") &
   cpid=$!
 fi
-step mjx 240 $P --backends mjx --solver 10/20,30/30,3/6,6/12 --json "$O/mjx.json"
+step mjx 240 $P --backends mjx --solver 10/20,30/30,3/6,6/12 --tgs-from results/contact_parity/c_30x30.json --json "$O/mjx.json"
 if [ -n "${BEFORE:-}" ]; then
-  step mjx_before 150 env PYTHONPATH="$PWD/$BEFORE/src:${PYTHONPATH:-}" $P --backends mjx \
+  step mjx_before 150 env PYTHONPATH="$PWD/$BEFORE/src:${PYTHONPATH:-}" $P --backends mjx --tgs-from results/contact_parity/c_30x30.json \
     --solver 3/6,30/30 --json "$O/mjx_before.json"
 fi
 # The training solver's cost: 10/20 (the default) and 3/6, open loop and policy, 16,384 worlds.
