@@ -131,8 +131,13 @@ def parity(a) -> None:
     t0 = time.time()
     solvers = [F.parse_solver(v) for v in a.solver.split(",")]
     if a.tgs_from:
-        with open(a.tgs_from) as f:
-            tgs = json.load(f)["tgs"]
+        try:
+            with open(a.tgs_from) as f:
+                tgs = json.load(f)["tgs"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise SystemExit(
+                f"error: --tgs-from {a.tgs_from!r}: not a --parity result with a 'tgs' list ({e})"
+            ) from None
     else:
         tgs = F.parity_tgs(a.random_tgs, a.elites)
     cells = [int(c) for c in a.parity_cells.split(",")] if a.parity_cells else None
