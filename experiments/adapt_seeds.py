@@ -278,23 +278,10 @@ def main(out: Path, runs: list[Path]) -> None:
         ]
         for m in CURVES:
             r = row[m]
-            lines.append(
-                f"| {LABELS[m]} | "
-                + " | ".join(
-                    _band(r["point"][k - 1], r["lower"][k - 1], r["upper"][k - 1]) for k in ks
-                )
-                + " |"
-            )
+            lines.append(f"| {LABELS[m]} | " + _row(r, ks))
         for other in ("random", "best_average", "prior_top"):
             r = row["ite_minus"][other]
-            lines.append(
-                f"| ITE - {LABELS[other]} | "
-                + " | ".join(
-                    _band(r["point"][k - 1], r["lower"][k - 1], r["upper"][k - 1], sign=True)
-                    for k in ks
-                )
-                + " |"
-            )
+            lines.append(f"| ITE - {LABELS[other]} | " + _row(r, ks, sign=True))
     lines += [
         "",
         "World by world: the median over the type's worlds of each world's % of its own "
@@ -307,23 +294,10 @@ def main(out: Path, runs: list[Path]) -> None:
     for name, row in summary["types"].items():
         for m in ("ite", "random", "prior_top", "best_average", "type_oracle"):
             r = row[f"per_world_{m}"]
-            lines.append(
-                f"| {name} | {LABELS[m]} | "
-                + " | ".join(
-                    _band(r["point"][k - 1], r["lower"][k - 1], r["upper"][k - 1]) for k in ks
-                )
-                + " |"
-            )
+            lines.append(f"| {name} | {LABELS[m]} | " + _row(r, ks))
         for other in ("random", "best_average", "prior_top"):
             r = row[f"per_world_ite_minus_{other}"]
-            lines.append(
-                f"| {name} | ITE - {LABELS[other]} | "
-                + " | ".join(
-                    _band(r["point"][k - 1], r["lower"][k - 1], r["upper"][k - 1], sign=True)
-                    for k in ks
-                )
-                + " |"
-            )
+            lines.append(f"| {name} | ITE - {LABELS[other]} | " + _row(r, ks, sign=True))
     k5 = min(compare.GOAL_TRIALS, n)
     lines += [
         "",
@@ -450,6 +424,14 @@ def _verdict(lo: float, hi: float) -> str:
 
 def _fmt(x: float) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.0f}"
+
+
+def _row(r: dict, ks, sign: bool = False) -> str:
+    """A table row's cells at each k of ``ks``, from a curve's point / lower / upper lists."""
+    return (
+        " | ".join(_band(r["point"][k - 1], r["lower"][k - 1], r["upper"][k - 1], sign) for k in ks)
+        + " |"
+    )
 
 
 def _band(p: float, lo: float, hi: float, sign: bool = False) -> str:
