@@ -7,7 +7,8 @@ policy start to pay off over its TGs alone?
 
 ``run`` trains ``eetg --budget-scale S --seed n`` for every scale and seed into
 ROOT/eetg-small-xS-sn (the small preset's settings, Table I's budgets times S, so the TG to
-policy ratio is the paper's), one after the other, resuming a run cut short (``--reuse``)
+policy ratio is the paper's; the training curve's fixed set after every
+``--fixed-eval-every``-th chunk), one after the other, resuming a run cut short (``--reuse``)
 and stopping at a chunk boundary when ``--max-minutes`` is spent: call it again to go on.
 Each finished run is evaluated with the paper's protocol (80 cells x R noisy replications,
 the policy beside its TGs alone on the same noise draws).
@@ -52,6 +53,7 @@ def run(a) -> int:
                 return 3
             cmd = [sys.executable, "-m", "eetg_jax", "eetg", "--budget-scale", f"{scale:g}"]
             cmd += ["--seed", str(seed), "--run-dir", str(d), "--reuse", "--no-progress"]
+            cmd += [f"--set=fixed_eval_every={a.fixed_eval_every}"]
             cmd += [f"--set={s}" for s in a.set]
             if left is not None:
                 cmd += ["--max-minutes", f"{left:.1f}"]
@@ -200,6 +202,14 @@ def main(argv=None) -> int:
     r.add_argument("--seeds", default="0,1,2")
     r.add_argument("--root", default="results/learning_curve")
     r.add_argument("--max-minutes", type=float, default=0.0, help="0: no limit")
+    r.add_argument(
+        "--fixed-eval-every",
+        type=int,
+        default=10,
+        help="the training curve's fixed set after every N-th chunk (default 10: at x0.01's "
+        "360 ARS chunks every chunk would add 60 %% to the policy phase's episodes; the "
+        "curve's points come from the final evaluation, not from these)",
+    )
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     s = sub.add_parser("summary", help="curve.json and curve.png from the finished runs")
     s.add_argument("--root", default="results/learning_curve")

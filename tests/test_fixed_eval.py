@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eetg_jax import qd
+from eetg_jax import qd, tg
 from eetg_jax.algorithms import base, cmaes_pmtg, eetg, fixed_eval, pmtg
 from eetg_jax.algorithms.fixed_eval import EPISODES, MEAN, TG_MEAN, FixedEval, FixedEvalRun
 from eetg_jax.algorithms.policy_stages import ars_start
@@ -35,6 +35,7 @@ CFG = eetg.EETGConfig(
     seed=1,
 )
 TYPES = terrain.ENV_TYPES
+STEP = tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot")
 COLUMNS = ["mean_return", *(f"mean_return_{t}" for t in TYPES), "fall_fraction", "nan_episodes"]
 
 
@@ -104,6 +105,63 @@ def test_resumed_run_equals_uninterrupted_with_the_fixed_columns(tiny, pieces, t
 
 
 @pytest.mark.slow  # the tiny run: a minute or more with a cold compile cache
+def test_every_second_chunk_logs_the_set_and_trains_the_same(tiny, pieces, tmp_path):
+    """fixed_eval_every=2 (the small preset's): the fixed set after the last chunk of each
+    phase and every second one before it, the other rows without the columns, and the
+    run itself (its history's other columns, its final state) unchanged."""
+    cfg = dataclasses.replace(CFG, fixed_eval_every=2)
+    d = tmp_path / "every2"
+    out = run_algorithm("eetg", cfg, str(d), progress=False, pieces=pieces, evaluate=False)
+    a, b = _rows(tiny[0]), _rows(d)
+    logged = [(r["phase"], r["chunk"]) for r in b if r.get(MEAN, "") != ""]
+    assert logged == [("map_elites", 1), ("ars", 0), ("ars", 2)]  # 2 ME chunks, 3 ARS
+    for x, y in zip(a, b, strict=True):
+        for k, v in y.items():
+            if k != "wall_seconds" and (v != "" or not k.startswith("fixed_eval/")):
+                assert x[k] == v, (y["phase"], y["chunk"], k)
+    for x, y in zip(*(jax.tree.leaves(o["state"]) for o in (tiny[1], out)), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    cost = fixed_eval.cost(b)
+    assert cost is not None and (cost["chunks"], cost["of_chunks"]) == (3, 5)
+    assert "after 3 of the 5 chunks" in fixed_eval.cost_note(cost)
+
+
+def test_the_evaluation_is_the_same_at_any_batch_size(pieces):
+    """The small preset evaluates in batches of 80 (sharing the fixed set's compiled
+    rollouts): in MuJoCo C the returns are the same bits as in one batch of 160."""
+    from eetg_jax.evaluation import Deployment
+
+    genotypes = jnp.asarray(np.tile(STEP, (terrain.NUM_CELLS, 1)))
+    zero = ars_start(jax.random.key(5), pieces.env, pieces.policy.net, CFG.ars)
+    params = (zero.policy_params + 0.01, zero.normalizer)
+    out = []
+    for batch in (80, 160):
+        dep = Deployment(pieces.env, pieces.policy.net, replications=2, batch_size=batch)
+        episodes = dep.draw(jax.random.key(3))
+        out.append([dep.evaluate_on(episodes, genotypes, p, extras=True) for p in (None, params)])
+    for x, y in zip(*out, strict=True):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+    assert np.ptp(out[0][1]["returns"]) > 0  # episodes that differ, so the check can fail
+
+
+def test_a_run_resumes_at_another_eval_batch_not_another_fixed_set(tmp_path):
+    """How the evaluation is batched may change on resume (the runs made at 160 resume in
+    the preset's 80); how often the fixed set is logged may not (the history's meaning)."""
+    from eetg_jax import config as cfgmod
+    from eetg_jax import driver
+
+    saved = {"algorithm": "eetg", **cfgmod.to_dict(dataclasses.replace(CFG, eval_batch=160))}
+    del saved["fixed_eval_every"]  # a run saved before the key existed: every chunk
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    now = json.loads(json.dumps(cfgmod.to_dict(CFG)))
+    driver.check_same_config(tmp_path, "eetg", now)
+    every2 = json.loads(json.dumps(cfgmod.to_dict(dataclasses.replace(CFG, fixed_eval_every=2))))
+    with pytest.raises(ValueError, match="differs from .* in: fixed_eval_every"):
+        driver.check_same_config(tmp_path, "eetg", every2)
+
+
+@pytest.mark.slow  # the tiny run: a minute or more with a cold compile cache
 def test_the_set_is_the_same_at_every_chunk(tiny, pieces):
     """A chunk that leaves the state unchanged logs the same fixed evaluation every time
     (a perturbed policy: rolled out every chunk, nothing cached); another seed's set
@@ -116,7 +174,7 @@ def test_the_set_is_the_same_at_every_chunk(tiny, pieces):
         wrapped = FixedEvalRun(pieces.fixed_eval, seed).wrap(
             phase, lambda s: (fixed_eval.grid_elites(s), policy)
         )
-        return [wrapped.chunk(jax.random.key(c), state)[1] for c in range(3)]
+        return [wrapped.after_chunk(c, state) for c in range(3)]
 
     rows = rows_of(CFG.seed)
     assert rows[0] == rows[1] == rows[2]
@@ -175,12 +233,11 @@ def test_a_nan_episode_is_a_counted_failure():
 def test_a_nan_simulation_in_the_fixed_set_is_logged_as_one():
     """Cell 3's TG diverges: the row counts one NaN episode (and a fall), the means stay
     numbers (the failure scored its type's lowest return), under the policy too."""
-    from eetg_jax import tg
     from eetg_jax.envs.a1.env import A1Env
 
     env = A1Env(EnvConfig(episode_seconds=0.25, backend="c", c_threads=1))
     net = base.PolicySpec().network(env)
-    genotypes = np.tile(tg.parse_tg("swing=0.08,turn=0,lift=0.05,y=0,gait=trot"), (80, 1))
+    genotypes = np.tile(STEP, (80, 1))
     genotypes[3, 0] = np.nan
     run = FixedEvalRun(FixedEval.build(env, net, 1, 80), seed=0)
     zero = ars_start(jax.random.key(0), env, net, CFG.ars)
@@ -204,7 +261,9 @@ def test_zero_turns_the_fixed_evaluation_off():
     assert p.fixed_eval is None
     plain = [(p.map_elites.phase("map_elites", 1, lambda s: None), None)]
     assert fixed_eval.wrap_phases(None, 0, plain)[0] is plain[0][0]
-    assert eetg.presets()["small"].fixed_eval_replications == 1  # the default
+    small = eetg.presets()["small"]
+    assert (small.fixed_eval_replications, small.fixed_eval_every) == (1, 2)
+    assert small.eval_batch == terrain.NUM_CELLS * small.fixed_eval_replications
 
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"

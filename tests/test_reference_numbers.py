@@ -54,6 +54,7 @@ def tiny_config():
         ars=ars.ARSConfig(num_directions=2, top_directions=1, step_size=0.005, noise_std=0.005),
         ars_chunk=1,
         policy_episodes=3 * 4,  # 3 chunks of one iteration
+        fixed_eval_every=1,  # the reference logs the fixed set after every chunk
     )
 
 

@@ -314,14 +314,24 @@ def c_vs_bare(env: A1Env, batch: int, args) -> dict[str, Any]:
     for fn in runs.values():  # one untimed call each
         fn()
     times: dict[str, list[float]] = {k: [] for k in runs}
+    physics_s: dict[str, list[float]] = {"project_tg": [], "project_policy": []}
+    phys = rollout_c.physics_for(env.config)
     for _ in range(args.c_bare_rounds):
         for name, fn in runs.items():
+            before = phys.physics_seconds
             t0 = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - t0)
+            if name in physics_s:
+                physics_s[name].append(phys.physics_seconds - before)
 
     def ratio(project: str, base: str) -> float:
         return statistics.median(b / p for b, p in zip(times[base], times[project], strict=True))
+
+    def best_ratio(project: str, base: str) -> float:
+        # Load on a shared machine only adds time, so the fastest rounds are the least
+        # disturbed estimate of each run's own cost.
+        return min(times[base]) / min(times[project])
 
     steps = bare.physics_steps
     row: dict[str, Any] = {
@@ -340,6 +350,15 @@ def c_vs_bare(env: A1Env, batch: int, args) -> dict[str, Any]:
         row[f"{name}_steps_per_s"] = steps / statistics.median(ts)
     row["tg_ratio"] = ratio("project_tg", "bare_one_call")
     row["policy_ratio"] = ratio("project_policy", "bare_per_step")
+    row["tg_best_ratio"] = best_ratio("project_tg", "bare_one_call")
+    row["policy_best_ratio"] = best_ratio("project_policy", "bare_per_step")
+    # the share of each project rollout spent in CPhysics' physics calls (the rest is the
+    # jitted env code and the callbacks around them)
+    for name, ts in physics_s.items():
+        row[f"{name}_physics_share"] = statistics.median(
+            p / t for p, t in zip(ts, times[name], strict=True)
+        )
+    row["physics_seconds"] = physics_s
     return row
 
 
@@ -516,9 +535,13 @@ BARE_COLUMNS = [
     ("bare 1 call", "bare_one_call_steps_per_s", ",.0f"),
     ("project TG", "project_tg_steps_per_s", ",.0f"),
     ("TG / bare", "tg_ratio", ".3f"),
+    ("best", "tg_best_ratio", ".3f"),
+    ("in C", "project_tg_physics_share", ".2f"),
     ("bare per step", "bare_per_step_steps_per_s", ",.0f"),
     ("project policy", "project_policy_steps_per_s", ",.0f"),
     ("policy / bare", "policy_ratio", ".3f"),
+    ("best", "policy_best_ratio", ".3f"),
+    ("in C", "project_policy_physics_share", ".2f"),
     ("policy fell", "policy_fell_rate", ".2f"),
 ]
 
@@ -568,8 +591,10 @@ def report(result: dict[str, Any]) -> str:
             "",
             f"the C path against bare mujoco.rollout ({bare[0]['env']} with noise, one terrain "
             f"per world, same worlds and threads; median physics steps/s over "
-            f"{bare[0]['rounds']} interleaved rounds; ratios: medians of the per-round ratios; "
-            "TG against one call per episode, policy against calls of one control step):",
+            f"{bare[0]['rounds']} interleaved rounds; ratios: medians of the per-round ratios, "
+            "best: fastest round against fastest round; in C: the share of the project's "
+            "time inside its physics calls; TG against one call per episode, policy against "
+            "calls of one control step):",
             _table(bare, BARE_COLUMNS),
         ]
     c = result.get("mujoco_c")

@@ -104,6 +104,10 @@ def spent_episodes(rows: list[dict], phases: list[Phase]) -> dict[str, int]:
     return out
 
 
+# Config keys a resumed or reused run may change: how the work is batched, not what it is.
+RESUME_FREE = ("num_devices", "eval_batch")
+
+
 def _check_resume(run: RunDir, name: str, cfg_dict: dict) -> None:
     multihost.lead_value(lambda: check_same_config(run.path, name, cfg_dict))
 
@@ -132,11 +136,12 @@ def check_same_config(run_path: Path, name: str, cfg_dict: dict, option: str = "
     # env.backend "auto" continues with the engine the run was made with (resolved_backend).
     if cfg_dict.get("env", {}).get("backend") == "auto" and "backend" in saved.get("env", {}):
         cfg_dict = {**cfg_dict, "env": {**cfg_dict["env"], "backend": saved["env"]["backend"]}}
-    # The device count may change between sessions: results agree up to SPMD rounding.
+    # The device count may change between sessions (results agree up to SPMD rounding),
+    # and so may the evaluation's batch size (the same numbers at any batch size).
     diff = sorted(
         k
         for k in set(saved) | set(cfg_dict)
-        if k != "num_devices" and saved.get(k) != cfg_dict.get(k)
+        if k not in RESUME_FREE and saved.get(k) != cfg_dict.get(k)
     )
     if diff:
         raise ValueError(

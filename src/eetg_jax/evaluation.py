@@ -14,6 +14,7 @@ in silently.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -62,6 +63,28 @@ def _spread(rollout_fn, mesh, params_axis=None, per_device: bool = False):
     return sharding.shard_rollout(rollout_fn, mesh, params_axis, per_device)
 
 
+# One jitted rollout per env (and network) and device count in a process, shared by every
+# Deployment and check of them: a run's fixed evaluation, its final evaluation and the
+# elite check then compile each batch shape once (the C backend's programs hold host
+# callbacks, which the persistent compilation cache does not keep).
+@functools.lru_cache(maxsize=16)
+def open_loop_rollout(env: A1Env, num_devices: int = 1):
+    """Open-loop episodes of ``env`` (``rollout.make_rollout(env)``), spread over
+    ``num_devices``."""
+    mesh = sharding.device_mesh(num_devices, {})  # None for one; any batch (padded)
+    per_device = R.resolve_backend(env.config) == "c"
+    return _spread(R.make_rollout(env), mesh, per_device=per_device)
+
+
+@functools.lru_cache(maxsize=16)
+def policy_rollout(env: A1Env, net, num_devices: int = 1):
+    """Episodes of ``env`` under ``net`` with parameters ``(flat [B, P], normalizer)``."""
+    mesh = sharding.device_mesh(num_devices, {})
+    per_device = R.resolve_backend(env.config) == "c"
+    ro = R.make_rollout(env, policy_fn=scoring.policy_fn(net), params_axis=(0, None))
+    return _spread(ro, mesh, (0, None), per_device)
+
+
 class Deployment:
     """Compiled evaluation of one env / policy architecture over fixed-size batches.
 
@@ -84,12 +107,9 @@ class Deployment:
     ):
         self.env, self.net, self.replications = env, net, replications
         self.batch_size = min(batch_size, terrain.NUM_CELLS * replications)
-        mesh = sharding.device_mesh(num_devices, {})  # None for one; any batch (padded)
-        per_device = R.resolve_backend(env.config) == "c"
-        self._open_loop = _spread(R.make_rollout(env), mesh, per_device=per_device)
+        self._open_loop = open_loop_rollout(env, num_devices)
         if net is not None:
-            ro = R.make_rollout(env, policy_fn=scoring.policy_fn(net), params_axis=(0, None))
-            self._policy = _spread(ro, mesh, (0, None), per_device)
+            self._policy = policy_rollout(env, net, num_devices)
 
     def evaluate(
         self,
@@ -202,7 +222,10 @@ def elite_walk_check(
     steps = int(round(seconds / env.config.ctrl_dt))
     cells = jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32)
     tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise=False)
-    res = R.make_rollout(env, num_steps=steps)(jnp.asarray(genotypes), tasks, keys, cells)
+    # the deployment's own open loop (compiled once per process) for a whole episode
+    whole = steps == env.config.episode_steps
+    fn = open_loop_rollout(env) if whole else R.make_rollout(env, num_steps=steps)
+    res = fn(jnp.asarray(genotypes), tasks, keys, cells)
     dist, fell = np.asarray(res.distance_x), np.asarray(res.fell | res.nan)
     beam = np.arange(terrain.NUM_CELLS) // terrain.NUM_VARIANTS == terrain.NUM_TYPES - 1
     d = dist.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)

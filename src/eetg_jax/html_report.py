@@ -180,6 +180,7 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from eetg_jax import plots
     from eetg_jax.algorithms.fixed_eval import controller_label, fixed_label
 
     phases = list(dict.fromkeys(str(r["phase"]) for r in rows))
@@ -187,7 +188,7 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
     out = []
     for phase in phases:
         pr = [r for r in rows if str(r["phase"]) == phase]
-        x = [float(history_value(r, "evaluations")) for r in pr]
+        x_all = [float(history_value(r, "evaluations")) for r in pr]
 
         def col(name, pr=pr):
             vals = [history_value(r, name) for r in pr]
@@ -205,7 +206,8 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
         with plt.rc_context({"svg.fonttype": "none", "font.size": 8}):
             fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 2.2))
             for ax, (title, series) in zip(np.atleast_1d(axes), panels, strict=True):
-                for name, y in series:
+                for name, y_all in series:
+                    x, y = plots.finite_points(x_all, y_all)
                     if name in fixed:  # the main lines
                         style = dict(marker="o", ms=2.5, lw=2.0, ls=":" if "tg_" in name else "-")
                         ax.plot(x, y, label=fixed[name], **style)

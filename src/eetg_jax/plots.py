@@ -60,6 +60,14 @@ def plot_curves(xs, ys: dict, xlabel: str, ylabel: str, path: str, title: str = 
     plt.close(fig)
 
 
+def finite_points(xs, ys) -> tuple[np.ndarray, np.ndarray]:
+    """The (x, y) pairs with a number for y: a line through the chunks that logged it
+    (the fixed set after every n-th chunk), not dots broken apart by the others."""
+    x, y = np.asarray(xs, float), np.asarray(ys, float)
+    ok = np.isfinite(y)
+    return x[ok], y[ok]
+
+
 def plot_learning_curve(
     xs,
     fixed: dict,
@@ -77,11 +85,11 @@ def plot_learning_curve(
     fixed set's cost) under the axes."""
     fig, ax = plt.subplots(figsize=(6.4, 4.4 if note else 4))
     for name, y in fixed.items():
-        ax.plot(xs, y, "-o", lw=2.2, ms=3, label=name, zorder=3)
+        ax.plot(*finite_points(xs, y), "-o", lw=2.2, ms=3, label=name, zorder=3)
     for name, y in (baseline or {}).items():
-        ax.plot(xs, y, ":", lw=1.6, color="0.3", label=name, zorder=2)
+        ax.plot(*finite_points(xs, y), ":", lw=1.6, color="0.3", label=name, zorder=2)
     for name, y in beside.items():
-        ax.plot(xs, y, "--", lw=0.9, alpha=0.7, label=name, zorder=1)
+        ax.plot(*finite_points(xs, y), "--", lw=0.9, alpha=0.7, label=name, zorder=1)
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)

@@ -36,6 +36,7 @@ import copy
 import functools
 import os
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -153,6 +154,9 @@ class CPhysics:
             else mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
         )
         self.lock = threading.Lock()
+        # Wall seconds spent in step_packed, for bench's split of a rollout's time.
+        self.physics_seconds = 0.0
+        self._scratch: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
         template = mujoco.MjData(self.base)  # pyright: ignore[reportAttributeAccessIssue]
         self.nstate = mujoco.mj_stateSize(self.base, mujoco.mjtState.mjSTATE_FULLPHYSICS)  # pyright: ignore[reportAttributeAccessIssue]
         self.state_template = np.empty(self.nstate)
@@ -317,6 +321,13 @@ class CPhysics:
         fingerprint, live) into packed rows (the new pairs, qpos [s, nq], qvel [s, nv],
         tau_sq [s]). In the C kernel when built (decoding, stepping and encoding each world
         on its thread), else in numpy around ``simulate``: the same bits either way."""
+        start = time.perf_counter()
+        try:
+            return self._step_packed(x, s)
+        finally:
+            self.physics_seconds += time.perf_counter() - start
+
+    def _step_packed(self, x: np.ndarray, s: int) -> np.ndarray:
         sizes, n_in, n_out = self.packed_sizes(s)
         assert x.shape[1] == n_in, (x.shape, n_in)
         if self.kernel is None:
@@ -326,15 +337,22 @@ class CPhysics:
         b, t = x.shape[0], s * k
         x = np.ascontiguousarray(x, np.float32)
         out = np.empty((b, n_out), np.float32)
-        scratch = (
-            np.empty((b, self.nstate)),
-            np.empty((b, nv)),
-            np.empty((b, t, nu)),
-            np.empty((b, t, self.nstate)),
-            np.empty((b, t, self.base.nsensordata)),
-        )
         live = x[:, -1] > 0.5
+        idx = np.nonzero(live)[0]
         with self.lock:
+            # Scratch is written before it is read, so it is kept from call to call (fresh
+            # pages cost more than the arithmetic around the kernel at small batches).
+            scratch = self._scratch.get((b, t))
+            if scratch is None:
+                if len(self._scratch) >= 4:  # a few batch shapes per process
+                    self._scratch.pop(next(iter(self._scratch)))
+                scratch = self._scratch[(b, t)] = (
+                    np.empty((b, self.nstate)),
+                    np.empty((b, nv)),
+                    np.empty((b, t, nu)),
+                    np.empty((b, t, self.nstate)),
+                    np.empty((b, t, self.base.nsensordata)),
+                )
             self._load_terrain(x[:, -2].astype(np.float64))
             self.kernel.step_packed(
                 np.ascontiguousarray(self.model_ptrs[:b]),
@@ -349,9 +367,8 @@ class CPhysics:
                 self.base.opt.timestep,
                 scratch,
             )
-        idx = np.nonzero(live)[0]
+            sens = scratch[4][idx]  # a copy, taken before another call reuses the scratch
         tau_sq = np.zeros((b, s))
-        sens = scratch[4][idx]
         tau_sq[idx] = np.mean(np.sum(np.square(sens), -1).reshape(idx.size, s, k), -1)
         out[:, n_out - s :] = tau_sq
         return out

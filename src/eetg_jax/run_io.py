@@ -113,6 +113,8 @@ class Phase:
         least "evaluations" (episodes this chunk).
       chunk_evaluations: episodes spent by one chunk.
       start_evaluations: episodes spent by ``start``.
+      after_chunk: ``after_chunk(c, carry) -> columns`` added to chunk ``c``'s row and
+        timed with it (the fixed evaluation; it changes nothing of the run), or None.
     """
 
     name: str
@@ -122,6 +124,7 @@ class Phase:
     chunk: Callable[[jax.Array, Any], tuple[Any, dict]]
     chunk_evaluations: int
     start_evaluations: int = 0
+    after_chunk: Callable[[int, Any], dict] | None = None
 
     def __post_init__(self):
         if self.kind not in PHASE_KINDS:
@@ -538,6 +541,8 @@ def run_phases(
         for c in range(first, phase.num_chunks):
             t0 = time.time()
             carry, row = phase.chunk(jax.random.fold_in(key_p, c), carry)
+            if phase.after_chunk is not None:
+                row = {**row, **phase.after_chunk(c, carry)}
             row = {k: _scalar(v) for k, v in jax.device_get(row).items()}
             chunk_evals = int(row["evaluations"])
             evals += chunk_evals

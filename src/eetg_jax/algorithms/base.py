@@ -90,6 +90,7 @@ RUN_RANGES = {
     "num_devices": Range(1, 4096),
     "eval_replications": Range(1, 100_000),
     "fixed_eval_replications": Range(0, 100_000),
+    "fixed_eval_every": Range(1, 100_000),
     "eval_batch": Range(1, 1 << 24),
     "seed": Range(0, 2**31 - 1),
     "iterations": Range(1, 10_000),
@@ -131,8 +132,10 @@ class GridConfig:
     eval_replications: int = 2  # paper: 20 (the paper preset)
     eval_batch: int = 160
     # Training curves: after each chunk the deployable controller on one fixed set, the 80
-    # cells x this many replications (0 = off; algorithms/fixed_eval.py).
+    # cells x this many replications (0 = off; algorithms/fixed_eval.py), after every
+    # fixed_eval_every-th chunk counted back from each phase's last.
     fixed_eval_replications: int = 1
+    fixed_eval_every: int = 1
     seed: int = 0
 
     def __post_init__(self):
@@ -179,6 +182,12 @@ GRID_SMALL: dict[str, Any] = dict(
     tg_episodes=1_064,  # 40 random + 32 x 32 offspring
     policy_episodes=1_024,  # 32 iterations x 32 rollouts
     eval_replications=2,
+    # Batches of the fixed set's size: the final evaluation runs on the fixed evaluation's
+    # compiled rollouts (the same numbers at any batch size; tests/test_fixed_eval.py).
+    eval_batch=80,
+    # The fixed set after every second chunk (4 points a phase, the last chunks included):
+    # 720 episodes beside 2,088 training ones instead of 1,360 (`make eetg` under 5 min).
+    fixed_eval_every=2,
 )
 
 # The paper preset of a grid run, over the small defaults.

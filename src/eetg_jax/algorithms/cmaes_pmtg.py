@@ -53,6 +53,7 @@ class CMAESPMTGConfig:
     eval_replications: int = 2
     eval_batch: int = 160
     fixed_eval_replications: int = 1  # training curves on a fixed set (0 = off; fixed_eval.py)
+    fixed_eval_every: int = 1  # after every this-many-th chunk, counted back from the last
     seed: int = 0
 
     def __post_init__(self):
@@ -158,7 +159,7 @@ def make_phases(cfg: CMAESPMTGConfig, pieces: Pieces) -> list[Phase]:
             fixed_eval.tg_policy,
         ),
     ]
-    return fixed_eval.wrap_phases(pieces.fixed_eval, cfg.seed, pairs)
+    return fixed_eval.wrap_phases(pieces.fixed_eval, cfg.seed, pairs, cfg.fixed_eval_every)
 
 
 deploy = deployment.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]

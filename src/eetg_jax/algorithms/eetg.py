@@ -40,4 +40,4 @@ def make_phases(config: EETGConfig, pieces: Pieces) -> list[Phase]:
         (pieces.map_elites.phase("map_elites", me_n, policy_of), fixed_eval.grid_tgs),
         (pieces.policy.phase("ars", ars_n, repertoire_of), fixed_eval.grid_policy),
     ]
-    return fixed_eval.wrap_phases(pieces.fixed_eval, config.seed, pairs)
+    return fixed_eval.wrap_phases(pieces.fixed_eval, config.seed, pairs, config.fixed_eval_every)

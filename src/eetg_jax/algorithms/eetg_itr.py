@@ -78,4 +78,4 @@ def make_phases(cfg: ItrConfig, pieces: Pieces) -> list[Phase]:
         pairs.append((me, tgs))
         ars_phase = pieces.policy.phase(f"ars_{i + 1}", ars_n, repertoire_of, start=first)
         pairs.append((ars_phase, fixed_eval.grid_policy))
-    return fixed_eval.wrap_phases(pieces.fixed_eval, cfg.seed, pairs)
+    return fixed_eval.wrap_phases(pieces.fixed_eval, cfg.seed, pairs, cfg.fixed_eval_every)

@@ -5,7 +5,9 @@ that chunk drew; ``cma/mean_return``: this generation's candidates in its cells)
 with the draw as much as with the controller. So at every chunk boundary the run's
 current controller, as it would be deployed, is also rolled out on one set of episodes
 drawn once from the run's seed: the 80 cells x ``fixed_eval_replications``, each with
-its parameter noise and terrain key, the same at every chunk (of every phase). It runs
+its parameter noise and terrain key, the same at every chunk (of every phase); with
+``fixed_eval_every`` n, after every n-th chunk counted back from each phase's last
+(the small preset: n = 2). It runs
 
   * in a policy phase: the mean policy (no perturbation) with its TGs (EETG: each
     cell's elite, empty cells the type's best, as in deployment), and, once per TG set,
@@ -157,26 +159,30 @@ class FixedEvalRun:
             out[PREFIX + "gain_over_tg"] = out[MEAN] - out[TG_MEAN]
         return out
 
-    def wrap(self, phase: Phase, controller: Controller) -> Phase:
+    def wrap(self, phase: Phase, controller: Controller, every: int = 1) -> Phase:
         """``phase`` whose chunks also log the fixed evaluation of ``controller(state)``
-        (policy phases with the TGs-alone baseline)."""
+        (policy phases with the TGs-alone baseline): every ``every``-th chunk counted
+        back from its last, so the last chunk of every phase is always evaluated."""
         baseline = phase.kind == POLICY_OPTIMISATION
+        before = phase.after_chunk
 
-        def chunk(key, state):
-            state, row = phase.chunk(key, state)
+        def after_chunk(c, state):
+            row = {} if before is None else before(c, state)
+            if (phase.num_chunks - 1 - c) % every:
+                return row
             genotypes, policy = controller(state)
-            return state, {**row, **self.row(genotypes, policy, baseline)}
+            return {**row, **self.row(genotypes, policy, baseline)}
 
-        return dataclasses.replace(phase, chunk=chunk)
+        return dataclasses.replace(phase, after_chunk=after_chunk)
 
 
-def wrap_phases(fe: FixedEval | None, seed: int, pairs) -> list[Phase]:
-    """[(phase, controller)] -> phases, each with the fixed evaluation (none when ``fe``
-    is None: fixed_eval_replications=0)."""
+def wrap_phases(fe: FixedEval | None, seed: int, pairs, every: int = 1) -> list[Phase]:
+    """[(phase, controller)] -> phases, each with the fixed evaluation after every
+    ``every``-th chunk (none when ``fe`` is None: fixed_eval_replications=0)."""
     if fe is None:
         return [p for p, _ in pairs]
     run = FixedEvalRun(fe, seed)
-    return [run.wrap(p, c) for p, c in pairs]
+    return [run.wrap(p, c, every) for p, c in pairs]
 
 
 # ------------------------------------------------------------------ controllers
@@ -217,6 +223,7 @@ def cost(rows: list[dict]) -> dict | None:
     return {
         "episodes_per_chunk": per_chunk,
         "chunks": len(fixed),
+        "of_chunks": len(rows),
         "baseline_episodes": per_chunk * len(phases),
         "episodes": total,
         "training_episodes": training,
@@ -229,9 +236,11 @@ def cost_note(c: dict | None) -> str:
     if not c:
         return ""
     reps = c["episodes_per_chunk"] // terrain.NUM_CELLS
+    n, of = c["chunks"], c.get("of_chunks", c["chunks"])
     return (
         f"Fixed evaluation set: the 80 cells x {reps} replication(s), "
-        f"{c['episodes_per_chunk']} episodes after each of {c['chunks']} chunks"
+        f"{c['episodes_per_chunk']} episodes after "
+        + (f"each of {n} chunks" if n == of else f"{n} of the {of} chunks")
         + (f" plus at most {b} for the TGs alone" if (b := c["baseline_episodes"]) else "")
         + f": {c['episodes']} episodes, {100 * c['fraction_of_training']:.0f} % of the "
         f"{c['training_episodes']} training episodes, not counted against the budget."

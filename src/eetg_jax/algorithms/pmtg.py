@@ -53,6 +53,7 @@ class PMTGConfig:
     eval_replications: int = 2
     eval_batch: int = 160
     fixed_eval_replications: int = 1  # training curves on a fixed set (0 = off; fixed_eval.py)
+    fixed_eval_every: int = 1  # after every this-many-th chunk, counted back from the last
     seed: int = 0
 
     def __post_init__(self):
@@ -128,7 +129,9 @@ def make_phases(cfg: PMTGConfig, pieces: Pieces) -> list[Phase]:
         return fixed_tg(cfg.tg, cfg.independent)
 
     ars_phase = pieces.policy.phase("ars", cfg.ars_plan()[0], lambda state: state.tg, set_tg=set_tg)
-    return fixed_eval.wrap_phases(pieces.fixed_eval, cfg.seed, [(ars_phase, fixed_eval.tg_policy)])
+    return fixed_eval.wrap_phases(
+        pieces.fixed_eval, cfg.seed, [(ars_phase, fixed_eval.tg_policy)], cfg.fixed_eval_every
+    )
 
 
 deploy = deployment.deploy_tg_run  # the learnt TG(s) and policy (policies): returns [80, R]
