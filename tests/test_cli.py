@@ -174,6 +174,21 @@ def test_make_eetg_typed_again_reuses_resumes_or_names_what_differs(capsys, tmp_
         assert _run(capsys, ["eetg", "--print-run-dir", *argv])[1] == want + "\n"
 
 
+def test_print_run_dir_prints_the_directory_alone_in_a_fresh_process():
+    """What the Makefile reads: one line, the run directory (MJX's "Failed to import
+    warp" lines once reached stdout here and became part of the directory's name)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "eetg_jax", "eetg", "--print-run-dir", "--seed", "3"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert out == "runs/eetg-small-s3\n"
+
+
 def _finished_run(root, dirname, name, seed=0, scale=None, overrides=()):
     """A finished run directory as eetg / baselines leave it (config, summary, evaluation),
     nothing trained."""

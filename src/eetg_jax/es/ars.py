@@ -26,10 +26,13 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from brax.training.acme import running_statistics, specs
 from flax import struct
 
+from eetg_jax._setup import quiet_optional_backends
 from eetg_jax.config import COUNT, POSITIVE, Range, check_ranges
+
+with quiet_optional_backends():  # brax imports MJX, which prints when Warp is absent
+    from brax.training.acme import running_statistics, specs
 
 NormalizerState = running_statistics.RunningStatisticsState
 EvaluateFn = Callable[
