@@ -67,18 +67,26 @@ def _spread(rollout_fn, mesh, params_axis=None, per_device: bool = False):
 # Deployment and check of them: a run's fixed evaluation, its final evaluation and the
 # elite check then compile each batch shape once (the C backend's programs hold host
 # callbacks, which the persistent compilation cache does not keep).
-@functools.lru_cache(maxsize=16)
 def open_loop_rollout(env: A1Env, num_devices: int = 1):
     """Open-loop episodes of ``env`` (``rollout.make_rollout(env)``), spread over
     ``num_devices``."""
+    return _open_loop_rollout(env, int(num_devices))  # one cache key however it is called
+
+
+def policy_rollout(env: A1Env, net, num_devices: int = 1):
+    """Episodes of ``env`` under ``net`` with parameters ``(flat [B, P], normalizer)``."""
+    return _policy_rollout(env, net, int(num_devices))
+
+
+@functools.lru_cache(maxsize=16)
+def _open_loop_rollout(env: A1Env, num_devices: int):
     mesh = sharding.device_mesh(num_devices, {})  # None for one; any batch (padded)
     per_device = R.resolve_backend(env.config) == "c"
     return _spread(R.make_rollout(env), mesh, per_device=per_device)
 
 
 @functools.lru_cache(maxsize=16)
-def policy_rollout(env: A1Env, net, num_devices: int = 1):
-    """Episodes of ``env`` under ``net`` with parameters ``(flat [B, P], normalizer)``."""
+def _policy_rollout(env: A1Env, net, num_devices: int):
     mesh = sharding.device_mesh(num_devices, {})
     per_device = R.resolve_backend(env.config) == "c"
     ro = R.make_rollout(env, policy_fn=scoring.policy_fn(net), params_axis=(0, None))
