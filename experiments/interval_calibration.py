@@ -3,7 +3,8 @@
 answer, printed as the rate of decided types (win or loss).
 
     python experiments/interval_calibration.py [datasets]   # default 1000 per condition
-    python experiments/interval_calibration.py --committed  # the spread of the CPU Table I
+    python experiments/interval_calibration.py --committed [ROOT]  # the spread of a Table I
+                                      # (default results/table1_small_cpu_10x20)
 
 A simulated type: 20 cells x R = 2 replications per seed, the same 20 cells for both
 algorithms (a cell effect, SD ``CELL_SD``, shared), a seed effect (SD 2: one trained model
@@ -111,7 +112,7 @@ def decided_rate(method, seeds: int, gap: float, datasets: int, seed: int = 0) -
     return hits / datasets
 
 
-def committed(root: Path = Path("results/table1_small_cpu")) -> str:
+def committed(root: Path = Path("results/table1_small_cpu_10x20")) -> str:
     """On the committed CPU Table I: the width of the seed-index-paired interval over
     Welch's, the correlation of two algorithms' per-seed medians at one seed index, and the
     within-seed (cell bootstrap) variance of a seed's median over the between-seed variance
@@ -148,7 +149,8 @@ def committed(root: Path = Path("results/table1_small_cpu")) -> str:
 
 if __name__ == "__main__":
     if "--committed" in sys.argv[1:]:
-        print(committed())
+        rest = sys.argv[sys.argv.index("--committed") + 1 :]
+        print(committed(Path(rest[0])) if rest else committed())
         sys.exit()
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
     print(f"{n} simulated types per condition; gap for power = {2 * SEED_SD:g}")

@@ -6,8 +6,9 @@ observed difference and per-seed spread held, the interval's width shrunk with n
     python experiments/seeds_needed.py [results]
 
 Prints, as markdown:
-- Table I at the small CPU budget (``results/table1_small_cpu``): every comparison of the
-  four claims, the same table as its claims.md (``claims.seeds_table``);
+- Table I at the small CPU budget (``results/table1_small_cpu_10x20``, today's solver, then
+  ``results/table1_small_cpu`` at 3 / 6): every comparison of the four claims, the same
+  table as its claims.md (``claims.seeds_table``);
 - the small preset's policy minus its elite TGs alone (``results/eetg-small-s*``, paired:
   one model with and without its policy on the same noise draws);
 - each ARS setting of ``results/ars_small_sweep`` (per-seed medians), policy minus TG alone
@@ -97,11 +98,12 @@ def report(results: Path) -> str:
         "Observed difference: seeds a side at which it would be decided (paired by seed "
         "except between algorithms; (c) against -delta).",
     ]
-    if (results / "table1_small_cpu").is_dir():
-        blocks.append(
-            "**Table I, small CPU budget** (`results/table1_small_cpu`):\n\n"
-            + "\n".join(table1(results / "table1_small_cpu")[2:])
-        )
+    for name, solver in (("table1_small_cpu_10x20", "10 / 20"), ("table1_small_cpu", "3 / 6")):
+        if (results / name).is_dir():
+            blocks.append(
+                f"**Table I, small CPU budget, solver {solver}** (`results/{name}`):\n\n"
+                + "\n".join(table1(results / name)[2:])
+            )
     if small:
         blocks.append(
             "**The small preset's policy** (`results/eetg-small-s*`):\n\n"
