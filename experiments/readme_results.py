@@ -219,6 +219,16 @@ def _old(run: Path) -> str:
     return _solver_tag(run)
 
 
+def _today_solver(ev: dict) -> bool:
+    """An interim evaluation re-scored at EnvConfig's default solver (or not setting it)."""
+    from eetg_jax.config import EnvConfig
+
+    sets = dict(o.split("=", 1) for o in ev.get("overrides", []) if "=" in o)
+    it = int(sets.get("env.solver_iterations", EnvConfig.solver_iterations))
+    ls = int(sets.get("env.ls_iterations", EnvConfig.ls_iterations))
+    return (it, ls) == (EnvConfig.solver_iterations, EnvConfig.ls_iterations)
+
+
 def _solver_tag(run: Path) -> str:
     """' (solver I / L)' when the run (or the first run under a table directory) was trained
     at other solver iterations than EnvConfig's default."""
@@ -392,7 +402,10 @@ def _headline_rows() -> list[str]:
     run = RESULTS / "eetg-paper-s0"
     log = run / "log.txt"
     card = re.search(r" on (.+?): MAP-Elites", log.read_text()) if log.exists() else None
-    for path in sorted(run.glob("interim_evaluation*.json")):
+    interim = sorted(run.glob("interim_evaluation*.json"))
+    # A re-scoring at today's solver supersedes one at another (docs/results.md has all).
+    today = [p for p in interim if not _json(p).get("contact") or _today_solver(_json(p))]
+    for path in today:
         ev, cfg = _json(path), _json(run / "config.json")
         budget = cfg["tg_episodes"] + cfg["policy_episodes"]
         at = ev["checkpoint"]
