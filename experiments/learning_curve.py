@@ -63,6 +63,9 @@ def run(a) -> int:
             print(f"{d.name}: exit {rc} after {time.time() - t0:.0f} s", flush=True)
             if rc != 0:
                 return rc
+            if not (d / "summary.json").exists():  # stopped at a chunk for --max-minutes
+                print(f"time is spent: {d.name} continues in the next call")
+                return 3
     return 0
 
 
