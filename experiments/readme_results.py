@@ -499,22 +499,21 @@ def section() -> str:
             blocks.append(_table1(run))
     # a study over several runs (experiments/adapt_seeds.py) stands for its runs' own files
     over_seeds = sorted(RESULTS.glob("*/adaptation_seeds.md"))
+    # the studies over seeds first; a study of another contact or solver says so in its title
+    for md in over_seeds:
+        body = md.read_text().strip().splitlines()
+        blocks.append(
+            [f"**Adaptation{_old(md.parent)}** (`{md.relative_to(ROOT)}`): {body[0].lstrip('# ')}"]
+            + [""]
+            + body[1:]
+            + _note(md.parent)
+        )
     for md in sorted(RESULTS.glob("*/*/adaptation.md")):
         if (md.parent.parent / "adaptation_seeds.md").exists():
             continue
         body = md.read_text().strip().splitlines()
-        blocks.append(
-            [f"**Adaptation** (`{md.relative_to(ROOT)}`): {body[0].lstrip('# ')}", ""]
-            + body[1:]
-            + _note(md.parent.parent)
-        )
-    for md in over_seeds:
-        body = md.read_text().strip().splitlines()
-        blocks.append(
-            [f"**Adaptation** (`{md.relative_to(ROOT)}`): {body[0].lstrip('# ')}", ""]
-            + body[1:]
-            + _note(md.parent)
-        )
+        head = f"**Adaptation{_old(md.parent.parent)}** (`{md.relative_to(ROOT)}`)"
+        blocks.append([f"{head}: {body[0].lstrip('# ')}", ""] + body[1:] + _note(md.parent.parent))
     for run in sorted(RESULTS.glob("*")):
         if (run / "summary.json").exists() and _json(run / "summary.json").get("sim_to_sim"):
             blocks.append(
