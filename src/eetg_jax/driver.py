@@ -137,7 +137,8 @@ def check_same_config(run_path: Path, name: str, cfg_dict: dict, option: str = "
     if cfg_dict.get("env", {}).get("backend") == "auto" and "backend" in saved.get("env", {}):
         cfg_dict = {**cfg_dict, "env": {**cfg_dict["env"], "backend": saved["env"]["backend"]}}
     # The device count may change between sessions (results agree up to SPMD rounding),
-    # and so may the evaluation's batch size (the same numbers at any batch size).
+    # and so may the evaluation's batch size (the same numbers in MuJoCo C at any batch size,
+    # tests/test_fixed_eval.py; MJX up to rounding).
     diff = sorted(
         k
         for k in set(saved) | set(cfg_dict)

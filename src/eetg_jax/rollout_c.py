@@ -340,8 +340,8 @@ class CPhysics:
         live = x[:, -1] > 0.5
         idx = np.nonzero(live)[0]
         with self.lock:
-            # Scratch is written before it is read, so it is kept from call to call (fresh
-            # pages cost more than the arithmetic around the kernel at small batches).
+            # Scratch: every row a live world reads is written first in the same call, so
+            # it is kept from call to call rather than allocated (and paged in) each time.
             scratch = self._scratch.get((b, t))
             if scratch is None:
                 if len(self._scratch) >= 4:  # a few batch shapes per process

@@ -183,7 +183,7 @@ GRID_SMALL: dict[str, Any] = dict(
     policy_episodes=1_024,  # 32 iterations x 32 rollouts
     eval_replications=2,
     # Batches of the fixed set's size: the final evaluation runs on the fixed evaluation's
-    # compiled rollouts (the same numbers at any batch size; tests/test_fixed_eval.py).
+    # compiled rollouts (in MuJoCo C the same numbers at any batch size; tests/test_fixed_eval.py).
     eval_batch=80,
     # The fixed set after every second chunk (4 points a phase, the last chunks included):
     # 720 episodes beside 2,088 training ones instead of 1,360 (`make eetg` under 5 min).
