@@ -338,12 +338,24 @@ def _learning_curve_line() -> list[str]:
     ]
     if not parts:
         return []
+    why = ""
+    drift = RESULTS / "learning_curve" / "ars_drift.json"
+    if drift.exists():  # experiments/ars_drift.py: the steps' displacement over a random walk's
+        r = [d["displacement_over_random_walk"] for d in _json(drift)]
+        why = (
+            f" In all {len(r)} small EETG runs (these and `make eetg`'s seeds) ARS's parameters "
+            "ended as far from their start as a random walk of its steps "
+            f"({min(r):.2f}-{max(r):.2f} times that; a steady gradient would give up to the "
+            "square root of the iterations): at these budgets the steps are drift, and more of "
+            "them make a larger random residual "
+            '([`ars_drift.md`](results/learning_curve/ars_drift.md), docs/choices.md "ARS").'
+        )
     return [
         "",
         "EETG's learning curve (the small preset at Table I x S, "
         f"[`results/learning_curve`](results/learning_curve), {c['date']}, commit "
         f"{c['commit']}, {', '.join(c['points'][0]['devices'])}): policy minus TG alone per "
-        "type, 95 % paired t over seeds: " + "; ".join(parts) + ".",
+        "type, 95 % paired t over seeds: " + "; ".join(parts) + "." + why,
     ]
 
 
