@@ -135,6 +135,7 @@ def _figure(curve: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     pts = [p for p in curve["points"] if p["gains"]]
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
@@ -146,6 +147,7 @@ def _figure(curve: dict, path: Path) -> None:
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=name)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xscale("log")
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # the labels overlapped
     ax.set_xlabel(f"training episodes (TG + policy; the paper's EETG: {TOTAL_PAPER_EPISODES:,})")
     ax.set_ylabel("policy - TG alone, median return")
     seeds = sorted({p["seeds"] for p in pts})
