@@ -24,11 +24,11 @@ import json
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from eetg_jax import driver
 from eetg_jax.algorithms.registry import ALGORITHMS
+from eetg_jax.run_io import phase_keys
 
 
 def drift(run: Path) -> dict:
@@ -38,9 +38,7 @@ def drift(run: Path) -> dict:
     state = driver.restore_state(run, cfg, pieces, name)
     phases = algo.make_phases(cfg, pieces)
     p = next(i for i, ph in enumerate(phases) if ph.name == "ars")
-    # run_io.run_phases' key for a phase's start
-    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(cfg.seed), p), 1_000_000)
-    theta0 = np.asarray(phases[p].start(key, state).ars.policy_params, float)
+    theta0 = np.asarray(phases[p].start(phase_keys(cfg.seed, p)[1], state).ars.policy_params, float)
     theta = np.asarray(state.ars.policy_params, float)
     with open(run / "history.csv", newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["phase"] == "ars"]

@@ -76,7 +76,7 @@ from eetg_jax.algorithms.policy_stages import ars_start
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.es import ars
-from eetg_jax.run_io import POLICY_OPTIMISATION, RunDir, _as_fresh
+from eetg_jax.run_io import POLICY_OPTIMISATION, RunDir, _as_fresh, phase_keys
 from eetg_jax.utils import enable_compile_cache
 
 SETS = ("a", "b", "c")  # A: even columns; B: odd columns; C: A's cells, other keys
@@ -568,8 +568,7 @@ def load_point(run_path: Path, point: str, cfg, pieces, name: str):
     position = restored["meta"]["position"]
     rep = state.me.repertoire
     if point.startswith("start"):
-        key_p = jax.random.fold_in(jax.random.key(cfg.seed), p_idx)
-        a = ars_start(jax.random.fold_in(key_p, 1_000_000), pieces.env, pieces.policy.net, cfg.ars)
+        a = ars_start(phase_keys(cfg.seed, p_idx)[1], pieces.env, pieces.policy.net, cfg.ars)
         if point == "start+norm":
             a = a.replace(normalizer=state.ars.normalizer)
             return a, rep, {"point": point, "ars_iterations": 0, "checkpoint_step": int(step)}

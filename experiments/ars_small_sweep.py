@@ -25,6 +25,7 @@ from eetg_jax import config as cfgmod
 from eetg_jax import driver
 from eetg_jax.algorithms import eetg
 from eetg_jax.evaluation import per_type_means, per_type_medians
+from eetg_jax.run_io import phase_keys
 from eetg_jax.utils import enable_compile_cache
 
 
@@ -42,8 +43,8 @@ def main(argv: list[str]) -> None:
         pieces = eetg.build(cfg)
         ars_phase = eetg.make_phases(cfg, pieces)[1]
         # run_phases' keys for phase 1, so "base" reproduces the run's own ARS phase.
-        key_p = jax.random.fold_in(jax.random.key(cfg.seed), 1)
-        carry = ars_phase.start(jax.random.fold_in(key_p, 1_000_000), state)
+        key_p, key_start = phase_keys(cfg.seed, 1)
+        carry = ars_phase.start(key_start, state)
         t0, means = time.time(), []
         for c in range(ars_phase.num_chunks):
             carry, row = ars_phase.chunk(jax.random.fold_in(key_p, c), carry)

@@ -219,21 +219,25 @@ def _old(run: Path) -> str:
     return _solver_tag(run)
 
 
-def _today_solver(ev: dict) -> bool:
-    """An interim evaluation re-scored at EnvConfig's default solver (or not setting it)."""
+def _default_solver() -> tuple[int, int]:
+    """(solver iterations, line-search iterations) of EnvConfig: today's solver."""
     from eetg_jax.config import EnvConfig
 
+    return EnvConfig.solver_iterations, EnvConfig.ls_iterations
+
+
+def _today_solver(ev: dict) -> bool:
+    """An interim evaluation re-scored at today's solver (or not setting it)."""
     sets = dict(o.split("=", 1) for o in ev.get("overrides", []) if "=" in o)
-    it = int(sets.get("env.solver_iterations", EnvConfig.solver_iterations))
-    ls = int(sets.get("env.ls_iterations", EnvConfig.ls_iterations))
-    return (it, ls) == (EnvConfig.solver_iterations, EnvConfig.ls_iterations)
+    it, ls = _default_solver()
+    it = int(sets.get("env.solver_iterations", it))
+    ls = int(sets.get("env.ls_iterations", ls))
+    return (it, ls) == _default_solver()
 
 
 def _solver_tag(run: Path) -> str:
     """' (solver I / L)' when the run (or the first run under a table directory) was trained
     at other solver iterations than EnvConfig's default."""
-    from eetg_jax.config import EnvConfig
-
     cfgs = (
         [run / "config.json"]
         if (run / "config.json").exists()
@@ -243,7 +247,7 @@ def _solver_tag(run: Path) -> str:
         return ""
     env = _json(cfgs[0]).get("env", {})
     it, ls = env.get("solver_iterations"), env.get("ls_iterations")
-    if (it, ls) == (EnvConfig.solver_iterations, EnvConfig.ls_iterations) or it is None:
+    if (it, ls) == _default_solver() or it is None:
         return ""
     return f" (solver {it} / {ls})"
 

@@ -492,6 +492,14 @@ def _as_fresh(restored: Any, template: Any) -> Any:
     return template.at[...].set(value) if template.weak_type else jnp.asarray(value)
 
 
+def phase_keys(seed: int, p_idx: int) -> tuple[jax.Array, jax.Array]:
+    """(phase ``p_idx``'s key, its ``start``'s key) as ``run_phases`` derives them from the
+    run's seed; chunk ``c`` takes ``fold_in(phase key, c)``. Scripts that rerun a phase
+    (experiments/ars_*.py) take them from here to reproduce the run's own draws."""
+    key_p = jax.random.fold_in(jax.random.key(seed), p_idx)
+    return key_p, jax.random.fold_in(key_p, 1_000_000)
+
+
 def run_phases(
     run: RunDir,
     phases: list[Phase],
@@ -516,7 +524,6 @@ def run_phases(
     Returns:
       (final carry, history rows).
     """
-    root = jax.random.key(seed)
     pos, rows, evals = (0, -1), [], 0
     if resume:
         restored = run.restore(carry)
@@ -533,10 +540,10 @@ def run_phases(
     for p_idx, phase in enumerate(phases):
         if p_idx < pos[0]:
             continue
-        key_p = jax.random.fold_in(root, p_idx)
+        key_p, key_start = phase_keys(seed, p_idx)
         first = pos[1] + 1 if p_idx == pos[0] else 0
         if first == 0:
-            carry = phase.start(jax.random.fold_in(key_p, 1_000_000), carry)
+            carry = phase.start(key_start, carry)
             evals += phase.start_evaluations
         for c in range(first, phase.num_chunks):
             t0 = time.time()
