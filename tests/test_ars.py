@@ -286,3 +286,34 @@ def test_small_presets_spend_nearly_all_their_policy_budget():
             assert spent <= cfg.policy_episodes, (name, scale)
             short = cfg.policy_episodes - spent
             assert short < max(per_iteration, 0.1 * cfg.policy_episodes), (name, scale, spent)
+
+
+def test_budget_rule_sizes_directions_by_signal_then_fills_the_card():
+    """The rule's floors: >= 4 SD of shared gradient a step (216 directions at rho 0.08),
+    >= 50 iterations, the whole budget spent; a GPU preset widens to 16,384 rollouts while
+    50 iterations remain; a budget below both keeps the signal and says so."""
+    from eetg_jax.algorithms import base
+
+    cpu, gpu = ars_mod.BudgetRule(), ars_mod.BudgetRule(fill_rollouts=16_384)
+    assert cpu.signal_directions() == 216 and cpu.signal_sd(216) >= 4.0 > cpu.signal_sd(215)
+    for budget in (46_080, 138_240, 4_608_000):
+        s = cpu.size(budget)
+        assert s.meets_rule and s.directions >= 216 and s.iterations >= 50
+        assert budget - 2 * s.directions * s.iterations < 2 * s.iterations  # all spent
+    paper = gpu.size(4_608_000)
+    assert (paper.directions, paper.iterations) == (8199, 281) and paper.meets_rule
+    assert gpu.size(92_160).iterations == 50  # the fill gives way to the iterations
+    small = cpu.size(1_024)
+    assert not small.meets_rule and small.signal_sd >= 4.0 and small.iterations == 2
+    assert "BELOW the budget rule" in small.describe(cpu)
+    assert "21,600 policy episodes" in small.describe(cpu)
+    # The presets are sized by it (shared policies; per-cell ARS keeps its own).
+    from eetg_jax import driver
+
+    assert driver.resolve_config("eetg", "paper").ars.num_directions == 8199
+    x01 = driver.resolve_config("eetg", "small", budget_scale=0.01)
+    assert x01.ars.num_directions == cpu.size(46_080).directions
+    assert "BELOW" not in base.rule_report(x01, "small")
+    ind = driver.resolve_config("pmtg_ind", "small")
+    assert ind.ars.num_directions == base.SMALL_IND_ARS.num_directions
+    assert base.rule_report(ind, "small") is None

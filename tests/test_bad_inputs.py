@@ -74,7 +74,7 @@ CASES = [
     (["rollout", "--tg", "speed=1"], "unknown TG parameter 'speed'"),
     (["rollout", "--tg", "lift=high"], "lift='high' is not a number"),
     (["rollout", "--seed", "-1"], "--seed: -1 out of range"),
-    (["rollout", "--set", "solver_iterations=0"], "env.solver_iterations=0 out of range"),
+    (["rollout", "--set", "solver_iterations=-1"], "env.solver_iterations=-1 out of range"),
     (["rollout", "--set", "ls_iterations=-3"], "env.ls_iterations=-3 out of range"),
     (["rollout", "--set", "max_contact_points=21"], "env.max_contact_points=21 out of range"),
     (["rollout", "--set", "substeps=2.5"], "substeps=2.5 is not an integer"),
@@ -115,7 +115,7 @@ CASES = [
     (["bench", "--fall-tol", "-0.1"], "--fall-tol: -0.1 out of range"),
     (["bench", "--seconds", "0"], "--seconds: 0 out of range"),
     (["bench", "--json", "out.txt"], "--json: 'out.txt': unknown file type"),
-    (["bench", "--set", "solver_iterations=0"], "env.solver_iterations=0 out of range"),
+    (["bench", "--set", "solver_iterations=-1"], "env.solver_iterations=-1 out of range"),
     # eetg
     (["eetg", "--config", "huge"], "unknown config 'huge'"),
     (["eetg", "--budget-scale", "0"], "--budget-scale: 0 out of range"),
@@ -132,7 +132,7 @@ CASES = [
     (["eetg", "--set", "ars.top_directions=99"], "top_directions=99 must be in 1..num_directions"),
     (["eetg", "--set", "env.episode_seconds=0"], "episode length 0.0 s"),
     (["eetg", "--set", "env.episode_seconds=1e9"], "episode length 1000000000.0 s"),
-    (["eetg", "--set", "env.solver_iterations=0"], "env.solver_iterations=0 out of range"),
+    (["eetg", "--set", "env.solver_iterations=-1"], "env.solver_iterations=-1 out of range"),
     (["eetg", "--set", "policy.hidden=[0]"], "policy.hidden=(0,) out of range"),
     (["eetg", "--set", "tg_episodes=-5"], "tg_episodes=-5 out of range"),
     (["eetg", "--set", "tg_episodes=10"], "tg_episodes=10 holds no MAP-Elites generation"),
@@ -179,8 +179,8 @@ CASES = [
     ),
     (["table", "--replications", "-2"], "--replications: -2 out of range"),
     (
-        ["table", "--runs-root", f"{T}/empty", "--set", "env.solver_iterations=0"],
-        "env.solver_iterations=0",
+        ["table", "--runs-root", f"{T}/empty", "--set", "env.solver_iterations=-1"],
+        "env.solver_iterations=-1",
     ),
     # adapt
     (["adapt", f"{T}/missing"], "does not exist or is not a directory"),
@@ -242,7 +242,7 @@ def test_configs_check_ranges_for_api_users_too():
 
     for make in (
         lambda: EnvConfig(episode_seconds=0.0),
-        lambda: EnvConfig(solver_iterations=0),
+        lambda: EnvConfig(solver_iterations=-1),
         lambda: MEConfig(batch_size=-4),
         lambda: ARSConfig(noise_std=float("nan")),
         lambda: dataclasses.replace(EnvConfig(), kd=(1.0, -1.0, 1.0)),

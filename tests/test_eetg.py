@@ -253,7 +253,9 @@ def test_auto_backend_keeps_the_engine_a_run_was_made_with(tmp_path):
 
     assert driver.resolved_backend(CFG).env.backend == "c"
     assert driver.resolved_backend(dataclasses.replace(CFG, num_devices=2)).env.backend == "mjx"
-    made = dataclasses.replace(CFG, env=dataclasses.replace(CFG.env, backend="mjx"))
+    made = driver.resolved_backend(
+        dataclasses.replace(CFG, env=dataclasses.replace(CFG.env, backend="mjx"))
+    )
     (tmp_path / "config.json").write_text(json.dumps({"algorithm": "eetg", **cfgmod.to_dict(made)}))
     assert driver.resolved_backend(CFG, tmp_path) == made
     old = json.loads((tmp_path / "config.json").read_text())
@@ -274,6 +276,48 @@ def test_auto_backend_keeps_the_engine_a_run_was_made_with(tmp_path):
         ValueError, match="env.backend=c with num_devices=2: .* use env.backend=mjx"
     ):
         eetg.build(c_on_two)
+
+
+def test_each_engine_trains_at_its_own_solver_and_a_run_records_it(tmp_path):
+    """A solver left at 0 is the engine's own (C 10 / 20, MJX 6 / 12: docs/benchmarks.md,
+    "Episode parity TG by TG"), written into config.json; a resumed run keeps the solver it
+    was made with, a set one is kept, and re-scoring in another engine takes that engine's
+    own unless --set names one."""
+    from eetg_jax import config as cfgmod
+    from eetg_jax import driver, sim_to_sim
+    from eetg_jax.envs.a1.env import A1Env
+
+    def solver(c):
+        return (c.solver_iterations, c.ls_iterations)
+
+    assert solver(CFG.env) == (0, 0)
+    assert solver(driver.resolved_backend(CFG).env) == cfgmod.ENGINE_SOLVER["c"] == (10, 20)
+    mjx_cfg = dataclasses.replace(CFG, env=dataclasses.replace(CFG.env, backend="mjx"))
+    assert solver(driver.resolved_backend(mjx_cfg).env) == cfgmod.ENGINE_SOLVER["mjx"] == (6, 12)
+    assert solver(A1Env(dataclasses.replace(CFG.env, backend="mjx")).config) == (6, 12)
+    assert A1Env(dataclasses.replace(CFG.env, backend="mjx")).mj_model.opt.iterations == 6
+    set_one = dataclasses.replace(CFG.env, backend="mjx", solver_iterations=30)
+    assert solver(A1Env(set_one).config) == (30, 12)
+    # A run made at another solver (a GPU run of 3 / 6) resumes at it from "auto" / 0.
+    made = driver.resolved_backend(
+        dataclasses.replace(mjx_cfg, env=dataclasses.replace(mjx_cfg.env, solver_iterations=3))
+    )
+    (tmp_path / "config.json").write_text(json.dumps({"algorithm": "eetg", **cfgmod.to_dict(made)}))
+    assert solver(made.env) == (3, 12)
+    assert driver.resolved_backend(CFG, tmp_path) == made
+    driver.check_same_config(tmp_path, "eetg", json.loads(json.dumps(cfgmod.to_dict(CFG))))
+    assert sim_to_sim.settings("c", []) == [
+        "env.backend=c",
+        "env.solver_iterations=0",
+        "env.ls_iterations=0",
+    ]
+    assert sim_to_sim.settings("c", ["env.solver_iterations=50"]) == [
+        "env.backend=c",
+        "env.ls_iterations=0",
+        "env.solver_iterations=50",
+    ]
+    rescored = cfgmod.apply_overrides(made, sim_to_sim.settings("c", []))
+    assert solver(driver.resolved_backend(rescored).env) == (10, 20)
 
 
 def test_elite_walk_check_figures(full_run, pieces):

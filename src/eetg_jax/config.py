@@ -142,6 +142,12 @@ class RewardConfig:
 
 
 BACKENDS = ("auto", "mjx", "c")
+# Each engine's training solver: the cheapest setting whose episodes stay within the bounds
+# of that engine's converged self (30 / 30) on the 63 parity TGs x 320 worlds
+# (docs/benchmarks.md, "Episode parity TG by TG"). MuJoCo C reaches its tolerance before
+# 10 / 20 in every step measured; at 3 / 6 a gait falls in every world and in none
+# converged. MJX passes at 6 / 12 (not at 3 / 6), 1.6x the speed of 10 / 20 on the GPU.
+ENGINE_SOLVER = {"c": (10, 20), "mjx": (6, 12)}
 MAX_EPISODE_SECONDS = 600.0
 
 
@@ -162,12 +168,11 @@ class EnvConfig:
     # keeps its physics on any machine. c_threads: C threads, 0 = the machine's cores.
     backend: str = "auto"
     c_threads: int = 0
-    # Contact solver: 10 / 20 in both engines since issue 29 (docs/choices.md, "Contact").
-    # At 3 / 6 the engines agree with each other but neither with its converged self, TG by
-    # TG (a gait falls in every world at 3 / 6 and in none converged); MuJoCo C reaches its
-    # tolerance before 10 / 20 in every step measured, so 10 / 20 is its converged answer.
-    solver_iterations: int = 10
-    ls_iterations: int = 20
+    # Contact solver (iterations / line-search iterations); 0 = the engine's own,
+    # ENGINE_SOLVER, filled in when the engine is known (A1Env, episode.concrete), so a
+    # run's config.json records the numbers it trained at (docs/choices.md, "Contact").
+    solver_iterations: int = 0
+    ls_iterations: int = 0
     # MJX makes 4 contact slots per foot on the heightfield's columns and 1 on the ramp (20
     # slots); > 0 keeps only the deepest N (MJX's max_contact_points), a solver-size lever
     # (docs/benchmarks.md: 8 lets feet sink to the fall-through tolerance; default all).
@@ -204,8 +209,8 @@ class EnvConfig:
             "env.",
             {
                 "c_threads": Range(0, 4096),
-                "solver_iterations": Range(1, 1000),
-                "ls_iterations": Range(1, 1000),
+                "solver_iterations": Range(0, 1000),
+                "ls_iterations": Range(0, 1000),
                 "max_contact_points": Range(0, 20),
                 "ctrl_dt": Range(0.0, 1.0, lo_open=True),
                 "substeps": Range(1, 100),
@@ -231,6 +236,18 @@ class EnvConfig:
                 f"out of range; allowed: {self.ctrl_dt:.4g}..{MAX_EPISODE_SECONDS:g} s "
                 f"(one control step to {MAX_EPISODE_SECONDS / 60:g} minutes)"
             )
+
+    def with_engine_solver(self, backend: str) -> EnvConfig:
+        """This config with a solver field left at 0 set to ``backend``'s own
+        (ENGINE_SOLVER); set fields are kept."""
+        if backend not in ENGINE_SOLVER:
+            raise ValueError(f"engine {backend!r}; allowed: {', '.join(ENGINE_SOLVER)}")
+        own = ENGINE_SOLVER[backend]
+        return dataclasses.replace(
+            self,
+            solver_iterations=self.solver_iterations or own[0],
+            ls_iterations=self.ls_iterations or own[1],
+        )
 
     @property
     def episode_steps(self) -> int:

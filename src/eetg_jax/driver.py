@@ -51,6 +51,7 @@ def resolve_config(
     if budget_scale is not None:
         tg_eps, pol_eps = base.scaled_budget(name, budget_scale)
         cfg = dataclasses.replace(cfg, tg_episodes=tg_eps, policy_episodes=pol_eps)
+    cfg = base.sized_by_rule(cfg, preset)
     cfg = cfgmod.apply_overrides(cfg, list(overrides))
     if hasattr(cfg, "validate"):
         cfg.validate()
@@ -133,9 +134,13 @@ def check_same_config(run_path: Path, name: str, cfg_dict: dict, option: str = "
         raise ValueError(
             f"{option}: {saved_path} is not a configuration of {name!r}: {e}"
         ) from None
-    # env.backend "auto" continues with the engine the run was made with (resolved_backend).
-    if cfg_dict.get("env", {}).get("backend") == "auto" and "backend" in saved.get("env", {}):
-        cfg_dict = {**cfg_dict, "env": {**cfg_dict["env"], "backend": saved["env"]["backend"]}}
+    # env.backend "auto" and a solver left at 0 continue with the engine and solver the run
+    # was made with (resolved_backend).
+    env, old = dict(cfg_dict.get("env", {})), saved.get("env", {})
+    for key, unset in (("backend", "auto"), ("solver_iterations", 0), ("ls_iterations", 0)):
+        if env.get(key) == unset and key in old:
+            env[key] = old[key]
+    cfg_dict = {**cfg_dict, "env": env} if "env" in cfg_dict else cfg_dict
     # The device count may change between sessions (results agree up to SPMD rounding),
     # and so may the evaluation's batch size (the same numbers in MuJoCo C at any batch size,
     # tests/test_fixed_eval.py; MJX up to rounding).
@@ -151,23 +156,27 @@ def check_same_config(run_path: Path, name: str, cfg_dict: dict, option: str = "
 
 
 def resolved_backend(cfg, run_path: str | Path | None = None):
-    """``cfg`` with ``env.backend`` "auto" made concrete, so that a run's config.json names
-    the engine it was made with: the engine of the run at ``run_path`` when it has a
-    config.json (a resumed run keeps its physics on any machine), else the one
-    ``episode.resolve_backend`` picks here for ``cfg.num_devices``."""
-    if cfg.env.backend != "auto":
-        return cfg
+    """``cfg`` with its physics made concrete, so that a run's config.json names the engine
+    and the solver it was made with: ``env.backend`` "auto" and a solver field left at 0
+    take the values of the run at ``run_path`` when it has a config.json (a resumed run
+    keeps its physics on any machine), else the engine ``episode.resolve_backend`` picks
+    here for ``cfg.num_devices`` and that engine's own solver (config.ENGINE_SOLVER)."""
     saved = Path(run_path) / "config.json" if run_path is not None else None
 
-    def saved_backend() -> str:  # process 0 reads the run directory
+    def saved_env() -> dict:  # process 0 reads the run directory
         if saved is None or not saved.is_file():
-            return "auto"
-        return read_config_json(saved).get("env", {}).get("backend", "auto")
+            return {}
+        return read_config_json(saved).get("env", {})
 
-    backend = multihost.lead_value(saved_backend)
-    if backend != "auto":
-        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend=backend))
-    return dataclasses.replace(cfg, env=concrete(cfg.env, getattr(cfg, "num_devices", 1)))
+    env = cfg.env
+    if env.backend == "auto" or not (env.solver_iterations and env.ls_iterations):
+        old = multihost.lead_value(saved_env)
+        if env.backend == "auto" and old.get("backend", "auto") != "auto":
+            env = dataclasses.replace(env, backend=old["backend"])
+        for key in ("solver_iterations", "ls_iterations"):
+            if not getattr(env, key) and old.get(key):
+                env = dataclasses.replace(env, **{key: int(old[key])})
+    return dataclasses.replace(cfg, env=concrete(env, getattr(cfg, "num_devices", 1)))
 
 
 def run_algorithm(

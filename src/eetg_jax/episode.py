@@ -71,7 +71,8 @@ def resolve_backend(config, num_devices: int = 1) -> str:
 
 def concrete(config, num_devices: int = 1):
     """``config`` (an EnvConfig) with ``backend`` "auto" replaced by the engine
-    ``resolve_backend`` picks for ``num_devices``: what an algorithm builds its env with.
+    ``resolve_backend`` picks for ``num_devices``, and a solver left at 0 by that engine's
+    own (config.ENGINE_SOLVER): what an algorithm builds its env with.
     An explicit "c" with several devices in one process is a ValueError: MuJoCo C runs
     on CPU threads, one callback per process, and two devices' callbacks in one process
     deadlock their collectives."""
@@ -87,6 +88,5 @@ def concrete(config, num_devices: int = 1):
             f"env.backend=c with num_devices={num_devices}{where}: the C backend runs on "
             f"CPU threads (env.c_threads), one device a process, not on devices; {fix}"
         )
-    if config.backend != "auto":
-        return config
-    return dataclasses.replace(config, backend=resolve_backend(config, num_devices))
+    backend = resolve_backend(config, num_devices)
+    return dataclasses.replace(config, backend=backend).with_engine_solver(backend)

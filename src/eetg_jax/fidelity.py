@@ -32,7 +32,7 @@ TROT = "swing=0.08,lift=0.05,gait=trot"  # the issue's fast trot: sensitive to c
 STEP = "swing=0.04,lift=0.04,gait=trot"  # a slower stepping trot
 STAND = "swing=0,lift=0,gait=trot"  # standing still
 SOLVERS = {
-    "training": (EnvConfig.solver_iterations, EnvConfig.ls_iterations),
+    "training": (0, 0),  # each engine's own (config.ENGINE_SOLVER)
     "converged": (50, 50),
 }
 

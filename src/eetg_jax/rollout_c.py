@@ -111,6 +111,7 @@ def load_c_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[report
     # The boxes move per world after compiling, so the world body's bounding-volume tree
     # (built at compile time) is stale: no midphase, each foot meets each box's bounds.
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE  # pyright: ignore[reportAttributeAccessIssue]
+    config = config.with_engine_solver("c")
     m.opt.iterations = config.solver_iterations
     m.opt.ls_iterations = config.ls_iterations
     free_ramp(m)

@@ -28,9 +28,18 @@ def tag_of(backend: str | None, overrides: list[str]) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "", "-".join(p.replace("=", "") for p in parts)) or "default"
 
 
+SOLVER_KEYS = ("env.solver_iterations", "env.ls_iterations")
+
+
 def settings(backend: str | None, overrides: list[str]) -> list[str]:
-    """The dotted overrides of the run config: backend first, then ``--set`` items."""
-    return ([f"env.backend={backend}"] if backend else []) + list(overrides)
+    """The dotted overrides of the run config: backend first, then ``--set`` items. Another
+    engine re-scores at its own solver (config.ENGINE_SOLVER: a GPU run trained MJX at
+    6 / 12 is re-scored in C at 10 / 20) unless ``--set`` names one."""
+    if not backend:
+        return list(overrides)
+    named = {o.split("=", 1)[0] for o in overrides}
+    own = [f"{k}=0" for k in SOLVER_KEYS if k not in named]
+    return [f"env.backend={backend}", *own, *overrides]
 
 
 def gaps(original: dict[str, float], other: dict[str, float]) -> dict[str, float]:

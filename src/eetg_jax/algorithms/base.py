@@ -56,8 +56,40 @@ def ars_config(num_directions: int) -> ars.ARSConfig:
     )
 
 
-SMALL_ARS = ars_config(16)  # CPU presets, one policy
-PAPER_ARS = ars_config(4096)  # 8192 rollouts per iteration: the width an H100 needs
+SMALL_ARS = ars_config(16)  # the grid's own default (tests); presets are sized by the rule
+PAPER_ARS = ars_config(4096)
+
+# ARS's directions per preset (ars.BudgetRule, docs/choices.md "ARS: the budget rule"): the
+# fewest that give each step >= 4 SD of the shared gradient (216 at the measured rho), on a
+# GPU raised until an iteration fills 16,384 worlds, where MJX's throughput saturates
+# (docs/benchmarks.md), while >= 50 iterations remain.
+BUDGET_RULES = {"small": ars.BudgetRule(), "paper": ars.BudgetRule(fill_rollouts=16_384)}
+
+
+def sized_by_rule(cfg: Any, preset: str) -> Any:
+    """``cfg`` with its one shared policy's ARS directions (top half) from the preset's
+    budget rule at its policy budget. Per-cell policies (Ind.) keep theirs: their signal
+    is per cell, not measured (docs/choices.md)."""
+    if getattr(cfg, "independent", False) or preset not in BUDGET_RULES:
+        return cfg
+    rounds = getattr(cfg, "iterations", 1)  # EETG Itr.: K rounds share the budget
+    n = BUDGET_RULES[preset].size(cfg.policy_episodes // rounds).directions
+    return dataclasses.replace(
+        cfg, ars=dataclasses.replace(cfg.ars, num_directions=n, top_directions=max(1, n // 2))
+    )
+
+
+def rule_report(cfg: Any, preset: str) -> str | None:
+    """One line: the ARS sizing of ``cfg`` and whether its budget meets the preset's rule
+    (None for per-cell policies)."""
+    if getattr(cfg, "independent", False) or preset not in BUDGET_RULES:
+        return None
+    rule = dataclasses.replace(BUDGET_RULES[preset], fill_rollouts=0)
+    n = cfg.ars.num_directions
+    iterations = cfg.policy_episodes // (2 * n)  # over all of EETG Itr.'s rounds
+    sd = rule.signal_sd(n)
+    ok = sd >= rule.min_signal_sd and iterations >= rule.min_iterations
+    return ars.Sizing(n, iterations, sd, ok).describe(rule)
 # Per cell (x 80 cells) in the Ind. baselines. Not 2 directions: with b = 1, sigma_R is
 # |r+ - r-| / 2 and V2-t's step is 2 alpha sign(r+ - r-) delta, full length whatever the
 # returns say; measured, the per-cell policies then collapse (docs/choices.md, "ARS").
@@ -194,13 +226,13 @@ GRID_SMALL: dict[str, Any] = dict(
 GRID_PAPER: dict[str, Any] = dict(
     env=EnvConfig(episode_seconds=EPISODE_SECONDS),
     me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
-    # 8192 rollouts per ARS iteration: the H100 measured 1.4M physics steps/s at 2048
-    # worlds and 3.3M at 16384 (docs/benchmarks.md), so the policy phase needs the width.
-    ars=PAPER_ARS,
+    ars=PAPER_ARS,  # resized by BUDGET_RULES["paper"] (8,192 directions at this budget)
     tg_episodes=384_000,
     policy_episodes=4_608_000,
     me_chunk=4,
-    ars_chunk=25,
+    # 5 iterations of 16,384 rollouts (the rule's 8,192 directions): about a minute a chunk
+    # on an H200, so --max-minutes pieces stop close to their limit.
+    ars_chunk=5,
     eval_replications=20,
     eval_batch=1600,
 )

@@ -95,7 +95,7 @@ def presets(independent: bool) -> dict[str, CMAESPMTGConfig]:
         tg_episodes=tg_eps,
         policy_episodes=pol_eps,
         cma_chunk=25,
-        ars_chunk=25,
+        ars_chunk=25 if independent else base.GRID_PAPER["ars_chunk"],
         eval_replications=20,
         eval_batch=1600,
     )

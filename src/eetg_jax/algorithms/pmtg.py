@@ -80,7 +80,7 @@ def presets(independent: bool) -> dict[str, PMTGConfig]:
         small,
         env=EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=not independent),
         ars=base.PAPER_IND_ARS if independent else base.PAPER_ARS,
-        ars_chunk=25,
+        ars_chunk=25 if independent else base.GRID_PAPER["ars_chunk"],
         eval_replications=20,
         eval_batch=1600,
         policy_episodes=base.PAPER_BUDGETS["pmtg_ind" if independent else "pmtg_enc"][1],

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from eetg_jax.algorithms import base
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.cli.common import (
     Parser,
@@ -90,6 +91,8 @@ def main(argv):
             f"{name} ({args.config}, TG {cfg.tg_episodes} + policy {cfg.policy_episodes} "
             f"episodes) -> {run_dir}"
         )
+        if (rule := base.rule_report(cfg, args.config)) is not None:
+            print(f"{name}: {rule}")
         s = driver.run_algorithm(
             name,
             cfg,

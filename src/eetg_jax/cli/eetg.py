@@ -87,6 +87,10 @@ def main(argv):
         f"MAP-Elites {me_n}x{me_k} steps of {cfg.me.batch_size}, "
         f"ARS {ars_n}x{ars_k} iterations of {2 * cfg.ars.num_directions} rollouts -> {run_dir}"
     )
+    from eetg_jax.algorithms import base
+
+    if (rule := base.rule_report(cfg, args.config)) is not None:
+        print(rule)
     s = driver.run_algorithm(
         "eetg",
         cfg,

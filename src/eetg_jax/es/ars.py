@@ -22,7 +22,9 @@ cell's difficulty (docs/choices.md, "ARS environment sampling").
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -91,6 +93,76 @@ CELL_SAMPLING = ("direction", "iteration")
 RANK_BY = ("max", "spread")
 
 
+class Sizing(NamedTuple):
+    """What BudgetRule.size chose for one policy budget."""
+
+    directions: int  # N
+    iterations: int  # policy_episodes // (2 N)
+    signal_sd: float  # the step's shared-gradient component, in its standard deviations
+    meets_rule: bool  # signal_sd >= min_signal_sd and iterations >= min_iterations
+
+    def describe(self, rule: BudgetRule) -> str:
+        head = (
+            f"ARS {self.directions} directions x {self.iterations} iterations: "
+            f"{self.signal_sd:.1f} SD of signal a step"
+        )
+        if self.meets_rule:
+            return f"{head} (the budget rule's >= {rule.min_signal_sd:g} SD and >= {rule.min_iterations} iterations)"
+        why = (
+            "too few steps to move far from its start"
+            if self.signal_sd >= rule.min_signal_sd
+            else "its steps are mostly noise"
+        )
+        return (
+            f"{head}: BELOW the budget rule (>= {rule.min_signal_sd:g} SD and >= "
+            f"{rule.min_iterations} iterations need >= {rule.episodes_needed():,} policy "
+            f"episodes), so the policy cannot learn much here: {why}"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class BudgetRule:
+    """ARS's directions for a policy budget (docs/choices.md, "ARS: the budget rule").
+
+    With d_k = r+_k - r-_k = s_k + n_k (a gradient signal that two disjoint halves of
+    the grid share, plus noise), ``rho`` = corr(d^A, d^B), and a step of N directions
+    carries sqrt(N rho / (1 + rho)) standard deviations of the shared gradient
+    (experiments/ars_signal.py). The rule takes the fewest directions with at least
+    ``min_signal_sd`` of them, raised to fill ``fill_rollouts`` worlds an iteration (a
+    GPU's width) while that leaves ``min_iterations``, then spreads the budget's whole
+    iterations evenly (N = budget // 2I, so no episode is left over). Where the budget
+    cannot give both floors the signal wins (steps that are mostly noise moved the
+    policy away from its TGs: the random walk measured at the small budgets), down to
+    one iteration of all the budget, and ``meets_rule`` is False. Step size and noise do
+    not enter: V2-t's step along the gradient is alpha g / sigma_R whatever N.
+    """
+
+    rho: float = 0.08  # the paper checkpoint's corr(d^A, d^B): +0.08 [+0.02, +0.14]
+    min_signal_sd: float = 4.0
+    min_iterations: int = 50
+    fill_rollouts: int = 0
+
+    def signal_sd(self, directions: int) -> float:
+        return math.sqrt(directions * self.rho / (1.0 + self.rho))
+
+    def signal_directions(self) -> int:
+        """The fewest N with signal_sd(N) >= min_signal_sd (216 at rho 0.08)."""
+        return math.ceil(self.min_signal_sd**2 * (1.0 + self.rho) / self.rho - 1e-9)
+
+    def episodes_needed(self) -> int:
+        return 2 * self.signal_directions() * self.min_iterations
+
+    def size(self, policy_episodes: int) -> Sizing:
+        n = max(self.signal_directions(), self.fill_rollouts // 2)
+        if policy_episodes // (2 * n) < self.min_iterations:  # the fill gives way first
+            n = max(self.signal_directions(), policy_episodes // (2 * self.min_iterations))
+        iterations = max(1, policy_episodes // (2 * n))
+        n = max(1, policy_episodes // (2 * iterations))
+        sd = self.signal_sd(n)
+        ok = sd >= self.min_signal_sd and iterations >= self.min_iterations
+        return Sizing(n, iterations, sd, ok)
+
+
 @struct.dataclass
 class ARSState:
     """ARS state.
@@ -125,9 +197,16 @@ def ars_init(
     return ARSState(jnp.asarray(params, jnp.float32), normalizer, jnp.int32(0))
 
 
+# |normalised observation| at most this: an entry the statistics have (nearly) never seen
+# vary, e.g. the one-hot of a gait no elite uses (std at brax's floor 1e-6), would enter the
+# policy at 1e6 when it turns up. A standard normal passes +-5 once in 1.7 million draws.
+OBS_CLIP = 5.0
+
+
 def normalize_obs(obs: jax.Array, normalizer: NormalizerState) -> jax.Array:
-    """(obs - mean) / std with the running statistics, obs [..., obs_size]."""
-    return running_statistics.normalize(obs, normalizer)
+    """(obs - mean) / std with the running statistics, clipped to +-OBS_CLIP,
+    obs [..., obs_size]."""
+    return running_statistics.normalize(obs, normalizer, max_abs_value=OBS_CLIP)
 
 
 def ars_ask(key: jax.Array, state: ARSState, config: ARSConfig) -> tuple[jax.Array, jax.Array]:

@@ -19,6 +19,7 @@ from eetg_jax._setup import quiet_optional_backends
 from eetg_jax.config import EnvConfig
 from eetg_jax.envs import model_dir
 from eetg_jax.envs.a1 import contact, kinematics, terrain
+from eetg_jax.episode import resolve_backend
 
 with quiet_optional_backends():
     from mujoco import mjx
@@ -51,6 +52,7 @@ class EnvState:
 
 
 def load_mj_model(config: EnvConfig) -> mujoco.MjModel:  # pyright: ignore[reportAttributeAccessIssue]
+    config = config.with_engine_solver(resolve_backend(config))
     path = MODELS_DIR / config.model_xml
     if not path.exists():
         raise FileNotFoundError(f"model file {path} not found")
@@ -106,6 +108,8 @@ class A1Env:
     """
 
     def __init__(self, config: EnvConfig = EnvConfig()):
+        # The solver of the engine this env runs in (0: its own, config.ENGINE_SOLVER).
+        config = config.with_engine_solver(resolve_backend(config))
         self.config = config
         self.mj_model = load_mj_model(config)
         if abs(self.mj_model.opt.timestep * config.substeps - config.ctrl_dt) > 1e-6:

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# One device command: MJX's own training solver on the GPU, and the pipeline against bench.
+#  1. Episode parity TG by TG (the 63 TGs x 320 worlds of results/contact_parity/) at each of
+#     SOLVERS: which settings stay within the bounds of MJX's converged self (30/30).
+#  2. bench at the GPU training solver (MJX_SOLVER, default 6/12): open loop and policy over
+#     batch sizes, so a chunk of the pipeline can be held against bench at its own batch.
+#  3. The same policy rollouts with XLA's command buffers over while loops (a launch-overhead
+#     lever at batches below the card's saturation).
+#  4. The paper preset's pipeline, one MAP-Elites chunk and two ARS chunks of 16,384
+#     rollouts (DIRECTIONS=8192): history.csv's wall seconds per chunk against 2.
+# Writes $OUT/*.json, logs and pipe.tgz (the run directory); compare here with
+#   python experiments/contact_fidelity.py --compare results/contact_parity/c_30x30.json mjx.json
+#   END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
+set -u
+O=${OUT:-.}
+END=${END:-0}
+TAIL=${TAIL:-10}
+SOLVERS=${SOLVERS:-30/30,6/12,4/8,3/6}
+MJX_SOLVER=${MJX_SOLVER:-6/12}
+it=${MJX_SOLVER%/*}; ls=${MJX_SOLVER#*/}
+source "$(dirname "$0")/gpu_step.sh"
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$O/card.txt"
+step parity 300 python3 experiments/contact_fidelity.py --parity --backends mjx --solver "$SOLVERS" \
+  --tgs-from results/contact_parity/c_30x30.json --json "$O/mjx.json"
+B=(python3 -m eetg_jax bench --backends mjx --no-c --seconds 1 --repeats 3
+   --set solver_iterations="$it" --set ls_iterations="$ls")
+step bench 150 "${B[@]}" --rollouts tg,policy --batch-sizes 4096,16384 \
+  --policy-batch-sizes 8192,16384 --json "$O/bench.json"
+N=${DIRECTIONS:-8192}
+step pipe 230 python3 -m eetg_jax eetg --config paper --seed 0 --run-dir "$O/pipe" --no-progress \
+  --set env.backend=mjx --set env.solver_iterations="$it" --set env.ls_iterations="$ls" \
+  --set ars.num_directions="$N" --set ars.top_directions=$(( N / 2 )) \
+  --set tg_episodes=16392 --set policy_episodes=$(( 16 * N )) --set ars_chunk=4 --set eval_replications=2
+[ -d "$O/pipe" ] && tar czf "$O/pipe.tgz" -C "$O" pipe && rm -rf "$O/pipe"
+CB=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL
+step bench_cmdbuf 80 env XLA_FLAGS="$CB" "${B[@]}" --rollouts policy --batch-sizes 8192 \
+  --policy-batch-sizes 8192 --json "$O/bench_cmdbuf.json"
