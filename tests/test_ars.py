@@ -317,3 +317,15 @@ def test_budget_rule_sizes_directions_by_signal_then_fills_the_card():
     ind = driver.resolve_config("pmtg_ind", "small")
     assert ind.ars.num_directions == base.SMALL_IND_ARS.num_directions
     assert base.rule_report(ind, "small") is None
+
+
+def test_an_input_the_normaliser_never_saw_vary_cannot_blow_up():
+    """An observation entry whose running std sits at brax's floor (a gait one-hot no
+    elite uses) enters the policy clipped at +-OBS_CLIP, not at 1e6."""
+    config = ARSConfig(num_directions=2, top_directions=1)
+    state = ars_init(jax.random.key(0), 2, 3, config)
+    obs = jnp.stack([jnp.linspace(-1.0, 1.0, 8), jnp.zeros(8)], axis=-1)[:, None, :]
+    state, _ = ars_tell(state, jnp.zeros((2, 3)), jnp.zeros(4), obs, jnp.ones((8, 1), bool), config)
+    assert float(state.normalizer.std[1]) <= 1e-5  # never varied
+    x = normalize_obs(jnp.array([0.5, 1.0]), state.normalizer)
+    assert float(x[1]) == ars_mod.OBS_CLIP and abs(float(x[0])) < ars_mod.OBS_CLIP

@@ -407,3 +407,18 @@ def test_table_refuses_mixed_budgets_and_duplicate_seeds(tmp_path):
     assert out["seed_ids"] == [0, 1, 2] and out["seed_returns"].shape == (3, 80, 2)
     assert out["seed_returns"][:, 0, 0].tolist() == [1.0, 1.0, 2.0]
     assert out["max_episode_return"] > 0
+
+
+def test_one_seed_gain_is_the_paired_difference_over_a_types_cells():
+    """make eetg's last line: per type the mean over 20 cells of policy minus TGs alone,
+    with a t-interval over the cells; a NaN episode scored as in the evaluation."""
+    rng = np.random.default_rng(0)
+    alone = rng.normal(5.0, 1.0, (80, 3))
+    policy = alone + np.repeat([0.5, -0.5, 0.0, 2.0], 20)[:, None] + rng.normal(0, 0.1, (80, 3))
+    gain = claims.one_seed_gain(policy, alone)
+    assert list(gain) == ["slope", "stairs", "uneven", "beam"]
+    for t, want in zip(gain, (0.5, -0.5, 0.0, 2.0)):
+        m, lo, hi = gain[t]
+        assert lo < want < hi and lo < m < hi and hi - lo < 0.2
+    policy[0, 0] = np.nan  # a failed episode: its type's lowest finite return, not NaN
+    assert np.isfinite(claims.one_seed_gain(policy, alone)["slope"]).all()

@@ -195,6 +195,22 @@ def seeds_needed(
     return None
 
 
+def one_seed_gain(policy: np.ndarray, alone: np.ndarray) -> dict[str, tuple[float, float, float]]:
+    """Per type, what one run can say of its policy against its TGs alone (policy, alone
+    [80, R], the same cells and noise draws): the mean over the type's 20 cells of the
+    per-cell difference of mean returns (NaN episodes scored as in the evaluation), with
+    the t-interval over those cells. The cells are not seeds: the interval says how much
+    the cells disagree within this run, nothing about another seed's policy."""
+    a = evaluation.scored_returns(policy).mean(axis=1)
+    b = evaluation.scored_returns(alone).mean(axis=1)
+    d = (a - b).reshape(terrain.NUM_TYPES, -1)
+    out = {}
+    for i, t in enumerate(terrain.ENV_TYPES):
+        n = d[i].size
+        out[t] = _t_interval(d[i].mean(), d[i].std(ddof=1) / np.sqrt(n), n - 1)
+    return out
+
+
 def policy_gain(policy: np.ndarray, alone: np.ndarray) -> list[dict]:
     """Per type, one model with and without its policy over seeds (policy, alone [S, 80,
     R], the same cells and noise draws): the mean over seeds of the per-seed difference of

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from eetg_jax.cli.common import (
     Parser,
@@ -130,8 +131,7 @@ def main(argv):
             indent=2,
         )
     )
-    if "elite_walk" in s:
-        print(figures_line(s))
+    print_figures(run_dir)
 
 
 def over_processes(processes: int) -> str:
@@ -143,17 +143,22 @@ def over_processes(processes: int) -> str:
     return f" x {jax.device_count()} devices of {processes} processes"
 
 
-def figures_line(s: dict) -> str:
-    """Issue 13 item 7's three figures from a grid run's summary."""
-    w, b = s["elite_walk"], s["policy_beats_tg"]
-    return (
+def figures_line(s: dict, gain: dict | None = None) -> str:
+    """The elite walk check's figures of a grid run's summary, then (``gain``:
+    claims.one_seed_gain) the policy against its TGs alone per type, as one seed."""
+    w = s["elite_walk"]
+    line = (
         f"Elites rolled out {w['seconds']:g} s in their own cells: "
         f"{w['walking_non_beam']}/{w['non_beam']} non-beam cells walk >= {w['min_distance']} m "
-        f"(target 40), {w['beams_stayed_on']}/{w['beams']} beams stayed on (target 10); "
-        f"the policy's median beats the elite TG alone on {b['types_beaten']}/"
-        f"{b['types']} types"
-        + "".join(f", not on {t}" for t, v in b["beats"].items() if not v)
-        + "."
+        f"(target 40), {w['beams_stayed_on']}/{w['beams']} beams stayed on (target 10)."
+    )
+    if gain is None:
+        return line
+    parts = ", ".join(f"{t} {m:+.2f} [{lo:+.2f}, {hi:+.2f}]" for t, (m, lo, hi) in gain.items())
+    return (
+        f"{line} Policy minus its TGs alone, mean over each type's 20 cells [95 % interval "
+        f"over the cells]: {parts}. One seed: the intervals say how much this run's cells "
+        f"differ, not what another seed would give (docs/choices.md, \"Claims\")."
     )
 
 
@@ -161,6 +166,17 @@ def print_figures(run_dir) -> None:
     """Prints figures_line of a finished run (the last line of `make eetg`)."""
     from eetg_jax.run_io import read_summary
 
+    import numpy as np
+
+    from eetg_jax import claims
+
     s = read_summary(run_dir)
-    if "elite_walk" in s:
-        print(figures_line(s))
+    if "elite_walk" not in s:
+        return
+    ev = Path(run_dir) / "evaluation.npz"
+    gain = None
+    if ev.is_file():
+        with np.load(ev) as z:
+            if "tg_only" in z:
+                gain = claims.one_seed_gain(z["returns"], z["tg_only"])
+    print(figures_line(s, gain))
