@@ -219,19 +219,21 @@ def _old(run: Path) -> str:
     return _solver_tag(run)
 
 
-def _default_solver() -> tuple[int, int]:
-    """(solver iterations, line-search iterations) of EnvConfig: today's solver."""
-    from eetg_jax.config import EnvConfig
+def _default_solver(backend: str = "c") -> tuple[int, int]:
+    """(solver iterations, line-search iterations) an engine trains at today
+    (config.ENGINE_SOLVER; the CPU's re-scorings are MuJoCo C's)."""
+    from eetg_jax.config import ENGINE_SOLVER
 
-    return EnvConfig.solver_iterations, EnvConfig.ls_iterations
+    return ENGINE_SOLVER.get(backend, ENGINE_SOLVER["c"])
 
 
 def _today_solver(ev: dict) -> bool:
-    """An interim evaluation re-scored at today's solver (or not setting it)."""
+    """An interim evaluation re-scored at today's solver (or not setting it: 0 or absent
+    is the engine's own)."""
     sets = dict(o.split("=", 1) for o in ev.get("overrides", []) if "=" in o)
     it, ls = _default_solver()
-    it = int(sets.get("env.solver_iterations", it))
-    ls = int(sets.get("env.ls_iterations", ls))
+    it = int(sets.get("env.solver_iterations", it)) or it
+    ls = int(sets.get("env.ls_iterations", ls)) or ls
     return (it, ls) == _default_solver()
 
 
@@ -247,7 +249,7 @@ def _solver_tag(run: Path) -> str:
         return ""
     env = _json(cfgs[0]).get("env", {})
     it, ls = env.get("solver_iterations"), env.get("ls_iterations")
-    if (it, ls) == _default_solver() or it is None:
+    if (it, ls) == _default_solver(env.get("backend", "c")) or it is None:
         return ""
     return f" (solver {it} / {ls})"
 

@@ -218,7 +218,7 @@ def test_baselines_names_runs_by_budget_and_reuses_only_the_same_configuration(t
     assert driver.existing_run(preset, "eetg", driver.resolve_config("eetg", "small")) == (
         "finished"
     )
-    with pytest.raises(ValueError, match="differs from .* in: policy_episodes, tg_episodes"):
+    with pytest.raises(ValueError, match="differs from .* in: ars, policy_episodes, tg_episodes"):
         driver.existing_run(preset, "eetg", cfg)
     assert run_dir_for(tmp_path, "eetg", "small", 0, 2e-4, cfg) == tmp_path / (
         "eetg-small-x0.0002-s0"
