@@ -4,8 +4,10 @@ change them).
 tests/data/eetg_tiny_reference.json holds the history rows and the final elite fitnesses
 of a tiny EETG run (MuJoCo C backend: no MJX compile, so the test stays cheap). First
 written by the code of commit 797f97c (before the rebuild of issue 11); rewritten for the
-corrected contact of issue 21 and for the 10 / 20 solver of issue 29 (the commit is in the
-file's "commit" field), with::
+corrected contact of issue 21, for the 10 / 20 solver of issue 29, and for the observation
+clip at +-5 (es/ars.py, OBS_CLIP: the ARS rows from the first policy rollout under a learned
+normaliser on; the MAP-Elites rows and the elites unchanged) (the commit is in the file's
+"commit" field), with::
 
     PYTHONPATH=<that tree>/src python tests/test_reference_numbers.py
 
