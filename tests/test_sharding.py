@@ -293,6 +293,8 @@ for name, sets in TINY.items():
             "tg": np.asarray(carry.tg).tolist(),
             "params": np.asarray(ars.policy_params).tolist(),
             "obs_mean": np.asarray(ars.normalizer.mean).tolist(),
+            "obs_std": np.asarray(ars.normalizer.std).tolist(),
+            "obs_count": np.ravel(ars.normalizer.count.to_numpy()).tolist(),
             "sharded_over": len(ars.policy_params.sharding.device_set),
         }
         if hasattr(carry, "cma"):
@@ -352,7 +354,17 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
     np.testing.assert_allclose(two["tg"], one["tg"], rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(two["cma_mean"], one["cma_mean"], rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(two["params"], one["params"], rtol=1e-3, atol=1e-4)
-    np.testing.assert_allclose(two["obs_mean"], one["obs_mean"], rtol=1e-3, atol=1e-4)
+    # The normaliser counts the same observations (both devices' share: 8 rollouts x 15
+    # steps); its mean enters the policy only through (obs - mean) / std, so it is held in
+    # units of that std (floored at 1e-3: a constant entry sits at brax's 1e-6). A rollout
+    # whose contact went another way by the SPMD program's few ulps moves a mean by up to
+    # 0.023 of its std, the std by up to 4.9 % (seen 2026-12-24, where the means' plain
+    # rtol 1e-3 failed on 7 of 89 entries near zero); a different ranking fails the params.
+    assert two["obs_count"] == one["obs_count"]
+    np.testing.assert_allclose(two["obs_std"], one["obs_std"], rtol=0.1, atol=1e-4)
+    std = np.maximum(one["obs_std"], 1e-3)
+    z = np.abs(np.subtract(two["obs_mean"], one["obs_mean"])) / std
+    assert z.max() <= 0.05, (z.max(), int(z.argmax()))
     # PMTG (Ind.) and the evaluation, per cell: in a few cells contact dynamics amplify
     # the SPMD program's few-ulp differences into a different return (seen: 1 or 2 of
     # 80, one return off by 0.24 of ~0.7; the rest to ~1e-6), so all but 4 must match.
