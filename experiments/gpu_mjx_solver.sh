@@ -7,7 +7,8 @@
 #  3. The same policy rollouts with XLA's command buffers over while loops (a launch-overhead
 #     lever at batches below the card's saturation).
 #  4. The paper preset's pipeline, one MAP-Elites chunk and two ARS chunks of 16,384
-#     rollouts (DIRECTIONS=8192): history.csv's wall seconds per chunk against 2.
+#     rollouts (DIRECTIONS=8192; ARS_CHUNK iterations a chunk, default 4): history.csv's wall
+#     seconds per chunk against 2. SKIP=parity,bench_cmdbuf (gpu_step.sh) for a short lease.
 # Writes $OUT/*.json, logs and pipe.tgz (the run directory); compare here with
 #   python experiments/contact_fidelity.py --compare results/contact_parity/c_30x30.json mjx.json
 #   END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
@@ -30,7 +31,7 @@ N=${DIRECTIONS:-8192}
 step pipe 230 python3 -m eetg_jax eetg --config paper --seed 0 --run-dir "$O/pipe" --no-progress \
   --set env.backend=mjx --set env.solver_iterations="$it" --set env.ls_iterations="$ls" \
   --set ars.num_directions="$N" --set ars.top_directions=$(( N / 2 )) \
-  --set tg_episodes=16392 --set policy_episodes=$(( 16 * N )) --set ars_chunk=4 --set eval_replications=2
+  --set tg_episodes=16392 --set policy_episodes=$(( 16 * N )) --set ars_chunk="${ARS_CHUNK:-4}" --set eval_replications=2
 [ -d "$O/pipe" ] && tar czf "$O/pipe.tgz" -C "$O" pipe && rm -rf "$O/pipe"
 CB=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL
 step bench_cmdbuf 80 env XLA_FLAGS="$CB" "${B[@]}" --rollouts policy --batch-sizes 8192 \
