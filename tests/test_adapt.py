@@ -1,5 +1,5 @@
-"""Intelligent Trial and Error over a repertoire (issue 15): the GP search on simulated
-returns (fast), then the transfer map and the adapt command on one tiny run (MJX)."""
+"""Intelligent Trial and Error over a repertoire (docs/adaptation.md): the GP search on
+simulated returns (fast), then the transfer map and the adapt command on one tiny run (MJX)."""
 
 import json
 import subprocess

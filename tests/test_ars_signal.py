@@ -1,5 +1,6 @@
-"""experiments/ars_signal.py (issue 31 item 3): the signal-or-drift measurement of ARS's
-update on a tiny setting (a small MLP, 0.5 s episodes in MuJoCo C, a few directions).
+"""experiments/ars_signal.py (docs/choices.md, "ARS: signal or drift at the small budgets"):
+the signal-or-drift measurement of ARS's update on a tiny setting (a small MLP, 0.5 s episodes
+in MuJoCo C, a few directions).
 
 In 0.5 s the robot stays on the flat start pad, where neither the terrain nor the
 parameter noise acts: a random TG per cell makes the cell count, and a spawn velocity

@@ -100,8 +100,9 @@ STEP_CELLS = [t * terrain.NUM_VARIANTS + v for t in range(3) for v in (0, 19)] +
 EDGES = ("riser", "nosing", "beam", "wall")
 EDGE_STEPS = 30  # control steps (0.5 s) in the non-plane worlds
 # MJX (float32) against C (float64) in the non-plane worlds over EDGE_STEPS: measured
-# 2026-12-17 3e-7 m (trunk), 2e-6 rad (joints); the collider before issue 29 gave 0.053 m
-# and 0.16 rad in "wall" (it pushed the foot up by the step height, C out of the riser).
+# 2026-12-17 3e-7 m (trunk), 2e-6 rad (joints); the MJX collider before the box-by-box one
+# (docs/choices.md, "Contact") gave 0.053 m and 0.16 rad in "wall" (it pushed the foot up by
+# the step height, C out of the riser).
 EDGE_TRUNK_TOL = 0.001  # m
 EDGE_JOINT_TOL = 0.01  # rad
 
@@ -194,9 +195,9 @@ def test_per_step_states_match_mjx_over_the_first_control_steps(both_engines):
 
 @pytest.mark.slow
 def test_robot_astride_a_riser_and_on_edges_agrees_in_both_engines(both_engines):
-    """Issue 29 item 4: where the columns under the robot are no plane (_step_world),
-    MJX and C agree over EDGE_STEPS control steps within EDGE_TRUNK_TOL (trunk) and
-    EDGE_JOINT_TOL (joints)."""
+    """Where the columns under the robot are no plane (_step_world; EDGES), MJX's box-by-box
+    collider and C agree over EDGE_STEPS control steps within EDGE_TRUNK_TOL (trunk) and
+    EDGE_JOINT_TOL (joints) (docs/choices.md, "Contact")."""
     labels, mjx_q, c_q = both_engines
     idx = [i for i, lab in enumerate(labels) if lab.split("@")[1] in EDGES]
     pos, quat, joint = _gaps(mjx_q[idx], c_q[idx])

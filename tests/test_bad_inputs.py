@@ -1,6 +1,6 @@
 """Every bad input gets one clear line and exit status 2 before anything compiles or is
-written (issue 14): each case runs the CLI in-process in a scratch directory and checks
-the message, that no traceback leaked, and that no file was created or touched."""
+written: each case runs the CLI in-process in a scratch directory and checks the message,
+that no traceback leaked, and that no file was created or touched."""
 
 import contextlib
 import dataclasses

@@ -1,6 +1,7 @@
-"""The C backend's physics unchanged by issue 31's speed-ups: the C kernel (c_kernel.py)
-steps exactly as the mujoco.rollout loop it replaces, and small episodes return the numbers
-the code before the change (9f6ad3a) returned, bit for bit."""
+"""The C backend's physics unchanged by the C path's speed-ups (docs/benchmarks.md, "The C
+path against bare `mujoco.rollout`"): the C kernel (c_kernel.py) steps exactly as the
+mujoco.rollout loop it replaces, and small episodes return the numbers the code before the
+change (9f6ad3a) returned, bit for bit."""
 
 import dataclasses
 import shutil
@@ -22,7 +23,8 @@ needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler 
 # arithmetic in the last bits, so these hold under them only); the policy path's MLP is
 # bench.random_policy(env, key(1), 12, 0.05). float.hex of the float32 values, recorded at
 # 9f6ad3a, before the kernel, the packed callback and the terrain registry, at that code's
-# solver (3 iterations / 6 line-search; the default is 10 / 20 since issue 29).
+# solver (3 iterations / 6 line-search; the default is 10 / 20 since the episode parity
+# study, docs/choices.md "Contact").
 OLD = {
     "tg": {
         "ret": "-0x1.edcef2p+0 0x1.b56ab0p-2 0x1.3b9cc6p-2 -0x1.aaaacap+1 0x1.c3ff80p-5 "
@@ -153,7 +155,8 @@ def test_a_terrain_missing_from_the_registry_is_an_error_naming_it():
 
 
 def _column_boxes_loop(h, max_boxes):
-    """terrain.column_boxes as it was before issue 31 (a Python loop over the runs)."""
+    """terrain.column_boxes as it was before the C path's speed-ups (a Python loop over the
+    runs)."""
     from eetg_jax.envs.a1 import terrain as T
 
     h = np.asarray(h, np.float32)
@@ -188,7 +191,7 @@ def _column_boxes_loop(h, max_boxes):
 
 
 def test_vectorised_column_boxes_equal_the_loop_on_every_cell():
-    """The C backend's terrain boxes (vectorised for issue 31's terrain reloads) are the
+    """The C backend's terrain boxes (vectorised to make each C terrain load faster) are the
     loop's, bit for bit, on all 80 cells with and without noise and on edge cases."""
     from eetg_jax.envs.a1 import terrain as T
 

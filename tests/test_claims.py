@@ -252,10 +252,11 @@ def _calibration():
 
 
 def test_intervals_keep_their_error_rate_at_3_and_5_seeds():
-    """Issue 30's null and power simulation (experiments/interval_calibration.py): two
-    algorithms of one distribution (seed SD 2, cell-by-seed 0.5, episode noise 0.5, the same
-    cells, R = 2) are decided on <= 7 % of 1,000 types at 3 and at 5 seeds (the percentile
-    bootstrap decided 16 % at 3); a gap of twice the seed SD is a win on >= 70 % at 5."""
+    """The null and power simulation that chose the interval over seeds
+    (experiments/interval_calibration.py; docs/choices.md, "Claims"): two algorithms of one
+    distribution (seed SD 2, cell-by-seed 0.5, episode noise 0.5, the same cells, R = 2) are
+    decided on <= 7 % of 1,000 types at 3 and at 5 seeds (the percentile bootstrap decided 16 %
+    at 3); a gap of twice the seed SD is a win on >= 70 % at 5."""
     cal = _calibration()
     rates = {
         (s, gap): cal.decided_rate(cal.welch, s, gap, 1000, seed=10 * s + int(gap))

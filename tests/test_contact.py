@@ -1,7 +1,7 @@
-"""Foot-terrain contact you can trust (issues 21, 29): MJX's column collider against MuJoCo
-C's sphere-box contacts on the same boxes, contact by contact, over the project's
-terrains; closed-form contacts; robots on the project's terrain against the same surface
-as exact geometry (src/eetg_jax/fidelity.py)."""
+"""Foot-terrain contact you can trust (docs/choices.md, "Contact"): MJX's column collider
+against MuJoCo C's sphere-box contacts on the same boxes, contact by contact, over the
+project's terrains; closed-form contacts; robots on the project's terrain against the same
+surface as exact geometry (src/eetg_jax/fidelity.py)."""
 
 import importlib.metadata
 import re
@@ -248,13 +248,13 @@ def match_contacts(mjx_c, c_c):
 
 
 def test_mjx_contacts_match_mujoco_c_contact_by_contact(mjx_collide):
-    """Issue 29: a sphere foot at ~2,300 places over the project's terrains has the same
-    live contacts in MJX (the column collider) as in MuJoCo C (sphere-box on the column
-    boxes, and the ramp in both): depths and positions within 1 mm, normals within 2
-    degrees. Measured 2026-12-17: 0 of 2,252 centres mismatched, worst depth 3e-7 m,
-    normal 0.007 deg, position 2e-6 m; the collider before (own column's top, higher
-    neighbours only, a plateau past the border): 508 mismatched, worst depth 1.02 m,
-    normal 90 deg, position 0.5 m."""
+    """MJX gives C's contacts box by box (docs/choices.md, "Contact"): a sphere foot at ~2,300
+    places over the project's terrains has the same live contacts in MJX (the column
+    collider) as in MuJoCo C (sphere-box on the column boxes, and the ramp in both): depths
+    and positions within 1 mm, normals within 2 degrees. Measured 2026-12-17: 0 of 2,252
+    centres mismatched, worst depth 3e-7 m, normal 0.007 deg, position 2e-6 m; the collider
+    before (own column's top, higher neighbours only, a plateau past the border): 508
+    mismatched, worst depth 1.02 m, normal 90 deg, position 0.5 m."""
     rng = np.random.default_rng(29)
     worst = np.zeros(3)
     bad, seen = [], dict(inside=0, three=0, y_facing=0, off_field=0, ramp=0)

@@ -1,6 +1,6 @@
-"""Training curves on a fixed evaluation set (issue 31, item 2): the same episodes at
-every chunk, a zero residual equal to its TGs alone, the columns in a run's history,
-resume exact with them, old runs still plotted."""
+"""Training curves on a fixed evaluation set (docs/runs.md, "Training curves: the fixed
+evaluation set"): the same episodes at every chunk, a zero residual equal to its TGs alone,
+the columns in a run's history, resume exact with them, old runs still plotted."""
 
 import dataclasses
 import json

@@ -1,7 +1,8 @@
 """A simulation that produced NaN returns NaN, and each consumer says what it does with it
-(issue 11.4): the grid never takes it, ARS gives its direction no weight, CMA-ES ranks it
-worst, the evaluation counts it as a failure scored its type's lowest return, the history row
-counts it; an old config.json naming the retired env.nan_return still loads."""
+(docs/choices.md, "Reward (Eq. 2) and episodes"): the grid never takes it, ARS gives its
+direction no weight, CMA-ES ranks it worst, the evaluation counts it as a failure scored its
+type's lowest return, the history row counts it; an old config.json naming the retired
+env.nan_return still loads."""
 
 import dataclasses
 

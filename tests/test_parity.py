@@ -1,5 +1,6 @@
-"""Episode parity TG by TG (issue 29, src/eetg_jax/fidelity.py): both engines' sides of the
-harness run the same worlds, and the compare step passes equal runs and flags a planted gap."""
+"""Episode parity TG by TG (src/eetg_jax/fidelity.py; docs/benchmarks.md, "Episode parity TG
+by TG"): both engines' sides of the harness run the same worlds, and the compare step passes
+equal runs and flags a planted gap."""
 
 import copy
 import json

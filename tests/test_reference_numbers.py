@@ -3,11 +3,11 @@ change them).
 
 tests/data/eetg_tiny_reference.json holds the history rows and the final elite fitnesses
 of a tiny EETG run (MuJoCo C backend: no MJX compile, so the test stays cheap). First
-written by the code of commit 797f97c (before the rebuild of issue 11); rewritten for the
-corrected contact of issue 21, for the 10 / 20 solver of issue 29, and for the observation
-clip at +-5 (es/ars.py, OBS_CLIP: the ARS rows from the first policy rollout under a learned
-normaliser on; the MAP-Elites rows and the elites unchanged) (the commit is in the file's
-"commit" field), with::
+written by the code of commit 797f97c (before the rebuild into stages, typed run states and
+one CLI package); rewritten for the corrected (column) contact, for the 10 / 20 solver
+(docs/choices.md, "Contact"), and for the observation clip at +-5 (es/ars.py, OBS_CLIP: the
+ARS rows from the first policy rollout under a learned normaliser on; the MAP-Elites rows
+and the elites unchanged) (the commit is in the file's "commit" field), with::
 
     PYTHONPATH=<that tree>/src python tests/test_reference_numbers.py
 
@@ -142,7 +142,7 @@ def test_eetg_tiny_run_matches_the_reference(reference_run):
     assert not bad, f"elite fitnesses differ (cell, reference, now): {bad}"
 
 
-NEW_COLUMNS = {"nan_episodes"}  # logged since the NaN sentinel went (issue 11.4)
+NEW_COLUMNS = {"nan_episodes"}  # logged since the NaN sentinel (env.nan_return) went
 
 
 def _without_new(rows: list[dict]) -> list[dict]:

@@ -112,8 +112,8 @@ def two_device_run():
 def _close(a, b, tol=1e-5):
     """Equal to ``tol`` (absolute and relative). The SPMD-compiled program rounds a few
     float32 ulps differently from the one-device one (measured: returns of ~1 differ by
-    <= 7e-7 after 15 steps with the old contact, 1.6e-6 with issue 21's stiffer one; worlds
-    never interact)."""
+    <= 7e-7 after 15 steps with the old contact, 1.6e-6 with the column contact's stiffer
+    one; worlds never interact)."""
     if isinstance(a, dict):
         assert a.keys() == b.keys()
         for k in a:
@@ -375,7 +375,8 @@ def test_baselines_and_evaluation_on_two_devices_equal_one_device(tmp_path):
     # The same checkpoint, 2 vs 1 devices.
     _close_in_most_cells(out["eval/2"], out["eval/1"], err="evaluation")
     # Re-scored in MuJoCo C (num_devices=2 saved, run on one): the same policy, scored
-    # close to MJX's per-type medians (the engines agree within 10 % since issue 21).
+    # close to MJX's per-type medians (the engines agree within 10 % since the column
+    # contact, docs/choices.md "Contact").
     mjx_med, c_med = out["c/2"]
     for t, m in mjx_med.items():
         assert np.isfinite(c_med[t]) and abs(c_med[t] - m) <= 0.2 * abs(m) + 0.05, (t, m, c_med)
