@@ -41,6 +41,7 @@ import numpy as np
 from eetg_jax import claims
 from eetg_jax.adapt import compare
 from eetg_jax.envs.a1 import terrain
+from eetg_jax.utils import machine, machine_name
 
 KS = (1, 2, 3, 4, 5, 10)
 B = 4000
@@ -123,7 +124,16 @@ def main(out: Path, runs: list[Path]) -> None:
         + " (the seeds' repertoires held fixed: these intervals do not include seed-to-seed "
         "spread; the per-seed table below does).",
     ]
-    summary: dict = {"runs": [str(r) for r in runs], "same_worlds": same_worlds, "types": {}}
+    summary: dict = {
+        "runs": [str(r) for r in runs],
+        "machine": machine(),  # where this summary ran
+        # where each run's adaptation ran (its adaptation.json; older ones name the device only)
+        "run_machines": [
+            machine_name(d["info"].get("machine", d["info"].get("device"))) for d in data
+        ],
+        "same_worlds": same_worlds,
+        "types": {},
+    }
     for t, name in enumerate(TYPES):
         per_seed = []
         for d in data:

@@ -77,7 +77,7 @@ from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.es import ars
 from eetg_jax.run_io import POLICY_OPTIMISATION, RunDir, _as_fresh, phase_keys
-from eetg_jax.utils import enable_compile_cache
+from eetg_jax.utils import enable_compile_cache, machine
 
 SETS = ("a", "b", "c")  # A: even columns; B: odd columns; C: A's cells, other keys
 Z95 = 1.959963984540054
@@ -613,6 +613,7 @@ def run_signal(
         "num_directions": num_directions,
         "seed": seed,
         "device": jax.devices()[0].device_kind,
+        "machine": machine(),
         "points": [],
     }
     for point in points:

@@ -14,18 +14,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
-import jax
-
 from eetg_jax import driver
 from eetg_jax.config import apply_overrides
 from eetg_jax.run_io import read_history
-from eetg_jax.utils import enable_compile_cache
+from eetg_jax.utils import enable_compile_cache, machine
 
 
 def main() -> None:
@@ -50,13 +47,17 @@ def main() -> None:
         driver.evaluate_run(copy, replications=args.replications, cfg=cfg)
         wall = time.time() - t0
         out = json.loads((copy / "evaluation.json").read_text())
+    # evaluation.json names the machine it ran on (this one); --machine adds a label that
+    # experiments/readme_results.py quotes (utils.machine_name). Files before this held
+    # the label string alone, which the reader still takes.
+    here = out.pop("machine", None) or machine()
     # Chunks planned for the phase, where the config plans it this way (EETG's does).
     plan_of = {"map_elites": "me_plan", "ars": "ars_plan"}
     plans = {ph: getattr(planned, f)()[0] for ph, f in plan_of.items() if hasattr(planned, f)}
     out = {
         "checkpoint": {"phase": phase, "chunks_done": done, "chunks_planned": plans.get(phase)},
         "episodes_done": int(last["evaluations"]),
-        "machine": args.machine or f"{jax.devices()[0].device_kind} ({platform.machine()})",
+        "machine": {**here, "name": args.machine} if args.machine else here,
         "evaluation_seconds": round(wall, 1),
         "overrides": args.set,
         # made by this tree's contact, whatever the run was trained on (issue 21)

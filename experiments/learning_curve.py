@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import platform
 import subprocess
 import sys
 import time
@@ -84,6 +83,7 @@ def summary(a) -> int:
     import numpy as np
 
     from eetg_jax import claims
+    from eetg_jax.utils import machine, machine_name
 
     root = Path(a.root)
     points = []
@@ -103,6 +103,8 @@ def summary(a) -> int:
                 for k in ("tg_optimisation", "policy_optimisation", "total")
             },
             "devices": sorted({str(s.get("device", "?")) for s in summ}),
+            # the runs' own machines, where their summary.json names one
+            "machines": sorted({machine_name(s["machine"]) for s in summ if "machine" in s}),
             "gains": claims.policy_gain(pol, alone) if len(runs) >= 2 else None,
         }
         points.append(point)
@@ -113,7 +115,7 @@ def summary(a) -> int:
         "kind": "eetg-learning-curve",
         "date": datetime.date.today().isoformat(),
         "commit": commit,
-        "machine": platform.platform(),
+        "machine": machine(),  # where the summary ran; each point's "machines", its runs'
         "command": "python experiments/learning_curve.py summary --root " + a.root,
         "points": points,
     }

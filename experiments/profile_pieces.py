@@ -31,6 +31,7 @@ from eetg_jax.envs.a1.env import A1Env, load_mj_model
 from eetg_jax.es import ars
 from eetg_jax.networks import make_policy_network
 from eetg_jax.scoring import policy_fn
+from eetg_jax.utils import machine
 
 
 def timed(fn, *args, repeats=3):
@@ -156,6 +157,7 @@ def main():
     record("solver_it1", R.make_rollout(env_i1), x, tasks, keys, cells)
     out = {
         "device": jax.devices()[0].device_kind,
+        "machine": machine(),
         "jax": jax.__version__,
         "batch": B,
         "seconds": a.seconds,

@@ -91,7 +91,7 @@ def _policy_vs_tg(run: Path, title: str) -> list[str]:
             "",
             f"`{t['command']}` took {t['wall_seconds'] / 60:.1f} min in all (training "
             f"{t['training_wall_seconds']:.0f} s, then the evaluation, `adapt` and `report`) on "
-            f"{t['machine']}.",
+            f"{_machine(t['machine'])}.",
         ]
     return out + _note(run)
 
@@ -186,7 +186,7 @@ def _long_run(run: Path) -> list[str]:
             "",
             f"Interim evaluation of the checkpoint after {at['chunks_done']}"
             + (f" of {at['chunks_planned']}" if at.get("chunks_planned") else "")
-            + f" {phase} chunks (`{path.name}`, {ev['machine']}): median "
+            + f" {phase} chunks (`{path.name}`, {_machine(ev['machine'])}): median "
             f"return over 80 cells x {ev['replications']} noisy replications:",
         ] + _vs_table(ev["median_return"], ev["median_return_tg_only"])
         fell, fell_tg = ev.get("fall_rate"), ev.get("fall_rate_tg_only")
@@ -201,6 +201,13 @@ def _long_run(run: Path) -> list[str]:
 
 def _cells(pol: dict, tg: dict) -> str:
     return " | ".join(f"{pol[t]:.2f} / {tg[t]:.2f}" for t in TYPES)
+
+
+def _machine(m) -> str:
+    """A file's "machine": a string in older files, utils.machine()'s dict in newer ones."""
+    from eetg_jax.utils import machine_name
+
+    return machine_name(m)
 
 
 def _card(device: str) -> str:
@@ -429,7 +436,8 @@ def _headline_rows() -> list[str]:
         at = ev["checkpoint"]
         scored = (
             f" (trained on the old contact, re-scored on the corrected one on "
-            f"{_card(ev['machine'])}: {', '.join(ev.get('overrides', [])) or 'its own settings'})"
+            f"{_card(_machine(ev['machine']))}: "
+            f"{', '.join(ev.get('overrides', [])) or 'its own settings'})"
             if ev.get("contact")
             else _old(run)
         )

@@ -75,6 +75,9 @@ def test_run_directory_contract(full_run):
     ):
         assert col in header
     summary = json.loads((d / "summary.json").read_text())
+    # the machine beside the device kind (which alone says "cpu", not which CPU)
+    assert isinstance(summary["device"], str)
+    assert isinstance(summary["machine"]["cpu"], str) and summary["machine"]["cpu"].strip()
     ep = summary["episodes"]
     # CFG's budgets hold whole chunks: the plans spend them exactly.
     (me_n, me_k), (ars_n, ars_k) = CFG.me_plan(), CFG.ars_plan()

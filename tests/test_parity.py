@@ -93,5 +93,85 @@ def test_compare_command_writes_the_tables(sides, tmp_path):
         text=True,
         check=True,
     ).stdout
-    assert "### mjx 3/6 against c 3/6" in out and out.count("PASS") + out.count("FAIL") == 16
+    pairs = out.split("## Knife-edge TGs")[0]  # the four pairs; the judged-apart ones follow
+    assert "### mjx 3/6 against c 3/6" in pairs and pairs.count("PASS") + pairs.count("FAIL") == 16
+    assert "judged on the rest" in out
     assert "Fall fraction per TG and type" in md.read_text()
+
+
+def _synthetic(backend: str, falls: dict[str, list[str]], machine="box A") -> dict:
+    """A parity_run-shaped result without simulating: 3 TGs, 8 worlds (each type twice);
+    ``falls``: per setting, each TG's fall flags over the 8 worlds."""
+    cells = [0, 20, 40, 60] * 2  # slope, stairs, uneven, beam
+    tgs = [
+        {"name": f"swing=0.0{i + 1},gait=trot", "source": "named", "genotype": [0.01 * i] * 5}
+        for i in range(3)
+    ]
+    for i, t in enumerate(tgs):
+        t["index"] = i
+    return {
+        "kind": "eetg-parity",
+        "backend": backend,
+        "seed": 0,
+        "replications": 2,
+        "episode_seconds": 5.0,
+        "tgs": tgs,
+        "worlds": {
+            "cells": cells,
+            "param": [0.0] * 8,
+            "env_type": [c // 20 for c in cells],
+            "keys": [[0, i] for i in range(8)],
+        },
+        "runs": [
+            {
+                "backend": backend,
+                "solver": solver,
+                "per_tg": [
+                    {"tg": i, "fell": f, "distance": [0.1] * 8, "ret": [1.0] * 8}
+                    for i, f in enumerate(flags)
+                ],
+            }
+            for solver, flags in falls.items()
+        ],
+        "machine": machine,
+    }
+
+
+def test_compare_lists_knife_edge_tgs_and_judges_the_engines_without_them(tmp_path):
+    """TG 1 falls everywhere in C at 3/6 and nowhere at 30/30 (knife-edge in C); MJX at 3/6
+    does not fall on it: the full pair fails on it, the pair judged on the rest passes. TG 2
+    changes on the beam between two files of C 30/30 (the same setting, another machine):
+    knife-edge too. TG 0 agrees everywhere."""
+    ok, none, all_, beam = "00001111", "00000000", "11111111", "00010001"
+    files = {
+        "c.json": _synthetic("c", {"3/6": [ok, all_, none], "30/30": [ok, none, none]}),
+        "c_other.json": _synthetic("c", {"30/30": [ok, none, beam]}, machine="box B"),
+        "mjx.json": _synthetic("mjx", {"3/6": [ok, none, none], "30/30": [ok, none, none]}),
+    }
+    for name, res in files.items():
+        (tmp_path / name).write_text(json.dumps(res))
+    md = tmp_path / "parity.md"
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "experiments/contact_fidelity.py"), "--compare"]
+        + [str(tmp_path / n) for n in files]
+        + ["--md", str(md)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    pairs, knife = out.split("## Knife-edge TGs")
+    assert "### mjx 3/6 against c 3/6" in pairs and "FAIL: no TG's fall-fraction gap" in pairs
+    assert "### C: 2 of 3 TGs knife-edge" in knife and "### MJX: 0 of 3 TGs knife-edge" in knife
+    rows = [line for line in knife.splitlines() if line.startswith("| 1 |")]
+    # TG 1 with its parameters and fall fractions (slope / stairs / uneven / beam) per run
+    assert rows and "`swing=0.02,gait=trot`" in rows[0] and "1.00 / 1.00 / 1.00 / 1.00" in rows[0]
+    assert any(line.startswith("| 2 |") for line in knife.splitlines())
+    assert not any(line.startswith("| 0 |") for line in knife.splitlines())
+    # both files' 30/30 runs are kept apart, each named by its file and machine
+    assert "c 30/30 [c.json] (c.json, box A)" in knife
+    assert "c 30/30 [c_other.json] (c_other.json, box B)" in knife
+    verdict = [line for line in knife.splitlines() if line.startswith("- mjx 3/6 against c 3/6")]
+    assert verdict and "**PASS** on 1 of its 3 TGs, 2 knife-edge left out" in verdict[0]
+    assert "2 of 3 TGs knife-edge in C, 0 in MJX, judged on the rest" in verdict[0]
+    assert "### mjx 3/6 against c 3/6 (1 TGs x 8 worlds)" in knife  # judged on TG 0 alone
+    assert "## Knife-edge TGs" in md.read_text()

@@ -50,6 +50,7 @@ from eetg_jax import rollout as R
 from eetg_jax.config import EnvConfig, apply_overrides, to_dict
 from eetg_jax.envs.a1 import kinematics, terrain
 from eetg_jax.envs.a1.env import NQ_BASE, A1Env, quat_to_mat
+from eetg_jax.utils import machine
 
 STAND_TG = "swing=0,turn=0,lift=0,y=0,gait=trot"
 STEP_TG = "swing=0.04,turn=0,lift=0.04,y=0,gait=trot"
@@ -559,7 +560,8 @@ def environment_info() -> dict[str, Any]:
         "platform": dev.platform,
         "num_devices": jax.device_count(),
         "cpu_count": os.cpu_count(),
-        "host": platform.platform(),
+        "host": platform.platform(),  # kept for older readers; "machine" has it too
+        "machine": machine(),  # the CPU model as well: C's steps/s depend on it
         "jax": jax.__version__,
         "mujoco": version("mujoco"),
         "mujoco_mjx": version("mujoco-mjx"),

@@ -31,7 +31,7 @@ from eetg_jax.evaluation import (
     scored_returns,
 )
 from eetg_jax.run_io import PHASE_KINDS, Phase, RunDir, read_summary, run_phases
-from eetg_jax.utils import Stages
+from eetg_jax.utils import Stages, machine
 
 SMALL_BUDGET_SCALE = 2e-4
 
@@ -226,7 +226,8 @@ def run_algorithm(
     spent = spent_episodes(rows, phases)
     summary = {
         "algorithm": name,
-        "device": jax.devices()[0].device_kind,
+        "device": jax.devices()[0].device_kind,  # read as a string by tables and reports
+        "machine": machine(),  # the CPU and accelerator behind wall_seconds
         **({"processes": jax.process_count()} if jax.process_count() > 1 else {}),
         "wall_seconds": round(time.time() - t0, 1),
         "episodes": {
@@ -366,6 +367,7 @@ def evaluate_run(
     out = {
         "algorithm": name,
         "replications": reps,
+        "machine": machine(),  # may differ from training's (a re-scoring elsewhere)
         "median_return": per_type_medians(arrays["returns"]),
         "mean_return_per_cell": scored_returns(arrays["returns"]).mean(axis=1).tolist(),
         "nan_episodes": nan_counts(arrays["returns"]),  # scored the type floor above

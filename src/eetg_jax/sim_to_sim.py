@@ -20,6 +20,7 @@ import numpy as np
 from eetg_jax import config as cfgmod
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.evaluation import per_type_medians
+from eetg_jax.utils import machine
 
 
 def tag_of(backend: str | None, overrides: list[str]) -> str:
@@ -71,6 +72,8 @@ def reevaluate(
     out = {
         "settings": sets,
         "replications": reps,
+        # where the re-scoring ran: often not the machine that trained (summary.json's own)
+        "machine": machine(),
         "median_return": per_type_medians(base["returns"]),
         "median_return_reevaluated": per_type_medians(new["returns"]),
     }

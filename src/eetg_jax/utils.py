@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import os
+import platform
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 
@@ -23,6 +25,55 @@ def enable_compile_cache(path: str | os.PathLike | None = None) -> None:
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+# ------------------------------------------------------------------ where a result was made
+def _cpu_model() -> str:
+    """The CPU's model name: /proc/cpuinfo's first ``model name`` line (Linux on x86), else
+    the architecture. platform.processor() is left out: on Linux and macOS it runs
+    ``uname -p`` in a subprocess, and on Linux it mostly answers the architecture anyway."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    name = line.partition(":")[2].strip()
+                    if name:
+                        return name
+    except OSError:
+        pass
+    return platform.machine() or "unknown"
+
+
+def machine() -> dict[str, Any]:
+    """The machine a result was made on, written beside it (summary.json, evaluation.json,
+    adaptation.json, bench and experiment JSONs): CPU model, logical cores, OS platform,
+    the accelerator JAX runs on and how many. Timings mean little without it, and a
+    device kind of "cpu" alone does not say which CPU. Cheap: one file read, no subprocess
+    (JAX's backend starts if it has not yet)."""
+    return {
+        "cpu": _cpu_model(),
+        "cores": os.cpu_count() or 0,
+        "platform": platform.platform(),
+        "accelerator": jax.devices()[0].device_kind,
+        "devices": jax.device_count(),
+    }
+
+
+def machine_name(m: Any) -> str:
+    """One line naming a result's machine, from either form a file holds: a string (files
+    written before ``machine()``: platform.platform() or a label), or ``machine()``'s dict
+    (its optional "name", a label given on the command line, first)."""
+    if isinstance(m, str):
+        return m
+    if not isinstance(m, dict):
+        return "?"
+    if m.get("name"):
+        return str(m["name"])
+    cpu = f"{m.get('cpu', '?')}, {m.get('cores', '?')} cores"
+    acc, n = m.get("accelerator"), m.get("devices", 1)
+    if acc and acc != "cpu":
+        return f"{n} x {acc} ({cpu})" if n and n > 1 else f"{acc} ({cpu})"
+    return cpu
 
 
 # ------------------------------------------------------------------ --quiet and the progress line

@@ -14,6 +14,7 @@ import numpy as np
 from eetg_jax.adapt import compare, ite, report, transfer
 from eetg_jax.adapt.source import load_repertoire
 from eetg_jax.envs.a1 import terrain
+from eetg_jax.utils import machine
 
 
 def _same_cells(saved: dict, cells: np.ndarray) -> bool:
@@ -185,7 +186,8 @@ def adapt(
         "env_cells": terrain.NUM_CELLS if env_cells is None else int(env_cells.shape[0]),
         "prior": prior,
         "replications": int(maps["policy"].shape[-1]),
-        "device": jax.devices()[0].device_kind,
+        "device": jax.devices()[0].device_kind,  # adaptation.md quotes it
+        "machine": machine(),
         "mean_trials": float(results["ite_stop_trials"].mean()),
         "noise": noise,
         "alpha": alpha,
