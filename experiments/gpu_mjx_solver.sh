@@ -11,7 +11,11 @@
 #     seconds per chunk against 2. SKIP=parity,bench_cmdbuf (gpu_step.sh) for a short lease.
 # Writes $OUT/*.json, logs and pipe.tgz (the run directory); compare here with
 #   python experiments/contact_fidelity.py --compare results/contact_parity/c_30x30.json mjx.json
-#   END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
+# On a fresh machine each new shape compiles for about 50 s (an H200, 2026-12-24: bench's
+# TG rollouts at 4,096 worlds took 50 s, at 16,384 53 s, compiles and 3 timed episodes), so
+# the steps do not fit one 10-minute call; two calls:
+#   SKIP=pipe,bench_cmdbuf END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
+#   SKIP=parity,bench END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
 set -u
 O=${OUT:-.}
 END=${END:-0}
@@ -25,14 +29,14 @@ step parity 300 python3 experiments/contact_fidelity.py --parity --backends mjx 
   --tgs-from results/contact_parity/c_30x30.json --json "$O/mjx.json"
 B=(python3 -m eetg_jax bench --backends mjx --no-c --seconds 1 --repeats 3
    --set solver_iterations="$it" --set ls_iterations="$ls")
-step bench 150 "${B[@]}" --rollouts tg,policy --batch-sizes 4096,16384 \
+step bench 250 "${B[@]}" --rollouts tg,policy --batch-sizes 4096,16384 \
   --policy-batch-sizes 8192,16384 --json "$O/bench.json"
 N=${DIRECTIONS:-8192}
-step pipe 230 python3 -m eetg_jax eetg --config paper --seed 0 --run-dir "$O/pipe" --no-progress \
+step pipe 430 python3 -m eetg_jax eetg --config paper --seed 0 --run-dir "$O/pipe" --no-progress \
   --set env.backend=mjx --set env.solver_iterations="$it" --set env.ls_iterations="$ls" \
   --set ars.num_directions="$N" --set ars.top_directions=$(( N / 2 )) \
   --set tg_episodes=16392 --set policy_episodes=$(( 16 * N )) --set ars_chunk="${ARS_CHUNK:-4}" --set eval_replications=2
 [ -d "$O/pipe" ] && tar czf "$O/pipe.tgz" -C "$O" pipe && rm -rf "$O/pipe"
 CB=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL
-step bench_cmdbuf 80 env XLA_FLAGS="$CB" "${B[@]}" --rollouts policy --batch-sizes 8192 \
+step bench_cmdbuf 120 env XLA_FLAGS="$CB" "${B[@]}" --rollouts policy --batch-sizes 8192 \
   --policy-batch-sizes 8192 --json "$O/bench_cmdbuf.json"

@@ -49,6 +49,10 @@ def test_bench_writes_rates_for_mjx_mujoco_c_and_fall_through(tmp_path, capsys):
     assert 0.0 <= fall["fall_through_rate"] <= 1.0
     printed = capsys.readouterr().out
     assert "physics steps/s" in printed and "TG / bare" in printed
+    # each row is printed as it is measured (what a command killed mid-bench leaves)
+    rows = [json.loads(ln[len("bench row: ") :]) for ln in printed.splitlines()
+            if ln.startswith("bench row: ")]
+    assert [r["steps_per_s"] for r in rows if r["backend"] == "mjx"] == [row["steps_per_s"]]
 
 
 def test_ground_height_is_the_column_or_the_ramp():
