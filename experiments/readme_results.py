@@ -356,7 +356,8 @@ def _learning_curve_line() -> list[str]:
     if drift.exists():  # experiments/ars_drift.py: the steps' displacement over a random walk's
         r = [d["displacement_over_random_walk"] for d in _json(drift)]
         why = (
-            f" In all {len(r)} small EETG runs (these and `make eetg`'s seeds) ARS's parameters "
+            f" In all {len(r)} small EETG runs (these and `make eetg`'s seeds before the budget "
+            "rule: 16 directions a step) ARS's parameters "
             "ended as far from their start as a random walk of its steps "
             f"({min(r):.2f}-{max(r):.2f} times that; a steady gradient would give up to the "
             "square root of the iterations): at these budgets the steps are drift, and more of "
