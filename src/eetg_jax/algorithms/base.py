@@ -225,6 +225,9 @@ GRID_SMALL: dict[str, Any] = dict(
 # The paper preset of a grid run, over the small defaults.
 GRID_PAPER: dict[str, Any] = dict(
     env=EnvConfig(episode_seconds=EPISODE_SECONDS),
+    # 4,096 TGs a generation: 94 generations of goal switching in the paper's 384,000 TG
+    # episodes (16,384, a full card, would leave 23). MAP-Elites is 8 % of the episodes, so
+    # even at half of bench speed (measured 0.46 on an H200) it is ~14 % of the wall time.
     me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
     ars=PAPER_ARS,  # resized by BUDGET_RULES["paper"] (8,192 directions at this budget)
     tg_episodes=384_000,
