@@ -16,7 +16,9 @@ all on the same A1 model:
 2b. **The C path against bare C** (with ``--backends c``; ``c_vs_bare``): bare
    ``mujoco.rollout`` on the C backend's own per-world models, in one call per episode and
    in calls of one control step, beside the project's TG and policy rollouts on the same
-   worlds and threads, in interleaved rounds; the ratios are the issue-31 figures.
+   worlds and threads, in interleaved rounds; the ratios are the ones the C path is held to
+   (TG 0.9 of bare C in one call, policy 0.75 of bare C in calls of one control step;
+   docs/benchmarks.md, "The C path against bare `mujoco.rollout`").
 3. **Fall-through check** (``--fall-through``): for each solver iteration count,
    standing and gently stepping robots on stairs and uneven cells (both signs); a world
    has "fallen through" if a foot centre is ever more than ``--fall-tol`` below the

@@ -6,7 +6,7 @@ installed MuJoCo and loaded with ctypes.
 numpy), or through this kernel, which runs the same sequence of MuJoCo calls for a whole
 segment in one C call: bit for bit the same states (``tests/test_c_kernel.py``), without a
 Python round trip and a thread-pool dispatch per control step, and with each world's model
-in cache for all its steps (issue 31; docs/benchmarks.md, "The C path against bare
+in cache for all its steps (docs/benchmarks.md, "The C path against bare
 mujoco.rollout").
 
 The shared library is compiled once per source, MuJoCo build and compiler into

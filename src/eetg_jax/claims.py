@@ -4,7 +4,7 @@ Seeds are the unit of replication: one trained model per seed, so a comparison o
 algorithms is about the spread between seeds, not between the episodes of one model. The
 statistic of one seed is the median (or IQM) of its 20 cells x R replications of a type
 (``seed_statistics``); an algorithm's value is the mean of its seeds' statistics, and every
-interval is a 95 % t-interval over seeds (issue 30, docs/choices.md "Claims"):
+interval is a 95 % t-interval over seeds (docs/choices.md, "Claims"):
 - two algorithms (``difference_interval``): Welch's interval over the two sets of per-seed
   statistics. Every algorithm is evaluated on the same 80 cells, so the cells are paired:
   they are held fixed, never resampled, and their spread does not enter the interval;

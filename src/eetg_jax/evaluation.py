@@ -220,7 +220,8 @@ def elite_walk_check(
     seed: int = 0,
 ) -> dict:
     """Each cell's elite TG (empty cells: the type's best, as deployed) rolled out open
-    loop for ``seconds`` in its own cell at the nominal parameter (issue 13, item 7).
+    loop for ``seconds`` in its own cell at the nominal parameter: the small preset's check
+    (docs/choices.md, "The small preset").
 
     Returns the cells of the 60 non-beam cells whose elite walks ``min_distance`` or
     more, the beams (of 20) it stays on (does not fall), the median distance per type,

@@ -1,4 +1,5 @@
-"""Contact fidelity: the project's terrain against exact reference geometry (issue 21).
+"""Contact fidelity: the project's terrain against exact reference geometry (docs/choices.md,
+"Contact"; docs/benchmarks.md, "Contact fidelity").
 
 Open-loop TG episodes, many starts each (random initial base velocities), in pairs of
 worlds that are physically the same surface: the project's terrain (heightfield columns
@@ -28,7 +29,7 @@ from eetg_jax.config import EnvConfig
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import MODELS_DIR, A1Env
 
-TROT = "swing=0.08,lift=0.05,gait=trot"  # the issue's fast trot: sensitive to contact
+TROT = "swing=0.08,lift=0.05,gait=trot"  # a fast trot, flips half the time: sensitive to contact
 STEP = "swing=0.04,lift=0.04,gait=trot"  # a slower stepping trot
 STAND = "swing=0,lift=0,gait=trot"  # standing still
 SOLVERS = {
@@ -262,7 +263,8 @@ def cells_gap(
 ) -> dict[str, Any]:
     """Median return per terrain type over the 80 noisy cells x ``replications`` (the
     training noise, fresh terrain per replication) of each open-loop TG, per engine, and
-    the MJX-vs-C gap in % of C's median (the issue's goal: within 10 % on every type)."""
+    the MJX-vs-C gap in % of C's median (the goal the training solver was chosen by: within
+    10 % on every type; docs/choices.md, "Contact")."""
     iters, ls = SOLVERS[solver]
     cells = jnp.tile(jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32), replications)
     tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise=True)
@@ -296,13 +298,16 @@ def cells_gap(
 
 
 # ---------------------------------------------------------------------------------------
-# Episode parity, TG by TG (issue 29): the same open-loop TGs on the same noisy cells in
-# both engines and at several solver settings. The two engines run in separate processes
-# (MJX on a GPU, MuJoCo C on a CPU); ``parity_run`` returns per-world results that carry
-# the TG list and a fingerprint of the worlds, ``parity_compare`` checks two or more such
-# results against each other and against the pass criteria below.
+# Episode parity, TG by TG (docs/benchmarks.md, "Episode parity TG by TG"): the same
+# open-loop TGs on the same noisy cells in both engines and at several solver settings. The
+# two engines run in separate processes (MJX on a GPU, MuJoCo C on a CPU); ``parity_run``
+# returns per-world results that carry the TG list and a fingerprint of the worlds,
+# ``parity_compare`` checks two or more such results against each other and against the pass
+# criteria below.
 
-# Named TGs: the two trots above and walks with high foot lifts (the issue's failing case).
+# Named TGs: the two trots above and walks with high foot lifts (where the engines disagreed
+# before the box-by-box collider: one walk fell in 0.93 of stairs worlds in one, 0.47 in the
+# other; docs/choices.md, "Contact").
 PARITY_NAMED = (
     STEP,
     TROT,
@@ -312,7 +317,7 @@ PARITY_NAMED = (
 )
 # The committed run whose elites join the TG set (rep.genotypes: one elite per cell).
 PARITY_ELITES = Path(__file__).resolve().parents[2] / "results/eetg-small-s0/transfer.npz"
-# Pass criteria (issue 29, item 2).
+# Pass criteria (docs/benchmarks.md, "Episode parity TG by TG").
 TG_GAP_MAX = 0.2  # fall-fraction gap of any TG on any type
 TYPE_FALL_MAX = 0.05  # gap of the per-type average fall fraction
 TYPE_DIST_MAX = 0.03  # m, gap of the per-type average median distance ...

@@ -5,8 +5,8 @@ per world carries that world's heightfield; the C kernel of ``c_kernel.py`` (or,
 a C compiler, ``mujoco.rollout``: the same states bit for bit) steps them on a pool of C
 threads (``EnvConfig.c_threads``, 0 = the machine's cores). The feet collide with that
 heightfield's columns as boxes and with the slope's ramp, the geometry MJX's column
-contact sees (envs/a1/contact.py, issue 21). Everything that is not physics is the MJX
-path's own JAX code: ``A1Env.spawn`` (terrain, TG pose, spawn
+contact sees (envs/a1/contact.py; docs/choices.md, "Contact"). Everything that is not
+physics is the MJX path's own JAX code: ``A1Env.spawn`` (terrain, TG pose, spawn
 height), ``A1Env.control`` (TG + residuals + IK), ``A1Env.finish_step`` (the five reward
 terms, termination, NaN flag, observation) and ``episode.summarize``.
 
@@ -55,7 +55,8 @@ TORQUE_LIMIT = 33.5  # N m, the motors' ctrlrange in envs/a1/a1.xml
 C_CALL_STEPS = 4  # physics steps per mujoco.rollout call (one control step)
 T0 = 1.0  # s, the clock every simulate call starts from (nothing in the model reads time)
 # The feet collide with the heightfield's columns as boxes (terrain.column_boxes): MuJoCo
-# C's own heightfield collision makes ghost contacts (issue 21, docs/benchmarks.md).
+# C's own heightfield collision makes ghost contacts (docs/choices.md, "Contact";
+# docs/benchmarks.md, "Contact fidelity").
 # Uneven terrain needs about 175; the rest are parked.
 MAX_BOXES = 256
 # Terrains kept by CPhysics.register (at least 4 batches): a rollout's worlds stay while

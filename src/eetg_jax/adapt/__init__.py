@@ -1,5 +1,5 @@
 """Deployment without being told the environment: the transfer map of a repertoire and
-Intelligent Trial and Error over it (issue 15; the paper's Sec. V limitation)."""
+Intelligent Trial and Error over it (docs/adaptation.md; the paper's Sec. V limitation)."""
 
 from eetg_jax.adapt.ite import (
     ITEConfig,

@@ -202,8 +202,8 @@ class GridConfig:
 # episodes (a return grows with the episode; driver.collect refuses a mixed table).
 EPISODE_SECONDS = 5.0
 
-# EETG's small preset (CPU, `make eetg`), over the grid defaults (issue 13, item 7;
-# docs/choices.md, "The small preset"): 5 s episodes (2 s barely pay walking over
+# EETG's small preset (CPU, `make eetg`), over the grid defaults (docs/choices.md, "The
+# small preset"): 5 s episodes (2 s barely pay walking over
 # standing), half the cells seeded at random (stepping stones of every type at once),
 # 32 generations of 32 with a 5x wider Iso noise, and an equal policy budget.
 GRID_SMALL: dict[str, Any] = dict(

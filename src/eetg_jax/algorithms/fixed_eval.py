@@ -1,4 +1,5 @@
-"""The fixed evaluation set: training curves that show learning (issue 31, item 2).
+"""The fixed evaluation set: training curves that show learning (docs/runs.md, "Training
+curves: the fixed evaluation set").
 
 A chunk's own statistics (``ars/mean_return``: the 2N perturbed rollouts in the cells
 that chunk drew; ``cma/mean_return``: this generation's candidates in its cells) move

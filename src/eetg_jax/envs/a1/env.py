@@ -23,7 +23,7 @@ from eetg_jax.episode import resolve_backend
 
 with quiet_optional_backends():
     from mujoco import mjx
-contact.install()  # the feet collide with the heightfield's columns (issue 21)
+contact.install()  # the feet collide with the heightfield's columns (docs/choices.md, "Contact")
 
 MODELS_DIR = model_dir("a1")  # models/a1/ (package data: eetg_jax/models/a1/ once installed)
 ACTION_SIZE = 16

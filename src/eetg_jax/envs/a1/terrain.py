@@ -5,7 +5,7 @@ Cell ``c = type * 20 + variant``; type 0 slope (deg), 1 stairs (step height, m),
 function of (type, parameter, key), so a batch of worlds with different cells and noise
 is one ``vmap``. Geometry choices the paper leaves open are in docs/environments.md.
 
-Contact geometry (issue 21, docs/choices.md "Contact"): the heightfield's samples are read
+Contact geometry (docs/choices.md, "Contact"): the heightfield's samples are read
 as flat-topped columns, one per sample (``column_height``), which is exact for the stairs,
 uneven squares and beam (all piecewise flat); a slope's incline is one rotated box per
 world, the ``ramp`` geom (``ramp_pose``), on which the heightfield keeps only the flat start
