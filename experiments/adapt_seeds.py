@@ -1,4 +1,5 @@
-"""ITE at equal effort over several seeds' `adapt` studies (issue 30 item 5).
+"""ITE at equal effort over several seeds' `adapt` studies (docs/adaptation.md, "Results at
+equal effort").
 
     python experiments/adapt_seeds.py OUT.md RUN [RUN ...]
 

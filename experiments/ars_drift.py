@@ -1,4 +1,5 @@
-"""ARS over a whole run: did its steps add up, or walk at random? (issue 31 item 3)
+"""ARS over a whole run: did its steps add up, or walk at random? (docs/choices.md, "At the
+small budgets ARS's steps do not add up")
 
 For each finished grid run: theta_0, the policy ARS started from (``phase.start`` with the
 run's own key, as ``run_phases`` calls it), theta_T, the last checkpoint's, and the steps'

@@ -1,4 +1,5 @@
-"""ARS's update at the small budgets: signal or drift? (issue 31 item 3)
+"""ARS's update at the small budgets: signal or drift? (docs/choices.md, "ARS: signal or
+drift at the small budgets")
 
 At one point of a grid run's ARS (its start, as ``ars_start`` makes it with the run's own
 key; those parameters with the last normaliser, "start+norm"; or a kept checkpoint), N

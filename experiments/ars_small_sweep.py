@@ -1,7 +1,8 @@
-"""ARS settings on a fixed repertoire (issue 13 item 7): the ARS phase of a finished EETG run
-is rerun from its start with other `ars.*` / `policy.*` / `policy_episodes` settings, on the
-same repertoire, and evaluated as `evaluate` does (80 cells x the run's replications, policy
-vs the elite TGs alone on the same noise draws).
+"""ARS settings on a fixed repertoire: can any make the small preset's policy beat the elite
+TGs alone on every type (docs/choices.md, "ARS settings at the small budget")? The ARS phase
+of a finished EETG run is rerun from its start with other `ars.*` / `policy.*` /
+`policy_episodes` settings, on the same repertoire, and evaluated as `evaluate` does (80
+cells x the run's replications, policy vs the elite TGs alone on the same noise draws).
 
     python experiments/ars_small_sweep.py runs/eetg-small-s0 base "" \
         step2 "ars.step_size=0.0025" dirs8 "ars.num_directions=8,ars.top_directions=4"

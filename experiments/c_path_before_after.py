@@ -1,4 +1,6 @@
-"""The C path before and after issue 31, against bare mujoco.rollout, in one process.
+"""The C path before and after its speed-ups (the C kernel, one packed callback, terrains
+once per episode: docs/benchmarks.md, "The C path against bare `mujoco.rollout`"), against
+bare mujoco.rollout, in one process.
 
 Imports the source tree of an older commit as ``eetg_jax_old`` (``git archive`` into a
 temporary folder, the package renamed) beside the current ``eetg_jax``, and times, in

@@ -1,4 +1,5 @@
-"""Contact fidelity table (issue 21): the project's terrain against exact geometry.
+"""Contact fidelity table (docs/choices.md, "Contact"; docs/benchmarks.md, "Contact
+fidelity"): the project's terrain against exact geometry.
 
     python experiments/contact_fidelity.py --backends c,mjx --solvers training,converged \\
         --json results/contact_fidelity.json
@@ -6,7 +7,8 @@
 Prints one markdown row per (world, TG, engine, solver) as it goes, then the MJX-vs-C
 gaps; ``--json`` keeps every row (src/eetg_jax/fidelity.py says what each world is).
 
-Episode parity TG by TG (issue 29), each engine in its own process, then a compare step:
+Episode parity TG by TG (docs/benchmarks.md, "Episode parity TG by TG"), each engine in its
+own process, then a compare step:
 
     python experiments/contact_fidelity.py --parity --backends c --solver 3/6,30/30 \
         --json c.json
@@ -70,7 +72,7 @@ def main() -> None:
         help="also the 80-cell MJX-vs-C medians with this many replications",
     )
     p.add_argument("--no-pairs", action="store_true", help="skip the paired worlds")
-    q = p.add_argument_group("episode parity TG by TG (issue 29)")
+    q = p.add_argument_group("episode parity TG by TG (docs/benchmarks.md)")
     q.add_argument("--parity", action="store_true", help="run the parity episodes")
     q.add_argument("--solver", default="3/6,30/30", help="comma list of settings")
     q.add_argument("--replications", type=int, default=4)

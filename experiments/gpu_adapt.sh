@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Issue 15 on one GPU: train an EETG run (paper preset x BUDGET_SCALE, as results/gpu_eetg) and
-# run `adapt` on it, then tar the run (checkpoints included) to $OUT. The device image lacks
-# mujoco/brax/evosax/tinygp: carry .whl (filled as ../shared/tools/gpu-wheels says, plus
-# tinygp==0.3.1 equinox==0.13.8 jaxtyping==0.3.11 wadler_lindig==0.1.8).
+# Adaptation (docs/adaptation.md) on one GPU: train an EETG run (paper preset x BUDGET_SCALE,
+# as results/gpu_eetg) and run `adapt` on it, then tar the run (checkpoints included) to $OUT.
+# The device image lacks mujoco/brax/evosax/tinygp: carry .whl (filled as
+# ../shared/tools/gpu-wheels says, plus tinygp==0.3.1 equinox==0.13.8 jaxtyping==0.3.11
+# wadler_lindig==0.1.8).
 #   BUDGET_SCALE=0.02 bash experiments/gpu_adapt.sh
 set -u
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl || exit 1

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Advance one long run by one device command (GPU leases are short: issue 13.5). Starts the run
+# Advance one long run by one device command (GPU leases are short). Starts the run
 # under results/ (or continues it with --resume when its checkpoints are there), stops cleanly at
 # the last chunk boundary before MINUTES, and tars the whole run directory, checkpoints included,
 # to $OUT/<name>.tgz. Locally afterwards: tar xzf <name>.tgz -C results && git add results/<name>.

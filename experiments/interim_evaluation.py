@@ -60,8 +60,9 @@ def main() -> None:
         "machine": {**here, "name": args.machine} if args.machine else here,
         "evaluation_seconds": round(wall, 1),
         "overrides": args.set,
-        # made by this tree's contact, whatever the run was trained on (issue 21)
-        "contact": "columns + ramp (issue 21)",
+        # made by this tree's contact, whatever the run was trained on (docs/choices.md,
+        # "Contact")
+        "contact": "columns + ramp",
         **out,
     }
     path = args.run_dir / f"interim_evaluation_{phase}-{done}{tag}.json"

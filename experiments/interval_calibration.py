@@ -1,6 +1,6 @@
-"""Which interval keeps its error rate at 3 and 5 seeds (issue 30, docs/choices.md,
-"Claims"): the candidates for "A beats B on a type", run on simulated types with a known
-answer, printed as the rate of decided types (win or loss).
+"""Which interval keeps its error rate at 3 and 5 seeds (docs/choices.md, "Claims"): the
+candidates for "A beats B on a type", run on simulated types with a known answer, printed as
+the rate of decided types (win or loss).
 
     python experiments/interval_calibration.py [datasets]   # default 1000 per condition
     python experiments/interval_calibration.py --committed [ROOT]  # the spread of a Table I
@@ -13,8 +13,9 @@ distribution; power: A above B by twice the seed SD. A decision is a 95 % interv
 difference of medians that excludes 0.
 
 Candidates (each returns (lower, upper)):
-- ``percentile``: the two-level percentile bootstrap claims.py used before issue 30 (seeds
-  with replacement, then cells within each drawn seed, drawn apart for A and B).
+- ``percentile``: the two-level percentile bootstrap claims.py used before the t-intervals
+  over seeds (2026-12-17; seeds with replacement, then cells within each drawn seed, drawn
+  apart for A and B).
 - ``percentile_paired_cells``: the same with the cells drawn alike for A and B.
 - ``expanded``: the paired-cells bootstrap with Hesterberg's small-sample correction
   (the percentile level widened to 2 Phi(-sqrt(n / (n - 1)) t_{n-1}), n seeds a side).

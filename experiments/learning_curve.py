@@ -1,5 +1,5 @@
-"""EETG's learning curve over budgets and seeds (issue 31 item 3): where does the residual
-policy start to pay off over its TGs alone?
+"""EETG's learning curve over budgets and seeds: where does the residual policy start to pay
+off over its TGs alone? (results/learning_curve/NOTE.md)
 
     python experiments/learning_curve.py run --scales 0.0004,0.002,0.01 --seeds 0,1,2 \\
         --root results/learning_curve --max-minutes 50

@@ -1,4 +1,4 @@
-"""How many seeds each comparison needs (issue 30 item 4, docs/choices.md "Claims"): from
+"""How many seeds each comparison needs (docs/choices.md, "Claims"): from
 the seed spread of the committed runs, the number of seeds a side at which each observed
 difference would be decided by claims.py's intervals (``claims.seeds_needed``: the
 observed difference and per-seed spread held, the interval's width shrunk with n).
