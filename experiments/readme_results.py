@@ -1,13 +1,17 @@
-"""Writes the results of README.md (a short headline table) and of docs/results.md (every
-committed result) from the files under results/, between the markers of each file, so
-that no result is typed by hand (tests/test_readme.py checks both are current).
+"""Writes the results of README.md (what was found, in a few sentences and two small tables)
+and of docs/results.md (every committed result, one section a study, with a contents list)
+from the files under results/, between the markers of each file, so that no result is
+typed by hand (tests/test_readme.py checks both are current).
 
     python experiments/readme_results.py           # rewrite both generated blocks in place
     python experiments/readme_results.py --check   # exit 1 if either is out of date
 
 Each block reads one results directory and says which card, command and budget it holds
 at; a directory that is absent is skipped. A ``NOTE.md`` in a results directory is
-provenance (how the run was made, what it lacks) and is quoted verbatim in docs/results.md.
+provenance (how the run was made, what it lacks) and is quoted verbatim in docs/results.md,
+except the old-contact paragraph that several notes share: docs/results.md gives it once, in
+its own section, and any other paragraph it would repeat word for word becomes a pointer to
+the section that gave it first.
 """
 
 from __future__ import annotations
@@ -35,9 +39,26 @@ def _json(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
+def _paragraphs(text: str) -> list[str]:
+    return [p.strip("\n") for p in re.split(r"\n\s*\n", text.strip()) if p.strip()]
+
+
 def _note(run: Path) -> list[str]:
+    """run's NOTE.md, less the old-contact paragraph (``_old_contact_section`` gives it once)
+    and with a line saying the run was made on the old contact in its place."""
     note = run / "NOTE.md"
-    return ["", note.read_text().strip()] if note.exists() else []
+    if not note.exists():
+        return []
+    paras = _paragraphs(note.read_text())
+    kept = [p for p in paras if not p.startswith(f"**{OLD_CONTACT}")]
+    out = ["", "\n\n".join(kept)] if kept else []
+    if len(kept) < len(paras):
+        out += [
+            "",
+            f"`{run.relative_to(ROOT)}` was made with the old contact: see "
+            f"[{_old_contact_heading()}](#{slug(_old_contact_heading())}).",
+        ]
+    return out
 
 
 def _medians(evaluation: dict, key: str) -> dict | None:
@@ -69,7 +90,9 @@ def _policy_vs_tg(run: Path, title: str) -> list[str]:
         return []
     ep = s["episodes"]
     out = [
-        f"**{title}** (`{run.relative_to(ROOT)}`, {s['algorithm']}, {s['device']}): "
+        f"## {title}{_old(run)}: {run.relative_to(ROOT)}",
+        "",
+        f"{s['algorithm']}, {s['device']}: "
         f"{ep['total']:,} training episodes of {cfg['env']['episode_seconds']:g} s "
         f"({ep['tg_optimisation']:,} TG + {ep['policy_optimisation']:,} policy) in "
         f"{s['wall_seconds']:,.0f} s; median return over 80 cells x {ev['replications']} "
@@ -103,7 +126,9 @@ def _throughput(path: Path) -> list[str]:
     for r in b["mjx"]:
         rows.setdefault(r["batch"], {})[r["mode"]] = r["steps_per_s"]
     out = [
-        f"**Throughput** (`{path.relative_to(ROOT)}`, `bench`): {env['device_kind']}, jax "
+        f"## Throughput: {path.relative_to(ROOT)}",
+        "",
+        f"`bench` on {env['device_kind']}, jax "
         f"{env['jax']}, mujoco-mjx {env['mujoco_mjx']}, solver {cfg['solver_iterations']} "
         f"iterations, {cfg['episode_seconds']:g} s episodes, whole controller and reward in the "
         "loop, per-world terrain:",
@@ -129,7 +154,13 @@ def _throughput(path: Path) -> list[str]:
 
 def _table1(run: Path) -> list[str]:
     md = (run / "table1.md").read_text().strip()
-    out = [f"**Table I** (`{run.relative_to(ROOT)}/table1.md`):", "", md] + _note(run)
+    out = [
+        f"## Table I{_old(run)}: {run.relative_to(ROOT)}",
+        "",
+        f"`{run.relative_to(ROOT)}/table1.md`:",
+        "",
+        md,
+    ] + _note(run)
     claims = run / "claims.md"
     if claims.exists():
         out += ["", claims.read_text().strip()]
@@ -152,8 +183,9 @@ def _long_run(run: Path) -> list[str]:
     budget = cfg["tg_episodes"] + cfg["policy_episodes"]
     done = int(col(rows[-1], "evaluations"))
     out = [
-        f"**EETG at the paper's full budget, in progress** (`{run.relative_to(ROOT)}`): "
-        f"{done:,} of {budget:,} episodes so far ({100 * done / budget:.0f} %)."
+        f"## EETG at the paper's full budget, in progress{_old(run)}: {run.relative_to(ROOT)}",
+        "",
+        f"{done:,} of {budget:,} episodes so far ({100 * done / budget:.0f} %).",
     ]
     me = [r for r in rows if r["phase"] == "map_elites"]
     if me:
@@ -214,12 +246,12 @@ def _card(device: str) -> str:
     return "this project's 2-core CPU" if device == "cpu" else device
 
 
-OLD_CONTACT = "Made with the old contact"  # the mark issue 21 put in NOTE.md
+OLD_CONTACT = "Made with the old contact"  # the mark NOTE.md gives runs before the columns
 
 
 def _old(run: Path) -> str:
-    """' (old contact)' for a run whose NOTE.md says it predates issue 21's contact, else
-    ' (solver 3 / 6)' for one trained at another solver than today's default (issue 29)."""
+    """' (old contact)' for a run whose NOTE.md says it predates today's contact, else
+    ' (solver 3 / 6)' for one trained at another solver than today's default."""
     note = run / "NOTE.md"
     if note.exists() and OLD_CONTACT in note.read_text():
         return " (old contact)"
@@ -261,7 +293,7 @@ def _solver_tag(run: Path) -> str:
     return f" (solver {it} / {ls})"
 
 
-SMALL = "eetg-small-s"  # results/eetg-small-s<seed>: `make eetg` over seeds (issue 21 item 3)
+SMALL = "eetg-small-s"  # results/eetg-small-s<seed>: `make eetg` over seeds
 
 
 def _seed(run: Path) -> str:
@@ -273,10 +305,84 @@ def _small_seeds() -> list[Path]:
     return sorted(runs, key=lambda r: int(_seed(r)))
 
 
+WORD = {"win": "above", "loss": "below", "tie": "undecided"}  # claims.outcome -> words
+
+
+def _words(items: list[str]) -> str:
+    """["a"] -> "a"; ["a", "b", "c"] -> "a, b and c"."""
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _gain_summary(gains: list[dict]) -> str:
+    """ "below on stairs and uneven, undecided on slope and beam" (claims.policy_gain's
+    outcomes in words), or "undecided on all 4 types"."""
+    by = {w: [g["type"] for g in gains if WORD[g["outcome"]] == w] for w in WORD.values()}
+    parts = [
+        f"{w} on all {len(gains)} types" if len(ts) == len(gains) else f"{w} on {_words(ts)}"
+        for w, ts in by.items()
+        if ts
+    ]
+    return ", ".join(parts)
+
+
+def _seeds_txt(counts) -> str:
+    """3 -> "3 seeds"; {3, 5} -> "3-5 seeds"."""
+    c = sorted(set(counts))
+    return f"{c[0]} seed{'s' if c[0] != 1 else ''}" if len(c) == 1 else f"{c[0]}-{c[-1]} seeds"
+
+
+def _ars_sizing(cfg: dict) -> tuple[int, int, bool]:
+    """(ARS directions, iterations, whether they are the small preset's budget rule's at
+    this policy budget: algorithms/base.BUDGET_RULES)."""
+    from eetg_jax.algorithms.base import BUDGET_RULES
+
+    n = cfg["ars"]["num_directions"]
+    rule = BUDGET_RULES["small"].size(cfg["policy_episodes"]).directions
+    return n, cfg["policy_episodes"] // (2 * n), n == rule
+
+
+def _ars_short(cfg: dict) -> str:
+    """A curve's ARS, whatever its budget: the rule's directions or a fixed number."""
+    n, _, rule = _ars_sizing(cfg)
+    return (
+        "ARS sized by the budget rule"
+        if rule
+        else f"ARS at {n:,} directions a step, not the budget rule's"
+    )
+
+
+def _ars_txt(cfg: dict) -> str:
+    n, it, rule = _ars_sizing(cfg)
+    return (
+        f"ARS sized by the budget rule, {n:,} directions x {it:,} iterations"
+        if rule
+        else f"ARS at {n:,} directions a step, not the budget rule's"
+    )
+
+
+# ---- the make eetg seeds, the learning curves ------------------------------------------
+
+
+def _current_seeds() -> list[Path]:
+    """`make eetg`'s seeds on the current contact (results/eetg-small-s<seed>)."""
+    return [r for r in _small_seeds() if not _old(r)]
+
+
+def _seed_gains() -> list[dict] | None:
+    """claims.policy_gain over the current `make eetg` seeds (None: too few seeds)."""
+    from eetg_jax import claims
+
+    runs = _current_seeds()
+    if len(runs) < claims.MIN_SEEDS:
+        return None
+    pol, alone, _ = _gain_inputs(runs)
+    return claims.policy_gain(pol, alone)
+
+
 def _small_seed_line() -> list[str]:
     """Over the small preset's seeds on the current contact: on how many seeds the policy's
-    median is above the TG alone's on every type, and per type."""
-    runs = [r for r in _small_seeds() if not _old(r)]
+    median is above the TG alone's on every type, and per type, and the intervals."""
+    runs = _current_seeds()
     if not runs:
         return []
     evs = [_json(r / "summary.json")["evaluation"] for r in runs]
@@ -286,10 +392,11 @@ def _small_seed_line() -> list[str]:
     ]
     per_type = ", ".join(f"{t} {sum(t in a for a in above)}/{len(runs)}" for t in TYPES)
     return [
-        "",
-        f"`make eetg` over {len(runs)} seeds: the policy's median is above the TG alone's on "
-        f"every type in {sum(len(a) == 4 for a in above)} of {len(runs)} seeds (per type: "
-        f"{per_type}). {_policy_gain_intervals(runs)}",
+        f"`make eetg` over {len(runs)} seeds ("
+        + ", ".join(f"[`results/{r.name}`](../results/{r.name})" for r in runs)
+        + f"; {_ars_txt(_json(runs[0] / 'config.json'))}): the policy's median is above the "
+        f"TG alone's on every type in {sum(len(a) == 4 for a in above)} of {len(runs)} seeds "
+        f"(per type: {per_type}). {_policy_gain_intervals(runs)}",
     ]
 
 
@@ -323,76 +430,158 @@ def gain_text(gains: list[dict]) -> str:
     from eetg_jax import claims
 
     def one(g):
-        word = {"win": "above", "loss": "below", "tie": "undecided"}[g["outcome"]]
         n = g["seeds_needed"]
         need = f"{n} seeds" if n is not None else f"> {claims.MAX_SEEDS} seeds"
         return (
             f"{g['type']} {g['gain']:+.2f} [{g['lo']:+.2f}, {g['hi']:+.2f}] "
-            f"({word}; {need} to decide)"
+            f"({WORD[g['outcome']]}; {need} to decide)"
         )
 
     return "; ".join(one(g) for g in gains)
 
 
-def _learning_curve_line() -> list[str]:
-    """The policy's gain per type against budget (results/learning_curve/curve.json, written
-    by experiments/learning_curve.py summary), one clause per budget with >= MIN_SEEDS seeds."""
+# (directory, its title, what the README calls it): EETG's learning curves
+# (experiments/learning_curve.py summary writes each curve.json); one without a curve.json
+# is left out.
+CURVES = (
+    ("learning_curve", "EETG's learning curve", "EETG's learning curve"),
+    (
+        "learning_curve_rule",
+        "EETG's learning curve under the budget rule",
+        "its learning curve under the budget rule",
+    ),
+)
+
+
+def _curve(name: str) -> tuple[dict, list[dict], dict] | None:
+    """(curve.json, its points with >= MIN_SEEDS seeds, the first run's config.json)."""
     from eetg_jax import claims
 
-    path = RESULTS / "learning_curve" / "curve.json"
+    path = RESULTS / name / "curve.json"
     if not path.exists():
-        return []
+        return None
     c = _json(path)
+    points = [p for p in c["points"] if p["gains"] and p["seeds"] >= claims.MIN_SEEDS]
+    if not points:
+        return None
+    cfg = _json(ROOT / points[0]["runs"][0] / "config.json")
+    return c, points, cfg
+
+
+def _learning_curve_section(name: str, title: str) -> list[str]:
+    """The policy's gain per type against budget (results/<name>/curve.json), one clause
+    per budget with >= MIN_SEEDS seeds, then why (ars_drift.json) and the NOTE."""
+    got = _curve(name)
+    if got is None:
+        return []
+    c, points, cfg = got
     parts = [
         f"{p['episodes']['total']:,} episodes (x {p['scale']:g}, {p['seeds']} seeds): "
         + gain_text(p["gains"])
-        for p in c["points"]
-        if p["gains"] and p["seeds"] >= claims.MIN_SEEDS
+        for p in points
     ]
-    if not parts:
-        return []
-    why = ""
-    drift = RESULTS / "learning_curve" / "ars_drift.json"
+    why = []
+    drift = RESULTS / name / "ars_drift.json"
     if drift.exists():  # experiments/ars_drift.py: the steps' displacement over a random walk's
         r = [d["displacement_over_random_walk"] for d in _json(drift)]
-        why = (
-            f" In all {len(r)} small EETG runs (these and `make eetg`'s seeds before the budget "
-            "rule: 16 directions a step) ARS's parameters "
+        why = [
+            "",
+            f"In all {len(r)} small EETG runs "
+            + (
+                "(these and `make eetg`'s seeds before the budget rule: 16 directions a step) "
+                if name == "learning_curve"
+                else f"of `results/{name}/ars_drift.json` "
+            )
+            + "ARS's parameters "
             "ended as far from their start as a random walk of its steps "
             f"({min(r):.2f}-{max(r):.2f} times that; a steady gradient would give up to the "
             "square root of the iterations): at these budgets the steps are drift, and more of "
             "them make a larger random residual "
-            '([`ars_drift.md`](results/learning_curve/ars_drift.md), docs/choices.md "ARS").'
-        )
+            f'([`ars_drift.md`](../results/{name}/ars_drift.md), docs/choices.md "ARS").',
+        ]
     return [
+        f"## {title}: results/{name}",
         "",
-        "EETG's learning curve (the small preset at Table I x S, "
-        f"[`results/learning_curve`](results/learning_curve), {c['date']}, commit "
-        f"{c['commit']}, {', '.join(c['points'][0]['devices'])}): policy minus TG alone per "
-        "type, 95 % paired t over seeds: " + "; ".join(parts) + "." + why,
+        f"The small preset at Table I x S ({_ars_short(cfg)}), {c['date']}, commit "
+        f"{c['commit']}, {', '.join(points[0]['devices'])}: policy minus TG alone per type, "
+        "95 % paired t over seeds: " + "; ".join(parts) + ".",
+        *why,
+        *_note(RESULTS / name),
     ]
 
 
-def _claims_lines() -> list[str]:
-    """The paper's four claims as decided over seeds (claims.json of a `table` output
-    directory under results/), with the budget and the devices they hold at; only the
-    tables trained at today's solver when there is one (docs/results.md lists them all)."""
-    out = []
+def _curve_clauses(points: list[dict]) -> str:
+    """ "at 1,928 and 9,896 episodes it is undecided on all 4 types; at 49,832 episodes it
+    is below on ...": budgets in a row with the same outcomes share one clause."""
+    groups: list[tuple[str, list[int]]] = []
+    for p in points:
+        s = _gain_summary(p["gains"])
+        if groups and groups[-1][0] == s:
+            groups[-1][1].append(p["episodes"]["total"])
+        else:
+            groups.append((s, [p["episodes"]["total"]]))
+    return "; ".join(f"at {_words([f'{n:,}' for n in ns])} episodes it is {s}" for s, ns in groups)
+
+
+# ---- Table I's claims -----------------------------------------------------------------
+
+# Each claim of claims.decide in a few words, for the README's table; a claim whose text
+# is not the one below (claims.py changed) is shown in claims.py's own words.
+CLAIM_WORDS = {
+    "Both CMAES-PMTG variants and EETG beat both PMTG variants": (
+        "EETG and both CMAES-PMTG variants beat both PMTG variants"
+    ),
+    "Set-of-TG methods (EETG, CMAES-PMTG Ind.) tend to beat single-TG methods "
+    "(PMTG Enc., CMAES-PMTG Enc.)": (
+        "A set of TGs (EETG, CMAES-PMTG Ind.) beats a single TG (PMTG Enc., CMAES-PMTG Enc.)"
+    ),
+    "EETG is slightly better than or equivalent to CMAES-PMTG (Ind.) on every type "
+    "with about a fifth of its episodes": (
+        "EETG is not worse than CMAES-PMTG (Ind.) on any type, with a fifth of its episodes"
+    ),
+    "All algorithms perform worst on the balance beam": (
+        "Every algorithm does worst on the balance beam"
+    ),
+}
+
+
+def _claim_tables() -> list[Path]:
+    """The `make table` directories (with claims.json) the README decides from: those
+    trained at today's solver when there is one, else all."""
     paths = sorted(RESULTS.glob("*/claims.json"))
     current = [p for p in paths if not _solver_tag(p.parent)]
-    for path in current or paths:  # a table at today's solver supersedes the others
+    return current or paths
+
+
+def _engine(cfg: dict) -> str:
+    """The physics a config.json trained in; one without env.backend predates MuJoCo C's
+    backend (rollout_c.py), when MJX was the only one."""
+    return "MuJoCo C" if cfg.get("env", {}).get("backend") == "c" else "MJX"
+
+
+def _table_engine(run: Path) -> str:
+    cfgs = sorted(run.glob("*/config.json"))
+    return ", ".join(sorted({_engine(_json(p)) for p in cfgs})) if cfgs else "?"
+
+
+def _budget_txt(scale: float) -> str:
+    return f"Table I x {scale:.2g}"
+
+
+def _claims_lines() -> list[str]:
+    """The paper's four claims as decided over seeds (claims.json of every `table` output
+    directory under results/), with the budget and the devices they hold at."""
+    out = []
+    for path in sorted(RESULTS.glob("*/claims.json")):
         c = _json(path)
         seeds = "/".join(map(str, sorted(set(c["seeds"].values()))))
         line = (
             f"Table I's four claims (paper Sec. IV-B), decided by `make table` over {seeds} "
-            f"seeds an algorithm at Table I x {c['budget_scale']:.2g}{_solver_tag(path.parent)} "
+            f"seeds an algorithm at {_budget_txt(c['budget_scale'])}{_solver_tag(path.parent)} "
             "(devices: "
             f"{', '.join(c['devices'])}; [`results/{path.parent.name}`]"
-            f"(results/{path.parent.name})): "
-            + ", ".join(
-                f"({k['key']}{', non-inferiority' if k['key'] == 'c' else ''}) {k['verdict']}"
-                for k in c["claims"]
-            )
+            f"(../results/{path.parent.name})): "
+            + ", ".join(f"({k['key']}) {k['text']}: {k['verdict']}" for k in c["claims"])
             + " (agrees: the 95 % intervals over seeds show the claim; contradicts: they show "
             "its opposite; undecided: neither)."
         )
@@ -402,95 +591,493 @@ def _claims_lines() -> list[str]:
                 "and is decided over seeds, not what the paper's budgets give."
             )
         out += ["", line]
-    return out
+    return out[1:]
 
 
-def _headline_rows() -> list[str]:
-    """One row per EETG run: where it trained, its episodes, its per-type medians."""
-    rows = []
-    for name, title in (
-        *((run.name, f"`make eetg` (small preset), seed {_seed(run)}") for run in _small_seeds()),
-        ("gpu_eetg", "2 % of the paper's budget"),
-    ):
-        run = RESULTS / name
-        if not (run / "summary.json").exists():
-            continue
-        s, cfg = _json(run / "summary.json"), _json(run / "config.json")
-        ev = s.get("evaluation", {})
-        pol, tg = _medians(ev, "median_return"), ev.get("median_return_tg_only")
-        if pol and tg:
+def _claims_table() -> list[str]:
+    """README: one row per claim (and table), in words, with its budget, seeds, machine
+    and verdict."""
+    rows, sources = [], []
+    for path in _claim_tables():
+        c = _json(path)
+        budget = _budget_txt(c["budget_scale"])
+        seeds = _seeds_txt(c["seeds"].values()) + " an algorithm"
+        machine = (
+            ", ".join(_short_card(d) for d in c["devices"]) + f", {_table_engine(path.parent)}"
+        )
+        eetg = c.get("episodes", {}).get("eetg")
+        sources.append(
+            f"[`results/{path.parent.name}`](results/{path.parent.name})"
+            + (f" (EETG: {eetg:,} training episodes)" if eetg else "")
+        )
+        for k in c["claims"]:
+            words = CLAIM_WORDS.get(k["text"], k["text"])
             rows.append(
-                f"| {title}{_old(run)}, [`results/{name}`](results/{name}) | "
-                f"{_card(s['device'])} | "
-                f"{s['episodes']['total']:,} of {cfg['tg_episodes'] + cfg['policy_episodes']:,} | "
-                f"{ev['replications']} | {_cells(pol, tg)} |"
+                f"| ({k['key']}) {words} | {budget} | {seeds} | {machine} | **{k['verdict']}** |"
             )
+    if not rows:
+        return []
+    return [
+        "Table I's claims (paper Sec. IV-B), decided by `make table` over seeds from "
+        + _words(sources)
+        + ":",
+        "",
+        "| the paper's claim | budget | seeds | machine | verdict |",
+        "|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+# ---- the EETG runs --------------------------------------------------------------------
+
+
+def _short_card(device: str) -> str:
+    """ "cpu" -> "2-core CPU"; "NVIDIA H100 80GB HBM3" -> "H100 80GB HBM3"."""
+    if device == "cpu" or device.startswith("this project's 2-core CPU"):
+        return "2-core CPU"
+    return device.removeprefix("NVIDIA ")
+
+
+def _paper_scale(cfg: dict) -> float:
+    from eetg_jax import claims
+
+    return (cfg["tg_episodes"] + cfg["policy_episodes"]) / claims.PAPER_TOTAL_EPISODES["eetg"]
+
+
+def _paper_run() -> dict | None:
+    """results/eetg-paper-s0: its card, budget, progress, and the interim evaluation the
+    README quotes (the latest re-scoring at today's solver, else the run's own)."""
+    from eetg_jax.run_io import history_value, read_history
+
     run = RESULTS / "eetg-paper-s0"
+    if not (run / "config.json").exists():
+        return None
+    cfg = _json(run / "config.json")
     log = run / "log.txt"
     card = re.search(r" on (.+?): MAP-Elites", log.read_text()) if log.exists() else None
     interim = sorted(run.glob("interim_evaluation*.json"))
     # A re-scoring at today's solver supersedes one at another (docs/results.md has all).
-    today = [p for p in interim if not _json(p).get("contact") or _today_solver(_json(p))]
-    for path in today:
-        ev, cfg = _json(path), _json(run / "config.json")
-        budget = cfg["tg_episodes"] + cfg["policy_episodes"]
+    today = [p for p in interim if _json(p).get("contact") and _today_solver(_json(p))]
+    own = [p for p in interim if not _json(p).get("contact")]
+    quoted = (today or own or [None])[-1]
+    rows = read_history(run) if (run / "history.csv").exists() else []
+    return {
+        "run": run,
+        "cfg": cfg,
+        "card": card.group(1) if card else "?",
+        "budget": cfg["tg_episodes"] + cfg["policy_episodes"],
+        "done": int(float(history_value(rows[-1], "evaluations", 0))) if rows else 0,
+        "finished": (run / "summary.json").exists(),
+        "interim": [(p, _json(p)) for p in interim],
+        "quoted": (quoted, _json(quoted)) if quoted else None,
+    }
+
+
+def _eetg_runs() -> list[dict]:
+    """Every EETG run with per-type medians the README's table shows: the `make eetg`
+    seeds, results/gpu_eetg, and the full-budget run's quoted interim evaluation."""
+    out = []
+    for run in _small_seeds():
+        out.append({"dir": run, "label": f"`make eetg`, seed {_seed(run)}"})
+    if (RESULTS / "gpu_eetg" / "summary.json").exists():
+        cfg = _json(RESULTS / "gpu_eetg" / "config.json")
+        out.append(
+            {
+                "dir": RESULTS / "gpu_eetg",
+                "label": f"{100 * _paper_scale(cfg):g} % of the paper's budget",
+            }
+        )
+    for r in out:
+        s, cfg = _json(r["dir"] / "summary.json"), _json(r["dir"] / "config.json")
+        ev = s.get("evaluation", {})
+        r.update(
+            pol=_medians(ev, "median_return"),
+            tg=ev.get("median_return_tg_only"),
+            reps=ev.get("replications"),
+            episodes=s["episodes"]["total"],
+            budget=cfg["tg_episodes"] + cfg["policy_episodes"],
+            card=s["device"],
+            engine=_engine(cfg),
+            old=_old(r["dir"]),
+            scored=None,
+        )
+    out = [r for r in out if r["pol"] and r["tg"]]
+    paper = _paper_run()
+    if paper and paper["quoted"]:
+        path, ev = paper["quoted"]
         at = ev["checkpoint"]
-        scored = (
-            f" (trained on the old contact, re-scored on the corrected one on "
-            f"{_card(_machine(ev['machine']))}: "
-            f"{', '.join(ev.get('overrides', [])) or 'its own settings'})"
-            if ev.get("contact")
-            else _old(run)
+        out.append(
+            {
+                "dir": paper["run"],
+                "label": f"the paper's budget, after ARS chunk {at['chunks_done']} of "
+                f"{at['chunks_planned']}",
+                "pol": ev["median_return"],
+                "tg": ev["median_return_tg_only"],
+                "reps": ev["replications"],
+                "episodes": ev["episodes_done"],
+                "budget": paper["budget"],
+                "card": paper["card"],
+                "engine": _engine(paper["cfg"]),
+                "old": _old(paper["run"]),
+                "scored": (path, ev) if ev.get("contact") else None,
+            }
         )
+    return out
+
+
+def _scored_txt(path: Path, ev: dict) -> str:
+    return (
+        f"trained on the old contact, re-scored on the corrected one on "
+        f"{_card(_machine(ev['machine']))}: "
+        f"{', '.join(ev.get('overrides', [])) or 'its own settings'} "
+        f"(`{path.name}`)"
+    )
+
+
+def _wide_table() -> list[str]:
+    """docs/results.md: one row per EETG run, with where it trained and its provenance."""
+    rows = []
+    for r in _eetg_runs():
+        name = r["dir"].name
+        how = f" ({_scored_txt(*r['scored'])})" if r["scored"] else r["old"]
         rows.append(
-            f"| the paper's budget, checkpoint after ARS chunk {at['chunks_done']} of "
-            f"{at['chunks_planned']}{scored}, [`results/{run.name}`](results/{run.name}) | "
-            f"{card.group(1) if card else '?'} | {ev['episodes_done']:,} of {budget:,} | "
-            f"{ev['replications']} | "
-            f"{_cells(ev['median_return'], ev['median_return_tg_only'])} |"
+            f"| {r['label']}{how}, [`results/{name}`](../results/{name}) | "
+            f"{_card(r['card'])}, {r['engine']} | {r['episodes']:,} of {r['budget']:,} | "
+            f"{r['reps']} | {_cells(r['pol'], r['tg'])} |"
         )
-    return rows
+    if not rows:
+        return []
+    return [
+        "Median total reward per environment type over the 80 cells x R noisy "
+        "replications (the paper's protocol), **elite TG + the policy / elite TG alone**; "
+        "5 s episodes.",
+        "",
+        "| EETG run | trained on | training episodes (of the budget) | R | slope | stairs "
+        "| uneven | beam |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+        *rows,
+    ]
+
+
+def _medians_table() -> list[str]:
+    """README: the EETG runs' per-type medians with short labels; provenance in footnotes."""
+    runs = _eetg_runs()
+    if not runs:
+        return []
+    marks: dict[str, int] = {}  # footnote text -> its number
+    rows = []
+    for r in runs:
+        name = r["dir"].name
+        if r["scored"]:
+            path, ev = r["scored"]
+            sets = dict(o.split("=", 1) for o in ev.get("overrides", []) if "=" in o)
+            engine = _engine({"env": {"backend": sets.get("env.backend", r["engine"])}})
+            solver = (
+                f" at solver {sets['env.solver_iterations']} / {sets['env.ls_iterations']}"
+                if "env.solver_iterations" in sets and "env.ls_iterations" in sets
+                else ""
+            )
+            note = (
+                f"trained on the old contact ({r['engine']}), re-scored on the corrected one in "
+                f"{engine}{solver} on {_card(_machine(ev['machine']))} (`{path.name}`)"
+            )
+        elif r["old"] == " (old contact)":
+            note = "made with the old contact: not a number of the current code"
+        else:
+            note = r["old"].strip(" ()")
+        mark = ""
+        if note:
+            mark = f" [{marks.setdefault(note, len(marks) + 1)}]"
+        rows.append(
+            f"| [{r['label']}](results/{name}){mark} | {r['episodes']:,} | "
+            f"{_short_card(r['card'])}, {r['engine']} | {r['reps']} | "
+            + " | ".join(f"{r['pol'][t]:.2f} / {r['tg'][t]:.2f}" for t in TYPES)
+            + " |"
+        )
+    return [
+        "Median return per environment type, **the policy on its elite TGs / the elite TGs "
+        "alone** (80 cells x R noisy replications, the paper's protocol; 5 s episodes):",
+        "",
+        "| EETG run | training episodes | trained on | R | " + " | ".join(TYPES) + " |",
+        "|---|---:|---|---:|" + "---:|" * len(TYPES),
+        *rows,
+        *(["", "; ".join(f"[{n}] {t}" for t, n in marks.items()) + "."] if marks else []),
+    ]
+
+
+# ---- the README's sentences -----------------------------------------------------------
+
+
+def _link(run: Path) -> str:
+    return f"[`results/{run.name}`](results/{run.name})"
+
+
+def _pipeline_sentence() -> str:
+    """What runs end to end: `make eetg` on CPU (its engine from config.json), and the
+    EETG runs on GPU (their cards, engines and contact)."""
+    cpu = [r for r in _current_seeds() if _json(r / "summary.json")["device"] == "cpu"]
+    out = []
+    if cpu:
+        cfgs = [_json(r / "config.json") for r in cpu]
+        secs = [_json(r / "summary.json")["wall_seconds"] for r in cpu]
+        eps = sorted({_json(r / "summary.json")["episodes"]["total"] for r in cpu})
+        engines = _words(sorted({_engine(c) for c in cfgs}))
+        solver = sorted({(c["env"]["solver_iterations"], c["env"]["ls_iterations"]) for c in cfgs})
+        extra = [
+            r for r in cpu if (r / "report.html").exists() and (r / "adaptation.json").exists()
+        ]
+        out.append(
+            "**What runs.** `make eetg` runs end to end on this project's 2-core CPU in "
+            f"{engines} (solver {', '.join(f'{i} / {ls}' for i, ls in solver)}): "
+            "MAP-Elites, then ARS, then the paper's evaluation, for "
+            f"seed{'s' if len(cpu) > 1 else ''} {_words([_seed(r) for r in cpu])} "
+            f"({_words([_link(r) for r in cpu])}), each "
+            f"{_words([f'{e:,}' for e in eps])} training episodes, trained in "
+            + (f"{min(secs):,.0f}-{max(secs):,.0f} s" if len(cpu) > 1 else f"{secs[0]:,.0f} s")
+            + (
+                f"; seed {_words([_seed(r) for r in extra])} also through adaptation and "
+                "its `report.html`"
+                if extra
+                else ""
+            )
+            + "."
+        )
+    gpu = []
+    if (RESULTS / "gpu_eetg" / "summary.json").exists():
+        run = RESULTS / "gpu_eetg"
+        s, cfg = _json(run / "summary.json"), _json(run / "config.json")
+        gpu.append(
+            (
+                s["device"],
+                _engine(cfg),
+                f"at {100 * _paper_scale(cfg):g} % of the paper's budget to its evaluation "
+                f"({_link(RESULTS / 'gpu_eetg')})",
+                _old(RESULTS / "gpu_eetg"),
+            )
+        )
+    paper = _paper_run()
+    if paper:
+        gpu.append(
+            (
+                paper["card"],
+                _engine(paper["cfg"]),
+                "at the paper's full budget "
+                f"{'to its end' if paper['finished'] else 'to a checkpoint'} "
+                f"({_link(paper['run'])})",
+                _old(paper["run"]),
+            )
+        )
+    if gpu:
+        cards = _words(sorted({g[0] for g in gpu}))
+        engines = _words(sorted({g[1] for g in gpu}))
+        old = all(g[3] == " (old contact)" for g in gpu)
+        out.append(
+            f"On GPU the same pipeline ran in {engines} on one {cards}, "
+            f"{_words([g[2] for g in gpu])}"
+            + (
+                ', both with the old contact (docs/choices.md, "Contact"), so neither is a '
+                "number of the current code."
+                if old and len(gpu) > 1
+                else "."
+            )
+        )
+    return " ".join(out)
+
+
+# claims.VERDICTS, as the README counts them ("3 contradicted and 1 undecided")
+VERDICT_WORDS = {
+    "agrees": "agree",
+    "contradicts": "contradicted",
+    "undecided": "undecided",
+    "untestable": "untestable",
+}
+
+
+def _reproduction_sentence() -> str:
+    """What of the paper is reproduced: the full-budget run's progress, and the budget the
+    claims were decided at, with their verdicts counted."""
+    out = []
+    paper = _paper_run()
+    if paper and not paper["finished"]:
+        at = paper["quoted"][1]["checkpoint"] if paper["quoted"] else None
+        where = (
+            f"stopped after ARS chunk {at['chunks_done']} of {at['chunks_planned']}"
+            if at and at.get("phase") == "ars"
+            else "stopped before its end"
+        )
+        out.append(
+            "**What of the paper is reproduced.** Not its Table I. The run at the paper's "
+            "budget "
+            f"({_link(paper['run'])}) is unfinished: it {where}, "
+            f"{paper['done']:,} of {paper['budget']:,} episodes "
+            f"({100 * paper['done'] / paper['budget']:.0f} %)"
+            + (", on the old contact" if _old(paper["run"]) == " (old contact)" else "")
+            + "."
+        )
+        if paper["quoted"]:
+            ev = paper["quoted"][1]
+            above = [t for t in TYPES if ev["median_return"][t] > ev["median_return_tg_only"][t]]
+            out.append(
+                "At that checkpoint"
+                + (
+                    " (trained on the old contact, re-scored on the corrected one)"
+                    if ev.get("contact")
+                    else ""
+                )
+                + f" the policy's median is above its TGs alone's on {len(above)} of "
+                f"{len(TYPES)} types: one seed, so no interval decides it."
+            )
+    budgets = {_json(p)["budget_scale"] for p in RESULTS.glob("*/claims.json")}
+    for path in _claim_tables():
+        c = _json(path)
+        v = [k["verdict"] for k in c["claims"]]
+        counts = [f"{v.count(k)} {w}" for k, w in VERDICT_WORDS.items() if k in v]
+        out.append(
+            f"Table I's {len(v)} claims were decided"
+            + (" only" if len(budgets) == 1 else "")
+            + f" at {_budget_txt(c['budget_scale'])} "
+            f"({_seeds_txt(c['seeds'].values())} an algorithm, "
+            f"{', '.join(_short_card(d) for d in c['devices'])}): {_words(counts)}"
+            + ("; none agrees" if "agrees" not in v else "")
+            + (
+                ". That budget shows the comparison runs and is decided over seeds, not what "
+                "the paper's budgets give."
+                if c["budget_scale"] < 0.02
+                else "."
+            )
+        )
+    return " ".join(out)
+
+
+def _policy_sentence() -> str:
+    """Whether the residual policy beats its TGs alone, per budget measured over seeds
+    (claims.policy_gain's outcomes: above, below, undecided)."""
+    parts, outcomes = [], []
+    gains = _seed_gains()
+    if gains:
+        runs = _current_seeds()
+        eps = _json(runs[0] / "summary.json")["episodes"]["total"]
+        outcomes += [g["outcome"] for g in gains]
+        parts.append(
+            f"Over `make eetg`'s {_seeds_txt([len(runs)])} ({eps:,} episodes each; "
+            f"{_ars_txt(_json(runs[0] / 'config.json'))}) it is {_gain_summary(gains)}."
+        )
+    for name, _, words in CURVES:
+        got = _curve(name)
+        if got is None:
+            continue
+        _, points, cfg = got
+        outcomes += [g["outcome"] for p in points for g in p["gains"]]
+        parts.append(
+            f"On {words} ([`results/{name}`](results/{name}), "
+            f"{_seeds_txt([p['seeds'] for p in points])} a budget; {_ars_short(cfg)}) "
+            f"{_curve_clauses(points)}."
+        )
+    if not parts:
+        return ""
+    head = (
+        "No budget measured over seeds shows the residual policy above its TGs alone"
+        if "win" not in outcomes
+        else 'Only where it says "above" below is the residual policy shown above its TGs alone'
+    )
+    return (
+        f"**Does the residual policy beat its TGs?** {head} (per type, the 95 % interval over "
+        "seeds of the policy's median minus its TGs alone's, on the same cells and noise "
+        "draws). " + " ".join(parts)
+    )
 
 
 def headline() -> str:
-    """README.md's block: the EETG runs in one table."""
-    rows = _headline_rows()
-    if not rows:
-        return "No EETG run is committed under `results/` yet."
+    """README.md's block: what was found, in a few sentences, then the claims and the EETG
+    runs' medians in two small tables."""
+    sentences = [
+        s for s in (_pipeline_sentence(), _reproduction_sentence(), _policy_sentence()) if s
+    ]
+    if not sentences:
+        return "No result is committed under `results/` yet."
+    claims_table = _claims_table()
+    medians = _medians_table()
     return "\n".join(
         [
-            "Median total reward per environment type over the 80 cells x R noisy "
-            "replications (the paper's protocol), **elite TG + the policy / elite TG alone**; "
-            "5 s episodes. Read from `results/` by `experiments/readme_results.py`.",
+            "\n\n".join(sentences),
+            *(
+                [
+                    "",
+                    *claims_table,
+                    "",
+                    "Verdicts: agrees, the 95 % intervals over seeds show "
+                    "the claim; contradicts, they show its opposite; undecided, neither "
+                    '(`src/eetg_jax/claims.py`, docs/choices.md "Claims").',
+                ]
+                if claims_table
+                else []
+            ),
+            *(["", *medians] if medians else []),
             "",
-            "| EETG run | trained on | training episodes (of the budget) | R | slope | stairs "
-            "| uneven | beam |",
-            "|---|---|---:|---:|---:|---:|---:|---:|",
-            *rows,
-            *_small_seed_line(),
-            *_learning_curve_line(),
-            *_claims_lines(),
-            "",
-            "At these budgets the numbers show that the whole pipeline runs, not a "
-            "reproduction of the paper's Table I; whether the policy adds to its TGs is "
-            "tested over seeds above. Runs marked (old contact) were made before "
-            'issue 21 corrected the foot-terrain contact (docs/choices.md, "Contact"); '
-            "they are not numbers of the current code. Table I at a common budget, the adaptation "
-            "study, sim-to-sim, throughput and each run's provenance: "
-            "[docs/results.md](docs/results.md).",
+            "Every number here is read from `results/` by `experiments/readme_results.py`. "
+            "The intervals per type are in "
+            f"[docs/results.md](docs/results.md#{slug(SEEDS_HEADING)}), with the learning "
+            "curve, Table I in full, adaptation, sim-to-sim, throughput and each run's "
+            "provenance ([contents](docs/results.md#results)).",
         ]
     )
 
 
-def section() -> str:
-    """docs/results.md's block: every committed result."""
-    blocks: list[list[str]] = [
-        [
-            "Every number below is read from a committed file under `results/` by "
-            "`experiments/readme_results.py`; every measurement with its machine and command "
-            "is in `docs/benchmarks.md`."
-        ]
+# ---- docs/results.md ------------------------------------------------------------------
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor of a heading: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def _old_contact_paragraphs() -> list[tuple[Path, str]]:
+    """(results directory, paragraph) of each NOTE.md's old-contact paragraph."""
+    return [
+        (note.parent, p)
+        for note in sorted(RESULTS.glob("*/NOTE.md"))
+        for p in _paragraphs(note.read_text())
+        if p.startswith(f"**{OLD_CONTACT}")
     ]
+
+
+def _old_contact_heading() -> str:
+    """The paragraph's bold lead ("Made with the old contact (before ...)"), as a heading."""
+    got = _old_contact_paragraphs()
+    lead = re.match(r"\*\*(.+?)\*\*", got[0][1]) if got else None
+    return lead.group(1).rstrip(".") if lead else OLD_CONTACT
+
+
+SEEDS_HEADING = "The policy against its TGs alone, over `make eetg`'s seeds"
+
+
+def _old_contact_section() -> list[str]:
+    """The old-contact paragraph that several NOTE.md files share, given once, with the
+    directories that carry it."""
+    got = _old_contact_paragraphs()
+    if not got:
+        return []
+    dirs = list(dict.fromkeys(d for d, _ in got))
+    texts = list(dict.fromkeys(p for _, p in got))
+    out = [
+        f"## {_old_contact_heading()}",
+        "",
+        "The `NOTE.md` of "
+        + _words([f"`{d.relative_to(ROOT)}`" for d in dirs])
+        + (
+            " carry this paragraph; it is quoted once here:"
+            if len(texts) == 1
+            else " carry one of these paragraphs; each is quoted once here:"
+        ),
+    ]
+    for t in texts:
+        out += ["", t]
+    return out
+
+
+def _study_blocks() -> list[list[str]]:
+    """One block a study (a results directory), each led by its `##` heading."""
+    blocks: list[list[str]] = []
     if (RESULTS / "bench_gpu.json").exists():
         blocks.append(_throughput(RESULTS / "bench_gpu.json"))
     for name, title in (
@@ -503,11 +1090,14 @@ def section() -> str:
             blocks.append(_policy_vs_tg(RESULTS / name, title))
         elif (RESULTS / name).is_dir():
             blocks.append(_long_run(RESULTS / name))
+    for name, title, _ in CURVES:
+        blocks.append(_learning_curve_section(name, title))
     if (RESULTS / "ars_small_sweep").is_dir():
         blocks.append(
             [
-                "**ARS settings on the small preset's three repertoires** "
-                "(`results/ars_small_sweep`, `experiments/ars_small_sweep_table.py`): medians "
+                "## ARS settings on the small preset's three repertoires: results/ars_small_sweep",
+                "",
+                "`experiments/ars_small_sweep_table.py`: medians "
                 "policy / elite TG alone, beam fall rates policy / TG alone, 80 cells x 2 "
                 "replications:",
                 "",
@@ -525,34 +1115,112 @@ def section() -> str:
         if (run / "table1.md").exists():
             blocks.append(_table1(run))
     # a study over several runs (experiments/adapt_seeds.py) stands for its runs' own files
-    over_seeds = sorted(RESULTS.glob("*/adaptation_seeds.md"))
-    # the studies over seeds first; a study of another contact or solver says so in its title
-    for md in over_seeds:
+    for md in sorted(RESULTS.glob("*/adaptation_seeds.md")):
         body = md.read_text().strip().splitlines()
         blocks.append(
-            [f"**Adaptation{_old(md.parent)}** (`{md.relative_to(ROOT)}`): {body[0].lstrip('# ')}"]
-            + [""]
-            + body[1:]
-            + _note(md.parent)
+            [
+                f"## Adaptation over seeds{_old(md.parent)}: {md.parent.relative_to(ROOT)}",
+                "",
+                f"`{md.relative_to(ROOT)}`: {body[0].lstrip('# ')}",
+                "",
+                *body[1:],
+                *_note(md.parent),
+            ]
         )
+    # the other adaptation studies: one section a directory, one subsection a setting
+    studies: dict[Path, list[Path]] = {}
     for md in sorted(RESULTS.glob("*/*/adaptation.md")):
-        if (md.parent.parent / "adaptation_seeds.md").exists():
-            continue
-        body = md.read_text().strip().splitlines()
-        head = f"**Adaptation{_old(md.parent.parent)}** (`{md.relative_to(ROOT)}`)"
-        blocks.append([f"{head}: {body[0].lstrip('# ')}", ""] + body[1:] + _note(md.parent.parent))
+        if not (md.parent.parent / "adaptation_seeds.md").exists():
+            studies.setdefault(md.parent.parent, []).append(md)
+    for study, mds in studies.items():
+        block = [f"## Adaptation{_old(study)}: {study.relative_to(ROOT)}"]
+        for md in mds:
+            body = md.read_text().strip().splitlines()
+            block += [
+                "",
+                f"### {md.parent.name}",
+                "",
+                f"`{md.relative_to(ROOT)}`: {body[0].lstrip('# ')}",
+                "",
+                *body[1:],
+            ]
+        blocks.append(block + _note(study))
     for run in sorted(RESULTS.glob("*")):
         if (run / "summary.json").exists() and _json(run / "summary.json").get("sim_to_sim"):
             blocks.append(
                 [
-                    "**Sim-to-sim**: what MJX learnt, re-scored in MuJoCo C "
+                    f"## Sim-to-sim: {run.relative_to(ROOT)}",
+                    "",
+                    "What MJX learnt, re-scored in MuJoCo C "
                     "(`evaluate RUN_DIR --backend c --set env.solver_iterations=50`); median over "
                     "80 cells x the run's replications, original -> re-scored (gap):",
                     "",
                     sim_to_sim_table(run, str(run.relative_to(ROOT))),
                 ]
             )
-    return "\n\n".join("\n".join(b) for b in blocks if b)
+    blocks.append(_old_contact_section())
+    return [b for b in blocks if b]
+
+
+POINTER = "(The same text as under"
+REPEAT_CHARS = 150  # shorter: a table's caption or a run's one-line verdict, about its own data
+
+
+def _is_prose(p: str) -> bool:
+    """A paragraph of text long enough to be provenance or explanation (not a heading,
+    table, list, code, pointer or short caption)."""
+    first = p.lstrip()
+    return len(p) >= REPEAT_CHARS and not first.startswith(
+        ("#", "|", "- ", "    ", "```", POINTER, "(“")
+    )
+
+
+def _dedupe(text: str) -> str:
+    """Each prose paragraph that the page already gave word for word becomes a pointer to
+    the heading it first came under, naming its opening words."""
+    seen: dict[str, str] = {}
+    heading, out = "", []
+    for p in _paragraphs(text):
+        if p.startswith("#"):
+            heading = p.lstrip("#").strip()
+        elif _is_prose(p):
+            key = " ".join(p.split())
+            if key in seen:
+                first = seen[key]
+                opening = " ".join(re.sub(r"[`*]", "", key).split()[:8])
+                p = f"{POINTER} [{first}](#{slug(first)}): “{opening} …”.)"
+            else:
+                seen[key] = heading
+        out.append(p)
+    return "\n\n".join(out)
+
+
+def section() -> str:
+    """docs/results.md's block: a contents list, the README's numbers at length, then every
+    committed result, one `##` section a study."""
+    summary: list[list[str]] = []
+    wide = _wide_table()
+    if wide:
+        summary.append(["## EETG runs at a glance", "", *wide])
+    seeds = _small_seed_line()
+    if seeds:
+        summary.append([f"## {SEEDS_HEADING}", "", *seeds])
+    claims_lines = _claims_lines()
+    if claims_lines:
+        summary.append(["## Table I's claims at a glance", "", *claims_lines])
+    blocks = summary + _study_blocks()
+    body = _dedupe("\n\n".join("\n".join(b) for b in blocks))
+    heads = [ln[3:] for ln in body.splitlines() if ln.startswith("## ")]
+    contents = "\n".join(f"- [{h}](#{slug(h)})" for h in heads)
+    return "\n\n".join(
+        [
+            "Every number below is read from a committed file under `results/` by "
+            "`experiments/readme_results.py`; every measurement with its machine and command "
+            "is in `docs/benchmarks.md`.",
+            "Contents:\n\n" + contents,
+            body,
+        ]
+    )
 
 
 def render(text: str, body: str, name: str = "README.md") -> str:

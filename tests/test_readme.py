@@ -45,6 +45,135 @@ def test_readme_is_short():
     assert len(README.read_text().splitlines()) <= 150
 
 
+def _block(text: str) -> str:
+    rr = _script("readme_results")
+    return text.split(rr.BEGIN, 1)[1].split(rr.END, 1)[0]
+
+
+def test_readme_block_says_what_was_found_first():
+    """Plain sentences first (what runs, what of the paper is reproduced, whether the
+    policy beats its TGs), then small tables: no interval lists and no long labels."""
+    block = _block(README.read_text()).strip()
+    leads = ("**What runs.**", "**What of the paper is reproduced.**", "**Does the residual")
+    assert block.startswith(leads[0]), block[:200]
+    at = [block.index(lead) for lead in leads]
+    assert at == sorted(at) and at[-1] < block.index("|"), "the sentences come before the tables"
+    assert not re.search(r"[+-]\d+\.\d\d \[[+-]", block), "intervals belong in docs/results.md"
+    for line in block.splitlines():
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            assert max(map(len, cells)) <= 100, line
+
+
+def test_readme_claims_table_names_each_claim_with_its_verdict():
+    """One row a claim of each claims.json the README decides from, in words (not a bare
+    "(a)"), with the verdict claims.py wrote, its budget and its seeds."""
+    import json
+
+    rr = _script("readme_results")
+    block = _block(README.read_text())
+    rows = [ln for ln in block.splitlines() if re.match(r"\| \([a-d]\) ", ln)]
+    tables = rr._claim_tables()
+    assert tables and len(rows) == 4 * len(tables)
+    for path in tables:
+        c = json.loads(path.read_text())
+        assert f"results/{path.parent.name}" in block
+        for k in c["claims"]:
+            (row,) = [r for r in rows if r.startswith(f"| ({k['key']}) ")]
+            words = row.split("|")[1].strip()[4:]
+            assert len(words.split()) >= 4, row  # the claim in words
+            assert f"**{k['verdict']}**" in row and rr._budget_txt(c["budget_scale"]) in row
+
+
+def test_readme_policy_sentence_follows_the_claims_module():
+    """The words for the `make eetg` seeds are claims.policy_gain's outcomes over them."""
+    import numpy as np
+
+    from eetg_jax import claims
+
+    rr = _script("readme_results")
+    runs = rr._current_seeds()
+    if len(runs) < claims.MIN_SEEDS:
+        pytest.skip("fewer than MIN_SEEDS `make eetg` seeds committed")
+    evs = [np.load(r / "evaluation.npz") for r in runs]
+    gains = claims.policy_gain(
+        np.stack([e["returns"] for e in evs]), np.stack([e["tg_only"] for e in evs])
+    )
+    block = _block(README.read_text())
+    (line,) = [ln for ln in block.split("\n\n") if ln.startswith("**Does the residual")]
+    seeds = line.split("Over `make eetg`'s ", 1)[1].split(". ", 1)[0]
+    assert seeds.startswith(f"{len(runs)} seeds")
+    for g in gains:
+        assert f"{rr.WORD[g['outcome']]} on" in seeds
+    if all(g["outcome"] != "win" for g in gains):
+        assert "above" not in seeds
+
+
+def test_a_learning_curve_under_the_budget_rule_is_quoted_when_present(tmp_path, monkeypatch):
+    """results/learning_curve_rule enters the README once it has a curve.json."""
+    import json
+
+    rr = _script("readme_results")
+    monkeypatch.setattr(rr, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(rr, "ROOT", tmp_path)
+    assert rr._policy_sentence() == ""
+    run = tmp_path / "results" / "learning_curve_rule" / "eetg-small-x0.005-s0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(
+        json.dumps({"ars": {"num_directions": 217}, "policy_episodes": 23_040})
+    )
+    gains = [
+        {"type": t, "outcome": o, "gain": 0.0, "lo": -1.0, "hi": 1.0, "seeds_needed": 9}
+        for t, o in zip(
+            ("slope", "stairs", "uneven", "beam"), ("win", "tie", "tie", "loss"), strict=True
+        )
+    ]
+    point = {
+        "scale": 0.005,
+        "runs": [str(run.relative_to(tmp_path))],
+        "seeds": 3,
+        "episodes": {"total": 24_960},
+        "devices": ["cpu"],
+        "gains": gains,
+    }
+    (run.parent / "curve.json").write_text(
+        json.dumps({"date": "2026-12-25", "commit": "abc1234", "points": [point]})
+    )
+    text = rr._policy_sentence()
+    assert "under the budget rule" in text and "results/learning_curve_rule" in text
+    assert "3 seeds a budget" in text and "24,960 episodes" in text
+    assert "above on slope" in text and "below on beam" in text
+    assert "undecided on stairs and uneven" in text
+    assert "No budget measured" not in text  # a win is shown
+
+
+def test_results_page_has_contents_and_one_heading_a_study():
+    """A contents list of the `##` headings with their anchors; no bold-led study titles."""
+    rr = _script("readme_results")
+    block = _block((ROOT / "docs" / "results.md").read_text())
+    heads = re.findall(r"^## (.+)$", block, flags=re.M)
+    assert len(heads) >= 10 and len(set(heads)) == len(heads)
+    for h in heads:
+        assert f"- [{h}](#{rr.slug(h)})" in block, h
+    assert len({rr.slug(h) for h in heads}) == len(heads)
+    assert not re.search(r"^\*\*[^*]+\*\* \(`results/", block, flags=re.M)
+    assert rr.slug("EETG at 2 % of the paper's budget: results/gpu_eetg") == (
+        "eetg-at-2--of-the-papers-budget-resultsgpu_eetg"
+    )
+
+
+def test_results_page_repeats_no_paragraph():
+    """The old-contact paragraph that several NOTE.md files carry is given once; no other
+    prose paragraph comes twice word for word."""
+    rr = _script("readme_results")
+    block = _block((ROOT / "docs" / "results.md").read_text())
+    paras = [" ".join(p.split()) for p in rr._paragraphs(block) if rr._is_prose(p)]
+    assert len(paras) == len(set(paras))
+    assert block.count(f"**{rr.OLD_CONTACT}") == 1
+    # the README's intervals live here now
+    assert re.search(r"slope [+-]\d+\.\d\d \[[+-]\d+\.\d\d, [+-]\d+\.\d\d\]", block)
+
+
 def _fenced(text: str, lang: str) -> list[str]:
     return re.findall(rf"^```{lang}\n(.*?)^```", text, flags=re.S | re.M)
 
