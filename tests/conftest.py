@@ -47,6 +47,7 @@ _COLD_SECONDS = {
     "test_env.py": 136,
     "test_report.py": 96,
     "test_bench.py": 57,
+    "test_isa.py": 52,  # 2026-12-24, loaded: three subprocess compiles
     "test_reference_numbers.py": 36,
     "test_render.py": 33,
     "test_map_elites.py": 28,

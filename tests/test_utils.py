@@ -24,3 +24,35 @@ def test_machine_name_reads_old_strings_and_new_dicts():
     assert utils.machine_name(gpu) == "2 x NVIDIA H100 (AMD EPYC, 16 cores)"
     assert utils.machine_name({**gpu, "name": "the lab's box"}) == "the lab's box"
     assert utils.machine_name(None) == "?"
+
+
+def _flags_after_import(env_extra: dict) -> tuple[str, str]:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("EETG_XLA_MAX_ISA",)}
+    env["XLA_FLAGS"] = " ".join(
+        f for f in env.get("XLA_FLAGS", "").split() if not f.startswith("--xla_cpu_max_isa=")
+    )
+    env.update(env_extra)
+    code = (
+        "import os, eetg_jax\nfrom eetg_jax import utils\n"
+        "print(os.environ.get('XLA_FLAGS', ''))\nprint(utils._xla_cpu_max_isa())"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    ).stdout.splitlines()
+    return out[-2], out[-1]
+
+
+def test_importing_the_package_caps_xla_cpu_code_at_avx2_unless_told_otherwise():
+    # the cap: with and without FMA / AVX2 one episode's return differs by 3 after 5 s
+    # (results/isa_divergence/), so every CPU compiles as an AVX2 one does
+    flags, isa = _flags_after_import({})
+    assert "--xla_cpu_max_isa=AVX2" in flags.split() and isa == "AVX2"
+    flags, isa = _flags_after_import({"EETG_XLA_MAX_ISA": "native"})
+    assert "--xla_cpu_max_isa" not in flags and isa == "native"
+    # the user's own flag wins, and is not doubled
+    flags, isa = _flags_after_import({"XLA_FLAGS": "--xla_cpu_max_isa=SSE4_2"})
+    assert flags.split() == ["--xla_cpu_max_isa=SSE4_2"] and isa == "SSE4_2"

@@ -5,6 +5,12 @@
   made here: EGL where an NVIDIA GPU is present (``/dev/nvidia0`` or ``libEGL_nvidia``),
   OSMesa (software) otherwise. A value the user set is kept. ``require_gl()`` turns a
   missing library into one clear error naming the Debian package.
+* ``XLA_FLAGS``: ``cap_cpu_isa()`` caps XLA's CPU code at AVX2 (``--xla_cpu_max_isa``), read
+  when JAX's CPU backend starts, so a CPU with AVX-512 compiles the controller, observation
+  and reward as an AVX2 one does: with or without FMA and AVX2, one episode's spawn pose
+  already differs by an ulp and its return by 3 after 5 s (experiments/isa_divergence.py,
+  results/isa_divergence/). ``EETG_XLA_MAX_ISA`` picks another cap (``native``: none); a
+  ``--xla_cpu_max_isa`` already in XLA_FLAGS is kept.
 * ``quiet_optional_backends()``: MJX prints "Failed to import warp: ..." (twice) when its
   optional Warp backend is absent; that one message is dropped, nothing else.
 """
@@ -40,6 +46,23 @@ def select_gl() -> str:
     if gl in GL_LIBRARIES:
         os.environ.setdefault("PYOPENGL_PLATFORM", gl)
     return gl
+
+
+DEFAULT_CPU_ISA = "AVX2"  # the widest set both this project's CPUs and CI's have in common
+
+
+def cap_cpu_isa() -> str | None:
+    """Adds ``--xla_cpu_max_isa`` to XLA_FLAGS unless one is set; returns the cap in force
+    (None: the CPU's own). Only takes effect before JAX's CPU backend starts."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    for f in flags.split():
+        if f.startswith("--xla_cpu_max_isa="):
+            return f.split("=", 1)[1]
+    isa = os.environ.get("EETG_XLA_MAX_ISA", DEFAULT_CPU_ISA)
+    if isa.lower() == "native":
+        return None
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_max_isa={isa}".strip()
+    return isa
 
 
 class GLUnavailableError(RuntimeError):

@@ -56,7 +56,16 @@ def machine() -> dict[str, Any]:
         "platform": platform.platform(),
         "accelerator": jax.devices()[0].device_kind,
         "devices": jax.device_count(),
+        # XLA's CPU code is compiled for this instruction set (eetg_jax._setup.cap_cpu_isa)
+        "xla_cpu_max_isa": _xla_cpu_max_isa(),
     }
+
+
+def _xla_cpu_max_isa() -> str:
+    for f in os.environ.get("XLA_FLAGS", "").split():
+        if f.startswith("--xla_cpu_max_isa="):
+            return f.split("=", 1)[1]
+    return "native"
 
 
 def machine_name(m: Any) -> str:
