@@ -6,6 +6,8 @@
 #     batch sizes, so a chunk of the pipeline can be held against bench at its own batch.
 #  3. The same policy rollouts with XLA's command buffers over while loops (a launch-overhead
 #     lever at batches below the card's saturation).
+#  0. The host CPU against this project's (isa_divergence.py --reference): does its XLA CPU
+#     code under the package's AVX2 cap give the committed episode bit for bit?
 #  4. The paper preset's pipeline, one MAP-Elites chunk and two ARS chunks of 16,384
 #     rollouts (DIRECTIONS=8192; ARS_CHUNK iterations a chunk, default 4): history.csv's wall
 #     seconds per chunk against 2. SKIP=parity,bench_cmdbuf (gpu_step.sh) for a short lease.
@@ -15,7 +17,7 @@
 # TG rollouts at 4,096 worlds took 50 s, at 16,384 53 s, compiles and 3 timed episodes), so
 # the steps do not fit one 10-minute call; two calls:
 #   SKIP=pipe,bench_cmdbuf END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
-#   SKIP=parity,bench END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
+#   SKIP=isa,parity,bench END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
 set -u
 O=${OUT:-.}
 END=${END:-0}
@@ -25,6 +27,8 @@ MJX_SOLVER=${MJX_SOLVER:-6/12}
 it=${MJX_SOLVER%/*}; ls=${MJX_SOLVER#*/}
 source "$(dirname "$0")/gpu_step.sh"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$O/card.txt"
+step isa 90 env JAX_PLATFORMS=cpu python3 experiments/isa_divergence.py --isas package,native \
+  --reference results/isa_divergence/walk_slope10_1s.json --json "$O/isa.json" --md "$O/isa.md"
 step parity 300 python3 experiments/contact_fidelity.py --parity --backends mjx --solver "$SOLVERS" \
   --tgs-from results/contact_parity/c_30x30.json --json "$O/mjx.json"
 B=(python3 -m eetg_jax bench --backends mjx --no-c --seconds 1 --repeats 3
