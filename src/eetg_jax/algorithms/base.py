@@ -225,15 +225,15 @@ GRID_SMALL: dict[str, Any] = dict(
 # The paper preset of a grid run, over the small defaults.
 GRID_PAPER: dict[str, Any] = dict(
     env=EnvConfig(episode_seconds=EPISODE_SECONDS),
-    # 4,096 TGs a generation: 94 generations of goal switching in the paper's 384,000 TG
-    # episodes (16,384, a full card, would leave 23). MAP-Elites is 8 % of the episodes, so
+    # 4,096 TGs a generation: 92 generations (23 chunks of 4) of goal switching in the
+    # paper's 384,000 TG episodes (16,384, a full card, would leave 23). MAP-Elites is 8 % of the episodes, so
     # even at half of bench speed (measured 0.46 on an H200) it is ~14 % of the wall time.
     me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
-    ars=PAPER_ARS,  # resized by BUDGET_RULES["paper"] (8,192 directions at this budget)
+    ars=PAPER_ARS,  # resized by BUDGET_RULES["paper"]: 8,199 directions x 281 iterations here
     tg_episodes=384_000,
     policy_episodes=4_608_000,
     me_chunk=4,
-    # 5 iterations of 16,384 rollouts (the rule's 8,192 directions): about a minute a chunk
+    # 5 iterations of 16,398 rollouts (the rule's 8,199 directions): about a minute a chunk
     # on an H200, so --max-minutes pieces stop close to their limit.
     ars_chunk=5,
     eval_replications=20,
