@@ -16,9 +16,10 @@ own process, then a compare step:
         --batch 16384 --json mjx.json
     python experiments/contact_fidelity.py --compare c.json mjx.json --md parity.md
 
-63 TGs (fidelity.parity_tgs: named, random over every gait and lift, a committed run's
-elites) x the 80 noisy cells x ``--replications``; the worlds come from ``--seed``, and
-each JSON carries the TG list and the worlds' fingerprint, which the compare step checks.
+63 TGs (eetg_jax.parity.parity_tgs: named, random over every gait and lift, and the elites
+of a committed run, ``--elites-from``) x the 80 noisy cells x ``--replications``; the
+worlds come from ``--seed``, and each JSON carries the TG list and the worlds'
+fingerprint, which the compare step checks.
 A setting is ``ITERS/LS[:tol=X][:ls_tol=X][:impratio=X][:cone=elliptic][@N]`` (``@N``:
 on N of the TGs only). The compare step pairs C with MJX at each setting and each
 engine's settings with its ``--reference`` (default 30/30) and prints PASS / FAIL.
@@ -47,12 +48,15 @@ import jax
 import numpy as np
 
 from eetg_jax import fidelity as F
+from eetg_jax import parity as P
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.utils import machine, machine_name
 
+# The committed run whose elites join the parity TG set (its genotypes: one elite per cell).
+ELITES = Path(__file__).resolve().parents[1] / "results/eetg-small-s0/transfer.npz"
 # A TG is knife-edge in an engine where its fall fraction on a type moves by more than
 # this between two runs of that engine: the same bound as the per-TG parity criterion.
-KNIFE_EDGE = F.TG_GAP_MAX
+KNIFE_EDGE = P.TG_GAP_MAX
 KNIFE_HEAD = "## Knife-edge TGs"
 ENGINE_NAMES = {"c": "C", "mjx": "MJX"}
 
@@ -79,6 +83,12 @@ def main() -> None:
     q.add_argument("--seed", type=int, default=0, help="the worlds' key")
     q.add_argument("--random-tgs", type=int, default=48)
     q.add_argument("--elites", type=int, default=10)
+    q.add_argument(
+        "--elites-from",
+        default=str(ELITES),
+        metavar="NPZ",
+        help="the run whose elites join the TG set (its transfer.npz; default: %(default)s)",
+    )
     q.add_argument(
         "--tgs-from",
         default="",
@@ -151,7 +161,7 @@ def main() -> None:
 
 def parity(a) -> None:
     t0 = time.time()
-    solvers = [F.parse_solver(v) for v in a.solver.split(",")]
+    solvers = [P.parse_solver(v) for v in a.solver.split(",")]
     if a.tgs_from:
         try:
             with open(a.tgs_from) as f:
@@ -161,11 +171,11 @@ def parity(a) -> None:
                 f"error: --tgs-from {a.tgs_from!r}: not a --parity result with a 'tgs' list ({e})"
             ) from None
     else:
-        tgs = F.parity_tgs(a.random_tgs, a.elites)
+        tgs = P.parity_tgs(a.random_tgs, a.elites, elites=a.elites_from)
     cells = [int(c) for c in a.parity_cells.split(",")] if a.parity_cells else None
     if len(a.backends.split(",")) != 1:
         raise SystemExit("error: --parity runs one engine: --backends c or --backends mjx")
-    out = F.parity_run(
+    out = P.parity_run(
         a.backends,
         solvers,
         tgs,
@@ -232,7 +242,7 @@ def knife_edges(shared: dict, runs: list[dict]) -> dict:
     fall: dict[int, dict[str, np.ndarray]] = {}
     for e in runs:
         for p in e["run"]["per_tg"]:
-            fall.setdefault(p["tg"], {})[e["label"]] = F._tg_stats(p, types, present)["fall"]
+            fall.setdefault(p["tg"], {})[e["label"]] = P.tg_stats(p, types, present)["fall"]
     checked = sorted(tg for tg, per in fall.items() if len(per) >= 2)
     edges, change = {}, {}
     for tg in checked:
@@ -318,8 +328,8 @@ def judged_apart(shared: dict, runs: dict, pairs, knives: dict) -> tuple[list[st
         if not left:
             verdicts.append(f"- {pair}: no TG left to judge ({tally}).")
             continue
-        pr = F.parity_pair(shared, _without(runs[ka], excluded), _without(runs[kb], excluded))
-        blocks.append(F.format_pair(pr, shared))
+        pr = P.parity_pair(shared, _without(runs[ka], excluded), _without(runs[kb], excluded))
+        blocks.append(P.format_pair(pr, shared))
         failed = [c for c, ok in pr["checks"].items() if not ok]
         verdicts.append(
             f"- {pair}: **{'PASS' if pr['passed'] else 'FAIL'}** on {len(left)} of its "
@@ -363,13 +373,13 @@ def compare(a) -> None:
     for path in a.compare:
         with open(path) as f:
             results.append(json.load(f))
-    shared, runs = F.parity_load(results)
-    pairs = F.parity_pairs(runs, a.reference)
+    shared, runs = P.parity_load(results)
+    pairs = P.parity_pairs(runs, a.reference)
     blocks = []
     for ka, kb in pairs:
-        pr = F.parity_pair(shared, runs[ka], runs[kb])
-        print(F.format_pair(pr, shared) + "\n", flush=True)
-        blocks.append(F.format_pair(pr, shared, per_tg=True))
+        pr = P.parity_pair(shared, runs[ka], runs[kb])
+        print(P.format_pair(pr, shared) + "\n", flush=True)
+        blocks.append(P.format_pair(pr, shared, per_tg=True))
     if not blocks:
         raise SystemExit(f"error: nothing to compare in {a.compare} (runs: {sorted(runs)})")
     knife = knife_section(shared, runs, pairs, engine_runs(a.compare, results))

@@ -1,4 +1,4 @@
-"""Episode parity TG by TG (src/eetg_jax/fidelity.py; docs/benchmarks.md, "Episode parity TG
+"""Episode parity TG by TG (src/eetg_jax/parity.py; docs/benchmarks.md, "Episode parity TG
 by TG"): both engines' sides of the harness run the same worlds, and the compare step passes
 equal runs and flags a planted gap."""
 
@@ -11,21 +11,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eetg_jax import fidelity as F
+from eetg_jax import parity as P
 
 ROOT = Path(__file__).resolve().parents[1]
 CELLS = (25, 65)  # one stairs and one beam cell
+ELITES = ROOT / "results/eetg-small-s0/transfer.npz"  # a committed run: its elites
 
 
 @pytest.fixture(scope="module")
 def sides():
     """Both engines, 2 TGs x 2 cells x 2 replications, 6 control steps, two settings."""
-    tgs = F.parity_tgs(num_random=0, num_elites=1)[-2:]  # the last named TG and an elite
+    tgs = P.parity_tgs(num_random=0, num_elites=1, elites=ELITES)[-2:]  # last named, an elite
     for i, t in enumerate(tgs):
         t["index"] = i
-    solvers = [F.parse_solver("3/6"), F.parse_solver("30/30@1")]
+    solvers = [P.parse_solver("3/6"), P.parse_solver("30/30@1")]
     return {
-        b: F.parity_run(
+        b: P.parity_run(
             b, solvers, tgs, replications=2, cells=CELLS, batch=3, episode_seconds=0.1, log=None
         )
         for b in ("c", "mjx")
@@ -33,22 +34,24 @@ def sides():
 
 
 def test_solver_settings_parse():
-    s = F.parse_solver("10/20:tol=1e-6:impratio=2:cone=elliptic@16")
+    s = P.parse_solver("10/20:tol=1e-6:impratio=2:cone=elliptic@16")
     assert (s.iterations, s.ls_iterations, s.subset) == (10, 20, 16)
     assert dict(s.options) == {"tolerance": 1e-6, "impratio": 2.0, "cone": "elliptic"}
     with pytest.raises(ValueError, match="unknown option"):
-        F.parse_solver("3/6:iters=4")
+        P.parse_solver("3/6:iters=4")
     with pytest.raises(ValueError, match="ITERS/LS"):
-        F.parse_solver("3")
+        P.parse_solver("3")
 
 
 def test_tg_set_covers_every_gait_and_high_lifts():
-    tgs = F.parity_tgs()
+    tgs = P.parity_tgs(elites=ELITES)
     x = np.asarray([t["genotype"] for t in tgs])
     assert len(tgs) >= 50 and sum(t["source"].startswith("elite") for t in tgs) == 10
     assert set(np.floor(x[:, 4]).astype(int)) == {0, 1, 2, 3}
     assert (x[:, 2] > 0.15).sum() >= 5
-    assert F.parity_tgs() == tgs  # deterministic: the GPU side draws the same TGs
+    assert P.parity_tgs(elites=ELITES) == tgs  # deterministic: the GPU side draws the same TGs
+    with pytest.raises(ValueError, match="give elites"):
+        P.parity_tgs()  # the elites' run is the caller's to name
 
 
 @pytest.mark.slow
@@ -57,27 +60,27 @@ def test_both_engines_see_identical_worlds_and_compare_flags_a_planted_gap(sides
     assert c["worlds"] == mjx["worlds"]  # cells, noise draws and keys, bit for bit
     assert c["worlds"]["cells"] == list(CELLS) * 2
     assert len(set(map(tuple, c["worlds"]["keys"]))) == 4  # a key per world
-    shared, runs = F.parity_load([c, mjx])
+    shared, runs = P.parity_load([c, mjx])
     assert set(runs) == {("c", "3/6"), ("c", "30/30@1"), ("mjx", "3/6"), ("mjx", "30/30@1")}
     assert [len(r["per_tg"]) for r in runs.values()] == [2, 1, 2, 1]
-    pairs = F.parity_pairs(runs, "30/30@1")
+    pairs = P.parity_pairs(runs, "30/30@1")
     assert (("mjx", "3/6"), ("c", "3/6")) in pairs and (("c", "3/6"), ("c", "30/30@1")) in pairs
     # a run against itself passes; one TG falling in every world of the planted copy fails
-    same = F.parity_pair(shared, runs[("c", "3/6")], runs[("c", "3/6")])
+    same = P.parity_pair(shared, runs[("c", "3/6")], runs[("c", "3/6")])
     assert same["passed"]
     planted = copy.deepcopy(runs[("c", "3/6")])
     planted["backend"] = "mjx"
     planted["per_tg"][0]["fell"] = "1" * 4
-    gap = F.parity_pair(shared, planted, runs[("c", "3/6")])
+    gap = P.parity_pair(shared, planted, runs[("c", "3/6")])
     if runs[("c", "3/6")]["per_tg"][0]["fell"] != "1111":
         assert not gap["passed"]
-        text = F.format_pair(gap, shared, per_tg=True)
+        text = P.format_pair(gap, shared, per_tg=True)
         assert "FAIL: no TG's fall-fraction gap" in text and "FAIL: fall flag" in text
     # worlds from another seed are refused
     other = copy.deepcopy(mjx)
     other["worlds"]["keys"][0][0] ^= 1
     with pytest.raises(ValueError, match="worlds"):
-        F.parity_load([c, other])
+        P.parity_load([c, other])
 
 
 @pytest.mark.slow

@@ -8,8 +8,6 @@ import sys
 import numpy as np
 import pytest
 
-from eetg_jax import sharding
-
 # A guard against a hang (the batched-Cholesky note in BASELINES_SCRIPT), not a time limit:
 # on a 2-core machine shared with other work the baselines script ran past 600 s twice
 # (2026-12-17) where it takes a few minutes alone.
@@ -157,15 +155,6 @@ def test_per_world_params_are_sharded_and_shared_ones_replicated(two_device_run)
     _close(two_device_run["fake_one"][0], two_device_run["fake_two"][0], 1e-6)
     _close(two_device_run["fake_one"][1], two_device_run["fake_two"][1], 1e-6)
     assert len(two_device_run["fake_two"][1][0]) == 5  # time-major obs stripped on axis 1
-
-
-def test_init_distributed_does_nothing_without_configuration(monkeypatch):
-    for name in ("EETG_COORDINATOR", "EETG_NUM_PROCESSES", "EETG_PROCESS_ID"):
-        monkeypatch.delenv(name, raising=False)
-    assert sharding.init_distributed() is False
-    monkeypatch.setenv("EETG_COORDINATOR", "localhost:1234")
-    with pytest.raises(ValueError, match="missing"):
-        sharding.init_distributed()
 
 
 EETG_SCRIPT = r"""

@@ -82,9 +82,6 @@ def test_hfield_layout_round_trip():
     data = np.asarray(terrain.to_hfield_data(jnp.asarray(h)))
     back = terrain.from_hfield_data(data)
     np.testing.assert_allclose(back, h, atol=1e-5)
-    assert float(terrain.height_at(jnp.asarray(h), 2.0, 0.3)) == pytest.approx(
-        (2.0 - terrain.START_PAD) * np.tan(np.deg2rad(8.0)), abs=1e-4
-    )
 
 
 def test_parse_env_errors():

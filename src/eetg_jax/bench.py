@@ -1,30 +1,35 @@
-"""Throughput and contact-solver benchmark: MJX (batched, jitted) against MuJoCo C.
+"""The measurements of ``python -m eetg_jax bench`` (its command line is cli/bench.py):
+MJX (batched, jitted) against MuJoCo C on the same A1 model. ``run`` makes the first five
+from parsed arguments and ``report`` prints them; the sixth is its own mode.
 
-``python -m eetg_jax bench --help`` (the command line is cli/bench.py). Five measurements,
-all on the same A1 model:
-
-1. **Rollouts** (``rollout.make_rollout``) for each backend (``--backends``: MJX, and the
+1. **Rollouts** (``bench_rollout``) for each backend (``--backends``: MJX, and the
    MuJoCo C backend of ``rollout_c.py`` on ``env.c_threads`` threads) and batch size: TG-only
-   worlds and worlds under the residual MLP (one random parameter vector per world). Every world
-   has its own cell drawn over the whole 4 x 20 grid with parameter noise, so every
-   world carries its own heightfield. Timed after an explicit compile (reported
-   separately) and one warm-up call, with ``jax.block_until_ready``.
-2. **MuJoCo C reference**: one thread, ``mujoco.mj_step`` on ``env.mj_model`` with the
-   heightfield of one cell and the same PD law. The joint targets (TG + IK at 60 Hz)
-   are precomputed with the env's own jitted functions; only the physics + PD loop is
-   timed.
-2b. **The C path against bare C** (with ``--backends c``; ``c_vs_bare``): bare
-   ``mujoco.rollout`` on the C backend's own per-world models, in one call per episode and
-   in calls of one control step, beside the project's TG and policy rollouts on the same
-   worlds and threads, in interleaved rounds; the ratios are the ones the C path is held to
-   (TG 0.9 of bare C in one call, policy 0.75 of bare C in calls of one control step;
+   worlds and worlds under the residual MLP (one random parameter vector per world,
+   ``random_policy``). Every world has its own cell drawn over the whole 4 x 20 grid with
+   parameter noise (``world_batch``), so every world carries its own heightfield. Timed
+   after an explicit compile (reported separately) and one warm-up call, with
+   ``jax.block_until_ready`` (``time_jitted``).
+2. **MuJoCo C reference** (``c_reference``; off with ``--no-c``): one thread,
+   ``mujoco.mj_step`` on the C backend's model with the terrain of one cell and the same
+   PD law. The joint targets (TG + IK at 60 Hz) are precomputed with the env's own jitted
+   functions; only the physics + PD loop is timed.
+3. **The C path against bare C** (``c_vs_bare``, with ``--backends c``; off with
+   ``--no-c-bare``): bare ``mujoco.rollout`` on the C backend's own per-world models
+   (``BareC``, on the worlds of ``bare_inputs``), in one call per episode and in calls of
+   one control step, beside the project's TG and policy rollouts on the same worlds and
+   threads, in interleaved rounds; the ratios are the ones the C path is held to (TG 0.9
+   of bare C in one call, policy 0.75 of bare C in calls of one control step;
    docs/benchmarks.md, "The C path against bare `mujoco.rollout`").
-3. **Fall-through check** (``--fall-through``): for each solver iteration count,
-   standing and gently stepping robots on stairs and uneven cells (both signs); a world
-   has "fallen through" if a foot centre is ever more than ``--fall-tol`` below the
-   terrain surface under it, or the trunk is ever below it.
-4. **Largest batch** (``--find-max-batch``, GPU only): doubles the batch until XLA
-   reports out of memory.
+4. **Fall-through check** (``fall_through``, with ``--fall-through``): for each solver
+   iteration count, standing and gently stepping robots on stairs and uneven cells (both
+   signs; ``fall_through_batch``); a world has "fallen through" if a foot centre is ever
+   more than ``--fall-tol`` below the terrain surface under it, or the trunk is ever below
+   it (``make_clearance_rollout``).
+5. **Largest batch** (``find_max_batch``, with ``--find-max-batch``, GPU only): doubles the
+   batch until XLA reports out of memory.
+6. **Scaling** (``scaling_point``, ``bench --scaling``; ``scaling_efficiency`` and
+   ``scaling_report`` over several process counts): the open-loop rollout spread over
+   every device of every process of a job, each process timing its own share.
 
 Physics steps/s = worlds x control steps x substeps / wall time; fallen worlds are
 frozen by the env but still computed, so they count like live ones.
@@ -38,7 +43,6 @@ import dataclasses
 import importlib.metadata
 import json
 import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -563,7 +567,6 @@ def environment_info() -> dict[str, Any]:
         "platform": dev.platform,
         "num_devices": jax.device_count(),
         "cpu_count": os.cpu_count(),
-        "host": platform.platform(),  # kept for older readers; "machine" has it too
         "machine": machine(),  # the CPU model as well: C's steps/s depend on it
         "jax": jax.__version__,
         "mujoco": version("mujoco"),

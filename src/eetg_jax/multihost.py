@@ -284,11 +284,3 @@ def lead_value(fn: Callable[[], Any]) -> Any:
     if "error" in out:
         raise _ERRORS[out["error"]](*out["args"])
     return out["value"]
-
-
-def barrier(name: str) -> None:
-    """Every process waits here for the others (e.g. until process 0 wrote a file)."""
-    if process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        multihost_utils.sync_global_devices(name)

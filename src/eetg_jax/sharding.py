@@ -40,27 +40,10 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from eetg_jax import multihost
 from eetg_jax.episode import RolloutResult
 
 AXIS = "pop"
 CELLS = "cells"  # the vmapped axis of independent per-cell populations (Ind. baselines)
-
-
-def init_distributed() -> bool:
-    """Joins a multi-process JAX job when, and only when, the environment asks for one
-    (``multihost.init_config``: EETG_COORDINATOR / EETG_NUM_PROCESSES / EETG_PROCESS_ID,
-    or a SLURM / Open MPI job of several tasks); call it before any other JAX call. The
-    commands do this themselves from their --coordinator / --num-processes /
-    --process-id flags (cli/common.py).
-
-    Returns:
-      True if ``jax.distributed.initialize`` was called.
-
-    Raises:
-      ValueError: if only some of the variables are set, or they are malformed.
-    """
-    return multihost.initialize(multihost.init_config())
 
 
 def mesh_devices(num_devices: int | None = None) -> np.ndarray:

@@ -232,9 +232,3 @@ def goal(pct: dict, ks=(1, 2, 3, 5)) -> dict:
             if below:
                 reasons.append(f"{name}: ITE not above {other} with an interval at k={below}")
     return {"met": not reasons, "reasons": reasons}
-
-
-def trials_to(pct_curve: np.ndarray, level: float = GOAL_PCT) -> int | None:
-    """First k (1-based) with pct >= level, None if never within the budget."""
-    hit = np.where(np.asarray(pct_curve) >= level)[0]
-    return int(hit[0]) + 1 if hit.size else None

@@ -256,20 +256,6 @@ def from_hfield_data(data: jax.Array) -> jax.Array:
     return data.reshape(NY, NX).T * Z_RANGE + Z_BASE
 
 
-def height_at(h: jax.Array, x: jax.Array | float, y: jax.Array | float) -> jax.Array:
-    """Bilinear terrain height at world (x, y) from heights (NX, NY)."""
-    fx = jnp.clip((x - X_MIN) / DX, 0.0, NX - 1.001)
-    fy = jnp.clip((y - Y_MIN) / DY, 0.0, NY - 1.001)
-    i, j = jnp.floor(fx).astype(jnp.int32), jnp.floor(fy).astype(jnp.int32)
-    a, b = fx - i, fy - j
-    return (
-        h[i, j] * (1 - a) * (1 - b)
-        + h[i + 1, j] * a * (1 - b)
-        + h[i, j + 1] * (1 - a) * b
-        + h[i + 1, j + 1] * a * b
-    )
-
-
 def support_top(task: EnvTask) -> jax.Array:
     """Height the trunk must stay above (plus a clearance): the beam top on beams, so a
     robot over the drop counts as fallen; -inf elsewhere."""
