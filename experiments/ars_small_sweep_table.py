@@ -7,9 +7,11 @@ is above on every type.
     python experiments/ars_small_sweep_table.py results/ars_small_sweep
 
 Reads the JSON lines `experiments/ars_small_sweep.py` printed (one file per seed, named
-`*_s<seed>.jsonl`; its `tg_alone` line gives the TGs' beam fall rate) and, for the preset
-itself, each seed's `results/eetg-small-s<seed>/evaluation.json` (the sweep's `base`
-variant reproduces it to the printed digits).
+`*_s<seed>.jsonl`; its `tg_alone` line gives the TGs' beam fall rate). The preset's row is
+the sweep's own `base` variant (the preset's ARS rerun on the same repertoire), not today's
+`results/eetg-small-s<seed>`: those were re-made later under the ARS budget rule, on other
+repertoires, so they are no baseline for these variants; a seed whose sweep has no `base`
+line has no preset row.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 TYPES = ("slope", "stairs", "uneven", "beam")
 
 
-def rows(sweep_dir: Path, runs_root: Path) -> dict[str, dict[int, dict]]:
+def rows(sweep_dir: Path) -> dict[str, dict[int, dict]]:
     out: dict[str, dict[int, dict]] = defaultdict(dict)
     for f in sorted(sweep_dir.glob("*_s*.jsonl")):
         m = re.search(r"_s(\d+)\.jsonl$", f.name)
@@ -32,7 +34,7 @@ def rows(sweep_dir: Path, runs_root: Path) -> dict[str, dict[int, dict]]:
         lines = [json.loads(ln) for ln in f.read_text().splitlines() if ln.strip()]
         alone = next(d for d in lines if d["variant"] == "tg_alone")
         for d in lines:
-            if d["variant"] in ("tg_alone", "base"):
+            if d["variant"] == "tg_alone":
                 continue
             out[d["sets"] or "preset"][seed] = {
                 "policy": d["median"],
@@ -40,15 +42,6 @@ def rows(sweep_dir: Path, runs_root: Path) -> dict[str, dict[int, dict]]:
                 "beam_fall": d["fall_rate"]["beam"],
                 "beam_fall_alone": alone["fall_rate"]["beam"],
             }
-    for ev in sorted(runs_root.glob("eetg-small-s*/evaluation.json")):
-        seed = int(ev.parent.name.rsplit("-s", 1)[1])
-        e = json.loads(ev.read_text())
-        out["preset"][seed] = {
-            "policy": e["median_return"],
-            "alone": e["median_return_tg_only"],
-            "beam_fall": e["fall_rate"]["beam"],
-            "beam_fall_alone": e["fall_rate_tg_only"]["beam"],
-        }
     return out
 
 
@@ -78,4 +71,4 @@ def table(data: dict[str, dict[int, dict]]) -> str:
 
 if __name__ == "__main__":
     sweep = Path(sys.argv[1] if len(sys.argv) > 1 else "results/ars_small_sweep")
-    print(table(rows(sweep, Path(sys.argv[2] if len(sys.argv) > 2 else "results"))))
+    print(table(rows(sweep)))

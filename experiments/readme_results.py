@@ -1101,7 +1101,7 @@ def _study_blocks() -> list[list[str]]:
                 "policy / elite TG alone, beam fall rates policy / TG alone, 80 cells x 2 "
                 "replications:",
                 "",
-                ars_small_sweep_table(ars_small_sweep_rows(RESULTS / "ars_small_sweep", RESULTS)),
+                ars_small_sweep_table(ars_small_sweep_rows(RESULTS / "ars_small_sweep")),
                 "",
                 "Seeds a side at which each observed difference of medians, with its observed "
                 "seed spread, would be decided by a paired t-interval over seeds "

@@ -74,7 +74,7 @@ def policy_vs_tg(runs: list[Path]) -> list[str]:
 
 def ars_sweep(sweep_dir: Path, results: Path) -> list[str]:
     """Per ARS setting with >= 2 seeds: policy - TG alone, and the setting - the preset."""
-    data = sweep_rows(sweep_dir, results)
+    data = sweep_rows(sweep_dir)
     out = _head("ARS setting: comparison")
     for variant in ["preset"] + sorted(k for k in data if k != "preset"):
         seeds = sorted(data[variant])
