@@ -47,7 +47,7 @@ test-fast: $(STAMP)
 # The run goes to EETG_RUN (default: eetg's own, runs/eetg-<config>-s<seed>, so ARGS="--seed 1"
 # starts another; with --budget-scale S, runs/eetg-<config>-xS-s<seed>). Typed again, it reuses the finished run of the same options (adapt and report
 # still run, from their caches) or resumes a killed one (eetg --reuse). Then `adapt` (transfer
-# map + trial and error, issue 15; ADAPT_ARGS) and `report` (REPORT_ARGS). Without the GL
+# map + trial and error, docs/adaptation.md; ADAPT_ARGS) and `report` (REPORT_ARGS). Without the GL
 # library of the renderer (which .ci/system-packages installs when it can), report.html has no
 # clips and one line names the package that adds them.
 EETG_RUN ?=
