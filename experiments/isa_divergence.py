@@ -76,8 +76,9 @@ def child(a) -> None:
     )
     res = ro(x, tasks, keys, cells)
     obs = {k: np.asarray(v[:, 0]) for k, v in res.observed.items()}
-    hfield = np.asarray(jax.jit(env.spawn)(jnp.asarray(x[0]), jax.tree.map(lambda t: t[0], tasks),
-                                           keys[0])[0])
+    hfield = np.asarray(
+        jax.jit(env.spawn)(jnp.asarray(x[0]), jax.tree.map(lambda t: t[0], tasks), keys[0])[0]
+    )
     np.savez(
         a.child_out,
         hfield=hfield,
@@ -138,12 +139,18 @@ def compare(ref: dict, other: dict) -> dict:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--isas", default="native,AVX2,AVX,SSE4_2",
-                   help="XLA CPU instruction-set caps, the first the reference; 'native' (or "
-                        "'default') = none, the CPU's own; 'package' = the cap importing "
-                        "eetg_jax sets (AVX2)")
-    p.add_argument("--reference", help="a JSON this script wrote (on another CPU): run its "
-                   "world and exit 1 unless this run's reference digest equals its one")
+    p.add_argument(
+        "--isas",
+        default="native,AVX2,AVX,SSE4_2",
+        help="XLA CPU instruction-set caps, the first the reference; 'native' (or "
+        "'default') = none, the CPU's own; 'package' = the cap importing "
+        "eetg_jax sets (AVX2)",
+    )
+    p.add_argument(
+        "--reference",
+        help="a JSON this script wrote (on another CPU): run its "
+        "world and exit 1 unless this run's reference digest equals its one",
+    )
     p.add_argument("--tg", default="swing=0.0510,turn=0.0405,lift=0.0700,y=-0.0472,gait=walk")
     p.add_argument("--env", default="slope:10")
     p.add_argument("--seconds", type=float, default=5.0)
@@ -161,14 +168,23 @@ def main() -> int:
     if a.reference:  # the reference's own world
         w = json.loads(Path(a.reference).read_text())["world"]
         a.tg, a.env, a.seconds, a.seed, a.noise, a.backend = (
-            w["tg"], w["env"], w["seconds"], w["seed"], w["noise"], w["backend"])
+            w["tg"],
+            w["env"],
+            w["seconds"],
+            w["seed"],
+            w["noise"],
+            w["backend"],
+        )
     isas = [s for s in a.isas.split(",") if s]
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         for isa in isas:
             env = dict(os.environ)
-            flags = [f for f in env.get("XLA_FLAGS", "").split()
-                     if not f.startswith("--xla_cpu_max_isa=")]
+            flags = [
+                f
+                for f in env.get("XLA_FLAGS", "").split()
+                if not f.startswith("--xla_cpu_max_isa=")
+            ]
             env.pop("EETG_XLA_MAX_ISA", None)
             if isa in ("native", "default"):
                 # importing eetg_jax would cap the child at AVX2 (_setup.cap_cpu_isa)
@@ -177,9 +193,22 @@ def main() -> int:
                 flags.append(f"--xla_cpu_max_isa={isa}")
             env["XLA_FLAGS"] = " ".join(flags)
             out = Path(tmp) / f"{isa}.npz"
-            cmd = [sys.executable, __file__, "--child-out", str(out), "--tg", a.tg, "--env",
-                   a.env, "--seconds", str(a.seconds), "--seed", str(a.seed),
-                   "--backend", a.backend] + (["--noise"] if a.noise else [])
+            cmd = [
+                sys.executable,
+                __file__,
+                "--child-out",
+                str(out),
+                "--tg",
+                a.tg,
+                "--env",
+                a.env,
+                "--seconds",
+                str(a.seconds),
+                "--seed",
+                str(a.seed),
+                "--backend",
+                a.backend,
+            ] + (["--noise"] if a.noise else [])
             cmd += [f"--set={s}" for s in a.set]
             subprocess.run(cmd, env=env, check=True)
             with np.load(out) as z:
@@ -188,9 +217,16 @@ def main() -> int:
     result = {
         "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
         "machine": json.loads(str(ref["machine"])),
-        "world": {"tg": a.tg, "env": a.env, "seconds": a.seconds, "seed": a.seed,
-                  "noise": a.noise, "backend": str(ref["backend"]),
-                  "solver": ref["solver"].tolist(), "control_steps": int(len(ref["qpos"]) - 1)},
+        "world": {
+            "tg": a.tg,
+            "env": a.env,
+            "seconds": a.seconds,
+            "seed": a.seed,
+            "noise": a.noise,
+            "backend": str(ref["backend"]),
+            "solver": ref["solver"].tolist(),
+            "control_steps": int(len(ref["qpos"]) - 1),
+        },
         "reference": isas[0],
         "reference_return": float(ref["ret"]),
         "reference_fell": bool(ref["fell"]),
@@ -208,10 +244,12 @@ def main() -> int:
     if a.reference:
         other = json.loads(Path(a.reference).read_text())
         same = other["reference_digest"] == result["reference_digest"]
-        print(f"{'same bits as' if same else 'NOT the bits of'} {a.reference} "
-              f"({other['machine'].get('cpu', other['machine'])} under "
-              f"{other['reference']}): return {result['reference_return']!r} here, "
-              f"{other['reference_return']!r} there")
+        print(
+            f"{'same bits as' if same else 'NOT the bits of'} {a.reference} "
+            f"({other['machine'].get('cpu', other['machine'])} under "
+            f"{other['reference']}): return {result['reference_return']!r} here, "
+            f"{other['reference_return']!r} there"
+        )
         return 0 if same else 1
     return 0
 
@@ -224,18 +262,25 @@ def markdown(r: dict) -> str:
         f"{w['seed']}) against XLA's `{r['reference']}` instruction set on {r['machine']['cpu']}; "
         f"reference return {r['reference_return']:.4f}, fell {r['reference_fell']}.",
         "",
-        "| cap | hfield | " + " | ".join(f"{q}: first step (gap there, gap at end)"
-                                          for q in QUANTITIES) + " | return | fell | source |",
+        "| cap | hfield | "
+        + " | ".join(f"{q}: first step (gap there, gap at end)" for q in QUANTITIES)
+        + " | return | fell | source |",
         "|---|---|" + "---|" * len(QUANTITIES) + "---:|---|---|",
     ]
     for isa, c in r["settings"].items():
         cells = []
         for q in QUANTITIES:
             d = c[q]
-            cells.append("identical" if d["first_step"] is None else
-                         f"{d['first_step']} ({d['gap_at_first']:.1e}, {d['max_gap_end']:.1e})")
-        lines.append(f"| {isa} | {'equal' if c['hfield_equal'] else 'differs'} | "
-                     + " | ".join(cells) + f" | {c['return']:.4f} | {c['fell']} | {c['source']} |")
+            cells.append(
+                "identical"
+                if d["first_step"] is None
+                else f"{d['first_step']} ({d['gap_at_first']:.1e}, {d['max_gap_end']:.1e})"
+            )
+        lines.append(
+            f"| {isa} | {'equal' if c['hfield_equal'] else 'differs'} | "
+            + " | ".join(cells)
+            + f" | {c['return']:.4f} | {c['fell']} | {c['source']} |"
+        )
     return "\n".join(lines) + "\n\nCommand: `python experiments/" + r["command"] + "`\n"
 
 

@@ -129,7 +129,10 @@ CASES = [
     (["eetg", "--set", "me.iso_sigma=-1"], "me.iso_sigma=-1.0 out of range"),
     (["eetg", "--set", "ars.step_size=0"], "ars.step_size=0.0 out of range"),
     (["eetg", "--set", "ars.num_directions=0"], "ars.num_directions=0 out of range"),
-    (["eetg", "--set", "ars.top_directions=9999"], "top_directions=9999 must be in 1..num_directions"),
+    (
+        ["eetg", "--set", "ars.top_directions=9999"],
+        "top_directions=9999 must be in 1..num_directions",
+    ),
     (["eetg", "--set", "env.episode_seconds=0"], "episode length 0.0 s"),
     (["eetg", "--set", "env.episode_seconds=1e9"], "episode length 1000000000.0 s"),
     (["eetg", "--set", "env.solver_iterations=-1"], "env.solver_iterations=-1 out of range"),

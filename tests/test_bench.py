@@ -50,8 +50,11 @@ def test_bench_writes_rates_for_mjx_mujoco_c_and_fall_through(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "physics steps/s" in printed and "TG / bare" in printed
     # each row is printed as it is measured (what a command killed mid-bench leaves)
-    rows = [json.loads(ln[len("bench row: ") :]) for ln in printed.splitlines()
-            if ln.startswith("bench row: ")]
+    rows = [
+        json.loads(ln[len("bench row: ") :])
+        for ln in printed.splitlines()
+        if ln.startswith("bench row: ")
+    ]
     assert [r["steps_per_s"] for r in rows if r["backend"] == "mjx"] == [row["steps_per_s"]]
 
 

@@ -418,7 +418,7 @@ def test_one_seed_gain_is_the_paired_difference_over_a_types_cells():
     policy = alone + np.repeat([0.5, -0.5, 0.0, 2.0], 20)[:, None] + rng.normal(0, 0.1, (80, 3))
     gain = claims.one_seed_gain(policy, alone)
     assert list(gain) == ["slope", "stairs", "uneven", "beam"]
-    for t, want in zip(gain, (0.5, -0.5, 0.0, 2.0)):
+    for t, want in zip(gain, (0.5, -0.5, 0.0, 2.0), strict=True):
         m, lo, hi = gain[t]
         assert lo < want < hi and lo < m < hi and hi - lo < 0.2
     policy[0, 0] = np.nan  # a failed episode: its type's lowest finite return, not NaN

@@ -31,14 +31,33 @@ SUITE_ONLY_FLAGS = ("--xla_backend_optimization_level", "--xla_llvm_disable_expe
 def _episode(tmp_path: Path, isas: str) -> dict:
     ref = json.loads(REFERENCE.read_text())
     w = ref["world"]
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(SUITE_ONLY_FLAGS)]
+    flags = [
+        f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(SUITE_ONLY_FLAGS)
+    ]
     env = {k: v for k, v in os.environ.items() if k != "EETG_XLA_MAX_ISA"}
     out = tmp_path / f"{isas.replace(',', '_')}.json"
     subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / "isa_divergence.py"), "--isas", isas,
-         "--tg", w["tg"], "--env", w["env"], "--seconds", str(w["seconds"]), "--seed",
-         str(w["seed"]), "--backend", w["backend"], "--json", str(out)],
-        env={**env, "XLA_FLAGS": " ".join(flags)}, check=True, capture_output=True,
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "isa_divergence.py"),
+            "--isas",
+            isas,
+            "--tg",
+            w["tg"],
+            "--env",
+            w["env"],
+            "--seconds",
+            str(w["seconds"]),
+            "--seed",
+            str(w["seed"]),
+            "--backend",
+            w["backend"],
+            "--json",
+            str(out),
+        ],
+        env={**env, "XLA_FLAGS": " ".join(flags)},
+        check=True,
+        capture_output=True,
     )
     got = json.loads(out.read_text())
     assert got["world"]["solver"] == w["solver"] == [10, 20]

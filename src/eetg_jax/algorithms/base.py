@@ -90,6 +90,8 @@ def rule_report(cfg: Any, preset: str) -> str | None:
     sd = rule.signal_sd(n)
     ok = sd >= rule.min_signal_sd and iterations >= rule.min_iterations
     return ars.Sizing(n, iterations, sd, ok).describe(rule)
+
+
 # Per cell (x 80 cells) in the Ind. baselines. Not 2 directions: with b = 1, sigma_R is
 # |r+ - r-| / 2 and V2-t's step is 2 alpha sign(r+ - r-) delta, full length whatever the
 # returns say; measured, the per-cell policies then collapse (docs/choices.md, "ARS").
@@ -226,8 +228,9 @@ GRID_SMALL: dict[str, Any] = dict(
 GRID_PAPER: dict[str, Any] = dict(
     env=EnvConfig(episode_seconds=EPISODE_SECONDS),
     # 4,096 TGs a generation: 92 generations (23 chunks of 4) of goal switching in the
-    # paper's 384,000 TG episodes (16,384, a full card, would leave 23). MAP-Elites is 8 % of the episodes, so
-    # even at half of bench speed (measured 0.46 on an H200) it is ~14 % of the wall time.
+    # paper's 384,000 TG episodes (16,384, a full card, would leave 23). MAP-Elites is 8 %
+    # of the episodes, so even at half of bench speed (measured 0.46 on an H200) it is ~14 %
+    # of the wall time.
     me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
     ars=PAPER_ARS,  # resized by BUDGET_RULES["paper"]: 8,199 directions x 281 iterations here
     tg_episodes=384_000,

@@ -158,17 +158,16 @@ def figures_line(s: dict, gain: dict | None = None) -> str:
     return (
         f"{line} Policy minus its TGs alone, mean over each type's 20 cells [95 % interval "
         f"over the cells]: {parts}. One seed: the intervals say how much this run's cells "
-        f"differ, not what another seed would give (docs/choices.md, \"Claims\")."
+        f'differ, not what another seed would give (docs/choices.md, "Claims").'
     )
 
 
 def print_figures(run_dir) -> None:
     """Prints figures_line of a finished run (the last line of `make eetg`)."""
-    from eetg_jax.run_io import read_summary
-
     import numpy as np
 
     from eetg_jax import claims
+    from eetg_jax.run_io import read_summary
 
     s = read_summary(run_dir)
     if "elite_walk" not in s:

@@ -107,7 +107,10 @@ class Sizing(NamedTuple):
             f"{self.signal_sd:.1f} SD of signal a step"
         )
         if self.meets_rule:
-            return f"{head} (the budget rule's >= {rule.min_signal_sd:g} SD and >= {rule.min_iterations} iterations)"
+            return (
+                f"{head} (the budget rule's >= {rule.min_signal_sd:g} SD and "
+                f">= {rule.min_iterations} iterations)"
+            )
         why = (
             "too few steps to move far from its start"
             if self.signal_sd >= rule.min_signal_sd
