@@ -43,6 +43,8 @@ from eetg_jax.envs.a1.env import A1Env
 # What of A1Env's EnvState is the world and never changes over an episode: kept in
 # ``info["world"]``, beside the dynamic state in ``pipeline_state``.
 WORLD_FIELDS = ("hfield", "genotype", "task", "cell")
+# Per-step metrics beside the reward terms (summed over an episode by EpisodeWrapper).
+STEP_METRICS = ("distance_x", "nan")
 
 
 class GridEnv(brax_base.Env):
@@ -93,7 +95,7 @@ class GridEnv(brax_base.Env):
     def reset_world(self, cell, task: terrain.EnvTask, key: jax.Array) -> brax_base.State:
         """The brax State of a given world (cell, task, terrain key)."""
         s = self.a1.reset(self.genotypes[cell], task, key, cell)
-        metrics = dict.fromkeys((*self.a1.reward_terms(), "distance_x"), jnp.float32(0.0))
+        metrics = dict.fromkeys((*self.a1.reward_terms(), *STEP_METRICS), jnp.float32(0.0))
         world = {f: getattr(s, f) for f in WORLD_FIELDS}
         return brax_base.State(_dynamic(s), s.obs, s.reward, s.done, metrics, {"world": world})
 
@@ -108,6 +110,7 @@ class GridEnv(brax_base.Env):
         # term as the change of A1Env's running sum (which auto-reset restores to 0).
         metrics = {k: s.metrics[k] - prev.metrics[k] for k in self.a1.reward_terms()}
         metrics["distance_x"] = s.data.qpos[0] - prev.data.qpos[0]
+        metrics["nan"] = s.nan - prev.nan  # 1 at the step the simulation diverged
         return state.replace(  # pyright: ignore[reportAttributeAccessIssue]  # flax adds replace
             pipeline_state=_dynamic(s), obs=s.obs, reward=s.reward, done=s.done, metrics=metrics
         )
