@@ -46,6 +46,9 @@ def write_run_plots(path: Path, rows: list[dict], state: Any, phases) -> None:
     pol = [r for r in rows if r["phase"] in policy_phases and r.get("ars/mean_return", "") != ""]
     if pol:
         _learning_plot(rows, pol, "ARS return", path / "ars_return.png")
+    ppo = [r for r in rows if r["phase"] in policy_phases and r.get(PPO_RETURN, "") != ""]
+    if ppo:  # PPO-PMTG (algorithms/ppo_pmtg.py)
+        _learning_plot(rows, ppo, "PPO return", path / "ppo_return.png")
     tgs = [r for r in rows if r["phase"] not in policy_phases]
     tgs = [r for r in tgs if np.isfinite(_value(r, fixed_eval.MEAN))]
     if tgs:
@@ -58,7 +61,9 @@ POPULATION = (
     ("ars/max_return", "population max, this chunk's cells"),
     ("cma/mean_return", "CMA-ES population mean, this chunk's cells"),
     ("qd/mean_fitness", "elites' mean fitness, as inserted (nominal cells)"),
+    ("ppo/mean_episode_return", "PPO's episodes that ended this chunk, mean"),
 )
+PPO_RETURN = "ppo/mean_episode_return"
 
 
 def _value(row: dict, key: str) -> float:

@@ -31,6 +31,9 @@ PAPER_BUDGETS = {
     "cmaes_pmtg_ind": (1_280_000, 23_040_000),
     "eetg_itr": (384_000, 4_608_000),
     "eetg_itr_policy": (384_000, 4_608_000),
+    # Not the paper's: PPO-PMTG (algorithms/ppo_pmtg.py) at EETG's total, 384,000 + 4,608,000
+    # episodes, all of them policy episodes (of env.episode_steps steps each).
+    "ppo_pmtg": (0, 4_992_000),
 }
 
 
@@ -69,8 +72,8 @@ BUDGET_RULES = {"small": ars.BudgetRule(), "paper": ars.BudgetRule(fill_rollouts
 def sized_by_rule(cfg: Any, preset: str) -> Any:
     """``cfg`` with its one shared policy's ARS directions (top half) from the preset's
     budget rule at its policy budget. Per-cell policies (Ind.) keep theirs: their signal
-    is per cell, not measured (docs/choices.md)."""
-    if getattr(cfg, "independent", False) or preset not in BUDGET_RULES:
+    is per cell, not measured (docs/choices.md); a run without ARS (PPO-PMTG) is unchanged."""
+    if not hasattr(cfg, "ars") or getattr(cfg, "independent", False) or preset not in BUDGET_RULES:
         return cfg
     rounds = getattr(cfg, "iterations", 1)  # EETG Itr.: K rounds share the budget
     n = BUDGET_RULES[preset].size(cfg.policy_episodes // rounds).directions
@@ -81,8 +84,8 @@ def sized_by_rule(cfg: Any, preset: str) -> Any:
 
 def rule_report(cfg: Any, preset: str) -> str | None:
     """One line: the ARS sizing of ``cfg`` and whether its budget meets the preset's rule
-    (None for per-cell policies)."""
-    if getattr(cfg, "independent", False) or preset not in BUDGET_RULES:
+    (None for per-cell policies and for runs without ARS)."""
+    if not hasattr(cfg, "ars") or getattr(cfg, "independent", False) or preset not in BUDGET_RULES:
         return None
     rule = dataclasses.replace(BUDGET_RULES[preset], fill_rollouts=0)
     n = cfg.ars.num_directions

@@ -14,7 +14,7 @@ import dataclasses
 import functools
 from collections.abc import Callable
 
-from eetg_jax.algorithms import base, cmaes_pmtg, eetg, eetg_itr, pmtg
+from eetg_jax.algorithms import base, cmaes_pmtg, eetg, eetg_itr, pmtg, ppo_pmtg
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,8 +84,11 @@ ALGORITHMS: dict[str, Algorithm] = {
             functools.partial(eetg_itr.presets, True),
             grid=True,
         ),
+        # Not the paper's: PMTG (Enc.) trained by brax's PPO (algorithms/ppo_pmtg.py).
+        _row("ppo_pmtg", "PPO-PMTG", ppo_pmtg, ppo_pmtg.PPOPMTGConfig, ppo_pmtg.presets),
     )
 }
 assert set(ALGORITHMS) == set(base.PAPER_BUDGETS)
+TABLE_I = [n for n in ALGORITHMS if n != "ppo_pmtg"]  # the paper's seven: `make baselines`
 MAIN = ["eetg", "pmtg_enc", "pmtg_ind", "cmaes_pmtg_enc", "cmaes_pmtg_ind"]  # Fig. 3
 ABLATION = ["eetg", "eetg_itr", "eetg_itr_policy"]  # Fig. 4

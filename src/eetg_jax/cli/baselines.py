@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from eetg_jax.algorithms import base
-from eetg_jax.algorithms.registry import ALGORITHMS
+from eetg_jax.algorithms.registry import ALGORITHMS, TABLE_I
 from eetg_jax.cli.common import (
     Parser,
     add_distributed_args,
@@ -34,7 +34,10 @@ def main(argv):
         ),
     )
     p.add_argument(
-        "--algos", default=",".join(ALGORITHMS), help=f"comma list of {', '.join(ALGORITHMS)}"
+        "--algos",
+        default=",".join(TABLE_I),
+        help=f"comma list of {', '.join(ALGORITHMS)} (default: the seven of Table I; "
+        "ppo_pmtg, PMTG (Enc.) trained by brax's PPO, by name)",
     )
     add_training_args(p, f"Table I budgets x this factor (default {small} for small, 1 for paper)")
     p.add_argument("--runs-root", default="runs")
