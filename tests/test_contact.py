@@ -282,6 +282,136 @@ def test_mjx_contacts_match_mujoco_c_contact_by_contact(mjx_collide):
     assert min(seen.values()) >= 10, seen  # the cases the test claims to cover occur
 
 
+# Where the beam episodes part (experiments/engine_divergence.py, results/engine_divergence/
+# NOTE.md; docs/choices.md, "Contact"): MJX (float32) and MuJoCo C at 30 / 30, TG 41 (a
+# pronk) on parity world 72 (beam:12) and TG 29 (a bound) on world 78 (beam:18), part where a
+# foot leaves or meets the beam's top: at the physics step where their states' gap jumps past
+# 1e-4 the front right foot is 6 / 3 um into the top in C's state and 6 / 10 um above it in
+# MJX's own (float32 rounding grown over 90-116 control steps), the last step of its stance
+# in TG 41 (it was 0.7 mm deep a step before) and the first in TG 29. No foot is near an edge
+# (0.13-0.17 m and 0.02-0.21 m from the centre line; the edges at 0.31 and 0.39 m). The four
+# foot centres (m; FR, FL, RR, RL) at that step and the one before, in C's state and in
+# MJX's: (TG, beam width, physics step, whose state).
+PARTING_FEET = {
+    (41, 0.6145037, 363, "c"): [
+        (0.209931715, -0.142023592, 0.019267527),
+        (0.211009679, 0.143862729, 0.018957295),
+        (-0.150348217, -0.169367933, 0.017707927),
+        (-0.148406034, 0.174858684, 0.019424862),
+    ],
+    (41, 0.6145037, 363, "mjx"): [
+        (0.209929734, -0.142022744, 0.019280873),
+        (0.211008579, 0.143861055, 0.018971000),
+        (-0.150347546, -0.169366717, 0.017707638),
+        (-0.148405656, 0.174859807, 0.019424420),
+    ],
+    (41, 0.6145037, 364, "c"): [
+        (0.209167139, -0.141381550, 0.019994365),
+        (0.210313712, 0.143323883, 0.019676364),
+        (-0.150786987, -0.168972317, 0.018425440),
+        (-0.148861793, 0.174472953, 0.019865512),
+    ],
+    (41, 0.6145037, 364, "mjx"): [
+        (0.209163979, -0.141379386, 0.020005994),
+        (0.210311472, 0.143321127, 0.019688465),
+        (-0.150786281, -0.168971121, 0.018425185),
+        (-0.148861378, 0.174474165, 0.019865103),
+    ],
+    (29, 0.7963855, 466, "c"): [
+        (0.360528825, 0.019106182, 0.020344417),
+        (0.377563564, 0.213476612, 0.019173288),
+        (0.004337101, -0.085442061, 0.027957271),
+        (0.020060841, 0.115038019, 0.019587300),
+    ],
+    (29, 0.7963855, 466, "mjx"): [
+        (0.360495627, 0.019114975, 0.020357445),
+        (0.377544731, 0.213479400, 0.019172132),
+        (0.004303262, -0.085444406, 0.027972475),
+        (0.020042732, 0.115039028, 0.019586876),
+    ],
+    (29, 0.7963855, 467, "c"): [
+        (0.358617106, 0.020291973, 0.019996774),
+        (0.377525677, 0.213697365, 0.019272294),
+        (0.001382474, -0.085206209, 0.029951356),
+        (0.020251707, 0.115159872, 0.019615921),
+    ],
+    (29, 0.7963855, 467, "mjx"): [
+        (0.358582765, 0.020301908, 0.020009905),
+        (0.377506793, 0.213700205, 0.019271366),
+        (0.001347736, -0.085208036, 0.029967830),
+        (0.020233572, 0.115160875, 0.019615568),
+    ],
+}
+TOUCH_TOL = 1e-6  # m: depths agree within this, and a contact this deep is live in both
+# (measured with the engines from one state over both episodes: depth within 1.6e-7 m)
+
+
+def touch_mismatch(mjx_c, c_c, tol=TOUCH_TOL) -> list[tuple[str, float]]:
+    """Live contacts deeper than ``tol`` in one engine with none in the other within ``tol``
+    in depth and ANGLE_TOL in normal: what a foot at the top's level needs both engines to
+    agree on (the contact-by-contact test lets a contact shallower than LIVE_TOL, 100 um,
+    be one engine's only)."""
+    dist, n, _ = mjx_c
+    mine = [(d, v) for d, v in zip(dist, n, strict=True) if d < 0]
+    theirs = [(d, v) for d, v, _ in c_c if d < 0]
+
+    def alone(a, b, who):
+        out = []
+        for d, v in a:
+            if d < -tol and not any(
+                abs(d - d2) < tol
+                and np.degrees(np.arccos(np.clip(np.dot(v, v2), -1.0, 1.0))) < ANGLE_TOL
+                for d2, v2 in b
+            ):
+                out.append((who, float(d)))
+        return out
+
+    return alone(mine, theirs, "MJX only") + alone(theirs, mine, "C only")
+
+
+def test_the_engines_touch_the_beam_alike_where_its_episodes_part(mjx_collide):
+    """The contact-by-contact test at the poses where the beam episodes part (PARTING_FEET),
+    and with the parting foot of C's pose lowered through the top from 20 um above to 20 um
+    into it: both engines have the same live contacts down to 1 um deep and their depths within
+    1 um (normals within 2 degrees). So where MJX and C part there, the contact set is one
+    function of the pose in both: they part because their poses differ by a few um
+    (float32 rounding), not because one engine has a contact the other lacks."""
+    worlds: dict[float, list] = {}
+    touching, lowered = {}, []
+    for (tg, width, step, state), feet in PARTING_FEET.items():
+        worlds.setdefault(width, []).extend(feet)
+        if step in (364, 467):  # the parting step: the front right foot (FR) at the top
+            touching[(tg, state)] = feet[0][2] - R  # the top is at 0 m: its depth
+            if state == "c":  # FR of C's parting pose, lowered in 1 um steps
+                lowered.append(
+                    (width, [(*feet[0][:2], R + dz) for dz in np.linspace(2e-5, -2e-5, 41)])
+                )
+    # the claim of the comment: in C's state FR is a few um into the top, in MJX's above it
+    assert all(-1e-5 < touching[(tg, "c")] < 0 < touching[(tg, "mjx")] < 1.5e-5 for tg in (41, 29))
+    for width, centres in lowered:
+        worlds[width] += centres
+    checked = live = 0
+    for width, centres in worlds.items():
+        task = terrain.EnvTask(jnp.int32(3), jnp.float32(width))
+        h = np.asarray(terrain.contact_heights(task, jax.random.key(0)))
+        p = np.asarray(centres)
+        mjx_c, c_c = mjx_collide(task, h, p), c_collide(task, h, p)
+        for k in range(len(p)):
+            mine = [a[k] for a in mjx_c]
+            depth, angle, where, unmatched = match_contacts(mine, c_c[k])
+            assert unmatched == 0 and depth < TOUCH_TOL and angle < ANGLE_TOL, (
+                width,
+                p[k],
+                depth,
+                angle,
+            )
+            assert where < DEPTH_TOL, (width, p[k], where)
+            assert not touch_mismatch(mine, c_c[k]), (width, p[k], touch_mismatch(mine, c_c[k]))
+            checked += 1
+            live += sum(c[0] < 0 for c in c_c[k])
+    assert checked == len(PARTING_FEET) * 4 + 2 * 41 and live >= 60, (checked, live)
+
+
 def test_install_refuses_another_mujoco_mjx(monkeypatch):
     pyproject = (Path(__file__).parents[1] / "pyproject.toml").read_text()
     pin = re.search(r'"mujoco-mjx==([^"]+)"', pyproject)
