@@ -264,8 +264,10 @@ def test_one_selected_direction_steps_full_length_whatever_the_returns():
 def test_every_preset_ranks_at_least_two_directions():
     from eetg_jax.algorithms.registry import ALGORITHMS
 
-    for name, algo in ALGORITHMS.items():
-        for preset, cfg in algo.presets().items():
+    with_ars = [n for n in ALGORITHMS if n != "ppo_pmtg"]  # PPO-PMTG trains by PPO, no ARS
+    assert len(with_ars) == 7  # Table I's seven
+    for name in with_ars:
+        for preset, cfg in ALGORITHMS[name].presets().items():
             assert cfg.ars.top_directions >= 2, (name, preset, cfg.ars)
 
 
@@ -277,6 +279,8 @@ def test_small_presets_spend_nearly_all_their_policy_budget():
     from eetg_jax.algorithms.registry import ALGORITHMS
 
     for name in ALGORITHMS:
+        if name == "ppo_pmtg":  # no ARS; its budget: tests/test_ppo_pmtg.py
+            continue
         for scale in (None, driver.SMALL_BUDGET_SCALE):
             cfg = driver.resolve_config(name, "small", budget_scale=scale)
             chunks, size = cfg.ars_plan()

@@ -178,9 +178,10 @@ def test_v2t_coefficients_are_ars_update(rank_by):
 
 
 def test_points_of_the_committed_run():
-    """The ARS start is rebuilt with the run's own key: the last checkpoint lies within
-    a random walk of 32 steps of it (|theta_last - theta_start| < 2), while another key's
-    initial parameters are about sqrt(2) |theta| (~16) away."""
+    """The ARS start is rebuilt with the run's own key: the last checkpoint (`make eetg`'s
+    run, ARS sized by the budget rule at its budget: 256 directions x 2 iterations, one
+    chunk) lies within two small steps of it (0.04 measured), while another key's initial
+    parameters are about sqrt(2) |theta| (~16) away."""
     from eetg_jax import driver
     from eetg_jax.algorithms.registry import ALGORITHMS
 
@@ -191,13 +192,13 @@ def test_points_of_the_committed_run():
     start, rep, d0 = sig.load_point(run, "start", cfg, pieces, name)
     norm, _, d1 = sig.load_point(run, "start+norm", cfg, pieces, name)
     last, rep_last, d2 = sig.load_point(run, "last", cfg, pieces, name)
-    assert d0["ars_iterations"] == 0 and d2["ars_iterations"] == 32 and d2["ars_chunk"] == 7
+    assert d0["ars_iterations"] == 0 and d2["ars_iterations"] == 2 and d2["ars_chunk"] == 0
     assert int(start.normalizer.count) == 0 and int(norm.normalizer.count) > 0
     np.testing.assert_array_equal(np.asarray(norm.policy_params), np.asarray(start.policy_params))
     np.testing.assert_array_equal(np.asarray(norm.normalizer.std), np.asarray(last.normalizer.std))
     np.testing.assert_array_equal(np.asarray(rep.genotypes), np.asarray(rep_last.genotypes))
     gap = float(jnp.linalg.norm(last.policy_params - start.policy_params))
     other = pieces.policy.net.init(jax.random.key(12345))
-    assert gap < 2.0 < float(jnp.linalg.norm(last.policy_params - other)), gap
+    assert gap < 0.5 < 2.0 < float(jnp.linalg.norm(last.policy_params - other)), gap
     with pytest.raises(ValueError, match="kept"):
         sig.load_point(run, "chunk:2", cfg, pieces, name)

@@ -291,10 +291,15 @@ def test_runs_written_before_the_fixed_set_still_load_and_plot(run, tmp_path):
 
 
 def test_the_committed_small_run_has_the_fixed_set_curve():
-    """`make eetg`'s committed run (re-made at the 10 / 20 solver) logs the fixed evaluation
-    set at every chunk of both phases, and its report says what it cost."""
+    """`make eetg`'s committed run logs the fixed evaluation set (80 episodes) after every
+    second chunk of both phases, counted back from each phase's last (the small preset's
+    fixed_eval_every=2), and its report says what it cost."""
     rows = read_history(RESULTS / "eetg-small-s0")
-    fixed = [r for r in rows if r.get("fixed_eval/mean_return") is not None]
+    fixed = [r for r in rows if r.get("fixed_eval/mean_return") not in (None, "")]
     assert {r["phase"] for r in fixed} == {r["phase"] for r in rows}
+    for phase in {r["phase"] for r in rows}:
+        chunks = [int(r["chunk"]) for r in rows if r["phase"] == phase]
+        logged = [int(r["chunk"]) for r in fixed if r["phase"] == phase]
+        assert logged == [c for c in chunks if (max(chunks) - c) % 2 == 0], (phase, logged)
     assert all(r["fixed_eval/episodes"] == 80 for r in fixed)
     assert fixed_eval.cost(rows) is not None
