@@ -5,8 +5,8 @@
   made here: EGL where an NVIDIA GPU is present (``/dev/nvidia0`` or ``libEGL_nvidia``),
   OSMesa (software) otherwise. A value the user set is kept. ``require_gl()`` turns a
   missing library into one clear error naming the Debian package.
-* ``XLA_FLAGS``: ``cap_cpu_isa()`` caps XLA's CPU code at AVX2 (``--xla_cpu_max_isa``), read
-  when JAX's CPU backend starts, so a CPU with AVX-512 compiles the controller, observation
+* ``XLA_FLAGS``: ``cap_cpu_isa()`` caps XLA's CPU code at AVX2 on x86-64
+  (``--xla_cpu_max_isa``), read when JAX's CPU backend starts, so a CPU with AVX-512 compiles the controller, observation
   and reward as an AVX2 one does: with or without FMA and AVX2, one episode's spawn pose
   already differs by an ulp and its return by 3 after 5 s (experiments/isa_divergence.py,
   results/isa_divergence/). ``EETG_XLA_MAX_ISA`` picks another cap (``native``: none); a
@@ -21,6 +21,7 @@ import contextlib
 import ctypes.util
 import glob
 import os
+import platform
 import sys
 
 # backend -> (the library mujoco loads, the Debian package that has it)
@@ -49,6 +50,7 @@ def select_gl() -> str:
 
 
 DEFAULT_CPU_ISA = "AVX2"  # the widest set both this project's CPUs and CI's have in common
+X86_64 = ("x86_64", "amd64")
 
 
 def cap_cpu_isa() -> str | None:
@@ -61,6 +63,8 @@ def cap_cpu_isa() -> str | None:
     isa = os.environ.get("EETG_XLA_MAX_ISA", DEFAULT_CPU_ISA)
     if isa.lower() == "native":
         return None
+    if "EETG_XLA_MAX_ISA" not in os.environ and platform.machine().lower() not in X86_64:
+        return None  # AVX2 names an x86 set: an ARM CPU (e.g. a laptop's) keeps its own
     os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_max_isa={isa}".strip()
     return isa
 
