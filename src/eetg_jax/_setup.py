@@ -9,8 +9,8 @@
   (``--xla_cpu_max_isa``), read when JAX's CPU backend starts, so a CPU with AVX-512
   compiles the controller, observation and reward as an AVX2 one does: with or without FMA
   and AVX2, one episode's spawn pose already differs by an ulp and its return by 3 after
-  5 s (experiments/isa_divergence.py, results/isa_divergence/). ``EETG_XLA_MAX_ISA`` picks another cap (``native``: none); a
-  ``--xla_cpu_max_isa`` already in XLA_FLAGS is kept.
+  5 s (experiments/isa_divergence.py, results/isa_divergence/). ``EETG_XLA_MAX_ISA`` picks
+  another cap (``native``: none); a ``--xla_cpu_max_isa`` already in XLA_FLAGS is kept.
 * ``quiet_optional_backends()``: MJX prints "Failed to import warp: ..." (twice) when its
   optional Warp backend is absent; that one message is dropped, nothing else.
 """
