@@ -24,7 +24,11 @@ JSON; on another machine ::
         --reference results/isa_divergence/walk_slope10_1s.json
 
 runs the committed reference's world under the package's cap and says whether its bits are
-the committed ones (exit 1 if not).
+the committed ones (exit 1 if not). Where the reference's step-by-step trace sits beside it
+(the same name, ``.npz``; written with ``--trace-out``), this machine's first setting is also
+compared with it quantity by quantity, as two settings on one machine are: which of qpos,
+qvel, foot targets, phases and observation parts first, at which step, so the part of the
+code that differs between the two machines is named (``against_reference_trace``).
 """
 
 from __future__ import annotations
@@ -160,6 +164,11 @@ def main() -> int:
     p.add_argument("--set", action="append", default=[], help="EnvConfig override")
     p.add_argument("--json")
     p.add_argument("--md")
+    p.add_argument(
+        "--trace-out",
+        help="write the first setting's step-by-step trace (.npz) here, for --reference on "
+        "another machine (beside the reference JSON, same name)",
+    )
     p.add_argument("--child-out", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.child_out:
@@ -213,6 +222,9 @@ def main() -> int:
             subprocess.run(cmd, env=env, check=True)
             with np.load(out) as z:
                 runs[isa] = {k: z[k] for k in z.files}
+            if a.trace_out and isa == isas[0]:
+                Path(a.trace_out).parent.mkdir(parents=True, exist_ok=True)
+                Path(a.trace_out).write_bytes(out.read_bytes())
     ref = runs[isas[0]]
     result = {
         "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
@@ -233,6 +245,15 @@ def main() -> int:
         "reference_digest": digest(ref),
         "settings": {isa: compare(ref, runs[isa]) for isa in isas[1:]},
     }
+    trace = Path(a.reference).with_suffix(".npz") if a.reference else None
+    if trace is not None and trace.exists():
+        with np.load(trace) as z:
+            there = {k: z[k] for k in z.files}
+        result["against_reference_trace"] = {
+            "trace": str(trace),
+            "machine_there": json.loads(str(there["machine"])),
+            **compare(there, ref),
+        }
     text = json.dumps(result, indent=1)
     print(text)
     if a.json:
@@ -250,6 +271,14 @@ def main() -> int:
             f"{other['reference']}): return {result['reference_return']!r} here, "
             f"{other['reference_return']!r} there"
         )
+        t = result.get("against_reference_trace")
+        if t is not None and not same:
+            parts = ", ".join(
+                f"{q} at step {t[q]['first_step']} ({t[q]['gap_at_first']:.1e})"
+                for q in QUANTITIES
+                if t[q]["first_step"] is not None
+            )
+            print(f"first parting from the trace: {t['source']}; {parts or 'no quantity'}")
         return 0 if same else 1
     return 0
 

@@ -12,6 +12,9 @@ def test_machine_names_the_cpu_cores_and_accelerator():
     assert isinstance(m["platform"], str) and m["platform"]
     assert isinstance(m["accelerator"], str) and m["accelerator"]
     assert isinstance(m["devices"], int) and m["devices"] >= 1
+    # the versions that can move a CPU's numbers (XLA, the physics, libm)
+    assert {"jax", "jaxlib", "mujoco", "libc"} <= set(m["software"])
+    assert m["software"]["jax"] == __import__("jax").__version__
     assert json.loads(json.dumps(m)) == m  # goes into JSON files as it is
 
 

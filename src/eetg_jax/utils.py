@@ -58,7 +58,22 @@ def machine() -> dict[str, Any]:
         "devices": jax.device_count(),
         # XLA's CPU code is compiled for this instruction set (eetg_jax._setup.cap_cpu_isa)
         "xla_cpu_max_isa": _xla_cpu_max_isa(),
+        # a CPU's numbers can move with the code as much as with the chip: XLA's (jax), the
+        # physics (mujoco) and the C library's sin/cos/exp (glibc)
+        "software": _software(),
     }
+
+
+def _software() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": platform.python_version(), "libc": " ".join(platform.libc_ver()).strip()}
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "-"
+    return out
 
 
 def _xla_cpu_max_isa() -> str:
