@@ -310,11 +310,20 @@ def test_budget_rule_sizes_directions_by_signal_then_fills_the_card():
     small = cpu.size(1_024)
     assert not small.meets_rule and small.signal_sd >= 4.0 and small.iterations == 2
     assert "BELOW the budget rule" in small.describe(cpu)
-    assert "21,600 policy episodes" in small.describe(cpu)
+    assert "25,600 policy episodes at 256 directions, >= 21,600 at the rule's fewest" in (
+        small.describe(cpu)
+    )
+    # too wide for its budget: the episodes its own width needs, and the rule's fewest
+    wide = ars_mod.Sizing(8192, 8, cpu.signal_sd(8192), False).describe(cpu)
+    assert "819,200 policy episodes at 8192 directions" in wide and "21,600" in wide
     # The presets are sized by it (shared policies; per-cell ARS keeps its own).
     from eetg_jax import driver
 
     assert driver.resolve_config("eetg", "paper").ars.num_directions == 8199
+    # the report counts the iterations the run makes: 56 whole chunks of 5
+    assert "8199 directions x 280 iterations" in base.rule_report(
+        driver.resolve_config("eetg", "paper"), "paper"
+    )
     x01 = driver.resolve_config("eetg", "small", budget_scale=0.01)
     assert x01.ars.num_directions == cpu.size(46_080).directions
     assert "BELOW" not in base.rule_report(x01, "small")

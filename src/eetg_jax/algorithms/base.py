@@ -90,6 +90,10 @@ def rule_report(cfg: Any, preset: str) -> str | None:
     rule = dataclasses.replace(BUDGET_RULES[preset], fill_rollouts=0)
     n = cfg.ars.num_directions
     iterations = cfg.policy_episodes // (2 * n)  # over all of EETG Itr.'s rounds
+    if getattr(cfg, "iterations", 1) == 1 and hasattr(cfg, "ars_chunk"):
+        # the iterations the run makes: whole chunks (281 by the rule, 280 in 5s)
+        chunks, size = policy_plan(cfg.policy_episodes, cfg.ars, False, cfg.ars_chunk)
+        iterations = chunks * size
     sd = rule.signal_sd(n)
     ok = sd >= rule.min_signal_sd and iterations >= rule.min_iterations
     return ars.Sizing(n, iterations, sd, ok).describe(rule)
@@ -235,7 +239,7 @@ GRID_PAPER: dict[str, Any] = dict(
     # of the episodes, so even at half of bench speed (measured 0.46 on an H200) it is ~14 %
     # of the wall time.
     me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
-    ars=PAPER_ARS,  # resized by BUDGET_RULES["paper"]: 8,199 directions x 281 iterations here
+    ars=PAPER_ARS,  # resized by BUDGET_RULES["paper"]: 8,199 directions x 281 (280 in chunks of 5)
     tg_episodes=384_000,
     policy_episodes=4_608_000,
     me_chunk=4,

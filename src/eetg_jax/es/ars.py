@@ -116,10 +116,14 @@ class Sizing(NamedTuple):
             if self.signal_sd >= rule.min_signal_sd
             else "its steps are mostly noise"
         )
+        # the episodes the floors need at these directions, and at the fewest the rule allows
+        need = 2 * max(self.directions, rule.signal_directions()) * rule.min_iterations
         return (
             f"{head}: BELOW the budget rule (>= {rule.min_signal_sd:g} SD and >= "
-            f"{rule.min_iterations} iterations need >= {rule.episodes_needed():,} policy "
-            f"episodes), so the policy cannot learn much here: {why}"
+            f"{rule.min_iterations} iterations need >= {need:,} policy episodes at "
+            f"{max(self.directions, rule.signal_directions())} directions, >= "
+            f"{rule.episodes_needed():,} at the rule's fewest, {rule.signal_directions()}), "
+            f"so the policy cannot learn much here: {why}"
         )
 
 
