@@ -673,6 +673,32 @@ def _paper_run() -> dict | None:
     }
 
 
+def _contact_paper_run() -> dict | None:
+    """results/eetg-paper-contact-s0, the paper's budget on the corrected contact: its
+    card, engine and progress in chunks of each phase (from its log's plan line and its
+    history), while it advances piece by piece."""
+    from eetg_jax.run_io import history_value, read_history
+
+    run = RESULTS / "eetg-paper-contact-s0"
+    if not (run / "config.json").exists() or not (run / "log.txt").exists():
+        return None
+    cfg, log = _json(run / "config.json"), (run / "log.txt").read_text()
+    plan = re.search(r" on (.+?): MAP-Elites (\d+)x\d+ steps .*?, ARS (\d+)x\d+ iter", log)
+    rows = read_history(run) if (run / "history.csv").exists() else []
+    if not plan or not rows:
+        return None
+    return {
+        "run": run,
+        "cfg": cfg,
+        "card": plan.group(1),
+        "me": (sum(r["phase"] == "map_elites" for r in rows), int(plan.group(2))),
+        "ars": (sum(r["phase"] == "ars" for r in rows), int(plan.group(3))),
+        "budget": cfg["tg_episodes"] + cfg["policy_episodes"],
+        "done": int(float(history_value(rows[-1], "evaluations", 0))),
+        "finished": (run / "summary.json").exists(),
+    }
+
+
 def _eetg_runs() -> list[dict]:
     """Every EETG run with per-type medians the README's table shows: the `make eetg`
     seeds, results/gpu_eetg, and the full-budget run's quoted interim evaluation."""
@@ -927,6 +953,18 @@ def _reproduction_sentence() -> str:
                 + f" the policy's median is above its TGs alone's on {len(above)} of "
                 f"{len(TYPES)} types: one seed, so no interval decides it."
             )
+    rerun = _contact_paper_run()
+    if rerun and not rerun["finished"]:
+        (me, me_n), (ars_done, ars_n) = rerun["me"], rerun["ars"]
+        env = rerun["cfg"]["env"]
+        out.append(
+            f"Its rerun on the corrected contact ({_link(rerun['run'])}, "
+            f"{_engine(rerun['cfg'])} at solver {env['solver_iterations']} / "
+            f"{env['ls_iterations']} on one {_card(rerun['card'])}) is under way: "
+            f"MAP-Elites {me} of {me_n} chunks, ARS {ars_done} of {ars_n}, "
+            f"{rerun['done']:,} of {rerun['budget']:,} episodes "
+            f"({100 * rerun['done'] / rerun['budget']:.0f} %)."
+        )
     budgets = {_json(p)["budget_scale"] for p in RESULTS.glob("*/claims.json")}
     for path in _claim_tables():
         c = _json(path)
