@@ -34,24 +34,33 @@ enable_compile_cache()
 
 # `make test` hands whole files to 2 workers (--dist loadfile --no-loadscope-reorder), in
 # collection order: the heaviest first, so that both workers end together (longest job
-# first). Cold-cache seconds per file on the 2-core machine (2026-12-15, commit c5cb102,
-# `--durations=0`); files not listed keep their order after these.
+# first). Cold-cache seconds per file on the 2-core machine (2026-12-25, commit 11db638,
+# `--durations=0`, beside a training job at lower priority; test_report.py from
+# 2026-12-15); files not listed keep their order after these.
 _COLD_SECONDS = {
-    "test_sharding.py": 452,
-    "test_adapt.py": 373,
-    "test_baselines.py": 340,
-    "test_eetg.py": 196,
-    "test_backend_c.py": 187,
-    "test_distributed.py": 300,  # 2026-12-18, loaded: its 2 x 2-process job 250-325 s
-    "test_c_kernel.py": 150,  # 2026-12-18, loaded
-    "test_env.py": 136,
+    "test_sharding.py": 829,
+    "test_distributed.py": 348,
+    "test_adapt.py": 272,
+    "test_ppo_pmtg.py": 209,
+    "test_baselines.py": 194,
+    "test_env.py": 164,
+    "test_backend_c.py": 152,
+    "test_reference_numbers.py": 139,
+    "test_cli.py": 119,
+    "test_bench.py": 108,
     "test_report.py": 96,
-    "test_bench.py": 57,
-    "test_isa.py": 52,  # 2026-12-24, loaded: three subprocess compiles
-    "test_reference_numbers.py": 36,
-    "test_render.py": 33,
-    "test_map_elites.py": 28,
-    "test_cli.py": 28,
+    "test_brax_env.py": 88,
+    "test_contact.py": 84,
+    "test_parity.py": 71,
+    "test_eetg.py": 68,
+    "test_c_kernel.py": 57,
+    "test_fixed_eval.py": 55,
+    "test_isa.py": 51,
+    "test_map_elites.py": 47,
+    "test_render.py": 36,
+    "test_ars.py": 32,
+    "test_ars_signal.py": 30,
+    "test_nan.py": 21,
 }
 
 

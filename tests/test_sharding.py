@@ -245,6 +245,8 @@ from eetg_jax.algorithms import registry
 # rollouts; CMAES-PMTG (Enc.) 2 generations of 4 candidates x 2 cells, then 2 ARS
 # iterations of 4 rollouts. At most 80 worlds a device: above ~100 the CPU backend's
 # batched Cholesky (MJX solver) waits for its 2-thread pool, held by both devices, forever.
+# No fixed-evaluation set in training (its two rollouts were 40 % of each run's compiles):
+# the evaluation below deploys the checkpoint on 2 devices and on 1.
 TINY = {
     "pmtg_ind": (
         "policy_episodes=160",
@@ -253,6 +255,7 @@ TINY = {
         "ars_chunk=1",
         "eval_replications=1",
         "eval_batch=80",
+        "fixed_eval_replications=0",
     ),
     "cmaes_pmtg_enc": (
         "tg_episodes=16",
@@ -263,6 +266,7 @@ TINY = {
         "ars.num_directions=2",
         "ars.top_directions=1",
         "ars_chunk=2",
+        "fixed_eval_replications=0",
     ),
 }
 root = sys.argv[1]
