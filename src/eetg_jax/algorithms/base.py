@@ -91,7 +91,7 @@ def rule_report(cfg: Any, preset: str) -> str | None:
     n = cfg.ars.num_directions
     iterations = cfg.policy_episodes // (2 * n)  # over all of EETG Itr.'s rounds
     if getattr(cfg, "iterations", 1) == 1 and hasattr(cfg, "ars_chunk"):
-        # the iterations the run makes: whole chunks (281 by the rule, 280 in 5s)
+        # the iterations the run makes, in whole chunks (paper: the rule's 281 are 56 x 5)
         chunks, size = policy_plan(cfg.policy_episodes, cfg.ars, False, cfg.ars_chunk)
         iterations = chunks * size
     sd = rule.signal_sd(n)
@@ -236,8 +236,8 @@ GRID_PAPER: dict[str, Any] = dict(
     env=EnvConfig(episode_seconds=EPISODE_SECONDS),
     # 4,096 TGs a generation: 92 generations (23 chunks of 4) of goal switching in the
     # paper's 384,000 TG episodes (16,384, a full card, would leave 23). MAP-Elites is 8 %
-    # of the episodes, so even at half of bench speed (measured 0.46 on an H200) it is ~14 %
-    # of the wall time.
+    # of the episodes; at 0.89 of bench at its batch, 0.47 of the card's (H100), it is
+    # 10.5 min of the run's ~80 (docs/benchmarks.md).
     me=qd.MEConfig(batch_size=4096, qd_offset=-100.0),
     ars=PAPER_ARS,  # resized by BUDGET_RULES["paper"]: 8,199 directions x 281 (280 in chunks of 5)
     tg_episodes=384_000,
