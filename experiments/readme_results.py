@@ -510,6 +510,28 @@ def _learning_curve_section(name: str, title: str) -> list[str]:
     ]
 
 
+def _looks_txt(name: str, points: list[dict]) -> str:
+    """Seeds added after a budget's planned ones were seen (results/<name>/looks.json): a
+    second look, which raises a decision's null rate; said beside the decisions."""
+    path = RESULTS / name / "looks.json"
+    if not path.exists():
+        return ""
+    out = []
+    for look in _json(path)["looks"]:
+        at = [p for p in points if abs(p["scale"] - look["scale"]) < 1e-12]
+        if not at:
+            continue
+        added = len(look["added_seeds"])
+        out.append(
+            f" At {at[0]['episodes']['total']:,} episodes {_seeds_txt([added])} "
+            f"{'was' if added == 1 else 'were'} added after {look['planned_seeds']} left "
+            f"{_words(look['undecided_before'])} undecided: with that second look a "
+            f"decision's null rate is {100 * look['null_rate']:.1f} %, not "
+            f"{100 * look['null_rate_fixed']:.0f} % (`results/{name}/NOTE.md`)."
+        )
+    return "".join(out)
+
+
 def _curve_clauses(points: list[dict]) -> str:
     """ "at 1,928 and 9,896 episodes it is undecided on all 4 types; at 49,832 episodes it
     is below on ...": budgets in a row with the same outcomes share one clause."""
@@ -1009,7 +1031,7 @@ def _policy_sentence() -> str:
         parts.append(
             f"On {words} ([`results/{name}`](results/{name}), "
             f"{_seeds_txt([p['seeds'] for p in points])} a budget; {_ars_short(cfg)}) "
-            f"{_curve_clauses(points)}."
+            f"{_curve_clauses(points)}." + _looks_txt(name, points)
         )
     if not parts:
         return ""
