@@ -8,6 +8,8 @@
 #     lever at batches below the card's saturation).
 #  0. The host CPU against this project's (isa_divergence.py --reference): does its XLA CPU
 #     code under the package's AVX2 cap give the committed episode bit for bit?
+#     c_host: MuJoCo C at 10 / 20 on the parity TGs on the host's CPU, the same question
+#     over 20,160 episodes.
 #  4. The paper preset's pipeline, one MAP-Elites chunk and two ARS chunks of 16,384
 #     rollouts (DIRECTIONS=8192; ARS_CHUNK iterations a chunk, default 4): history.csv's wall
 #     seconds per chunk against 2. SKIP=parity,bench_cmdbuf (gpu_step.sh) for a short lease.
@@ -16,8 +18,10 @@
 # On a fresh machine each new shape compiles for about 50 s (an H200, 2026-12-24: bench's
 # TG rollouts at 4,096 worlds took 50 s, at 16,384 53 s, compiles and 3 timed episodes), so
 # the steps do not fit one 10-minute call; two calls:
-#   SKIP=pipe,bench_cmdbuf END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
-#   SKIP=isa,parity,bench END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
+#   SKIP=c_host,pipe,bench_cmdbuf END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
+#   SKIP=isa,c_host,parity,bench END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
+# and the host CPU alone (isa, then c_host):
+#   SKIP=parity,bench,pipe,bench_cmdbuf END=$(( $(date +%s) + 560 )) bash experiments/gpu_mjx_solver.sh
 set -u
 O=${OUT:-.}
 END=${END:-0}
@@ -29,6 +33,11 @@ source "$(dirname "$0")/gpu_step.sh"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$O/card.txt"
 step isa 90 env JAX_PLATFORMS=cpu python3 experiments/isa_divergence.py --isas package,native \
   --reference results/isa_divergence/walk_slope10_1s.json --json "$O/isa.json" --md "$O/isa.md"
+# The host CPU's MuJoCo C at 10 / 20 on the 63 parity TGs (the spread of fall flags against
+# results/contact_parity/c_10x20.json, this project's AMD EPYC): compare here with
+#   python experiments/contact_fidelity.py --compare results/contact_parity/c_10x20.json c_host.json
+step c_host 360 env JAX_PLATFORMS=cpu python3 experiments/contact_fidelity.py --parity --backends c \
+  --solver 10/20 --tgs-from results/contact_parity/c_30x30.json --json "$O/c_host.json"
 step parity 300 python3 experiments/contact_fidelity.py --parity --backends mjx --solver "$SOLVERS" \
   --tgs-from results/contact_parity/c_30x30.json --json "$O/mjx.json"
 B=(python3 -m eetg_jax bench --backends mjx --no-c --seconds 1 --repeats 3
