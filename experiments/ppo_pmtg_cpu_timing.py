@@ -10,13 +10,10 @@ EETG_COMPILE_CACHE=0 for cold compiles.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import time
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
 from eetg_jax import driver
 from eetg_jax.algorithms import ppo_pmtg
@@ -48,50 +45,22 @@ def chunk_timing() -> dict:
     }
 
 
-def _replicated(x, devices):
-    """The JAX migration guide's drop-in for jax.device_put_replicated (removed in jax
-    0.10.0, still called by brax 0.14.2's ppo.train: google/brax#671)."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    sharding = NamedSharding(Mesh(np.array(devices), ("d",)), PartitionSpec("d"))
-    return jax.tree.map(lambda y: jax.device_put(jnp.stack([y] * len(devices)), sharding), x)
-
-
 def ppo_train_timing() -> dict:
-    from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo_train
 
-    p = ppo_pmtg.PPOConfig(
-        num_envs=4,
-        unroll_length=5,
-        batch_size=4,
-        num_minibatches=2,
-        num_updates_per_batch=2,
-        policy_hidden=(16, 16),
-        value_hidden=(16, 16),
-    )
+    p = ppo_pmtg.SMOKE_PPO
     cfg = ppo_pmtg.PPOPMTGConfig(
         env=EnvConfig(episode_seconds=0.5, env_encoding=True, backend="mjx"), ppo=p
     )
     grid = ppo_pmtg.build(cfg).grid
-    jax.device_put_replicated = _replicated  # pyright: ignore[reportAttributeAccessIssue]
+    jax.device_put_replicated = ppo_pmtg.device_put_replicated  # pyright: ignore[reportAttributeAccessIssue]
     t0 = time.time()
     epochs = []
     ppo_train.train(
         grid,
         num_timesteps=16 * p.env_steps_per_training_step,
         episode_length=grid.episode_steps,
-        num_envs=p.num_envs,
-        unroll_length=p.unroll_length,
-        batch_size=p.batch_size,
-        num_minibatches=p.num_minibatches,
-        num_updates_per_batch=p.num_updates_per_batch,
-        normalize_observations=True,
-        network_factory=functools.partial(
-            ppo_networks.make_ppo_networks,
-            policy_hidden_layer_sizes=p.policy_hidden,
-            value_hidden_layer_sizes=p.value_hidden,
-        ),
+        **p.train_kwargs(),
         seed=3,
         num_evals=3,  # two training epochs
         run_evals=False,

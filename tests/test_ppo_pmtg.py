@@ -18,15 +18,7 @@ from eetg_jax.algorithms import base, ppo_pmtg, registry
 from eetg_jax.config import EnvConfig
 from eetg_jax.run_io import read_history
 
-TINY_PPO = ppo_pmtg.PPOConfig(
-    num_envs=4,
-    unroll_length=5,
-    batch_size=4,
-    num_minibatches=2,
-    num_updates_per_batch=2,
-    policy_hidden=(16, 16),
-    value_hidden=(16, 16),
-)
+TINY_PPO = ppo_pmtg.SMOKE_PPO
 # 40 steps a training step, 3 a chunk: 120 steps = 4 episodes of 30; 12 episodes = 3 chunks.
 TINY = ppo_pmtg.PPOPMTGConfig(
     env=EnvConfig(episode_seconds=0.5, env_encoding=True, backend="mjx"),
@@ -43,25 +35,15 @@ def pieces():
     return ppo_pmtg.build(TINY)
 
 
-def _replicated(x, devices):
-    """The JAX migration guide's drop-in for jax.device_put_replicated (removed in jax
-    0.10.0, still called by brax 0.14.2's ppo.train: google/brax#671)."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    sharding = NamedSharding(Mesh(np.array(devices), ("d",)), PartitionSpec("d"))
-    return jax.tree.map(lambda y: jax.device_put(jnp.stack([y] * len(devices)), sharding), x)
-
-
 @pytest.mark.slow
 def test_ppo_train_runs_on_the_grid_and_a_chunk_is_its_epoch(pieces, monkeypatch, capsys):
     """The CPU smoke test: brax's ppo.train, unchanged, for 8 training steps (320 env
     steps) on GridEnv; then the same epoch through ppo_pmtg.training_epoch from the same
     keys and initial state gives the same parameters, every bit."""
     from brax.envs.wrappers import training as brax_training
-    from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo_train
 
-    monkeypatch.setattr(jax, "device_put_replicated", _replicated, raising=False)
+    monkeypatch.setattr(jax, "device_put_replicated", ppo_pmtg.device_put_replicated, raising=False)
     p, grid, steps, seed = TINY_PPO, pieces.grid, 8, 3
     t0 = time.time()
     logged = {}
@@ -69,24 +51,7 @@ def test_ppo_train_runs_on_the_grid_and_a_chunk_is_its_epoch(pieces, monkeypatch
         grid,
         num_timesteps=steps * p.env_steps_per_training_step,
         episode_length=grid.episode_steps,
-        num_envs=p.num_envs,
-        unroll_length=p.unroll_length,
-        batch_size=p.batch_size,
-        num_minibatches=p.num_minibatches,
-        num_updates_per_batch=p.num_updates_per_batch,
-        learning_rate=p.learning_rate,
-        entropy_cost=p.entropy_cost,
-        discounting=p.discounting,
-        gae_lambda=p.gae_lambda,
-        clipping_epsilon=p.clipping_epsilon,
-        max_grad_norm=p.max_grad_norm,
-        reward_scaling=p.reward_scaling,
-        normalize_observations=p.normalize_observations,
-        network_factory=functools.partial(
-            ppo_networks.make_ppo_networks,
-            policy_hidden_layer_sizes=p.policy_hidden,
-            value_hidden_layer_sizes=p.value_hidden,
-        ),
+        **p.train_kwargs(),
         seed=seed,
         num_evals=1,  # one training epoch, no evaluator (its own compile)
         run_evals=False,

@@ -38,6 +38,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from brax.envs.wrappers import training as brax_training
 from brax.training import acting, gradients, types
@@ -122,6 +123,48 @@ class PPOConfig:
     @property
     def unrolls_per_env(self) -> int:
         return self.batch_size * self.num_minibatches // self.num_envs
+
+    def train_kwargs(self) -> dict[str, Any]:
+        """These hyper-parameters as keyword arguments of brax's own ``ppo.train`` (its
+        networks included), to run it unchanged on a GridEnv."""
+        names = (
+            "num_envs", "unroll_length", "batch_size", "num_minibatches",
+            "num_updates_per_batch", "learning_rate", "entropy_cost", "discounting",
+            "gae_lambda", "clipping_epsilon", "reward_scaling", "normalize_observations",
+        )  # fmt: skip
+        return {
+            **{k: getattr(self, k) for k in names},
+            "max_grad_norm": self.max_grad_norm or None,  # 0 here, None in brax: no clipping
+            "network_factory": functools.partial(
+                ppo_networks.make_ppo_networks,
+                policy_hidden_layer_sizes=self.policy_hidden,
+                value_hidden_layer_sizes=self.value_hidden,
+            ),
+        }
+
+
+# The CPU smoke size (tests/test_ppo_pmtg.py, experiments/ppo_pmtg_cpu_timing.py): 4 worlds,
+# 5-step unrolls, 16-unit networks, 40 environment steps a training step.
+SMOKE_PPO = PPOConfig(
+    num_envs=4,
+    unroll_length=5,
+    batch_size=4,
+    num_minibatches=2,
+    num_updates_per_batch=2,
+    policy_hidden=(16, 16),
+    value_hidden=(16, 16),
+)
+
+
+def device_put_replicated(x: Any, devices: list) -> Any:
+    """The JAX migration guide's drop-in for ``jax.device_put_replicated`` (removed in jax
+    0.10.0, still called by brax 0.14.2's ``ppo.train``: google/brax#671); set it on ``jax``
+    before calling ``ppo.train``."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(devices), ("d",))
+    sharding = NamedSharding(mesh, PartitionSpec("d"))
+    return jax.tree.map(lambda y: jax.device_put(jnp.stack([y] * len(devices)), sharding), x)
 
 
 @dataclasses.dataclass(frozen=True)
