@@ -697,22 +697,24 @@ def _paper_run() -> dict | None:
 
 def _contact_paper_run() -> dict | None:
     """results/eetg-paper-contact-s0, the paper's budget on the corrected contact: its
-    card, engine and progress in chunks of each phase (from its log's plan line and its
-    history), while it advances piece by piece."""
+    cards (each piece's, in the order they first ran), engine and progress in chunks of
+    each phase (from its log's plan lines and its history), while it advances piece by
+    piece."""
     from eetg_jax.run_io import history_value, read_history
 
     run = RESULTS / "eetg-paper-contact-s0"
     if not (run / "config.json").exists() or not (run / "log.txt").exists():
         return None
     cfg, log = _json(run / "config.json"), (run / "log.txt").read_text()
-    plan = re.search(r" on (.+?): MAP-Elites (\d+)x\d+ steps .*?, ARS (\d+)x\d+ iter", log)
+    plans = list(re.finditer(r" on (.+?): MAP-Elites (\d+)x\d+ steps .*?, ARS (\d+)x\d+ iter", log))
     rows = read_history(run) if (run / "history.csv").exists() else []
-    if not plan or not rows:
+    if not plans or not rows:
         return None
+    plan = plans[-1]
     return {
         "run": run,
         "cfg": cfg,
-        "card": plan.group(1),
+        "cards": list(dict.fromkeys(p.group(1) for p in plans)),
         "me": (sum(r["phase"] == "map_elites" for r in rows), int(plan.group(2))),
         "ars": (sum(r["phase"] == "ars" for r in rows), int(plan.group(3))),
         "budget": cfg["tg_episodes"] + cfg["policy_episodes"],
@@ -982,7 +984,8 @@ def _reproduction_sentence() -> str:
         out.append(
             f"Its rerun on the corrected contact ({_link(rerun['run'])}, "
             f"{_engine(rerun['cfg'])} at solver {env['solver_iterations']} / "
-            f"{env['ls_iterations']} on one {_card(rerun['card'])}) is under way: "
+            f"{env['ls_iterations']}, its pieces on "
+            f"{_words(['one ' + _card(c) for c in rerun['cards']])}) is under way: "
             f"MAP-Elites {me} of {me_n} chunks, ARS {ars_done} of {ars_n}, "
             f"{rerun['done']:,} of {rerun['budget']:,} episodes "
             f"({100 * rerun['done'] / rerun['budget']:.0f} %)."
