@@ -99,33 +99,59 @@ def corr_summary(x: np.ndarray, y: np.ndarray, cells: np.ndarray, preset_n: int)
 
 # ------------------------------------------------------------------ per-cell ARS
 def make_cell_pair_fn(env, net, noise: bool):
-    """``pairs(thetas [80, P], normalizers (stacked [80]), deltas [80 n, P], nu, genotypes
-    [80, 5], keys [2]) -> (d [2, 80 n], cells [80 n])``: cell c's direction k rolls its own
-    policy +- nu delta out in cell c with its own normaliser and TG; set s draws the
-    parameter noise and terrain keys from keys[s], shared by the + and - rollouts."""
+    """``pairs(thetas [G, P], normalizers (stacked [G]), deltas [G n, P], nu, genotypes
+    [G, 5], cells [G], keys [2]) -> d [2, G n]``: cell g's direction k rolls its own policy
+    +- nu delta out in that cell with its own normaliser and TG; set s draws the parameter
+    noise and terrain keys from keys[s], shared by the + and - rollouts."""
     ro = R.make_rollout(env, None, scoring.policy_fn(net), params_axis=(0, 0))
 
-    def pairs(thetas, normalizers, deltas, nu, genotypes, keys):
-        n = deltas.shape[0] // NUM_CELLS
-        cells = jnp.repeat(jnp.arange(NUM_CELLS, dtype=jnp.int32), n)
-        e = cells.shape[0]
-        tasks, tkeys = jax.vmap(lambda k: R.cell_batch(cells, k, noise))(keys)  # [2, e]
+    def pairs(thetas, normalizers, deltas, nu, genotypes, cells, keys):
+        n = deltas.shape[0] // cells.shape[0]
+        rows = jnp.repeat(jnp.arange(cells.shape[0]), n)
+        e = rows.shape[0]
+        tasks, tkeys = jax.vmap(lambda k: R.cell_batch(cells[rows], k, noise))(keys)  # [2, e]
 
         def flat4(a):  # [2, e, ...] -> [4 e]: set A +, A -, C +, C -
             return jnp.concatenate([a[0], a[0], a[1], a[1]], axis=0)
 
         step = nu * deltas
-        th = thetas[cells]
+        th = thetas[rows]
         params = jnp.concatenate([th + step, th - step, th + step, th - step], axis=0)
-        norm = jax.tree.map(lambda x: jnp.tile(x[cells], (4,) + (1,) * (x.ndim - 1)), normalizers)
-        genos = jnp.tile(genotypes[cells], (4, 1))
+        norm = jax.tree.map(lambda x: jnp.tile(x[rows], (4,) + (1,) * (x.ndim - 1)), normalizers)
         res = ro(
-            genos, jax.tree.map(flat4, tasks), flat4(tkeys), jnp.tile(cells, 4), (params, norm)
+            jnp.tile(genotypes[rows], (4, 1)),
+            jax.tree.map(flat4, tasks),
+            flat4(tkeys),
+            jnp.tile(cells[rows], 4),
+            (params, norm),
         )
         r = res.ret.reshape(4, e)
-        return jnp.stack([r[0] - r[1], r[2] - r[3]]), cells
+        return jnp.stack([r[0] - r[1], r[2] - r[3]])
 
     return jax.jit(pairs)
+
+
+def cell_pairs(pair_fn, ars_state, genotypes, deltas, nu, key, group: int) -> tuple:
+    """(d [2, 80 n], cells [80 n]) of all 80 cells, ``group`` cells a rollout call (the C
+    path's memory grows with the batch: 8.7 GB at 1,280 episodes); group i's keys are
+    fold_in(key, i)."""
+    n = deltas.shape[0] // NUM_CELLS
+    out = []
+    for i, lo in enumerate(range(0, NUM_CELLS, group)):
+        g = jnp.arange(lo, min(lo + group, NUM_CELLS))
+        out.append(
+            pair_fn(
+                ars_state.policy_params[g],
+                jax.tree.map(lambda x, g=g: x[g], ars_state.normalizer),
+                deltas[lo * n : (lo + g.shape[0]) * n],
+                nu,
+                genotypes[g],
+                g.astype(jnp.int32),
+                jax.random.split(jax.random.fold_in(key, i), 2),
+            )
+        )
+    d = np.concatenate([np.asarray(x, np.float64) for x in out], axis=1)
+    return d, np.repeat(np.arange(NUM_CELLS), n)
 
 
 # ------------------------------------------------------------------ CMA-ES
@@ -138,30 +164,42 @@ def sample_candidates(key, cma, num: int) -> jax.Array:
 
 
 def make_cma_fitness_fn(env, cells_per_candidate: int, independent: bool):
-    """``fitness(u [M, 5] or [80, M, 5], keys [2]) -> (f [2, M or 80 M], cells)``: the
-    candidates scored as cma_scan scores them (Enc.: mean over uniformly drawn cells;
-    Ind.: once in its own cell), twice, on the two keys."""
+    """``fitness(u [M, 5], cells [M] (Ind.: each candidate's own), keys [2]) -> (f [2, M],
+    cells [M])``: the candidates scored as cma_scan scores them (Enc.: mean over
+    ``cells_per_candidate`` uniformly drawn cells, ``cells`` ignored and set A's first
+    returned; Ind.: once in its own cell), twice, on the two keys."""
     score = scoring.make_tg_scoring_fn(env, noise=False)
 
-    def fitness(u, keys):
+    def fitness(u, cells, keys):
         if independent:
-            m = u.shape[1]
-            cells = jnp.repeat(jnp.arange(NUM_CELLS, dtype=jnp.int32), m)
-            genos = decode_unit(u.reshape(-1, u.shape[-1]))
-            f = jax.vmap(lambda k: score(k, genos, cells)[0])(keys)
-            return f, cells
+            return jax.vmap(lambda k: score(k, decode_unit(u), cells)[0])(keys), cells
         m = cells_per_candidate
         genos = jnp.repeat(decode_unit(u), m, axis=0)
 
         def one(k):
             k_cells, k_score = jax.random.split(k)
-            cells = jax.random.randint(k_cells, (genos.shape[0],), 0, NUM_CELLS)
-            return jnp.mean(score(k_score, genos, cells)[0].reshape(-1, m), axis=1), cells
+            c = jax.random.randint(k_cells, (genos.shape[0],), 0, NUM_CELLS)
+            return jnp.mean(score(k_score, genos, c)[0].reshape(-1, m), axis=1), c[::m]
 
-        f, cells = jax.vmap(one)(keys)
-        return f, cells[0][::m]  # set A's first cell per candidate (the per-type split)
+        f, c = jax.vmap(one)(keys)
+        return f, c[0]
 
     return jax.jit(fitness)
+
+
+def cma_scores(fit_fn, u, cells, key, batch: int) -> tuple:
+    """(f [2, M], cells [M]) of all M candidates, ``batch`` a call (memory, as cell_pairs);
+    batch i's keys are fold_in(key, i)."""
+    out = [
+        fit_fn(
+            u[lo : lo + batch],
+            cells[lo : lo + batch],
+            jax.random.split(jax.random.fold_in(key, i), 2),
+        )
+        for i, lo in enumerate(range(0, u.shape[0], batch))
+    ]
+    f = np.concatenate([np.asarray(x[0], np.float64) for x in out], axis=1)
+    return f, np.concatenate([np.asarray(x[1]) for x in out])
 
 
 # ------------------------------------------------------------------ the run's points
@@ -201,7 +239,9 @@ def load(run_path: Path, point: str, cfg, pieces, name: str):
     return state, {"point": "start", "checkpoint_step": None}
 
 
-def run_cell_signal(run_path, points, directions, candidates, seed=0, overrides=()) -> dict:
+def run_cell_signal(
+    run_path, points, directions, candidates, cell_candidates, seed=0, overrides=(), group=4
+) -> dict:
     run_path = Path(run_path)
     name, saved = driver.load_run_config(run_path)
     cfg = dataclasses.replace(cfgmod.apply_overrides(saved, list(overrides)), num_devices=1)
@@ -221,7 +261,7 @@ def run_cell_signal(run_path, points, directions, candidates, seed=0, overrides=
         "independent": bool(cfg.independent),
         "num_params": int(net.num_params),
         "directions_per_cell": directions,
-        "candidates": candidates,
+        "candidates": cell_candidates if cfg.independent else candidates,
         "seed": seed,
         "device": jax.devices()[0].device_kind,
         "machine": machine(),
@@ -239,17 +279,15 @@ def run_cell_signal(run_path, points, directions, candidates, seed=0, overrides=
         if pair_fn is not None:
             t0 = time.time()
             deltas = jax.random.normal(k_delta, (NUM_CELLS * directions, net.num_params))
-            d, cells = jax.block_until_ready(
-                pair_fn(
-                    state.ars.policy_params,
-                    state.ars.normalizer,
-                    deltas,
-                    jnp.float32(cfg.ars.noise_std),
-                    jnp.asarray(state.tg),
-                    jax.random.split(k_keys, 2),
-                )
+            d, cells = cell_pairs(
+                pair_fn,
+                state.ars,
+                jnp.asarray(state.tg),
+                deltas,
+                jnp.float32(cfg.ars.noise_std),
+                k_keys,
+                group,
             )
-            d, cells = np.asarray(d, np.float64), np.asarray(cells)
             row["per_cell_ars"] = {
                 "episodes": int(4 * d.shape[1]),
                 "seconds": round(time.time() - t0, 1),
@@ -263,15 +301,17 @@ def run_cell_signal(run_path, points, directions, candidates, seed=0, overrides=
             )
         if fit_fn is not None:
             t0 = time.time()
+            per = 1 if cfg.independent else cfg.cma.cells_per_candidate
             if cfg.independent:
-                u = jax.vmap(lambda k, s: sample_candidates(k, s, candidates))(
+                u = jax.vmap(lambda k, s: sample_candidates(k, s, cell_candidates))(
                     jax.random.split(k_cand, NUM_CELLS), state.cma
-                )
+                ).reshape(-1, state.cma.mean.shape[-1])
+                own = jnp.repeat(jnp.arange(NUM_CELLS, dtype=jnp.int32), cell_candidates)
             else:
                 u = sample_candidates(k_cand, state.cma, candidates)
-            f, cells = jax.block_until_ready(fit_fn(u, jax.random.split(k_fit, 2)))
-            f, cells = np.asarray(f, np.float64), np.asarray(cells)
-            per = 1 if cfg.independent else cfg.cma.cells_per_candidate
+                own = jnp.zeros(candidates, jnp.int32)
+            # about 256 episodes a call and set, as the per-cell ARS's groups
+            f, cells = cma_scores(fit_fn, u, own, k_fit, max(1, 256 // per))
             row["cma"] = {
                 "episodes": int(2 * f.shape[1] * per),
                 "seconds": round(time.time() - t0, 1),
@@ -326,7 +366,9 @@ def main(argv: list[str]) -> None:
     p.add_argument("run_dirs", nargs="+", type=Path)
     p.add_argument("--points", default="start,last", help="start, last (comma list)")
     p.add_argument("--directions", type=int, default=16, help="per cell (per-cell ARS)")
-    p.add_argument("--candidates", type=int, default=256, help="CMA-ES (per cell for Ind.)")
+    p.add_argument("--candidates", type=int, default=256, help="CMA-ES (Enc.)")
+    p.add_argument("--cell-candidates", type=int, default=16, help="CMA-ES per cell (Ind.)")
+    p.add_argument("--group", type=int, default=4, help="cells a per-cell rollout call")
     p.add_argument("--seed", type=int, default=0, help="the deltas', candidates' and keys' seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--json", type=Path)
@@ -335,7 +377,16 @@ def main(argv: list[str]) -> None:
     enable_compile_cache()
     points = [s for s in args.points.split(",") if s]
     results = [
-        run_cell_signal(r, points, args.directions, args.candidates, args.seed, args.set)
+        run_cell_signal(
+            r,
+            points,
+            args.directions,
+            args.candidates,
+            args.cell_candidates,
+            args.seed,
+            args.set,
+            args.group,
+        )
         for r in args.run_dirs
     ]
     table = markdown(results)
