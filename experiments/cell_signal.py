@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -56,6 +57,7 @@ from eetg_jax.algorithms.policy_stages import ars_start
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.algorithms.tg_stages import decode_unit
 from eetg_jax.envs.a1 import terrain
+from eetg_jax.es import cma_es
 from eetg_jax.run_io import POLICY_OPTIMISATION, TG_OPTIMISATION, RunDir, _as_fresh, phase_keys
 from eetg_jax.utils import enable_compile_cache, machine
 
@@ -77,10 +79,26 @@ def needed(rho: float | None) -> int | None:
     return math.ceil(MIN_SIGNAL_SD**2 * (1.0 + rho) / rho - 1e-9)
 
 
-def corr_summary(x: np.ndarray, y: np.ndarray, cells: np.ndarray, preset_n: int) -> dict:
-    """Pooled and per-type Pearson r of (x, y), with what it makes of the preset's N."""
+def corr_summary(
+    x: np.ndarray, y: np.ndarray, cells: np.ndarray, preset_n: int, cma: bool = False
+) -> dict:
+    """Pooled and per-type Pearson r of (x, y), with what it makes of the preset's N: by
+    ARS's formula, or for CMA-ES (``cma``) by cma_es.signal_sd's count for its weighted
+    top half."""
     pooled = pearson(x, y)
     types = cells // terrain.NUM_VARIANTS
+    if cma:
+
+        def sd(n, rho):
+            return None if rho is None or rho <= 0 else cma_es.signal_sd(int(n), float(rho))
+
+        def need(rho):
+            if rho is None or rho <= 0:
+                return None
+            return cma_es.CMABudgetRule(rho=float(rho)).signal_population()
+
+    else:
+        sd, need = signal_sd, needed
     return {
         "pooled": pooled,
         "per_type": {
@@ -88,9 +106,9 @@ def corr_summary(x: np.ndarray, y: np.ndarray, cells: np.ndarray, preset_n: int)
             for t in range(len(terrain.ENV_TYPES))
         },
         "preset_n": preset_n,
-        "signal_sd_at_preset": signal_sd(preset_n, pooled["r"]),
-        "needed_for_4sd": needed(pooled["r"]),
-        "needed_for_4sd_at_lower": needed(pooled["lo"]),
+        "signal_sd_at_preset": sd(preset_n, pooled["r"]),
+        "needed_for_4sd": need(pooled["r"]),
+        "needed_for_4sd_at_lower": need(pooled["lo"]),
         "std_a": float(np.nanstd(x)),
         "mean_a": float(np.nanmean(x)),
         "nan": int(np.sum(~np.isfinite(x) | ~np.isfinite(y))),
@@ -316,7 +334,7 @@ def run_cell_signal(
                 "episodes": int(2 * f.shape[1] * per),
                 "seconds": round(time.time() - t0, 1),
                 "std": float(np.mean(np.asarray(state.cma.std))),
-                **corr_summary(f[0], f[1], cells, cfg.cma.population_size),
+                **corr_summary(f[0], f[1], cells, cfg.cma.population_size, cma=True),
                 "raw": {"cells": cells.tolist(), "f_a": f[0].tolist(), "f_c": f[1].tolist()},
             }
             print(f"[{run_path.name}] {point} CMA-ES: {_brief(row['cma'])}", file=sys.stderr)
@@ -361,6 +379,27 @@ def markdown(results: list[dict]) -> str:
     return head + "\n".join(rows) + "\n"
 
 
+def rescore(results: list[dict]) -> list[dict]:
+    """Every point's statistics recomputed from its raw numbers (after a change to how
+    they are summarised; the episodes are not rerun)."""
+    for r in results:
+        for p in r["points"]:
+            for what, (a, b) in (("per_cell_ars", ("d_a", "d_c")), ("cma", ("f_a", "f_c"))):
+                if what in p:
+                    raw = p[what]["raw"]
+                    p[what].update(
+                        corr_summary(
+                            np.asarray(raw[a], np.float64),
+                            np.asarray(raw[b], np.float64),
+                            np.asarray(raw["cells"]),
+                            p[what]["preset_n"],
+                            cma=what == "cma",
+                        )
+                    )
+                    p[what]["raw"] = raw
+    return results
+
+
 def main(argv: list[str]) -> None:
     p = argparse.ArgumentParser(prog="cell_signal.py", description=__doc__.splitlines()[0])
     p.add_argument("run_dirs", nargs="+", type=Path)
@@ -371,24 +410,28 @@ def main(argv: list[str]) -> None:
     p.add_argument("--group", type=int, default=4, help="cells a per-cell rollout call")
     p.add_argument("--seed", type=int, default=0, help="the deltas', candidates' and keys' seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--rescore", action="store_true", help="run_dirs are JSON files to re-summarise")
     p.add_argument("--json", type=Path)
     p.add_argument("--md", type=Path)
     args = p.parse_args(argv)
     enable_compile_cache()
     points = [s for s in args.points.split(",") if s]
-    results = [
-        run_cell_signal(
-            r,
-            points,
-            args.directions,
-            args.candidates,
-            args.cell_candidates,
-            args.seed,
-            args.set,
-            args.group,
-        )
-        for r in args.run_dirs
-    ]
+    if args.rescore:
+        results = rescore([r for f in args.run_dirs for r in json.loads(f.read_text())])
+    else:
+        results = [
+            run_cell_signal(
+                r,
+                points,
+                args.directions,
+                args.candidates,
+                args.cell_candidates,
+                args.seed,
+                args.set,
+                args.group,
+            )
+            for r in args.run_dirs
+        ]
     table = markdown(results)
     if args.json:
         args.json.write_text(dumps(results) + "\n")
