@@ -258,7 +258,15 @@ def load(run_path: Path, point: str, cfg, pieces, name: str):
 
 
 def run_cell_signal(
-    run_path, points, directions, candidates, cell_candidates, seed=0, overrides=(), group=4
+    run_path,
+    points,
+    directions,
+    candidates,
+    cell_candidates,
+    seed=0,
+    overrides=(),
+    group=4,
+    optimisers=("ars", "cma"),
 ) -> dict:
     run_path = Path(run_path)
     name, saved = driver.load_run_config(run_path)
@@ -285,9 +293,16 @@ def run_cell_signal(
         "machine": machine(),
         "points": [],
     }
-    pair_fn = make_cell_pair_fn(env, net, cfg.ars_noise) if cfg.independent else None
+    # (a run trained with policy_episodes=0 has no ARS to measure: optimisers=("cma",))
+    pair_fn = (
+        make_cell_pair_fn(env, net, cfg.ars_noise)
+        if cfg.independent and "ars" in optimisers
+        else None
+    )
     fit_fn = (
-        make_cma_fitness_fn(env, cfg.cma.cells_per_candidate, cfg.independent) if has_cma else None
+        make_cma_fitness_fn(env, cfg.cma.cells_per_candidate, cfg.independent)
+        if has_cma and "cma" in optimisers
+        else None
     )
     for point in points:
         state, desc = load(run_path, point, cfg, pieces, name)
@@ -408,6 +423,7 @@ def main(argv: list[str]) -> None:
     p.add_argument("--candidates", type=int, default=256, help="CMA-ES (Enc.)")
     p.add_argument("--cell-candidates", type=int, default=16, help="CMA-ES per cell (Ind.)")
     p.add_argument("--group", type=int, default=4, help="cells a per-cell rollout call")
+    p.add_argument("--optimisers", default="ars,cma", help="what to measure: ars, cma")
     p.add_argument("--seed", type=int, default=0, help="the deltas', candidates' and keys' seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--rescore", action="store_true", help="run_dirs are JSON files to re-summarise")
@@ -429,6 +445,7 @@ def main(argv: list[str]) -> None:
                 args.seed,
                 args.set,
                 args.group,
+                tuple(args.optimisers.split(",")),
             )
             for r in args.run_dirs
         ]
