@@ -327,9 +327,50 @@ def test_budget_rule_sizes_directions_by_signal_then_fills_the_card():
     x01 = driver.resolve_config("eetg", "small", budget_scale=0.01)
     assert x01.ars.num_directions == cpu.size(46_080).directions
     assert "BELOW" not in base.rule_report(x01, "small")
-    ind = driver.resolve_config("pmtg_ind", "small")
-    assert ind.ars.num_directions == base.SMALL_IND_ARS.num_directions
-    assert base.rule_report(ind, "small") is None
+    # Per-cell ARS (Ind.): the same floors at one cell's signal on one cell's share
+    cell = base.CELL_RULES["small"]
+    ind = driver.resolve_config("pmtg_ind", "small", budget_scale=1.0)
+    s = cell.size(base.PAPER_BUDGETS["pmtg_ind"][1] // base.NUM_CELLS)
+    assert s.meets_rule and ind.ars.num_directions == s.directions >= cell.signal_directions()
+    assert "directions per cell x" in base.rule_report(ind, "small")
+    gpu_ind = driver.resolve_config("pmtg_ind", "paper")  # 80 cells x 2N fill the card
+    assert 2 * base.NUM_CELLS * gpu_ind.ars.num_directions >= 16_384 - 2 * base.NUM_CELLS
+    tiny = driver.resolve_config("pmtg_ind", "small", budget_scale=driver.SMALL_BUDGET_SCALE)
+    assert tiny.ars.top_directions >= 2 and "BELOW" in base.rule_report(tiny, "small")
+    assert base.rule_report(driver.resolve_config("ppo_pmtg", "small"), "small") is None
+
+
+def test_cma_rule_sizes_the_population_by_signal():
+    """CMA-ES's analogue of the rule (es/cma_es.py: CMABudgetRule): the fewest candidates
+    whose mean step carries >= 4 SD of shared signal at the measured repeatability, in
+    whole chunks of generations that spend the TG budget; below the floors it says so; the
+    presets are sized by it."""
+    from eetg_jax import driver
+    from eetg_jax.algorithms import base
+    from eetg_jax.es import cma_es
+
+    sd = cma_es.signal_sd
+    assert sd(64, 0.5) > sd(16, 0.5) > sd(16, 0.1) > 0
+    assert 1.7 < sd(64, 0.5) / sd(16, 0.5) < 2.3  # about sqrt(lambda), like N in ARS's
+    rule = cma_es.CMABudgetRule(rho=0.5)
+    lam = rule.signal_population()
+    assert rule.signal_sd(lam) >= 4.0 > rule.signal_sd(lam - 1)
+    s = rule.size(1_000_000, 40, chunk=25)
+    assert s.meets_rule and s.generations % 25 == 0 and s.population_size >= lam
+    assert s.population_size * s.generations * 40 <= 1_000_000
+    assert (s.population_size + 1) * s.generations * 40 > 1_000_000  # the budget spread
+    below = rule.size(40 * lam * 3, 40)
+    assert not below.meets_rule and below.population_size >= lam
+    assert "BELOW the budget rule" in below.describe(rule)
+    for name, ind in (("cmaes_pmtg_enc", False), ("cmaes_pmtg_ind", True)):
+        for preset, scale in (("small", 1.0), ("paper", None)):
+            cfg = driver.resolve_config(name, preset, budget_scale=scale)
+            crule, per = base.cma_rule(cfg, preset)
+            assert crule.rho == base.RHO_CMA[ind]
+            assert cfg.cma.population_size == crule.size(cfg.tg_episodes, per, cfg.cma_chunk)[0]
+            chunks, size = cfg.cma_plan()
+            assert chunks * size * cfg.generation_episodes() > 0.97 * cfg.tg_episodes
+            assert "CMA-ES" in base.rule_report(cfg, preset).splitlines()[1]
 
 
 def test_an_input_the_normaliser_never_saw_vary_cannot_blow_up():

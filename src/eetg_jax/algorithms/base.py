@@ -18,7 +18,7 @@ from eetg_jax import qd
 from eetg_jax.config import EnvConfig, Range, check_ranges
 from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.envs.a1.terrain import NUM_CELLS
-from eetg_jax.es import ars
+from eetg_jax.es import ars, cma_es
 from eetg_jax.networks import PolicyNetwork, make_policy_network
 from eetg_jax.qd import MEState
 
@@ -67,41 +67,95 @@ PAPER_ARS = ars_config(4096)
 # GPU raised until an iteration fills 16,384 worlds, where MJX's throughput saturates
 # (docs/benchmarks.md), while >= 50 iterations remain.
 BUDGET_RULES = {"small": ars.BudgetRule(), "paper": ars.BudgetRule(fill_rollouts=16_384)}
+# The same floors for the Ind. baselines' per-cell ARS, at the signal one cell's policy sees:
+# rho_cell = corr(d) of the same directions in the same cell on other keys (the lowest
+# measured, experiments/cell_signal.py: results/cell_signal/NOTE.md); on a GPU the 80 cells'
+# iteration fills the 16,384 worlds.
+RHO_CELL = 0.45  # PMTG (Ind.), both seeds and points: 0.45-0.48
+CELL_RULES = {
+    "small": ars.BudgetRule(rho=RHO_CELL),
+    "paper": ars.BudgetRule(rho=RHO_CELL, fill_rollouts=16_384 // NUM_CELLS),
+}
+# ... and for CMA-ES's population (cma_es.CMABudgetRule), at the repeatability of a
+# candidate's fitness as training scores it (Enc.: over cells_per_candidate cells; Ind.: in
+# its cell), the lowest measured (results/cell_signal/NOTE.md); on a GPU a generation fills
+# the 16,384 worlds while >= 50 generations remain.
+RHO_CMA = {False: 0.69, True: 0.98}  # Enc., Ind. (results/cell_signal/NOTE.md)
+CMA_FILL = {"small": 0, "paper": 16_384}
+
+
+def _ars_rule(cfg: Any, preset: str) -> tuple[ars.BudgetRule, int, str]:
+    """(rule, the budget it sizes, its unit): the shared policy's whole policy budget (over
+    EETG Itr.'s rounds), or one cell's share of it (Ind.)."""
+    if getattr(cfg, "independent", False):
+        return CELL_RULES[preset], cfg.policy_episodes // NUM_CELLS, " per cell"
+    return BUDGET_RULES[preset], cfg.policy_episodes // getattr(cfg, "iterations", 1), ""
+
+
+def cma_rule(cfg: Any, preset: str) -> tuple[cma_es.CMABudgetRule, int]:
+    """(the CMA-ES rule of ``cfg``'s variant at ``preset``, the episodes one candidate costs
+    in a generation)."""
+    ind = bool(cfg.independent)
+    per = NUM_CELLS if ind else cfg.cma.cells_per_candidate
+    fill = CMA_FILL[preset] // per
+    return cma_es.CMABudgetRule(rho=RHO_CMA[ind], fill_population=fill), per
 
 
 def sized_by_rule(cfg: Any, preset: str) -> Any:
-    """``cfg`` with its one shared policy's ARS directions (top half) from the preset's
-    budget rule at its policy budget. Per-cell policies (Ind.) keep theirs: their signal
-    is per cell, not measured (docs/choices.md); a run without ARS (PPO-PMTG) is unchanged."""
-    if not hasattr(cfg, "ars") or getattr(cfg, "independent", False) or preset not in BUDGET_RULES:
+    """``cfg`` with its ARS directions (top half) from the preset's budget rule at its
+    policy budget (one shared policy; or per cell, Ind.) and its CMA-ES population from the
+    rule's analogue at its TG budget; a run without ARS (PPO-PMTG) is unchanged."""
+    if not hasattr(cfg, "ars") or preset not in BUDGET_RULES:
         return cfg
-    rounds = getattr(cfg, "iterations", 1)  # EETG Itr.: K rounds share the budget
-    n = BUDGET_RULES[preset].size(cfg.policy_episodes // rounds).directions
-    return dataclasses.replace(
+    rule, budget, per = _ars_rule(cfg, preset)
+    n = rule.size(budget).directions
+    if per:  # never b = 1 per cell (its full-length step: SMALL_IND_ARS below)
+        n = max(n, SMALL_IND_ARS.num_directions)
+    cfg = dataclasses.replace(
         cfg, ars=dataclasses.replace(cfg.ars, num_directions=n, top_directions=max(1, n // 2))
     )
+    if hasattr(cfg, "cma"):
+        crule, per = cma_rule(cfg, preset)
+        lam = crule.size(cfg.tg_episodes, per, cfg.cma_chunk).population_size
+        cfg = dataclasses.replace(cfg, cma=dataclasses.replace(cfg.cma, population_size=lam))
+    return cfg
 
 
 def rule_report(cfg: Any, preset: str) -> str | None:
-    """One line: the ARS sizing of ``cfg`` and whether its budget meets the preset's rule
-    (None for per-cell policies and for runs without ARS)."""
-    if not hasattr(cfg, "ars") or getattr(cfg, "independent", False) or preset not in BUDGET_RULES:
+    """The ARS sizing of ``cfg`` (and its CMA-ES's), one line each, and whether its budget
+    meets the preset's rule (None for runs without ARS)."""
+    if not hasattr(cfg, "ars") or preset not in BUDGET_RULES:
         return None
-    rule = dataclasses.replace(BUDGET_RULES[preset], fill_rollouts=0)
+    rule, _, per = _ars_rule(cfg, preset)
+    rule = dataclasses.replace(rule, fill_rollouts=0)
     n = cfg.ars.num_directions
-    iterations = cfg.policy_episodes // (2 * n)  # over all of EETG Itr.'s rounds
+    independent = getattr(cfg, "independent", False)
+    # the iterations the run makes, in whole chunks (paper: the rule's 281 are 56 x 5);
+    # over all of EETG Itr.'s rounds
+    iterations = cfg.policy_episodes // iteration_episodes(cfg.ars, independent)
     if getattr(cfg, "iterations", 1) == 1 and hasattr(cfg, "ars_chunk"):
-        # the iterations the run makes, in whole chunks (paper: the rule's 281 are 56 x 5)
-        chunks, size = policy_plan(cfg.policy_episodes, cfg.ars, False, cfg.ars_chunk)
+        chunks, size = policy_plan(cfg.policy_episodes, cfg.ars, independent, cfg.ars_chunk)
         iterations = chunks * size
     sd = rule.signal_sd(n)
     ok = sd >= rule.min_signal_sd and iterations >= rule.min_iterations
-    return ars.Sizing(n, iterations, sd, ok).describe(rule)
+    lines = [ars.Sizing(n, iterations, sd, ok).describe(rule, per)]
+    if hasattr(cfg, "cma"):
+        crule, c_per = cma_rule(cfg, preset)
+        lam = cfg.cma.population_size
+        generations = cfg.tg_episodes // (lam * c_per)
+        if hasattr(cfg, "cma_chunk"):
+            chunks, size = chunk_plan(generations, cfg.cma_chunk)
+            generations = chunks * size
+        csd = crule.signal_sd(lam)
+        cok = csd >= crule.min_signal_sd and generations >= crule.min_generations
+        lines.append(cma_es.CMASizing(lam, generations, csd, cok).describe(crule, per))
+    return "\n".join(lines)
 
 
-# Per cell (x 80 cells) in the Ind. baselines. Not 2 directions: with b = 1, sigma_R is
-# |r+ - r-| / 2 and V2-t's step is 2 alpha sign(r+ - r-) delta, full length whatever the
-# returns say; measured, the per-cell policies then collapse (docs/choices.md, "ARS").
+# Per cell (x 80 cells) in the Ind. baselines, before CELL_RULES resizes them (and the
+# fewest it may give: 4). Not 2 directions: with b = 1, sigma_R is |r+ - r-| / 2 and V2-t's
+# step is 2 alpha sign(r+ - r-) delta, full length whatever the returns say; measured,
+# the per-cell policies then collapse (docs/choices.md, "ARS").
 SMALL_IND_ARS = ars_config(4)
 PAPER_IND_ARS = ars_config(32)
 

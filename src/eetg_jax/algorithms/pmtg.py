@@ -66,10 +66,10 @@ class PMTGConfig:
 
 
 def presets(independent: bool) -> dict[str, PMTGConfig]:
-    """``small`` (CPU) and ``paper`` (GPU) configurations of PMTG (Enc.) or (Ind.);
-    small Ind. runs per-cell ARS with N=4, b=2 (one iteration = 640 episodes), one
-    iteration a chunk: the budget holds few, and whole chunks of 4 would leave up to 3
-    unspent (2,560 of 4,608 episodes at `make baselines`' scale)."""
+    """``small`` (CPU) and ``paper`` (GPU) configurations of PMTG (Enc.) or (Ind.); their
+    ARS directions (per cell, Ind.) come from the budget rule at the run's budget
+    (base.sized_by_rule). Small Ind. runs one iteration a chunk: the budget holds few, and
+    whole chunks of 4 would leave up to 3 unspent."""
     small = PMTGConfig(
         env=EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=not independent),
         independent=independent,

@@ -28,9 +28,9 @@ def main(argv):
             "(each into <runs-root>/<algo>-<config>-x<scale>-s<seed>/, "
             "<algo>-<config>-s<seed>/ at the preset's budgets), resumable; "
             "a finished run of the same configuration is reused, another is an error. "
-            f"Small default: --budget-scale {small} (5 s episodes, as every preset; "
-            "PMTG/CMAES-PMTG Ind. use "
-            "per-cell ARS with N=4, b=2 and CMA-ES (Ind.) 3 candidates per cell)."
+            f"Small default: --budget-scale {small} (5 s episodes, as every preset). "
+            "ARS's directions (per cell for Ind.) and CMA-ES's candidates come from the "
+            "budget rule at each run's budget (docs/choices.md); each run prints them."
         ),
     )
     p.add_argument(

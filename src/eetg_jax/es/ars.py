@@ -101,9 +101,10 @@ class Sizing(NamedTuple):
     signal_sd: float  # the step's shared-gradient component, in its standard deviations
     meets_rule: bool  # signal_sd >= min_signal_sd and iterations >= min_iterations
 
-    def describe(self, rule: BudgetRule) -> str:
+    def describe(self, rule: BudgetRule, per: str = "") -> str:
+        """``per``: " per cell" for the Ind. baselines' per-cell ARS."""
         head = (
-            f"ARS {self.directions} directions x {self.iterations} iterations: "
+            f"ARS {self.directions} directions{per} x {self.iterations} iterations: "
             f"{self.signal_sd:.1f} SD of signal a step"
         )
         if self.meets_rule:
@@ -120,7 +121,7 @@ class Sizing(NamedTuple):
         need = 2 * max(self.directions, rule.signal_directions()) * rule.min_iterations
         return (
             f"{head}: BELOW the budget rule (>= {rule.min_signal_sd:g} SD and >= "
-            f"{rule.min_iterations} iterations need >= {need:,} policy episodes at "
+            f"{rule.min_iterations} iterations need >= {need:,} policy episodes{per} at "
             f"{max(self.directions, rule.signal_directions())} directions, >= "
             f"{rule.episodes_needed():,} at the rule's fewest, {rule.signal_directions()}), "
             f"so the policy cannot learn much here: {why}"

@@ -8,10 +8,14 @@ its fitness, once.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from eetg_jax.config import POSITIVE, Range, check_ranges
 
@@ -80,3 +84,98 @@ def cma_step(key, state, es, params, returns_fn: Callable, decode: Callable):
         "cma/std": state.std,
         **extras,
     }
+
+
+# ------------------------------------------------------------------ the budget rule's analogue
+@functools.lru_cache(maxsize=4096)
+def signal_sd(population_size: int, rho: float, reps: int = 20_000) -> float:
+    """The standard deviations of shared signal in one CMA-ES mean step of ``population_size``
+    candidates whose fitness repeats with correlation ``rho`` (corr of two scorings on other
+    keys: experiments/cell_signal.py), the analogue of ARS's sqrt(N rho / (1 + rho)).
+
+    Model: a candidate's shared fitness is linear along one direction u, so its standardised
+    fitness is sqrt(rho) x + sqrt(1 - rho) e, x = <u, z> and e independent N(0, 1); evosax's
+    mean moves by sum_i w_i z_(i) over the top mu by fitness with its positive weights, whose
+    component along u is sum_i w_i x_(i). Returned: its mean over its standard deviation, by
+    Monte Carlo (fixed seed, so the rule is deterministic). Close to the ARS formula: 2.8 and
+    3.4 SD at 16 candidates and rho 0.8 and 0.98 (the formula gives 2.7 and 2.8)."""
+    from evosax.algorithms import CMA_ES  # see make_cma
+
+    es = CMA_ES(population_size=population_size, solution=jnp.zeros(1))
+    w = np.asarray(es.default_params.weights, np.float64)[: es.num_elites]
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((reps, population_size))
+    y = math.sqrt(rho) * x + math.sqrt(max(0.0, 1.0 - rho)) * rng.standard_normal(x.shape)
+    top = np.argsort(-y, axis=1)[:, : w.shape[0]]
+    s = np.take_along_axis(x, top, axis=1) @ w
+    return float(s.mean() / s.std())
+
+
+class CMASizing(NamedTuple):
+    """What CMABudgetRule.size chose for one TG budget."""
+
+    population_size: int  # lambda
+    generations: int
+    signal_sd: float
+    meets_rule: bool
+
+    def describe(self, rule: CMABudgetRule, per: str = "") -> str:
+        head = (
+            f"CMA-ES {self.population_size} candidates{per} x {self.generations} generations: "
+            f"{self.signal_sd:.1f} SD of signal a step"
+        )
+        if self.meets_rule:
+            return (
+                f"{head} (the budget rule's >= {rule.min_signal_sd:g} SD and >= "
+                f"{rule.min_generations} generations)"
+            )
+        return (
+            f"{head}: BELOW the budget rule (>= {rule.min_signal_sd:g} SD needs "
+            f"{rule.signal_population()} candidates and >= {rule.min_generations} generations "
+            f"of them), so CMA-ES cannot move its TG far here"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class CMABudgetRule:
+    """CMA-ES's population for a TG budget, as ars.BudgetRule sizes ARS's directions
+    (docs/choices.md, "ARS: the budget rule"): the fewest candidates (at least evosax's
+    4 + 3 ln D, the textbook default) whose mean step carries ``min_signal_sd`` of shared
+    signal (``signal_sd``), on a GPU raised to ``fill_population`` (a generation as wide
+    as the card's worlds) while ``min_generations`` remain; the budget's whole generations
+    then spread evenly (lambda = budget // (G e), nothing left over but the remainder).
+    Where the budget cannot give both floors the fill gives way first, then the signal
+    wins, down to one generation of all the budget, and ``meets_rule`` is False."""
+
+    rho: float
+    num_genes: int = 5
+    min_signal_sd: float = 4.0
+    min_generations: int = 50
+    fill_population: int = 0
+
+    def signal_sd(self, population_size: int) -> float:
+        return signal_sd(int(population_size), float(self.rho))
+
+    def signal_population(self) -> int:
+        lam = max(2, 4 + int(3 * math.log(self.num_genes)))
+        while self.signal_sd(lam) < self.min_signal_sd and lam < 1 << 16:
+            lam += 1
+        return lam
+
+    def size(self, tg_episodes: int, candidate_episodes: int, chunk: int = 1) -> CMASizing:
+        """``candidate_episodes``: the episodes one candidate costs in a generation
+        (Enc.: cells_per_candidate; Ind.: 80, one per cell); ``chunk``: the run's
+        generations a jitted chunk, so that the generations are whole chunks (the run
+        makes no others) before the budget is spread over them."""
+        budget = tg_episodes // candidate_episodes  # candidate evaluations
+        lam = max(self.signal_population(), self.fill_population)
+        if budget // lam < self.min_generations:  # the fill gives way first
+            lam = max(self.signal_population(), budget // self.min_generations)
+            lam = min(lam, max(2, budget))
+        generations = max(1, budget // lam)
+        if generations > chunk:
+            generations -= generations % chunk
+        lam = max(2, budget // generations)
+        sd = self.signal_sd(lam)
+        ok = sd >= self.min_signal_sd and generations >= self.min_generations
+        return CMASizing(lam, generations, sd, ok)
