@@ -95,7 +95,8 @@ def main(argv):
             f"episodes) -> {run_dir}"
         )
         if (rule := base.rule_report(cfg, args.config)) is not None:
-            print(f"{name}: {rule}")
+            for line in rule.splitlines():  # ARS's sizing, then CMA-ES's
+                print(f"{name}: {line}")
         s = driver.run_algorithm(
             name,
             cfg,
