@@ -345,10 +345,16 @@ def test_cma_rule_sizes_the_population_by_signal():
     whose mean step carries >= 4 SD of shared signal at the measured repeatability, in
     whole chunks of generations that spend the TG budget; below the floors it says so; the
     presets are sized by it."""
+    from evosax.algorithms import CMA_ES
+
     from eetg_jax import driver
     from eetg_jax.algorithms import base
     from eetg_jax.es import cma_es
 
+    for lam in (3, 4, 9, 22, 36):  # the mean's weights are evosax's own
+        es = CMA_ES(population_size=lam, solution=jnp.zeros(5))
+        w = np.asarray(es.default_params.weights)[: es.num_elites]
+        np.testing.assert_allclose(cma_es.mean_weights(lam), w, rtol=1e-5)
     sd = cma_es.signal_sd
     assert sd(64, 0.5) > sd(16, 0.5) > sd(16, 0.1) > 0
     assert 1.7 < sd(64, 0.5) / sd(16, 0.5) < 2.3  # about sqrt(lambda), like N in ARS's

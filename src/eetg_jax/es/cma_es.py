@@ -87,6 +87,15 @@ def cma_step(key, state, es, params, returns_fn: Callable, decode: Callable):
 
 
 # ------------------------------------------------------------------ the budget rule's analogue
+def mean_weights(population_size: int) -> np.ndarray:
+    """evosax CMA_ES's weights of its mean update (Hansen's Eq. 48, the positive ones, on
+    its num_elites = lambda // 2 best), in numpy: sizing a preset must not start JAX's
+    backend (a multi-process run starts it after joining: multihost.py)."""
+    lam = int(population_size)
+    prime = math.log((lam + 1) / 2) - np.log(np.arange(1, lam + 1, dtype=np.float64))
+    return prime[: max(1, lam // 2)] / prime[prime > 0].sum()
+
+
 @functools.lru_cache(maxsize=4096)
 def signal_sd(population_size: int, rho: float, reps: int = 20_000) -> float:
     """The standard deviations of shared signal in one CMA-ES mean step of ``population_size``
@@ -97,12 +106,9 @@ def signal_sd(population_size: int, rho: float, reps: int = 20_000) -> float:
     fitness is sqrt(rho) x + sqrt(1 - rho) e, x = <u, z> and e independent N(0, 1); evosax's
     mean moves by sum_i w_i z_(i) over the top mu by fitness with its positive weights, whose
     component along u is sum_i w_i x_(i). Returned: its mean over its standard deviation, by
-    Monte Carlo (fixed seed, so the rule is deterministic). Close to the ARS formula: 2.8 and
+    Monte Carlo (fixed seed, so the rule is deterministic). Close to the ARS formula: 2.9 and
     3.4 SD at 16 candidates and rho 0.8 and 0.98 (the formula gives 2.7 and 2.8)."""
-    from evosax.algorithms import CMA_ES  # see make_cma
-
-    es = CMA_ES(population_size=population_size, solution=jnp.zeros(1))
-    w = np.asarray(es.default_params.weights, np.float64)[: es.num_elites]
+    w = mean_weights(population_size)
     rng = np.random.default_rng(0)
     x = rng.standard_normal((reps, population_size))
     y = math.sqrt(rho) * x + math.sqrt(max(0.0, 1.0 - rho)) * rng.standard_normal(x.shape)
