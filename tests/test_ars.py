@@ -328,13 +328,19 @@ def test_budget_rule_sizes_directions_by_signal_then_fills_the_card():
     assert x01.ars.num_directions == cpu.size(46_080).directions
     assert "BELOW" not in base.rule_report(x01, "small")
     # Per-cell ARS (Ind.): the same floors at one cell's signal on one cell's share
-    cell = base.CELL_RULES["small"]
-    ind = driver.resolve_config("pmtg_ind", "small", budget_scale=1.0)
+    cell = base.CELL_RULES["paper"]
     s = cell.size(base.PAPER_BUDGETS["pmtg_ind"][1] // base.NUM_CELLS)
-    assert s.meets_rule and ind.ars.num_directions == s.directions >= cell.signal_directions()
-    assert "directions per cell x" in base.rule_report(ind, "small")
     gpu_ind = driver.resolve_config("pmtg_ind", "paper")  # 80 cells x 2N fill the card
+    assert s.meets_rule and gpu_ind.ars.num_directions == s.directions
+    assert s.directions >= cell.signal_directions()
     assert 2 * base.NUM_CELLS * gpu_ind.ars.num_directions >= 16_384 - 2 * base.NUM_CELLS
+    assert "directions per cell x" in base.rule_report(gpu_ind, "paper")
+    # on a CPU preset one C call holds the 80 cells' iteration: capped, and it says so
+    ind = driver.resolve_config("pmtg_ind", "small", budget_scale=1.0)
+    cap = base.cell_directions_cap("small")
+    assert ind.ars.num_directions == cap < base.CELL_RULES["small"].signal_directions()
+    assert 2 * base.NUM_CELLS * cap <= base.CPU_WORLDS_PER_CALL
+    assert "capped at" in base.rule_report(ind, "small")
     tiny = driver.resolve_config("pmtg_ind", "small", budget_scale=driver.SMALL_BUDGET_SCALE)
     assert tiny.ars.top_directions >= 2 and "BELOW" in base.rule_report(tiny, "small")
     assert base.rule_report(driver.resolve_config("ppo_pmtg", "small"), "small") is None
