@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -57,7 +56,7 @@ from eetg_jax.algorithms.policy_stages import ars_start
 from eetg_jax.algorithms.registry import ALGORITHMS
 from eetg_jax.algorithms.tg_stages import decode_unit
 from eetg_jax.envs.a1 import terrain
-from eetg_jax.es import cma_es
+from eetg_jax.es import ars, cma_es
 from eetg_jax.run_io import POLICY_OPTIMISATION, TG_OPTIMISATION, RunDir, _as_fresh, phase_keys
 from eetg_jax.utils import enable_compile_cache, machine
 
@@ -65,40 +64,30 @@ sys.path.insert(0, str(Path(__file__).parent))
 from ars_signal import dumps, pearson  # noqa: E402  (the grid study's interval and JSON)
 
 NUM_CELLS = terrain.NUM_CELLS
-MIN_SIGNAL_SD = 4.0
-
-
-def signal_sd(n: int, rho: float | None) -> float | None:
-    return None if rho is None or rho <= 0 else math.sqrt(n * rho / (1.0 + rho))
-
-
-def needed(rho: float | None) -> int | None:
-    """The fewest N (directions or candidates) with sqrt(N rho / (1 + rho)) >= 4."""
-    if rho is None or rho <= 0:
-        return None
-    return math.ceil(MIN_SIGNAL_SD**2 * (1.0 + rho) / rho - 1e-9)
 
 
 def corr_summary(
     x: np.ndarray, y: np.ndarray, cells: np.ndarray, preset_n: int, cma: bool = False
 ) -> dict:
     """Pooled and per-type Pearson r of (x, y), with what it makes of the preset's N: by
-    ARS's formula, or for CMA-ES (``cma``) by cma_es.signal_sd's count for its weighted
-    top half."""
+    the library's rules at that rho, ARS's (ars.BudgetRule) or CMA-ES's
+    (cma_es.CMABudgetRule, ``cma``: its weighted top half), 4 SD their floor."""
     pooled = pearson(x, y)
     types = cells // terrain.NUM_VARIANTS
-    if cma:
 
-        def sd(n, rho):
-            return None if rho is None or rho <= 0 else cma_es.signal_sd(int(n), float(rho))
+    def rule(rho):
+        if rho is None or rho <= 0:
+            return None
+        return cma_es.CMABudgetRule(rho=float(rho)) if cma else ars.BudgetRule(rho=float(rho))
 
-        def need(rho):
-            if rho is None or rho <= 0:
-                return None
-            return cma_es.CMABudgetRule(rho=float(rho)).signal_population()
+    def sd(n, rho):
+        return None if (r := rule(rho)) is None else r.signal_sd(int(n))
 
-    else:
-        sd, need = signal_sd, needed
+    def need(rho):
+        if (r := rule(rho)) is None:
+            return None
+        return r.signal_population() if cma else r.signal_directions()
+
     return {
         "pooled": pooled,
         "per_type": {
