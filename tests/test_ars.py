@@ -335,12 +335,9 @@ def test_budget_rule_sizes_directions_by_signal_then_fills_the_card():
     assert s.directions >= cell.signal_directions()
     assert 2 * base.NUM_CELLS * gpu_ind.ars.num_directions >= 16_384 - 2 * base.NUM_CELLS
     assert "directions per cell x" in base.rule_report(gpu_ind, "paper")
-    # on a CPU preset one C call holds the 80 cells' iteration: capped, and it says so
+    # on a CPU preset too (its C calls take the cells in groups: planning.cells_per_call)
     ind = driver.resolve_config("pmtg_ind", "small", budget_scale=1.0)
-    cap = base.cell_directions_cap("small")
-    assert ind.ars.num_directions == cap < base.CELL_RULES["small"].signal_directions()
-    assert 2 * base.NUM_CELLS * cap <= base.CPU_WORLDS_PER_CALL
-    assert "capped at" in base.rule_report(ind, "small")
+    assert ind.ars.num_directions >= base.CELL_RULES["small"].signal_directions()
     tiny = driver.resolve_config("pmtg_ind", "small", budget_scale=driver.SMALL_BUDGET_SCALE)
     assert tiny.ars.top_directions >= 2 and "BELOW" in base.rule_report(tiny, "small")
     assert base.rule_report(driver.resolve_config("ppo_pmtg", "small"), "small") is None

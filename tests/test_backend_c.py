@@ -322,3 +322,59 @@ def test_algorithms_run_end_to_end_on_the_c_backend(name, tmp_path):
     ) == TINY_BUDGETS[name]
     assert np.isfinite(summary["final"]["ars/mean_return"])
     assert all(np.isfinite(v) for v in summary["evaluation"]["median_return"].values())
+
+
+@pytest.mark.slow
+def test_per_cell_stages_in_groups_of_cells_give_the_same_numbers(monkeypatch):
+    """The Ind. stages hand MuJoCo C their 80 cells in groups when 80 cells x 2N worlds
+    would not fit one call's memory (planning.cells_per_call): one per-cell ARS iteration
+    and one Ind. CMA-ES generation in groups of cells end in the all-at-once states bit for
+    bit (the same keys, the same worlds, only the batch differs)."""
+    from eetg_jax import scoring, tg
+    from eetg_jax.algorithms import planning, policy_stages, tg_stages
+    from eetg_jax.algorithms.base import PolicySpec
+    from eetg_jax.es import ars, cma_es
+
+    env = A1Env(EnvConfig(backend="c", episode_seconds=0.1))
+    config = ars.ARSConfig(num_directions=2, top_directions=1, noise_std=0.01)
+    monkeypatch.setattr(RC, "WORLDS_PER_CALL", 40)  # 4 worlds a cell: groups of 10 cells
+    assert planning.cells_per_call(env, 2 * config.num_directions) == 10
+    assert planning.cells_per_call(env, 3) == 10  # 13 would not divide the 80
+    assert planning.cells_per_call(A1Env(EnvConfig(backend="mjx")), 4) is None
+    net = PolicySpec(hidden=(8,)).network(env)
+    evaluate_fn = scoring.make_ars_evaluate_fn(env, net, noise=True)
+    states = policy_stages.ars_start(jax.random.key(1), env, net, config, independent=True)
+    genotypes = planning.stack_cells(jnp.asarray(genotype(STEP)))
+    key = jax.random.key(2)
+
+    def ars_iteration(group):
+        f = jax.jit(
+            lambda k, s: policy_stages.per_cell_ars_iteration(
+                k, s, genotypes, evaluate_fn, config, group
+            )
+        )
+        return jax.device_get(f(key, states))
+
+    whole, grouped = ars_iteration(None), ars_iteration(10)
+    assert jax.tree.all(jax.tree.map(np.array_equal, whole, grouped))
+    assert not np.array_equal(whole[0].policy_params, states.policy_params)  # it moved
+
+    cma = cma_es.CMAConfig(population_size=3)
+    es, params = cma_es.make_cma(cma, tg.GENOTYPE_SIZE)
+    score = scoring.make_tg_scoring_fn(env, noise=False)
+    start = jax.vmap(lambda k: cma_es.cma_init(k, es, params, tg.GENOTYPE_SIZE))(
+        jax.random.split(key, planning.NUM_CELLS)
+    )
+
+    def generation(group):
+        f = jax.jit(
+            lambda k, s: tg_stages.cma_scan(
+                k, s, es, params, score, cma, True, num_steps=1, cells_per_call=group
+            )
+        )
+        return jax.device_get(f(key, start))
+
+    (whole, m_whole), (grouped, m_grouped) = generation(None), generation(10)
+    assert jax.tree.all(jax.tree.map(np.array_equal, whole, grouped))
+    # the logged means over cells are summed in another order: equal to float32's last bits
+    assert jax.tree.all(jax.tree.map(lambda a, b: np.allclose(a, b, rtol=1e-6), m_whole, m_grouped))

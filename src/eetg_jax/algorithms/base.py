@@ -92,34 +92,13 @@ def _ars_rule(cfg: Any, preset: str) -> tuple[ars.BudgetRule, int, str]:
     return BUDGET_RULES[preset], cfg.policy_episodes // getattr(cfg, "iterations", 1), ""
 
 
-# On a CPU preset one MuJoCo C rollout call holds at most this many worlds: its memory grows
-# by about 5 MB a world (a per-cell ARS iteration of 640 rollouts of 5 s: 4.9 GB peak;
-# 1,280 in one call: 8.7 GB; 5,120: killed on this 23 GB machine; docs/benchmarks.md), and
-# a per-cell iteration or an Ind. CMA-ES generation is one call of all 80 cells. So a CPU
-# preset's per-cell ARS keeps 4 directions per cell (what it ran before the rule) and its
-# Ind. CMA-ES at most 8 candidates per cell, below the rule's 52 and 22; the run says so.
-# (Rolling the cells out in groups would lift it; not done.)
-CPU_WORLDS_PER_CALL = 640
-CPU_PRESETS = ("small",)
-
-
-def cell_directions_cap(preset: str) -> int | None:
-    """The most per-cell directions a preset's memory allows (None: no cap)."""
-    if preset not in CPU_PRESETS:
-        return None
-    return max(SMALL_IND_ARS.num_directions, CPU_WORLDS_PER_CALL // (2 * NUM_CELLS))
-
-
 def cma_rule(cfg: Any, preset: str) -> tuple[cma_es.CMABudgetRule, int]:
     """(the CMA-ES rule of ``cfg``'s variant at ``preset``, the episodes one candidate costs
     in a generation)."""
     ind = bool(cfg.independent)
     per = NUM_CELLS if ind else cfg.cma.cells_per_candidate
     fill = CMA_FILL[preset] // per
-    cap = CPU_WORLDS_PER_CALL // per if preset in CPU_PRESETS else 0
-    return cma_es.CMABudgetRule(
-        rho=RHO_CMA[ind], fill_population=fill, max_population=max(2, cap) if cap else 0
-    ), per
+    return cma_es.CMABudgetRule(rho=RHO_CMA[ind], fill_population=fill), per
 
 
 def sized_by_rule(cfg: Any, preset: str) -> Any:
@@ -132,8 +111,6 @@ def sized_by_rule(cfg: Any, preset: str) -> Any:
     n = rule.size(budget).directions
     if per:  # never b = 1 per cell (its full-length step: SMALL_IND_ARS below)
         n = max(n, SMALL_IND_ARS.num_directions)
-        if (cap := cell_directions_cap(preset)) is not None:
-            n = min(n, cap)
     cfg = dataclasses.replace(
         cfg, ars=dataclasses.replace(cfg.ars, num_directions=n, top_directions=max(1, n // 2))
     )
@@ -162,12 +139,6 @@ def rule_report(cfg: Any, preset: str) -> str | None:
     sd = rule.signal_sd(n)
     ok = sd >= rule.min_signal_sd and iterations >= rule.min_iterations
     lines = [ars.Sizing(n, iterations, sd, ok).describe(rule, per)]
-    cap = cell_directions_cap(preset)
-    if per and cap is not None and n == cap and rule.size(_ars_rule(cfg, preset)[1])[0] > cap:
-        lines[0] += (
-            f" (capped at {cap} per cell: one MuJoCo C call of 80 cells x 2N worlds, "
-            f"at most {CPU_WORLDS_PER_CALL:,} on a CPU preset for its memory)"
-        )
     if hasattr(cfg, "cma"):
         crule, c_per = cma_rule(cfg, preset)
         lam = cfg.cma.population_size

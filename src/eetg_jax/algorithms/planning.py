@@ -29,6 +29,30 @@ def scan_last(step: Callable, key, state, num_steps: int):
     return state, last
 
 
+def cells_per_call(env, worlds_per_cell: int, mesh=None) -> int | None:
+    """How many cells of a per-cell stage (Ind.) one rollout holds: None for all 80 at once
+    (MJX, whose batch a GPU wants whole, or a run on a device mesh, whose cells lie along
+    its "cells" axis), else the most cells that divide the 80 (one shape, one compile) and
+    keep a MuJoCo C call within ``rollout_c.WORLDS_PER_CALL`` worlds (at least one)."""
+    from eetg_jax import episode, rollout_c  # the C path only where it is used
+
+    if mesh is not None or episode.resolve_backend(env.config) != "c":
+        return None
+    limit = max(1, rollout_c.WORLDS_PER_CALL // worlds_per_cell)
+    group = max(g for g in range(1, NUM_CELLS + 1) if NUM_CELLS % g == 0 and g <= limit)
+    return None if group == NUM_CELLS else group
+
+
+def map_cells(fn: Callable, xs, group: int | None = None):
+    """``fn`` over the leading [80] cell axis of every leaf of the tuple ``xs``: vmapped at
+    once (cells onto the mesh's "cells" axis, where there is one), or with ``group`` in
+    sequential groups of that many cells, each group vmapped (``lax.map``): the same
+    numbers, a bounded batch."""
+    if group is None:
+        return jax.vmap(fn, spmd_axis_name=sharding.CELLS)(*xs)
+    return jax.lax.map(lambda a: fn(*a), xs, batch_size=group)
+
+
 def stack_cells(tree, n: int = NUM_CELLS):
     """Every leaf broadcast along a new leading [n] axis (one copy per cell)."""
     return jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), tree)

@@ -20,7 +20,14 @@ import jax.numpy as jnp
 
 from eetg_jax import qd, scoring, sharding, tg
 from eetg_jax.algorithms.base import PolicySpec
-from eetg_jax.algorithms.planning import EPISODE_COUNTS, NUM_CELLS, scan_last, stack_cells
+from eetg_jax.algorithms.planning import (
+    EPISODE_COUNTS,
+    NUM_CELLS,
+    cells_per_call,
+    map_cells,
+    scan_last,
+    stack_cells,
+)
 from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import ars
 from eetg_jax.networks import PolicyNetwork
@@ -87,9 +94,15 @@ def grid_ars_iteration(
 
 
 def per_cell_ars_iteration(
-    key, states: ars.ARSState, genotypes: jax.Array, evaluate_fn, config: ars.ARSConfig
+    key,
+    states: ars.ARSState,
+    genotypes: jax.Array,
+    evaluate_fn,
+    config: ars.ARSConfig,
+    cells_per_call: int | None = None,
 ):
-    """One ARS iteration of all 80 per-cell ARS at once (vmapped over cells).
+    """One ARS iteration of all 80 per-cell ARS (vmapped over cells; with
+    ``cells_per_call``, in groups of that many cells: ``planning.map_cells``).
 
     Args:
       states: ARSState with a leading [80] axis.
@@ -110,9 +123,8 @@ def per_cell_ars_iteration(
         return ars.ars_step(k, state, ev, config)
 
     cells = jnp.arange(NUM_CELLS, dtype=jnp.int32)
-    # Cells onto the mesh's "cells" axis (if evaluate_fn has a mesh; else a no-op).
-    states, m = jax.vmap(one, spmd_axis_name=sharding.CELLS)(
-        jax.random.split(key, NUM_CELLS), states, cells, genotypes
+    states, m = map_cells(
+        one, (jax.random.split(key, NUM_CELLS), states, cells, genotypes), cells_per_call
     )
     metrics = {k: jnp.nanmean(v.astype(jnp.float32)) for k, v in m.items()}
     metrics.update({"ars/max_return": jnp.max(m["ars/max_return"])})
@@ -131,9 +143,9 @@ def _one_tg_scan(key, state, genotype, evaluate_fn, config, num_steps):
     return _grid_scan(key, state, full_repertoire(genotype), evaluate_fn, config, num_steps)
 
 
-def _per_cell_scan(key, states, genotypes, evaluate_fn, config, num_steps):
+def _per_cell_scan(key, states, genotypes, evaluate_fn, config, num_steps, cells_per_call=None):
     def step(k, s):
-        return per_cell_ars_iteration(k, s, genotypes, evaluate_fn, config)
+        return per_cell_ars_iteration(k, s, genotypes, evaluate_fn, config, cells_per_call)
 
     return scan_last(step, key, states, num_steps)
 
@@ -176,6 +188,9 @@ class PolicyStage:
             PolicyStage.SHARED_ONE_TG: _one_tg_scan,
             PolicyStage.PER_CELL: _per_cell_scan,
         }[mode]
+        if mode == PolicyStage.PER_CELL:
+            group = cells_per_call(env, 2 * config.num_directions, mesh)
+            scan = functools.partial(scan, cells_per_call=group)
         chunk = sharding.jit_replicated(
             functools.partial(
                 scan, evaluate_fn=evaluate_fn, config=config, num_steps=steps_per_chunk

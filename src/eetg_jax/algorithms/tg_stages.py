@@ -19,7 +19,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from eetg_jax import qd, scoring, sharding, tg
-from eetg_jax.algorithms.planning import NUM_CELLS, scan_last, stack_cells
+from eetg_jax.algorithms.planning import (
+    NUM_CELLS,
+    cells_per_call,
+    map_cells,
+    scan_last,
+    stack_cells,
+)
 from eetg_jax.envs.a1 import terrain
 from eetg_jax.envs.a1.env import A1Env
 from eetg_jax.es import cma_es
@@ -196,9 +202,18 @@ def generation_episodes(config: cma_es.CMAConfig, independent: bool) -> int:
 
 
 def cma_scan(
-    key, state, es, params, scoring_fn, config: cma_es.CMAConfig, independent: bool, num_steps: int
+    key,
+    state,
+    es,
+    params,
+    scoring_fn,
+    config: cma_es.CMAConfig,
+    independent: bool,
+    num_steps: int,
+    cells_per_call: int | None = None,
 ):
-    """num_steps generations (of 80 vmapped CMA-ES for Ind.) in one lax.scan."""
+    """num_steps generations (of 80 vmapped CMA-ES for Ind., with ``cells_per_call`` in
+    groups of that many cells: ``planning.map_cells``) in one lax.scan."""
 
     evaluations = jnp.int32(generation_episodes(config, independent))
 
@@ -212,9 +227,10 @@ def cma_scan(
         def step(kk, ss, c):
             return cma_es.cma_step(kk, ss, es, params, _cell_returns_fn(scoring_fn, c), decode_unit)
 
-        # Cells onto the mesh's "cells" axis (if scoring_fn has a mesh; else a no-op).
-        s, m = jax.vmap(step, spmd_axis_name=sharding.CELLS)(
-            jax.random.split(k, NUM_CELLS), s, jnp.arange(NUM_CELLS, dtype=jnp.int32)
+        s, m = map_cells(
+            step,
+            (jax.random.split(k, NUM_CELLS), s, jnp.arange(NUM_CELLS, dtype=jnp.int32)),
+            cells_per_call,
         )
         return s, {
             "cma/mean_return": jnp.mean(m["cma/mean_return"]),
@@ -263,6 +279,9 @@ class CMAStage:
                 config=config,
                 independent=independent,
                 num_steps=steps_per_chunk,
+                cells_per_call=(
+                    cells_per_call(env, config.population_size, mesh) if independent else None
+                ),
             ),
             mesh,
         )

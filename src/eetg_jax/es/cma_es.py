@@ -139,12 +139,6 @@ class CMASizing(NamedTuple):
             f"{head}: BELOW the budget rule (>= {rule.min_signal_sd:g} SD needs "
             f"{rule.signal_population()} candidates and >= {rule.min_generations} generations "
             f"of them), so CMA-ES cannot move its TG far here"
-            + (
-                f" (at most {rule.max_population} candidates{per} on a CPU preset: one "
-                "MuJoCo C call a generation, its memory)"
-                if rule.max_population and self.population_size >= rule.max_population
-                else ""
-            )
         )
 
 
@@ -164,7 +158,6 @@ class CMABudgetRule:
     min_signal_sd: float = 4.0
     min_generations: int = 50
     fill_population: int = 0
-    max_population: int = 0  # > 0: at most this many (a CPU call's memory: base.py)
 
     def signal_sd(self, population_size: int) -> float:
         return signal_sd(int(population_size), float(self.rho))
@@ -185,14 +178,10 @@ class CMABudgetRule:
         if budget // lam < self.min_generations:  # the fill gives way first
             lam = max(self.signal_population(), budget // self.min_generations)
             lam = min(lam, max(2, budget))
-        if self.max_population:
-            lam = min(lam, self.max_population)
         generations = max(1, budget // lam)
         if generations > chunk:
             generations -= generations % chunk
         lam = max(2, budget // generations)
-        if self.max_population:
-            lam = min(lam, self.max_population)
         sd = self.signal_sd(lam)
         ok = sd >= self.min_signal_sd and generations >= self.min_generations
         return CMASizing(lam, generations, sd, ok)
