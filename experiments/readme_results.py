@@ -35,6 +35,10 @@ from seeds_needed import ars_sweep as seeds_needed_sweep  # noqa: E402
 from sim_to_sim_table import table as sim_to_sim_table  # noqa: E402
 
 
+def _text(path: Path) -> str:
+    return path.read_text() if path.exists() else ""
+
+
 def _json(path: Path) -> dict:
     return json.loads(path.read_text())
 
@@ -169,7 +173,7 @@ def _table1(run: Path) -> list[str]:
     return out
 
 
-def _long_run(run: Path) -> list[str]:
+def _long_run(run: Path, title: str = "EETG at the paper's full budget") -> list[str]:
     from eetg_jax.run_io import history_value, read_history  # old metric names mapped
 
     if not (run / "history.csv").exists():
@@ -183,10 +187,13 @@ def _long_run(run: Path) -> list[str]:
     budget = cfg["tg_episodes"] + cfg["policy_episodes"]
     done = int(col(rows[-1], "evaluations"))
     out = [
-        f"## EETG at the paper's full budget, in progress{_old(run)}: {run.relative_to(ROOT)}",
+        f"## {title}, in progress{_old(run)}: {run.relative_to(ROOT)}",
         "",
         f"{done:,} of {budget:,} episodes so far ({100 * done / budget:.0f} %).",
     ]
+    cards = list(dict.fromkeys(re.findall(r" on (.+?): MAP-Elites \d+x", _text(run / "log.txt"))))
+    if cards:  # each piece names its card in the log's plan line
+        out[-1] += f" Trained in pieces on {_words(cards)}."
     me = [r for r in rows if r["phase"] == "map_elites"]
     if me:
         out[-1] += (
@@ -208,6 +215,17 @@ def _long_run(run: Path) -> list[str]:
                 f"{col(ars[-1], fixed):.2f} (its TGs alone "
                 f"{col(ars[-1], 'fixed_eval/tg_mean_return'):.2f})."
             )
+            gains = [(i, col(r, "fixed_eval/gain_over_tg")) for i, r in enumerate(ars)]
+            gains = [(i, g) for i, g in gains if math.isfinite(g)]
+            if len(gains) > 2:  # every ~tenth chunk: the training curve in words
+                step = max(1, len(gains) // 8)
+                picks = gains[::step] + ([gains[-1]] if (len(gains) - 1) % step else [])
+                out[-1] += (
+                    " Its gain over its TGs alone on that set (the mean over cells, one seed: "
+                    "a description, not a decided claim), after ARS chunk: "
+                    + ", ".join(f"{i} {g:+.2f}" for i, g in picks)
+                    + "."
+                )
     # An evaluation of a checkpoint before the end, written beside the run (not as its
     # evaluation.json, which the finished run writes).
     for path in sorted(run.glob("interim_evaluation*.json")):
@@ -1148,11 +1166,12 @@ def _study_blocks() -> list[list[str]]:
         ("eetg-cpu5s", "EETG on CPU, the longest CPU run with a checkpoint"),
         ("gpu_eetg", "EETG at 2 % of the paper budget"),
         ("eetg-paper-s0", "EETG at the paper's full budget"),
+        ("eetg-paper-contact-s0", "EETG at the paper's full budget on the corrected contact"),
     ):
         if (RESULTS / name / "summary.json").exists():
             blocks.append(_policy_vs_tg(RESULTS / name, title))
         elif (RESULTS / name).is_dir():
-            blocks.append(_long_run(RESULTS / name))
+            blocks.append(_long_run(RESULTS / name, title))
     for name, title, _ in CURVES:
         blocks.append(_learning_curve_section(name, title))
     if (RESULTS / "ars_small_sweep").is_dir():
