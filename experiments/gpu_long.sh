@@ -15,6 +15,10 @@ resume=()
 # existing --run-dir), then is appended to RUN/log.txt.
 log=$(mktemp)
 echo "== $(date -u +%FT%TZ) $* --run-dir $RUN --max-minutes $MINUTES ${resume[*]}" >> "$log"
+# the machine of this piece: host CPU and card (a piece may land on another kind of machine)
+cpu=$(grep -m1 "model name" /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
+card=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1)
+echo "== machine: ${cpu:-unknown CPU}, $(nproc) cores; ${card:-no GPU}" >> "$log"
 python3 -m eetg_jax "$@" --run-dir "$RUN" --max-minutes "$MINUTES" --no-progress "${resume[@]}" 2>&1 \
   | grep -v -i "import warp" | tee -a "$log"
 rc=${PIPESTATUS[0]}
