@@ -738,6 +738,11 @@ def _contact_paper_run() -> dict | None:
         "budget": cfg["tg_episodes"] + cfg["policy_episodes"],
         "done": int(float(history_value(rows[-1], "evaluations", 0))),
         "finished": (run / "summary.json").exists(),
+        # interim evaluations of its checkpoints, oldest first
+        "interim": sorted(
+            ((p, _json(p)) for p in run.glob("interim_evaluation*.json")),
+            key=lambda pe: pe[1]["checkpoint"]["chunks_done"],
+        ),
     }
 
 
@@ -1008,6 +1013,28 @@ def _reproduction_sentence() -> str:
             f"{rerun['done']:,} of {rerun['budget']:,} episodes "
             f"({100 * rerun['done'] / rerun['budget']:.0f} %)."
         )
+        if rerun["interim"]:  # the newest checkpoint's evaluation, as for the old run
+            path, ev = rerun["interim"][-1]
+            at = ev["checkpoint"]
+            above = [t for t in TYPES if ev["median_return"][t] > ev["median_return_tg_only"][t]]
+            sets = dict(o.split("=", 1) for o in ev.get("overrides", []))
+            engine = "MuJoCo C" if sets.get("env.backend") == "c" else "MJX"
+            solver = (
+                f" at {sets['env.solver_iterations']} / {sets['env.ls_iterations']}"
+                if "env.solver_iterations" in sets and "env.ls_iterations" in sets
+                else ""
+            )
+            out.append(
+                f"At its ARS chunk {at['chunks_done']} of {at['chunks_planned']}, evaluated in "
+                f"{engine}{solver} on {_machine(ev['machine'])} (80 cells x "
+                f"{ev['replications']}), the policy's median minus its TGs alone's is "
+                + ", ".join(
+                    f"{t} {ev['median_return'][t] - ev['median_return_tg_only'][t]:+.2f}"
+                    for t in TYPES
+                )
+                + f" (above on {len(above)} of {len(TYPES)}): one seed, so no interval "
+                "decides it."
+            )
     budgets = {_json(p)["budget_scale"] for p in RESULTS.glob("*/claims.json")}
     for path in _claim_tables():
         c = _json(path)
