@@ -795,7 +795,44 @@ def _eetg_runs() -> list[dict]:
                 "scored": (path, ev) if ev.get("contact") else None,
             }
         )
+    rerun = _contact_paper_run()
+    if rerun and not rerun["finished"] and rerun["interim"]:
+        path, ev = rerun["interim"][-1]
+        at = ev["checkpoint"]
+        out.append(
+            {
+                "dir": rerun["run"],
+                "label": f"the paper's budget on the corrected contact, after ARS chunk "
+                f"{at['chunks_done']} of {at['chunks_planned']}",
+                "pol": ev["median_return"],
+                "tg": ev["median_return_tg_only"],
+                "reps": ev["replications"],
+                "episodes": ev["episodes_done"],
+                "budget": rerun["budget"],
+                "card": " and ".join(_short_card(c) for c in rerun["cards"]),
+                "engine": _engine(rerun["cfg"]),
+                "old": "",
+                "scored": None,
+                "evaluated": (path, ev),
+            }
+        )
     return out
+
+
+def _evaluated_txt(path: Path, ev: dict, engine: str) -> str:
+    """Where an interim evaluation of a run on the current contact ran, if not where the
+    run trained."""
+    sets = dict(o.split("=", 1) for o in ev.get("overrides", []) if "=" in o)
+    scored = _engine({"env": {"backend": sets.get("env.backend", engine.lower())}})
+    solver = (
+        f" at solver {sets['env.solver_iterations']} / {sets['env.ls_iterations']}"
+        if "env.solver_iterations" in sets and "env.ls_iterations" in sets
+        else ""
+    )
+    return (
+        f"trained in {engine}, evaluated in {scored}{solver} on "
+        f"{_card(_machine(ev['machine']))} (`{path.name}`)"
+    )
 
 
 def _scored_txt(path: Path, ev: dict) -> str:
@@ -813,6 +850,8 @@ def _wide_table() -> list[str]:
     for r in _eetg_runs():
         name = r["dir"].name
         how = f" ({_scored_txt(*r['scored'])})" if r["scored"] else r["old"]
+        if r.get("evaluated"):
+            how = f" ({_evaluated_txt(*r['evaluated'], r['engine'])})"
         rows.append(
             f"| {r['label']}{how}, [`results/{name}`](../results/{name}) | "
             f"{_card(r['card'])}, {r['engine']} | {r['episodes']:,} of {r['budget']:,} | "
@@ -854,6 +893,8 @@ def _medians_table() -> list[str]:
                 f"trained on the old contact ({r['engine']}), re-scored on the corrected one in "
                 f"{engine}{solver} on {_card(_machine(ev['machine']))} (`{path.name}`)"
             )
+        elif r.get("evaluated"):
+            note = _evaluated_txt(*r["evaluated"], r["engine"])
         elif r["old"] == " (old contact)":
             note = "made with the old contact: not a number of the current code"
         else:
