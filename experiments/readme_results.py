@@ -802,7 +802,7 @@ def _eetg_runs() -> list[dict]:
         out.append(
             {
                 "dir": rerun["run"],
-                "label": f"the paper's budget on the corrected contact, after ARS chunk "
+                "label": f"the paper's budget, corrected contact, after ARS chunk "
                 f"{at['chunks_done']} of {at['chunks_planned']}",
                 "pol": ev["median_return"],
                 "tg": ev["median_return_tg_only"],
