@@ -341,6 +341,7 @@ def test_per_cell_stages_in_groups_of_cells_give_the_same_numbers(monkeypatch):
     assert planning.cells_per_call(env, 2 * config.num_directions) == 10
     assert planning.cells_per_call(env, 3) == 10  # 13 would not divide the 80
     assert planning.cells_per_call(A1Env(EnvConfig(backend="mjx")), 4) is None
+    assert planning.cells_per_call(env, 1000) == 1  # over the limit: one cell a call
     net = PolicySpec(hidden=(8,)).network(env)
     evaluate_fn = scoring.make_ars_evaluate_fn(env, net, noise=True)
     states = policy_stages.ars_start(jax.random.key(1), env, net, config, independent=True)

@@ -63,7 +63,7 @@ MAX_BOXES = 256
 # holds its own MjModel (its terrain), about 5 MB (a per-cell ARS iteration of 640 rollouts
 # of 5 s peaked at 4.9 GB, 1,280 at 8.7 GB, 5,120 was killed on a 23 GB machine;
 # docs/benchmarks.md). Those stages roll their cells out in groups under it
-# (planning.map_cells).
+# (planning.cells_per_call, planning.map_cells).
 WORLDS_PER_CALL = 640
 # Terrains kept by CPhysics.register (at least 4 batches): a rollout's worlds stay while
 # other rollouts interleave their calls with its (each world's vector is about 32 kB).

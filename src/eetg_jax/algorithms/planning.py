@@ -31,9 +31,11 @@ def scan_last(step: Callable, key, state, num_steps: int):
 
 def cells_per_call(env, worlds_per_cell: int, mesh=None) -> int | None:
     """How many cells of a per-cell stage (Ind.) one rollout holds: None for all 80 at once
-    (MJX, whose batch a GPU wants whole, or a run on a device mesh, whose cells lie along
-    its "cells" axis), else the most cells that divide the 80 (one shape, one compile) and
-    keep a MuJoCo C call within ``rollout_c.WORLDS_PER_CALL`` worlds (at least one)."""
+    (MJX, whose batch a GPU wants whole; a run on a device mesh, whose processes split the
+    cells among them), else, on MuJoCo C, the most cells that divide the 80 (one shape, one
+    compile) and keep a C call within ``rollout_c.WORLDS_PER_CALL`` worlds (at least one).
+    (Groups on a mesh are not tried: C on a mesh is one device a process, which only the
+    multi-process job of tests/test_distributed.py exercises.)"""
     from eetg_jax import episode, rollout_c  # the C path only where it is used
 
     if mesh is not None or episode.resolve_backend(env.config) != "c":
@@ -44,13 +46,24 @@ def cells_per_call(env, worlds_per_cell: int, mesh=None) -> int | None:
 
 
 def map_cells(fn: Callable, xs, group: int | None = None):
-    """``fn`` over the leading [80] cell axis of every leaf of the tuple ``xs``: vmapped at
-    once (cells onto the mesh's "cells" axis, where there is one), or with ``group`` in
-    sequential groups of that many cells, each group vmapped (``lax.map``): the same
-    numbers, a bounded batch."""
+    """``fn`` over the leading [80] cell axis of every leaf of the tuple ``xs``, vmapped
+    (cells onto the mesh's "cells" axis, where there is one): all at once, or with
+    ``group`` in sequential groups of that many cells (a ``lax.scan`` over vmapped
+    groups; group i holds cells i, i + 80 / group, ..., strided, so that a group would lie
+    evenly over a mesh that splits the cells in blocks). The same numbers, a bounded batch."""
+    each = jax.vmap(fn, spmd_axis_name=sharding.CELLS)
     if group is None:
-        return jax.vmap(fn, spmd_axis_name=sharding.CELLS)(*xs)
-    return jax.lax.map(lambda a: fn(*a), xs, batch_size=group)
+        return each(*xs)
+    n = NUM_CELLS // group
+
+    def split(a):  # [80, ...] -> [n, group, ...], row i = cells i, i + n, ...
+        return jnp.swapaxes(a.reshape((group, n) + a.shape[1:]), 0, 1)
+
+    def join(a):  # the inverse
+        return jnp.swapaxes(a, 0, 1).reshape((NUM_CELLS,) + a.shape[2:])
+
+    _, ys = jax.lax.scan(lambda c, x: (c, each(*x)), None, jax.tree.map(split, xs))
+    return jax.tree.map(join, ys)
 
 
 def stack_cells(tree, n: int = NUM_CELLS):
