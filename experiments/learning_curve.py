@@ -149,6 +149,11 @@ def _figure(curve: dict, path: Path) -> None:
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=name)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xscale("log")
+    # a tick at each budget measured (a span inside one decade has no major tick to label)
+    ax.xaxis.set_major_locator(
+        matplotlib.ticker.FixedLocator([p["episodes"]["total"] for p in pts])
+    )
+    ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:,.0f}"))
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # the labels overlapped
     ax.set_xlabel(f"training episodes (TG + policy; the paper's EETG: {TOTAL_PAPER_EPISODES:,})")
     ax.set_ylabel("policy - TG alone, median return")
