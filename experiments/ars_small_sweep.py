@@ -27,7 +27,7 @@ from eetg_jax import driver
 from eetg_jax.algorithms import eetg
 from eetg_jax.evaluation import per_type_means, per_type_medians
 from eetg_jax.run_io import phase_keys
-from eetg_jax.utils import enable_compile_cache
+from eetg_jax.utils import enable_compile_cache, machine
 
 
 def main(argv: list[str]) -> None:
@@ -38,7 +38,8 @@ def main(argv: list[str]) -> None:
     base_pieces = eetg.build(base_cfg)
     state = driver.restore_state(run, base_cfg, base_pieces, name)
     tg = eetg.deploy(base_cfg, base_pieces, state, base_cfg.eval_replications, False, True)
-    print(json.dumps({"variant": "tg_alone", **_summary(tg)}), flush=True)
+    # the machine on the first line: the physics, and ars_seconds, depend on it
+    print(json.dumps({"variant": "tg_alone", **_summary(tg), "machine": machine()}), flush=True)
     for label, sets in zip(pairs[::2], pairs[1::2], strict=True):
         cfg = cfgmod.apply_overrides(base_cfg, [s for s in sets.split(",") if s])
         pieces = eetg.build(cfg)
