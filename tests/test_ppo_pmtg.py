@@ -166,6 +166,12 @@ def test_configs_refuse_what_ppo_cannot_run():
         dataclasses.replace(TINY_PPO, num_envs=3)
     with pytest.raises(ValueError, match="one device"):
         dataclasses.replace(TINY, num_devices=2).validate()
+    with pytest.raises(ValueError, match="expected one of tanh_normal, normal"):
+        dataclasses.replace(TINY_PPO, distribution_type="beta")
+    with pytest.raises(ValueError, match="acts only with ppo.distribution_type=normal"):
+        dataclasses.replace(TINY_PPO, init_noise_std=0.1)  # brax would ignore it silently
+    normal = dataclasses.replace(TINY_PPO, distribution_type="normal", init_noise_std=0.1)
+    assert normal.network_kwargs()["init_noise_std"] == 0.1
 
 
 def test_presets_spend_eetgs_episodes_in_whole_chunks():

@@ -66,6 +66,9 @@ from eetg_jax.run_io import POLICY_OPTIMISATION, Phase
 RAW_SCALE = 1024.0
 
 
+DISTRIBUTIONS = ("tanh_normal", "normal")
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     """brax PPO's hyper-parameters, named as ``ppo.train`` names them. A training step
@@ -88,6 +91,11 @@ class PPOConfig:
     normalize_observations: bool = True
     policy_hidden: tuple[int, ...] = (512, 256, 128)
     value_hidden: tuple[int, ...] = (512, 256, 128)
+    # brax's action distribution: "tanh_normal" (Playground's; its std is softplus of the
+    # policy's outputs, 0.69 at a zero output), or "normal" with a learnt std starting at
+    # init_noise_std (the env clips its actions to [-1, 1]); init_noise_std acts only there.
+    distribution_type: str = "tanh_normal"
+    init_noise_std: float = 1.0
 
     def __post_init__(self):
         check_ranges(
@@ -108,8 +116,20 @@ class PPOConfig:
                 "reward_scaling": POSITIVE,
                 "policy_hidden": Range(1, 65536),
                 "value_hidden": Range(1, 65536),
+                "init_noise_std": POSITIVE,
             },
         )
+        if self.distribution_type not in DISTRIBUTIONS:
+            raise ValueError(
+                f"config key ppo.distribution_type={self.distribution_type!r}: expected one "
+                f"of {', '.join(DISTRIBUTIONS)}"
+            )
+        if self.distribution_type == "tanh_normal" and self.init_noise_std != 1.0:
+            raise ValueError(
+                f"config key ppo.init_noise_std={self.init_noise_std:g} acts only with "
+                "ppo.distribution_type=normal (brax's tanh_normal takes its std from the "
+                "policy's outputs)"
+            )
         if (self.batch_size * self.num_minibatches) % self.num_envs:
             raise ValueError(
                 f"ppo.batch_size x ppo.num_minibatches = {self.batch_size * self.num_minibatches}"
@@ -136,10 +156,17 @@ class PPOConfig:
             **{k: getattr(self, k) for k in names},
             "max_grad_norm": self.max_grad_norm or None,  # 0 here, None in brax: no clipping
             "network_factory": functools.partial(
-                ppo_networks.make_ppo_networks,
-                policy_hidden_layer_sizes=self.policy_hidden,
-                value_hidden_layer_sizes=self.value_hidden,
+                ppo_networks.make_ppo_networks, **self.network_kwargs()
             ),
+        }
+
+    def network_kwargs(self) -> dict[str, Any]:
+        """``ppo_networks.make_ppo_networks``' keyword arguments of these settings."""
+        return {
+            "policy_hidden_layer_sizes": self.policy_hidden,
+            "value_hidden_layer_sizes": self.value_hidden,
+            "distribution_type": self.distribution_type,
+            "init_noise_std": self.init_noise_std,
         }
 
 
@@ -283,8 +310,7 @@ def build(cfg: PPOPMTGConfig) -> Pieces:
         grid.observation_size,
         grid.action_size,
         preprocess_observations_fn=normalize,
-        policy_hidden_layer_sizes=p.policy_hidden,
-        value_hidden_layer_sizes=p.value_hidden,
+        **p.network_kwargs(),
     )
     adam = optax.adam(learning_rate=p.learning_rate)
     optimizer = (
