@@ -819,18 +819,24 @@ def _eetg_runs() -> list[dict]:
     return out
 
 
-def _evaluated_txt(path: Path, ev: dict, engine: str) -> str:
-    """Where an interim evaluation of a run on the current contact ran, if not where the
-    run trained."""
+def _scored_in(ev: dict, engine: str) -> str:
+    """The engine (and solver) an evaluation ran under, from its ``--set`` overrides;
+    ``engine``, the run's own, where they name none."""
     sets = dict(o.split("=", 1) for o in ev.get("overrides", []) if "=" in o)
-    scored = _engine({"env": {"backend": sets.get("env.backend", engine.lower())}})
+    backend = sets.get("env.backend", "c" if engine == "MuJoCo C" else "mjx")
     solver = (
         f" at solver {sets['env.solver_iterations']} / {sets['env.ls_iterations']}"
         if "env.solver_iterations" in sets and "env.ls_iterations" in sets
         else ""
     )
+    return _engine({"env": {"backend": backend}}) + solver
+
+
+def _evaluated_txt(path: Path, ev: dict, engine: str) -> str:
+    """Where an interim evaluation of a run on the current contact ran, if not where the
+    run trained."""
     return (
-        f"trained in {engine}, evaluated in {scored}{solver} on "
+        f"trained in {engine}, evaluated in {_scored_in(ev, engine)} on "
         f"{_card(_machine(ev['machine']))} (`{path.name}`)"
     )
 
@@ -882,16 +888,9 @@ def _medians_table() -> list[str]:
         name = r["dir"].name
         if r["scored"]:
             path, ev = r["scored"]
-            sets = dict(o.split("=", 1) for o in ev.get("overrides", []) if "=" in o)
-            engine = _engine({"env": {"backend": sets.get("env.backend", r["engine"])}})
-            solver = (
-                f" at solver {sets['env.solver_iterations']} / {sets['env.ls_iterations']}"
-                if "env.solver_iterations" in sets and "env.ls_iterations" in sets
-                else ""
-            )
             note = (
                 f"trained on the old contact ({r['engine']}), re-scored on the corrected one in "
-                f"{engine}{solver} on {_card(_machine(ev['machine']))} (`{path.name}`)"
+                f"{_scored_in(ev, r['engine'])} on {_card(_machine(ev['machine']))} (`{path.name}`)"
             )
         elif r.get("evaluated"):
             note = _evaluated_txt(*r["evaluated"], r["engine"])
@@ -1058,16 +1057,9 @@ def _reproduction_sentence() -> str:
             path, ev = rerun["interim"][-1]
             at = ev["checkpoint"]
             above = [t for t in TYPES if ev["median_return"][t] > ev["median_return_tg_only"][t]]
-            sets = dict(o.split("=", 1) for o in ev.get("overrides", []))
-            engine = "MuJoCo C" if sets.get("env.backend") == "c" else "MJX"
-            solver = (
-                f" at {sets['env.solver_iterations']} / {sets['env.ls_iterations']}"
-                if "env.solver_iterations" in sets and "env.ls_iterations" in sets
-                else ""
-            )
             out.append(
                 f"At its ARS chunk {at['chunks_done']} of {at['chunks_planned']}, evaluated in "
-                f"{engine}{solver} on {_machine(ev['machine'])} (80 cells x "
+                f"{_scored_in(ev, _engine(rerun['cfg']))} on {_machine(ev['machine'])} (80 cells x "
                 f"{ev['replications']}), the policy's median minus its TGs alone's is "
                 + ", ".join(
                     f"{t} {ev['median_return'][t] - ev['median_return_tg_only'][t]:+.2f}"
