@@ -186,14 +186,25 @@ def _long_run(run: Path, title: str = "EETG at the paper's full budget") -> list
 
     budget = cfg["tg_episodes"] + cfg["policy_episodes"]
     done = int(col(rows[-1], "evaluations"))
+    finished = (run / "summary.json").exists()
     out = [
-        f"## {title}, in progress{_old(run)}: {run.relative_to(ROOT)}",
+        f"## {title}, {'finished' if finished else 'in progress'}{_old(run)}: "
+        f"{run.relative_to(ROOT)}",
         "",
-        f"{done:,} of {budget:,} episodes so far ({100 * done / budget:.0f} %).",
+        f"{done:,} of {budget:,} episodes"
+        + (
+            " (its chunks round the budget down)."
+            if finished
+            else f" so far ({100 * done / budget:.0f} %)."
+        ),
     ]
     cards = list(dict.fromkeys(re.findall(r" on (.+?): MAP-Elites \d+x", _text(run / "log.txt"))))
     if cards:  # each piece names its card in the log's plan line
-        out[-1] += f" Trained in pieces on {_words(cards)}."
+        secs = sum(col(r, "wall_seconds") for r in rows)
+        out[-1] += (
+            f" Trained in pieces on {_words(cards)}, {secs / 3600:.1f} h of chunks in all"
+            " (each piece's start not counted)."
+        )
     me = [r for r in rows if r["phase"] == "map_elites"]
     if me:
         out[-1] += (
@@ -226,6 +237,32 @@ def _long_run(run: Path, title: str = "EETG at the paper's full budget") -> list
                     + ", ".join(f"{i} {g:+.2f}" for i, g in picks)
                     + "."
                 )
+    if finished:  # the run's own evaluation, then its re-scorings in another engine
+        s = _json(run / "summary.json")
+        ev = s["evaluation"]
+        out += [
+            "",
+            f"Its evaluation ({_engine(cfg)}, the run's own, on "
+            f"{_json(run / 'summary.json')['device']}): median return over 80 cells x "
+            f"{ev['replications']} noisy replications:",
+        ] + _vs_table(_medians(ev, "median_return"), ev["median_return_tg_only"])
+        walk = s.get("elite_walk")
+        if walk:
+            out += [
+                "",
+                f"Elites rolled out {walk['seconds']:g} s in their own cells: "
+                f"{walk['walking_non_beam']}/{walk['non_beam']} non-beam elites walk >= "
+                f"{walk['min_distance']:g} m; {walk['beams_stayed_on']}/{walk['beams']} beam "
+                "elites stay on the beam.",
+            ]
+        got = _rescored(run, "c")
+        if got:
+            path, ev = got
+            out += [
+                "",
+                f"Re-scored in {_scored_in(ev, _engine(cfg))} on {_card(_machine(ev['machine']))}"
+                f" (`{path.name}`; the same cells, noise draws and keys):",
+            ] + _vs_table(ev["median_return"], ev["median_return_tg_only"])
     # An evaluation of a checkpoint before the end, written beside the run (not as its
     # evaluation.json, which the finished run writes).
     for path in sorted(run.glob("interim_evaluation*.json")):
@@ -713,6 +750,32 @@ def _paper_run() -> dict | None:
     }
 
 
+def _rescored(run: Path, tag: str) -> tuple[Path, dict] | None:
+    """A finished run's re-scoring by `evaluate --backend` (summary.json's "sim_to_sim"
+    entry ``tag``) as an evaluation: its medians, machine and settings, a solver of 0 (the
+    engine's own) spelt out as config.ENGINE_SOLVER's."""
+    s = _json(run / "summary.json") if (run / "summary.json").exists() else {}
+    got = s.get("sim_to_sim", {}).get(tag)
+    if not got or not (run / f"evaluation-{tag}.json").exists():
+        return None
+    sets = dict(o.split("=", 1) for o in got["settings"])
+    own = dict(
+        zip(
+            ("env.solver_iterations", "env.ls_iterations"),
+            _default_solver(sets.get("env.backend", "c")),
+            strict=True,
+        )
+    )
+    sets = {k: (own[k] if k in own and v == "0" else v) for k, v in sets.items()}
+    return run / f"evaluation-{tag}.json", {
+        "median_return": got["median_return_reevaluated"],
+        "median_return_tg_only": got["median_return_tg_only_reevaluated"],
+        "replications": got["replications"],
+        "machine": got["machine"],
+        "overrides": [f"{k}={v}" for k, v in sets.items()],
+    }
+
+
 def _contact_paper_run() -> dict | None:
     """results/eetg-paper-contact-s0, the paper's budget on the corrected contact: its
     cards (each piece's, in the order they first ran), engine and progress in chunks of
@@ -738,6 +801,11 @@ def _contact_paper_run() -> dict | None:
         "budget": cfg["tg_episodes"] + cfg["policy_episodes"],
         "done": int(float(history_value(rows[-1], "evaluations", 0))),
         "finished": (run / "summary.json").exists(),
+        # the finished run's own evaluation (its engine) and its re-scoring in MuJoCo C
+        "evaluation": _json(run / "summary.json").get("evaluation")
+        if (run / "summary.json").exists()
+        else None,
+        "rescored": _rescored(run, "c"),
         # interim evaluations of its checkpoints, oldest first
         "interim": sorted(
             ((p, _json(p)) for p in run.glob("interim_evaluation*.json")),
@@ -796,6 +864,41 @@ def _eetg_runs() -> list[dict]:
             }
         )
     rerun = _contact_paper_run()
+    if rerun and rerun["finished"]:
+        for r in out:  # the old-contact run at the same budget: docs/results.md keeps it
+            r["superseded"] = r["dir"] == RESULTS / "eetg-paper-s0"
+        common = {
+            "dir": rerun["run"],
+            "episodes": rerun["done"],
+            "budget": rerun["budget"],
+            "card": " and ".join(_short_card(c) for c in rerun["cards"]),
+            "engine": _engine(rerun["cfg"]),
+            "old": "",
+            "scored": None,
+        }
+        ev = rerun["evaluation"]
+        if ev and _medians(ev, "median_return"):
+            out.append(
+                common
+                | {
+                    "label": "the paper's budget, corrected contact",
+                    "pol": _medians(ev, "median_return"),
+                    "tg": ev["median_return_tg_only"],
+                    "reps": ev["replications"],
+                }
+            )
+        if rerun["rescored"]:
+            path, ev = rerun["rescored"]
+            out.append(
+                common
+                | {
+                    "label": "the same, re-scored in MuJoCo C",
+                    "pol": ev["median_return"],
+                    "tg": ev["median_return_tg_only"],
+                    "reps": ev["replications"],
+                    "evaluated": (path, ev),
+                }
+            )
     if rerun and not rerun["finished"] and rerun["interim"]:
         path, ev = rerun["interim"][-1]
         at = ev["checkpoint"]
@@ -885,6 +988,8 @@ def _medians_table() -> list[str]:
     marks: dict[str, int] = {}  # footnote text -> its number
     rows = []
     for r in runs:
+        if r.get("superseded"):  # docs/results.md's wide table keeps it
+            continue
         name = r["dir"].name
         if r["scored"]:
             path, ev = r["scored"]
@@ -968,8 +1073,17 @@ def _pipeline_sentence() -> str:
                 _old(RESULTS / "gpu_eetg"),
             )
         )
-    paper = _paper_run()
-    if paper:
+    paper, rerun = _paper_run(), _contact_paper_run()
+    if rerun and rerun["finished"]:  # the same budget on today's contact supersedes it
+        gpu.append(
+            (
+                _words(["one " + c for c in rerun["cards"]]),
+                _engine(rerun["cfg"]),
+                f"at the paper's full budget to its end ({_link(rerun['run'])})",
+                "",
+            )
+        )
+    elif paper:
         gpu.append(
             (
                 paper["card"],
@@ -981,16 +1095,24 @@ def _pipeline_sentence() -> str:
             )
         )
     if gpu:
-        cards = _words(sorted({g[0] for g in gpu}))
         engines = _words(sorted({g[1] for g in gpu}))
-        old = all(g[3] == " (old contact)" for g in gpu)
+        old = [g[3] == " (old contact)" for g in gpu]
+        runs = [
+            f"{g[2]} on {g[0] if g[0].startswith('one ') else 'one ' + g[0]}"
+            + (
+                ' (with the old contact, docs/choices.md "Contact": not a number of the '
+                "current code)"
+                if o and not all(old)
+                else ""
+            )
+            for g, o in zip(gpu, old, strict=True)
+        ]
         out.append(
-            f"On GPU the same pipeline ran in {engines} on one {cards}, "
-            f"{_words([g[2] for g in gpu])}"
+            f"On GPU the same pipeline ran in {engines}, {_words(runs)}"
             + (
                 ', both with the old contact (docs/choices.md, "Contact"), so neither is a '
                 "number of the current code."
-                if old and len(gpu) > 1
+                if all(old) and len(gpu) > 1
                 else "."
             )
         )
@@ -1006,12 +1128,53 @@ VERDICT_WORDS = {
 }
 
 
+def _n_above(pol: dict, tg: dict) -> int:
+    return sum(pol[t] > tg[t] for t in TYPES)
+
+
 def _reproduction_sentence() -> str:
     """What of the paper is reproduced: the full-budget run's progress, and the budget the
     claims were decided at, with their verdicts counted."""
     out = []
-    paper = _paper_run()
-    if paper and not paper["finished"]:
+    paper, rerun = _paper_run(), _contact_paper_run()
+    if rerun and rerun["finished"]:
+        env = rerun["cfg"]["env"]
+        evs = [
+            (f"in {_engine(rerun['cfg'])}, its own", rerun["evaluation"]),
+            *(
+                [
+                    (
+                        f"re-scored in {_scored_in(rerun['rescored'][1], 'MJX')} on "
+                        f"{_card(_machine(rerun['rescored'][1]['machine']))}",
+                        rerun["rescored"][1],
+                    )
+                ]
+                if rerun["rescored"]
+                else []
+            ),
+        ]
+        gains = [
+            f"{how}: "
+            + ", ".join(
+                f"{t} {_medians(ev, 'median_return')[t] - ev['median_return_tg_only'][t]:+.2f}"
+                for t in TYPES
+            )
+            + f" (above on {_n_above(_medians(ev, 'median_return'), ev['median_return_tg_only'])}"
+            f" of {len(TYPES)})"
+            for how, ev in evs
+        ]
+        out.append(
+            "**What of the paper is reproduced.** Not yet its Table I. EETG at the paper's "
+            f"budget ran to its end on the corrected contact ({_link(rerun['run'])}, "
+            f"{_engine(rerun['cfg'])} at solver {env['solver_iterations']} / "
+            f"{env['ls_iterations']}, {rerun['done']:,} episodes in pieces on "
+            f"{_words(['one ' + c for c in rerun['cards']])}). Evaluated by "
+            f"the paper's protocol (80 cells x {rerun['evaluation']['replications']}), the "
+            "policy's median minus its TGs alone's is, "
+            + "; ".join(gains)
+            + ": one seed, so no interval over seeds decides it."
+        )
+    elif paper and not paper["finished"]:
         at = paper["quoted"][1]["checkpoint"] if paper["quoted"] else None
         where = (
             f"stopped after ARS chunk {at['chunks_done']} of {at['chunks_planned']}"
@@ -1228,7 +1391,9 @@ def _study_blocks() -> list[list[str]]:
         ("eetg-paper-s0", "EETG at the paper's full budget"),
         ("eetg-paper-contact-s0", "EETG at the paper's full budget on the corrected contact"),
     ):
-        if (RESULTS / name / "summary.json").exists():
+        if name.startswith("eetg-paper"):  # trained in pieces: the history tells it
+            blocks.append(_long_run(RESULTS / name, title))
+        elif (RESULTS / name / "summary.json").exists():
             blocks.append(_policy_vs_tg(RESULTS / name, title))
         elif (RESULTS / name).is_dir():
             blocks.append(_long_run(RESULTS / name, title))

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 TYPES = ("slope", "stairs", "uneven", "beam")
+OWN = " (0: the engine's own solver)"  # sim_to_sim.settings' spelling of it
 
 
 def table(run: Path, label: str | None = None) -> str:
@@ -28,7 +29,10 @@ def table(run: Path, label: str | None = None) -> str:
                 f"({r[f'gap{suffix}'][t]:+.2f})"
                 for t in TYPES
             ]
-            lines.append(f"| `{' '.join(r['settings'])}` | {what} | " + " | ".join(cells) + " |")
+            own = OWN if any(o.endswith("_iterations=0") for o in r["settings"]) else ""
+            lines.append(
+                f"| `{' '.join(r['settings'])}`{own} | {what} | " + " | ".join(cells) + " |"
+            )
     return "\n".join(lines)
 
 
