@@ -6,6 +6,7 @@
 # next lease continues them. Usage (device machine):
 #   SCALE=0.05 SEED=0 MINUTES=8 bash experiments/gpu_table1.sh
 #   ALGOS="pmtg_ind cmaes_pmtg_ind" TAG=ind SCALE=0.05 bash experiments/gpu_table1.sh  # a subset
+#   ALGOS=ppo_pmtg SETS="ppo.policy_init_scale=0.01" ROOT=results/ppo_init0.01_x0.02 ...  # overrides
 # Locally afterwards: tar xzf runs_<tag>.tgz -C results && git add results/table1_x<scale>, then
 # python -m eetg_jax table --runs-root results/table1_x<scale> --results results/table1_x<scale>
 set -u
@@ -15,6 +16,7 @@ ME_BATCH=${ME_BATCH:-}  # empty: the preset's (a budget that holds no generation
 ALGOS=${ALGOS:-eetg pmtg_enc pmtg_ind cmaes_pmtg_enc cmaes_pmtg_ind eetg_itr eetg_itr_policy}
 TAG=${TAG:-table1_x${SCALE}_s${SEED}}
 MINUTES=${MINUTES:-8}
+SETS=${SETS:-}  # config overrides for every run, space-separated KEY=VALUE (each a --set)
 # One root for every seed of a scale (run directories are <algo>-paper-x<scale>-s<seed>; runs
 # written as <algo>-paper-s<seed> before the name held the scale continue there), so that
 # `table --runs-root results/table1_x<scale>` decides the claims over the seeds.
@@ -24,7 +26,8 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false  # seven processes share the card
 pids=()
 for a in $ALGOS; do
   extra=()
-  case $a in eetg*) [ -n "$ME_BATCH" ] && extra=(--set me.batch_size=$ME_BATCH) ;; esac
+  for kv in $SETS; do extra+=(--set "$kv"); done
+  case $a in eetg*) [ -n "$ME_BATCH" ] && extra+=(--set me.batch_size=$ME_BATCH) ;; esac
   python3 -m eetg_jax baselines --algos $a --config paper --budget-scale "$SCALE" --seed "$SEED" "${extra[@]}" \
     --runs-root "$ROOT" --resume --max-minutes "$MINUTES" --no-progress > "${OUT:-.}/logs/$a.log" 2>&1 &
   pids+=($!)

@@ -155,7 +155,50 @@ def test_the_deployed_policy_is_ppos_mean_action(pieces):
     np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
 
 
+@pytest.mark.parametrize("distribution", ["tanh_normal", "normal"])
+def test_a_small_policy_init_scales_the_output_layer_only(distribution):
+    """ppo.policy_init_scale scales the policy's output layer at initialisation, so its
+    mean (and tanh_normal's std logits) start that much nearer zero, the plain TG; every
+    other layer and the value network are brax's own init, bit for bit."""
+    from brax.training.acme import running_statistics, specs
+
+    base_ppo = dataclasses.replace(TINY_PPO, distribution_type=distribution)
+    pieces = {
+        s: ppo_pmtg.build(
+            dataclasses.replace(TINY, ppo=dataclasses.replace(base_ppo, policy_init_scale=s))
+        )
+        for s in (1.0, 0.01)
+    }
+    key = jax.random.PRNGKey(7)
+    full, small = (ppo_pmtg.init_training_state(pieces[s], key) for s in (1.0, 0.01))
+    for a, b in zip(
+        jax.tree.leaves(full.params.value), jax.tree.leaves(small.params.value), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    out = "Dense_0" if distribution == "normal" else f"hidden_{len(TINY_PPO.policy_hidden)}"
+    for name, layer in full.params.policy["params"].items():
+        for a, b in zip(
+            jax.tree.leaves(layer),
+            jax.tree.leaves(small.params.policy["params"][name]),
+            strict=True,
+        ):
+            want = 0.01 * np.asarray(a) if name == out else np.asarray(a)
+            np.testing.assert_array_equal(np.asarray(b), np.asarray(want, np.float32))
+    # the network's outputs (the Gaussian's mean, and tanh_normal's std logits) are 0.01x
+    norm = running_statistics.init_state(specs.Array((89,), jnp.float32))
+    obs = jax.random.normal(jax.random.key(1), (5, 89))
+    apply = pieces[1.0].networks.policy_network.apply
+    logits = [np.asarray(apply(norm, ts.params.policy, obs)) for ts in (full, small)]
+    if distribution == "normal":  # (mean, std): the learnt std starts at init_noise_std
+        np.testing.assert_array_equal(logits[1][1], logits[0][1])
+        logits = [x[0] for x in logits]
+    np.testing.assert_allclose(logits[1], 0.01 * logits[0], rtol=1e-4, atol=1e-7)
+    assert np.abs(logits[0]).max() > 0.1  # brax's own init is not already near zero
+
+
 def test_configs_refuse_what_ppo_cannot_run():
+    with pytest.raises(ValueError, match=r"ppo\.policy_init_scale.*1\.5"):
+        dataclasses.replace(TINY_PPO, policy_init_scale=1.5)
     with pytest.raises(ValueError, match="only MJX"):
         dataclasses.replace(TINY, env=dataclasses.replace(TINY.env, backend="c")).validate()
     with pytest.raises(ValueError, match="whole number"):

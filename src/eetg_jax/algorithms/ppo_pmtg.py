@@ -96,6 +96,12 @@ class PPOConfig:
     # init_noise_std (the env clips its actions to [-1, 1]); init_noise_std acts only there.
     distribution_type: str = "tanh_normal"
     init_noise_std: float = 1.0
+    # The policy's output layer (its mean, and under tanh_normal its std's logits) scaled
+    # by this at initialisation: 1 is brax's own init, whose random mean moves the feet
+    # from the first step; 0.01 starts near the plain TG, as the ARS baselines start at it
+    # (Andrychowicz et al. 2021, "What Matters in On-Policy Reinforcement Learning?",
+    # recommend a 100x smaller last policy layer).
+    policy_init_scale: float = 1.0
 
     def __post_init__(self):
         check_ranges(
@@ -117,6 +123,7 @@ class PPOConfig:
                 "policy_hidden": Range(1, 65536),
                 "value_hidden": Range(1, 65536),
                 "init_noise_std": POSITIVE,
+                "policy_init_scale": FRACTION,
             },
         )
         if self.distribution_type not in DISTRIBUTIONS:
@@ -296,6 +303,7 @@ class Pieces:
     optimizer: optax.GradientTransformation
     chunk: Any  # jitted chunk(key, TrainingState) -> (TrainingState, metrics)
     fixed_eval: fixed_eval.FixedEval | None = None
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)  # how to initialise
 
 
 def build(cfg: PPOPMTGConfig) -> Pieces:
@@ -322,7 +330,7 @@ def build(cfg: PPOPMTGConfig) -> Pieces:
     fixed = fixed_eval.FixedEval.build(
         grid.a1, net, cfg.fixed_eval_replications, cfg.eval_batch, cfg.num_devices
     )
-    return Pieces(grid.a1, grid, nets, net, optimizer, chunk, fixed)
+    return Pieces(grid.a1, grid, nets, net, optimizer, chunk, fixed, p)
 
 
 def initial_state(cfg: PPOPMTGConfig, pieces: Pieces) -> PPOState:
@@ -334,8 +342,9 @@ def initial_state(cfg: PPOPMTGConfig, pieces: Pieces) -> PPOState:
 def init_training_state(pieces: Pieces, global_key: jax.Array) -> TrainingState:
     """A fresh TrainingState, as ``ppo.train`` makes it from its raw ``global_key``."""
     key_policy, key_value = jax.random.split(global_key)
+    policy = pieces.networks.policy_network.init(key_policy)
     params = ppo_losses.PPONetworkParams(
-        policy=pieces.networks.policy_network.init(key_policy),
+        policy=scale_output_layer(policy, pieces.ppo),
         value=pieces.networks.value_network.init(key_value),
     )
     obs = specs.Array((pieces.grid.observation_size,), jnp.dtype("float32"))
@@ -345,6 +354,20 @@ def init_training_state(pieces: Pieces, global_key: jax.Array) -> TrainingState:
         normalizer_params=running_statistics.init_state(obs),
         env_steps=types.UInt64(hi=0, lo=0),
     )
+
+
+def scale_output_layer(policy_params, p: PPOConfig):
+    """brax's policy parameters with the output layer's kernel and bias times
+    ``p.policy_init_scale`` (brax 0.14's names: the MLP's last ``hidden_N`` under
+    tanh_normal, the mean head ``Dense_0`` under normal, whose std parameter stays)."""
+    if p.policy_init_scale == 1.0:
+        return policy_params
+    name = "Dense_0" if p.distribution_type == "normal" else f"hidden_{len(p.policy_hidden)}"
+    layers = dict(policy_params["params"])
+    if name not in layers:
+        raise KeyError(f"brax's policy network has no output layer {name!r}: {sorted(layers)}")
+    layers[name] = jax.tree.map(lambda w: w * p.policy_init_scale, layers[name])
+    return {**policy_params, "params": layers}
 
 
 def make_phases(cfg: PPOPMTGConfig, pieces: Pieces) -> list[Phase]:
