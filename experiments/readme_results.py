@@ -864,62 +864,49 @@ def _eetg_runs() -> list[dict]:
             }
         )
     rerun = _contact_paper_run()
-    if rerun and rerun["finished"]:
+    if not rerun:
+        return out
+    common = {
+        "dir": rerun["run"],
+        "episodes": rerun["done"],
+        "budget": rerun["budget"],
+        "card": " and ".join(_short_card(c) for c in rerun["cards"]),
+        "engine": _engine(rerun["cfg"]),
+        "old": "",
+        "scored": None,
+    }
+    if rerun["finished"]:
         for r in out:  # the old-contact run at the same budget: docs/results.md keeps it
             r["superseded"] = r["dir"] == RESULTS / "eetg-paper-s0"
-        common = {
-            "dir": rerun["run"],
-            "episodes": rerun["done"],
-            "budget": rerun["budget"],
-            "card": " and ".join(_short_card(c) for c in rerun["cards"]),
-            "engine": _engine(rerun["cfg"]),
-            "old": "",
-            "scored": None,
-        }
         ev = rerun["evaluation"]
         if ev and _medians(ev, "median_return"):
-            out.append(
-                common
-                | {
-                    "label": "the paper's budget, corrected contact",
-                    "pol": _medians(ev, "median_return"),
-                    "tg": ev["median_return_tg_only"],
-                    "reps": ev["replications"],
-                }
-            )
+            label = "the paper's budget, corrected contact"
+            out.append(common | _medians_row(label, _medians(ev, "median_return"), ev))
         if rerun["rescored"]:
             path, ev = rerun["rescored"]
-            out.append(
-                common
-                | {
-                    "label": "the same, re-scored in MuJoCo C",
-                    "pol": ev["median_return"],
-                    "tg": ev["median_return_tg_only"],
-                    "reps": ev["replications"],
-                    "evaluated": (path, ev),
-                }
-            )
-    if rerun and not rerun["finished"] and rerun["interim"]:
+            row = _medians_row("the same, re-scored in MuJoCo C", ev["median_return"], ev)
+            out.append(common | row | {"evaluated": (path, ev)})
+    elif rerun["interim"]:
         path, ev = rerun["interim"][-1]
         at = ev["checkpoint"]
-        out.append(
-            {
-                "dir": rerun["run"],
-                "label": f"the paper's budget, corrected contact, after ARS chunk "
-                f"{at['chunks_done']} of {at['chunks_planned']}",
-                "pol": ev["median_return"],
-                "tg": ev["median_return_tg_only"],
-                "reps": ev["replications"],
-                "episodes": ev["episodes_done"],
-                "budget": rerun["budget"],
-                "card": " and ".join(_short_card(c) for c in rerun["cards"]),
-                "engine": _engine(rerun["cfg"]),
-                "old": "",
-                "scored": None,
-                "evaluated": (path, ev),
-            }
+        label = (
+            f"the paper's budget, corrected contact, after ARS chunk {at['chunks_done']} of "
+            f"{at['chunks_planned']}"
         )
+        row = _medians_row(label, ev["median_return"], ev)
+        out.append(common | row | {"episodes": ev["episodes_done"], "evaluated": (path, ev)})
     return out
+
+
+def _medians_row(label: str, pol: dict, ev: dict) -> dict:
+    """A row of the medians tables from an evaluation: its label, the policy's and the TGs
+    alone's medians, and its replications."""
+    return {
+        "label": label,
+        "pol": pol,
+        "tg": ev["median_return_tg_only"],
+        "reps": ev["replications"],
+    }
 
 
 def _scored_in(ev: dict, engine: str) -> str:
