@@ -202,11 +202,15 @@ def ars_steps(deltas, r_plus, r_minus, config: ars.ARSConfig):
     return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(r_plus), jnp.asarray(r_minus)))
 
 
+def _quad(gram, a, b):
+    """<sum_k a_k delta_k, sum_k b_k delta_k> = a gram b for coefficient rows a, b
+    [..., N], by matrix products ([..., N] intermediates, never [..., N, N])."""
+    return np.sum((a @ gram) * b, axis=-1)
+
+
 def _gram_cos(gram, a, b):
     """cosine(sum_k a_k delta_k, sum_k b_k delta_k) for coefficient rows a, b [..., N]."""
-    ab = np.einsum("...i,ij,...j->...", a, gram, b)
-    aa = np.einsum("...i,ij,...j->...", a, gram, a)
-    bb = np.einsum("...i,ij,...j->...", b, gram, b)
+    ab, aa, bb = _quad(gram, a, b), _quad(gram, a, a), _quad(gram, b, b)
     return ab / np.sqrt(np.maximum(aa * bb, 1e-300))
 
 
@@ -257,10 +261,15 @@ def preset_steps(
     subsets = np.stack([rng.choice(n, k, replace=False) for _ in range(num_subsets)])
     c_a = v2t_coefficients(r_plus[0][subsets], r_minus[0][subsets], config)
     c_b = v2t_coefficients(r_plus[1][subsets], r_minus[1][subsets], config)
-    g = gram[subsets[:, :, None], subsets[:, None, :]]  # [M, k, k]
-    norm = np.sqrt(np.einsum("mi,mij,mj->m", c_a, g, c_a))
-    nb = np.sqrt(np.einsum("mi,mij,mj->m", c_b, g, c_b))
-    cos_ab = np.einsum("mi,mij,mj->m", c_a, g, c_b) / np.maximum(norm * nb, 1e-300)
+    # each subset's coefficients scattered onto all N directions ([M, N]), so that the
+    # norms and cosines are products with the [N, N] gram: the subsets' own [M, k, k]
+    # grams were 268 GB at the paper's k = N = 4,096
+    rows = np.arange(num_subsets)[:, None]
+    w_a, w_b = np.zeros((num_subsets, n)), np.zeros((num_subsets, n))
+    w_a[rows, subsets], w_b[rows, subsets] = c_a, c_b
+    norm = np.sqrt(np.maximum(_quad(gram, w_a, w_a), 0.0))
+    nb = np.sqrt(np.maximum(_quad(gram, w_b, w_b), 0.0))
+    cos_ab = _quad(gram, w_a, w_b) / np.maximum(norm * nb, 1e-300)
     d = np.nan_to_num(r_plus - r_minus)
 
     def summary(x):

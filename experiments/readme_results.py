@@ -505,6 +505,12 @@ CURVES = (
         "EETG's learning curve under the budget rule",
         "its learning curve under the budget rule",
     ),
+    (
+        "learning_curve_r20",
+        "EETG under the budget rule at x0.015, new seeds evaluated at R = 20",
+        "a confirmatory rerun of that curve's x0.015 point, with new seeds evaluated at the "
+        "paper's R = 20 and its design set down before it ran",
+    ),
 )
 
 

@@ -177,6 +177,33 @@ def test_v2t_coefficients_are_ars_update(rank_by):
     assert sig.directions_needed(-0.1)["for_snr_1"] is None
 
 
+def test_preset_steps_at_all_directions_equal_the_subsets_own_grams():
+    """preset_steps' norms and cosines, computed through the [N, N] gram (bounded memory at
+    the paper's k = N), equal the same forms on each subset's own [k, k] gram, also where
+    the subsets hold every direction (k = N)."""
+    sig = _module()
+    rng = np.random.default_rng(3)
+    for n, k in ((12, 12), (12, 5)):
+        cfg = ars.ARSConfig(num_directions=k, top_directions=max(1, k // 2), step_size=0.01)
+        deltas = rng.normal(size=(n, 30))
+        gram = deltas @ deltas.T
+        rp, rm = rng.normal(size=(3, n)), rng.normal(size=(3, n))
+        key = jax.random.key(4)
+        got = sig.preset_steps(gram, rp, rm, 0.01, cfg, key, num_subsets=50)
+        # the same subsets, as preset_steps draws them, on their own grams
+        draw = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
+        subsets = np.stack([draw.choice(n, k, replace=False) for _ in range(50)])
+        c_a = sig.v2t_coefficients(rp[0][subsets], rm[0][subsets], cfg)
+        c_b = sig.v2t_coefficients(rp[1][subsets], rm[1][subsets], cfg)
+        steps_a = np.einsum("mi,mip->mp", c_a, deltas[subsets])
+        steps_b = np.einsum("mi,mip->mp", c_b, deltas[subsets])
+        norm = np.linalg.norm(steps_a, axis=1)
+        cos = np.sum(steps_a * steps_b, 1) / (norm * np.linalg.norm(steps_b, axis=1))
+        np.testing.assert_allclose(got["update_norm"]["mean"], norm.mean(), rtol=1e-9)
+        np.testing.assert_allclose(got["cos_ab"]["mean"], cos.mean(), rtol=1e-9)
+        np.testing.assert_allclose(got["cos_ab"]["lo"], np.quantile(cos, 0.025), rtol=1e-9)
+
+
 def test_points_of_the_committed_run():
     """The ARS start is rebuilt with the run's own key: the last checkpoint (`make eetg`'s
     run, ARS sized by the budget rule at its budget: 256 directions x 2 iterations, one
