@@ -503,7 +503,7 @@ CURVES = (
     (
         "learning_curve_rule",
         "EETG's learning curve under the budget rule",
-        "its learning curve under the budget rule",
+        "EETG's learning curve under the budget rule",
     ),
     (
         "learning_curve_r20",
@@ -512,6 +512,11 @@ CURVES = (
         "paper's R = 20 and its design set down before it ran",
     ),
 )
+
+
+# Curves the README no longer quotes: ARS at a fixed 16 directions a step, before the budget
+# rule sized it (the rule's curve answers the same question).
+SUPERSEDED_CURVES = ("learning_curve",)
 
 
 def _curve(name: str) -> tuple[dict, list[dict], dict] | None:
@@ -1260,6 +1265,8 @@ def _policy_sentence() -> str:
             f"{_ars_txt(_json(runs[0] / 'config.json'))}) it is {_gain_summary(gains)}."
         )
     for name, _, words in CURVES:
+        if name in SUPERSEDED_CURVES:  # docs/results.md keeps its section
+            continue
         got = _curve(name)
         if got is None:
             continue
