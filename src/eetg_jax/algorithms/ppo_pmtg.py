@@ -273,7 +273,12 @@ def presets() -> dict[str, PPOPMTGConfig]:
     worlds, minibatches of 256 unrolls, 32 of them; a chunk of 15 = 2,457,600 steps =
     8,192 episodes, each world one episode length a chunk), at EETG's Table I episodes."""
     env = EnvConfig(episode_seconds=base.EPISODE_SECONDS, env_encoding=True, backend="mjx")
-    small = PPOPMTGConfig(env=env)
+    # The small preset starts near its TG with little action noise: the foot-smoothness
+    # term costs about 16 sigma^2 a step under Gaussian action noise sigma, above the step's
+    # best reward (0.12) from sigma = 0.09, so brax's start (mean random, std 0.69) teaches
+    # PPO to fall early (measured at this budget: docs/choices.md, "PPO-PMTG").
+    start = PPOConfig(distribution_type="normal", init_noise_std=0.03, policy_init_scale=0.01)
+    small = PPOPMTGConfig(env=env, ppo=start)
     paper = dataclasses.replace(
         small,
         ppo=dataclasses.replace(PPOConfig(), num_envs=8192, batch_size=256, num_minibatches=32),
