@@ -1138,7 +1138,7 @@ def _reproduction_sentence() -> str:
     if rerun and rerun["finished"]:
         env = rerun["cfg"]["env"]
         evs = [
-            (f"in {_engine(rerun['cfg'])}, its own", rerun["evaluation"]),
+            (f"in {_engine(rerun['cfg'])} (the run's own engine)", rerun["evaluation"] or {}),
             *(
                 [
                     (
@@ -1151,6 +1151,7 @@ def _reproduction_sentence() -> str:
                 else []
             ),
         ]
+        evs = [(how, ev) for how, ev in evs if _medians(ev, "median_return")]
         gains = [
             f"{how}: "
             + ", ".join(
@@ -1166,11 +1167,15 @@ def _reproduction_sentence() -> str:
             f"budget ran to its end on the corrected contact ({_link(rerun['run'])}, "
             f"{_engine(rerun['cfg'])} at solver {env['solver_iterations']} / "
             f"{env['ls_iterations']}, {rerun['done']:,} episodes in pieces on "
-            f"{_words(['one ' + c for c in rerun['cards']])}). Evaluated by "
-            f"the paper's protocol (80 cells x {rerun['evaluation']['replications']}), the "
-            "policy's median minus its TGs alone's is, "
-            + "; ".join(gains)
-            + ": one seed, so no interval over seeds decides it."
+            f"{_words(['one ' + c for c in rerun['cards']])})."
+            + (
+                f" Evaluated by the paper's protocol (80 cells x {evs[0][1]['replications']}), "
+                "the policy's median minus its TGs alone's is, "
+                + "; ".join(gains)
+                + ": one seed, so no interval over seeds decides it."
+                if evs
+                else " It has no evaluation yet (`python -m eetg_jax evaluate` makes it)."
+            )
         )
     elif paper and not paper["finished"]:
         at = paper["quoted"][1]["checkpoint"] if paper["quoted"] else None
