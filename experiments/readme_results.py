@@ -85,6 +85,21 @@ def _vs_table(pol: dict, tg: dict) -> list[str]:
     ]
 
 
+def _elite_walk(summary: dict) -> list[str]:
+    """A paragraph on the elites rolled out in their own cells (summary.json's
+    "elite_walk"), or nothing where the run has none."""
+    walk = summary.get("elite_walk")
+    if not walk:
+        return []
+    return [
+        "",
+        f"Elites rolled out {walk['seconds']:g} s in their own cells: "
+        f"{walk['walking_non_beam']}/{walk['non_beam']} non-beam elites walk >= "
+        f"{walk['min_distance']:g} m; {walk['beams_stayed_on']}/{walk['beams']} beam elites "
+        "stay on the beam.",
+    ]
+
+
 def _policy_vs_tg(run: Path, title: str) -> list[str]:
     s = _json(run / "summary.json")
     cfg = _json(run / "config.json")
@@ -102,15 +117,7 @@ def _policy_vs_tg(run: Path, title: str) -> list[str]:
         f"{s['wall_seconds']:,.0f} s; median return over 80 cells x {ev['replications']} "
         "noisy replications:",
     ] + _vs_table(pol, tg)
-    walk = s.get("elite_walk")
-    if walk:
-        out += [
-            "",
-            f"Elites rolled out {walk['seconds']:g} s in their own cells: "
-            f"{walk['walking_non_beam']}/{walk['non_beam']} non-beam elites walk >= "
-            f"{walk['min_distance']:g} m; {walk['beams_stayed_on']}/{walk['beams']} beam elites "
-            "stay on the beam.",
-        ]
+    out += _elite_walk(s)
     timing = run / "make_eetg.json"
     if timing.exists():
         t = _json(timing)
@@ -243,18 +250,10 @@ def _long_run(run: Path, title: str = "EETG at the paper's full budget") -> list
         out += [
             "",
             f"Its evaluation ({_engine(cfg)}, the run's own, on "
-            f"{_json(run / 'summary.json')['device']}): median return over 80 cells x "
+            f"{s['device']}): median return over 80 cells x "
             f"{ev['replications']} noisy replications:",
         ] + _vs_table(_medians(ev, "median_return"), ev["median_return_tg_only"])
-        walk = s.get("elite_walk")
-        if walk:
-            out += [
-                "",
-                f"Elites rolled out {walk['seconds']:g} s in their own cells: "
-                f"{walk['walking_non_beam']}/{walk['non_beam']} non-beam elites walk >= "
-                f"{walk['min_distance']:g} m; {walk['beams_stayed_on']}/{walk['beams']} beam "
-                "elites stay on the beam.",
-            ]
+        out += _elite_walk(s)
         got = _rescored(run, "c")
         if got:
             path, ev = got
