@@ -239,9 +239,10 @@ def test_eetg_over_two_c_processes_ends_where_one_process_ends(runs):
     me = ("genotypes", "fitnesses", "filled")
     for k in (*(f".me.repertoire.{k}" for k in me), ".me.generation"):
         assert b["state"][k] == a["state"][k], k
-    # The policy's MLP runs in each process's shard of the batch (another XLA program), a
-    # few float32 ulps that contact amplifies: test_sharding's tolerances. (Seen here: the
-    # policy to 3e-8; the observation mean's worst element at 0.57 of this limit.)
+    # ARS's normaliser update rounds otherwise as a program over 2 processes (docs/
+    # scaling.md, "Same numbers"), a few float32 ulps that contact amplifies:
+    # test_sharding's tolerances. (Seen here: the policy to 3e-8; the observation mean's
+    # worst element at 0.57 of this limit.)
     _close(a["state"][".ars.policy_params"], b["state"][".ars.policy_params"], 1e-3, 1e-4, "policy")
     _close(
         a["state"][".ars.normalizer.mean"], b["state"][".ars.normalizer.mean"], 1e-3, 1e-4, "obs"
@@ -316,6 +317,96 @@ def test_the_scaling_bench_times_each_process_and_all(runs):
     )
     table = bench.scaling_report([one["scaling"], point])
     assert "efficiency" in table and "per process" in table
+
+
+# ---------------------------------------------------------------- the CLI, as typed
+# docs/scaling.md's plain loop through `python -m eetg_jax eetg`, whole (training, the
+# evaluation, the elite walk check, the figures line), on the small preset's 5 s episodes
+# with tiny budgets: 2 MAP-Elites steps of 8, 2 ARS iterations of 8 rollouts, R = 1.
+CLI_SETS = (
+    "tg_episodes=16",
+    "policy_episodes=16",
+    "me.batch_size=8",
+    "me.init_fraction=0.1",
+    "me_chunk=1",
+    "ars.num_directions=4",
+    "ars.top_directions=2",
+    "ars_chunk=1",
+    "env.c_threads=1",
+    "eval_replications=1",
+)
+
+
+def _eetg_cli(cwds: list[Path]):
+    """``eetg --run-dir run`` as len(cwds) processes of one job on localhost (one: a plain
+    process), process i started in cwds[i], as on a host of its own."""
+    args = [sys.executable, "-m", "eetg_jax", "eetg", "--run-dir", "run", "--no-progress"]
+    for kv in CLI_SETS:
+        args += ["--set", kv]
+    n = len(cwds)
+    port = str(_free_port())
+    dist = ["--coordinator", f"localhost:{port}", "--num-processes", str(n), "--process-id"]
+    for c in cwds:
+        c.mkdir()
+    # the suite's compile cache, not one under each process's own directory
+    cache = os.environ.get("EETG_COMPILE_CACHE_DIR", str(Path.cwd() / ".cache" / "jax"))
+    env = {**_env(), "EETG_COMPILE_CACHE_DIR": cache}
+    return [
+        subprocess.Popen(
+            args + (dist + [str(i)] if n > 1 else []),
+            cwd=c,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i, c in enumerate(cwds)
+    ]
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_the_documented_two_process_command_runs_to_its_end(tmp_path):
+    """Both processes exit 0 and process 0 writes the whole run; process 1, started in a
+    directory of its own, never touches its run directory and prints nothing. The TG side
+    equals the one-process run's to the bit, the policy's to rounding."""
+    p0, p1, alone = tmp_path / "p0", tmp_path / "p1", tmp_path / "one"
+    outs = _wait((_eetg_cli([p0, p1]) + _eetg_cli([alone]), time.time()))
+    for rc, _, stderr, _ in outs:
+        assert rc == 0, stderr[-4000:]
+    lead, other, _ = (o[1] for o in outs)
+    assert "Elites rolled out 5 s in their own cells" in lead and '"median_return"' in lead
+    # process 1 is quiet (docs/scaling.md); gloo's C++ greets on stdout past Python
+    assert [ln for ln in other.splitlines() if ln.strip() and not ln.startswith("[Gloo]")] == []
+    assert not (p1 / "run").exists()
+    two, one = (json.loads((d / "run" / "summary.json").read_text()) for d in (p0, alone))
+    assert two["processes"] == 2 and "processes" not in one
+    assert (p0 / "run" / "evaluation.npz").is_file()
+    # MAP-Elites, the TGs alone and the elite walk: open-loop C physics world by world,
+    # the same wherever a world runs.
+    assert two["elite_fitness"] == one["elite_fitness"]
+    assert two["elite_walk"] == one["elite_walk"]
+    assert two["evaluation"]["median_return_tg_only"] == one["evaluation"]["median_return_tg_only"]
+    # The policy: ARS's normaliser update rounds otherwise as a program over 2 processes
+    # (docs/scaling.md, "Same numbers"), so the trained policies part in float32's last
+    # bits (seen: 9e-8); their 5 s evaluation episodes, through contact, by more.
+    a, b = (_last_checkpoint(d / "run")["ars"] for d in (alone, p0))
+    _close(a["policy_params"], b["policy_params"], 1e-3, 1e-4, "policy")
+    # the observation means in units of their std (test_sharding's measure: seen there
+    # up to 0.023 where one rollout's contact went another way)
+    z = np.abs(b["normalizer"]["mean"] - a["normalizer"]["mean"])
+    z = z / np.maximum(a["normalizer"]["std"], 1e-3)
+    assert z.max() <= 0.05, (z.max(), int(z.argmax()))
+
+
+def _last_checkpoint(run: Path) -> dict:
+    """The run's last checkpointed state, as orbax reads it without a template."""
+    import orbax.checkpoint as ocp
+
+    step = max(
+        (p for p in (run / "checkpoints").iterdir() if p.name.isdigit()), key=lambda p: int(p.name)
+    )
+    return ocp.PyTreeCheckpointer().restore(step / "state")
 
 
 # ---------------------------------------------------------------- the primitives, 4 processes

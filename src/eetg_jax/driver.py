@@ -262,6 +262,7 @@ def run_algorithm(
                 state.me.repertoire.genotypes,
                 state.me.repertoire.fitnesses,
                 seed=cfg.seed,
+                num_devices=cfg.num_devices,
             )
             ev = summary["evaluation"]
             summary["policy_beats_tg"] = policy_beats_tg(

@@ -14,6 +14,7 @@ in silently.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -218,6 +219,7 @@ def elite_walk_check(
     seconds: float = WALK_SECONDS,
     min_distance: float = WALK_DISTANCE,
     seed: int = 0,
+    num_devices: int = 1,
 ) -> dict:
     """Each cell's elite TG (empty cells: the type's best, as deployed) rolled out open
     loop for ``seconds`` in its own cell at the nominal parameter: the small preset's check
@@ -225,16 +227,18 @@ def elite_walk_check(
 
     Returns the cells of the 60 non-beam cells whose elite walks ``min_distance`` or
     more, the beams (of 20) it stays on (does not fall), the median distance per type,
-    and the per-cell distances and falls [80].
+    and the per-cell distances and falls [80]. ``num_devices``: the run's (a run of
+    several processes must spread the whole-episode rollout over all of them).
     """
     genotypes = fill_empty(np.asarray(genotypes), np.asarray(fitnesses))
     steps = int(round(seconds / env.config.ctrl_dt))
     cells = jnp.arange(terrain.NUM_CELLS, dtype=jnp.int32)
     tasks, keys = R.cell_batch(cells, jax.random.key(seed), noise=False)
-    # the deployment's own open loop (compiled once per process) for a whole episode
-    whole = steps == env.config.episode_steps
-    fn = open_loop_rollout(env) if whole else R.make_rollout(env, num_steps=steps)
-    res = fn(jnp.asarray(genotypes), tasks, keys, cells)
+    # the deployment's own open loop (compiled once per process) for a whole episode, else
+    # the same over the walk's length; over the run's devices either way
+    if steps != env.config.episode_steps:
+        env = A1Env(dataclasses.replace(env.config, episode_seconds=seconds))
+    res = open_loop_rollout(env, num_devices)(jnp.asarray(genotypes), tasks, keys, cells)
     dist, fell = np.asarray(res.distance_x), np.asarray(res.fell | res.nan)
     beam = np.arange(terrain.NUM_CELLS) // terrain.NUM_VARIANTS == terrain.NUM_TYPES - 1
     d = dist.reshape(terrain.NUM_TYPES, terrain.NUM_VARIANTS)

@@ -101,6 +101,10 @@ def main(argv):
         evaluate=not args.no_evaluate,
         max_minutes=args.max_minutes,
     )
+    from eetg_jax import multihost
+
+    if not multihost.is_lead():
+        return  # process 0 speaks for the run and alone reads its directory (docs/scaling.md)
     if "stopped_after" in s:
         print(
             json.dumps(
