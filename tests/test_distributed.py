@@ -337,17 +337,17 @@ CLI_SETS = (
 )
 
 
-def _eetg_cli(cwds: list[Path]):
+def _eetg_cli(cwds: list[Path], *extra: str):
     """``eetg --run-dir run`` as len(cwds) processes of one job on localhost (one: a plain
     process), process i started in cwds[i], as on a host of its own."""
-    args = [sys.executable, "-m", "eetg_jax", "eetg", "--run-dir", "run", "--no-progress"]
+    args = [sys.executable, "-m", "eetg_jax", "eetg", "--run-dir", "run", "--no-progress", *extra]
     for kv in CLI_SETS:
         args += ["--set", kv]
     n = len(cwds)
     port = str(_free_port())
     dist = ["--coordinator", f"localhost:{port}", "--num-processes", str(n), "--process-id"]
     for c in cwds:
-        c.mkdir()
+        c.mkdir(exist_ok=True)
     # the suite's compile cache, not one under each process's own directory
     cache = os.environ.get("EETG_COMPILE_CACHE_DIR", str(Path.cwd() / ".cache" / "jax"))
     env = {**_env(), "EETG_COMPILE_CACHE_DIR": cache}
@@ -390,6 +390,11 @@ def test_the_documented_two_process_command_runs_to_its_end(tmp_path):
     # The policy: ARS's normaliser update rounds otherwise as a program over 2 processes
     # (docs/scaling.md, "Same numbers"), so the trained policies part in float32's last
     # bits (seen: 9e-8); their 5 s evaluation episodes, through contact, by more.
+    # Typed again with --reuse (as make eetg does): process 0 finds the finished run and
+    # tells process 1, which has no run directory to look at; both end, nothing trained.
+    again = _wait((_eetg_cli([p0, p1], "--reuse"), time.time()))
+    assert [o[0] for o in again] == [0, 0], again[1][2][-3000:]
+    assert "the finished run of this configuration, reused" in again[0][1]
     a, b = (_last_checkpoint(d / "run")["ars"] for d in (alone, p0))
     _close(a["policy_params"], b["policy_params"], 1e-3, 1e-4, "policy")
     # the observation means in units of their std (test_sharding's measure: seen there
