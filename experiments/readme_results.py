@@ -1275,11 +1275,15 @@ def _policy_sentence() -> str:
         if got is None:
             continue
         _, points, cfg = got
-        outcomes += [g["outcome"] for p in points for g in p["gains"]]
+        # the README: each curve's largest budget; docs/results.md: all of them
+        last = [max(points, key=lambda p: p["episodes"]["total"])]
+        outcomes += [g["outcome"] for p in last for g in p["gains"]]
+        n = len(points) - 1
+        smaller = f" (its {n} smaller budget{'s' * (n > 1)}: docs/results.md)" if n else ""
         parts.append(
             f"On {words} ([`results/{name}`](results/{name}), "
-            f"{_seeds_txt([p['seeds'] for p in points])} a budget; {_ars_short(cfg)}) "
-            f"{_curve_clauses(points)}." + _looks_txt(name, points)
+            f"{_seeds_txt([p['seeds'] for p in last])}; {_ars_short(cfg)}) "
+            f"{_curve_clauses(last)}{smaller}." + _looks_txt(name, last)
         )
     if not parts:
         return ""

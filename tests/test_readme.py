@@ -136,12 +136,15 @@ def test_a_learning_curve_under_the_budget_rule_is_quoted_when_present(tmp_path,
         "devices": ["cpu"],
         "gains": gains,
     }
+    smaller = {**point, "scale": 0.002, "episodes": {"total": 9_984}, "gains": gains[:1]}
     (run.parent / "curve.json").write_text(
-        json.dumps({"date": "2026-12-25", "commit": "abc1234", "points": [point]})
+        json.dumps({"date": "2026-12-25", "commit": "abc1234", "points": [point, smaller]})
     )
     text = rr._policy_sentence()
     assert "under the budget rule" in text and "results/learning_curve_rule" in text
-    assert "3 seeds a budget" in text and "24,960 episodes" in text
+    assert "3 seeds;" in text and "24,960 episodes" in text
+    # the README quotes a curve's largest budget; the others are docs/results.md's
+    assert "9,984" not in text and "(its 1 smaller budget: docs/results.md)" in text
     assert "above on slope" in text and "below on beam" in text
     assert "undecided on stairs and uneven" in text
     assert "No budget measured" not in text  # a win is shown
