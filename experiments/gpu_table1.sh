@@ -40,7 +40,8 @@ for a in $ALGOS; do
     eetg*) [ -n "$ME_BATCH" ] && extra+=(--set me.batch_size=$ME_BATCH) ;;
   esac
   limit=()
-  [ -n "$DEADLINE" ] && limit=(timeout $(( DEADLINE - $(date +%s) )))
+  # (timeout 0 would mean none: a run started past the deadline gets 1 s)
+  [ -n "$DEADLINE" ] && limit=(timeout $(( DEADLINE - $(date +%s) > 0 ? DEADLINE - $(date +%s) : 1 )))
   "${limit[@]}" python3 -m eetg_jax baselines --algos $a --config paper --budget-scale "$SCALE" --seed "$SEED" "${extra[@]}" \
     --runs-root "$ROOT" --resume --max-minutes "$MINUTES" --no-progress > "${OUT:-.}/logs/$a.log" 2>&1 &
   pids+=($!)
