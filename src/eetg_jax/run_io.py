@@ -162,13 +162,16 @@ class RunDir:
         if self.lead:
             many = multihost.process_count() > 1
             # Several processes: the manager is process 0's alone (no barrier with the others).
-            procs = ocp.options.MultiprocessingOptions(primary_host=0, active_processes={0})
+            # One process: orbax's default options (CheckpointManagerOptions' own default).
+            procs = (
+                ocp.options.MultiprocessingOptions(primary_host=0, active_processes={0})
+                if many
+                else ocp.options.MultiprocessingOptions()
+            )
             self.ckpt = ocp.CheckpointManager(
                 self.path / "checkpoints",
                 options=ocp.CheckpointManagerOptions(
-                    max_to_keep=2,
-                    create=True,
-                    **({"multiprocessing_options": procs} if many else {}),
+                    max_to_keep=2, create=True, multiprocessing_options=procs
                 ),
             )
 
