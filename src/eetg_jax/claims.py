@@ -457,7 +457,7 @@ def seeds_table(
     beam = terrain.NUM_TYPES - 1
 
     def stat(name, t):
-        return seed_statistics(type_values(returns[name], t, floor[t]))
+        return seed_statistics(type_values(returns[name], t, float(floor[t])))
 
     rows = []
     for key, a, b, paired in comparisons(returns):

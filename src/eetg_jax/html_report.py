@@ -195,7 +195,7 @@ def curves_svg(rows: list[dict]) -> list[tuple[str, str]]:
             return [float(v) if v not in ("", None) else np.nan for v in vals]
 
         panels = [(t, [(c, col(c)) for c in cs if np.isfinite(col(c)).any()]) for t, cs in PANELS]
-        policy = np.isfinite(col("fixed_eval/tg_mean_return")).any()
+        policy = bool(np.isfinite(col("fixed_eval/tg_mean_return")).any())
         fixed = {
             "fixed_eval/mean_return": f"{controller_label(phase, policy)}, {label}",
             "fixed_eval/tg_mean_return": f"TGs alone, {label}",

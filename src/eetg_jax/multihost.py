@@ -25,6 +25,7 @@ from collections.abc import Callable
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 # The variables ``init_config`` reads when no flag is given (EETG_*: this project's own;
@@ -111,11 +112,18 @@ def init_config(
       ValueError: naming what is missing or malformed.
     """
     env = os.environ if environ is None else environ
-    kw = dict(
-        init_timeout=init_timeout,
-        heartbeat_timeout=heartbeat_timeout,
-        collective_timeout=collective_timeout,
-    )
+
+    def job(coordinator, num_processes, process_id, source: str = "flags") -> DistributedConfig:
+        return DistributedConfig(
+            coordinator,
+            num_processes,
+            process_id,
+            init_timeout=init_timeout,
+            heartbeat_timeout=heartbeat_timeout,
+            collective_timeout=collective_timeout,
+            source=source,
+        )
+
     flags = {"--coordinator": coordinator, "--num-processes": num_processes}
     flags["--process-id"] = process_id
     if num_processes == 1 and coordinator is None and process_id in (None, 0):
@@ -129,7 +137,7 @@ def init_config(
                 f"a multi-process run needs --coordinator, --num-processes and --process-id; "
                 f"missing {', '.join(missing)}"
             )
-        return DistributedConfig(coordinator, num_processes, process_id, **kw)
+        return job(coordinator, num_processes, process_id)
     names = (ENV_COORDINATOR, ENV_NUM_PROCESSES, ENV_PROCESS_ID)
     if any(env.get(n) for n in names):
         missing = [n for n in names if not env.get(n)]
@@ -140,11 +148,11 @@ def init_config(
         n, i = _env_int(env, ENV_NUM_PROCESSES), _env_int(env, ENV_PROCESS_ID)
         if n == 1:
             return None
-        return DistributedConfig(env[ENV_COORDINATOR], n, i, source="EETG_*", **kw)
+        return job(env[ENV_COORDINATOR], n, i, source="EETG_*")
     for launcher, (count, needed) in CLUSTER_TASKS.items():
         if all(env.get(v) for v in (count, *needed)) and env[count].isdigit():
             if int(env[count]) > 1:
-                return DistributedConfig(None, None, None, source=launcher, **kw)
+                return job(None, None, None, source=launcher)
     return None
 
 
@@ -219,13 +227,13 @@ def is_lead() -> bool:
 
 
 def _is_key(a: Any) -> bool:
-    return isinstance(a, jax.Array) and jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key)
+    return isinstance(a, jax.Array) and jnp.issubdtype(a.dtype, jax.dtypes.prng_key)
 
 
 def _leaf_to_host(a: Any) -> Any:
     if _is_key(a):
         return jax.random.wrap_key_data(
-            np.asarray(_leaf_to_host(jax.random.key_data(a))), impl=jax.random.key_impl(a)
+            jnp.asarray(_leaf_to_host(jax.random.key_data(a))), impl=jax.random.key_impl(a)
         )
     if isinstance(a, jax.Array) and not (a.is_fully_addressable or a.is_fully_replicated):
         from jax.experimental import multihost_utils

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -110,13 +110,16 @@ class FixedEval:
         TGs alone) on ``episodes``."""
         genotypes = _per_cell(genotypes)
         if policy is None:
-            return self.shared.evaluate_on(episodes, genotypes, extras=True)
+            return cast(dict, self.shared.evaluate_on(episodes, genotypes, extras=True))
         if jnp.ndim(policy.policy_params) == 2:
             assert self.packed is not None, "per-cell policies: FixedEval.build(independent=True)"
             params = packed_params(policy, self.obs_size)
-            return self.packed.evaluate_on(episodes, genotypes, params, per_cell=True, extras=True)
+            return cast(
+                dict,
+                self.packed.evaluate_on(episodes, genotypes, params, per_cell=True, extras=True),
+            )
         params = (policy.policy_params, policy.normalizer)
-        return self.shared.evaluate_on(episodes, genotypes, params, extras=True)
+        return cast(dict, self.shared.evaluate_on(episodes, genotypes, params, extras=True))
 
     def compiled(self) -> dict[str, int]:
         """Compiled programs of each rollout so far (one each once used: shape-stable)."""

@@ -30,6 +30,11 @@ Deployment is the paper's protocol (evaluation.Deployment): the mean action (tan
 Gaussian's mean, brax's ``deterministic=True``) of the trained policy in the 80 cells x R.
 """
 
+# brax's TrainingState, PPONetworkParams and running statistics are flax struct dataclasses
+# and its PPO helpers carry loose annotations: pyright sees neither their fields nor their
+# functions' real types, so these rules are off in this file only.
+# pyright: reportCallIssue=false, reportArgumentType=false, reportAttributeAccessIssue=false
+
 from __future__ import annotations
 
 import dataclasses
@@ -353,7 +358,7 @@ def init_training_state(pieces: Pieces, global_key: jax.Array) -> TrainingState:
         value=pieces.networks.value_network.init(key_value),
     )
     obs = specs.Array((pieces.grid.observation_size,), jnp.dtype("float32"))
-    return TrainingState(  # pyright: ignore[reportCallIssue]  # flax struct fields
+    return TrainingState(
         optimizer_state=pieces.optimizer.init(params),
         params=params,
         normalizer_params=running_statistics.init_state(obs),

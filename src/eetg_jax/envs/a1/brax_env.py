@@ -30,6 +30,7 @@ returns within 7e-5 relative after 2 s on its 8 worlds).
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -95,7 +96,9 @@ class GridEnv(brax_base.Env):
     def reset_world(self, cell, task: terrain.EnvTask, key: jax.Array) -> brax_base.State:
         """The brax State of a given world (cell, task, terrain key)."""
         s = self.a1.reset(self.genotypes[cell], task, key, cell)
-        metrics = dict.fromkeys((*self.a1.reward_terms(), *STEP_METRICS), jnp.float32(0.0))
+        metrics: dict[str, jax.Array] = dict.fromkeys(
+            (*self.a1.reward_terms(), *STEP_METRICS), jnp.zeros((), jnp.float32)
+        )
         world = {f: getattr(s, f) for f in WORLD_FIELDS}
         return brax_base.State(_dynamic(s), s.obs, s.reward, s.done, metrics, {"world": world})
 
@@ -104,7 +107,8 @@ class GridEnv(brax_base.Env):
         return self.reset_world(*self.draw(rng))
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
-        prev = state.pipeline_state.replace(**state.info["world"])
+        # pipeline_state holds A1Env's dynamic EnvState (brax types it as its own State)
+        prev = cast(Any, state.pipeline_state).replace(**state.info["world"])
         s = self.a1.step(prev, action)
         # brax's EpisodeWrapper sums metrics over an episode: per-step values, each reward
         # term as the change of A1Env's running sum (which auto-reset restores to 0).
