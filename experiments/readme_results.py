@@ -20,6 +20,7 @@ import json
 import math
 import re
 import sys
+import textwrap
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -1538,6 +1539,44 @@ def section() -> str:
     )
 
 
+WRAP = 95  # docs/results.md's prose and list items, in characters a line
+
+
+def wrap(text: str, width: int = WRAP) -> str:
+    """Markdown with its prose paragraphs filled to ``width`` (rendered the same);
+    headings, tables, lists, code fences and indented lines as they are."""
+    out: list[str] = []
+    para: list[str] = []
+    fence = False
+
+    def flush():
+        if para:
+            filled = textwrap.fill(
+                " ".join(para), width, break_long_words=False, break_on_hyphens=False
+            )
+            out.append(filled)
+            para.clear()
+
+    for line in text.split("\n"):
+        starts_fence = line.startswith("```")
+        keep = (
+            fence
+            or starts_fence
+            or not line.strip()
+            or line.startswith(("#", "|", " ", ">", "<"))
+            or re.match(r"([-*+]|\d+\.) ", line) is not None
+        )
+        if starts_fence:
+            fence = not fence
+        if keep:
+            flush()
+            out.append(line)
+        else:
+            para.append(line)
+    flush()
+    return "\n".join(out)
+
+
 def render(text: str, body: str, name: str = "README.md") -> str:
     """``text`` with the block between its markers replaced by ``body``."""
     if BEGIN not in text or END not in text:
@@ -1547,7 +1586,7 @@ def render(text: str, body: str, name: str = "README.md") -> str:
     return f"{head}{BEGIN}\n{body}\n{END}{tail}"
 
 
-TARGETS = {"README.md": headline, "docs/results.md": section}
+TARGETS = {"README.md": headline, "docs/results.md": lambda: wrap(section())}
 
 
 def rendered() -> dict[Path, tuple[str, str]]:

@@ -252,3 +252,18 @@ def test_the_cli_page_names_every_option_of_every_command():
     for name in cli.COMMANDS:
         missing = sorted(o for o in _options(name) if o not in text)
         assert not missing, f"docs/cli.md lacks {name} {missing}: run experiments/cli_reference.py"
+
+
+def test_results_page_prose_is_filled_and_tables_code_and_lists_are_not():
+    rr = _script("readme_results")
+    long = " ".join(["word"] * 60)
+    table = "| " + " | ".join(["cell"] * 40) + " |"
+    item = "- " + long
+    code = "```\n" + long + "\n\n" + long + "\n```"
+    out = rr.wrap("\n\n".join([long, table, item, code, "1. " + long]), width=40)
+    paras = out.split("\n\n")
+    assert all(len(ln) <= 40 for ln in paras[0].splitlines()) and paras[0].split() == long.split()
+    assert table in out and item in out and code in out and "1. " + long in out
+    # the page as committed: no prose line past the width
+    block = _block((ROOT / "docs" / "results.md").read_text())
+    assert rr.wrap(block) == block
