@@ -1539,7 +1539,7 @@ def section() -> str:
     )
 
 
-WRAP = 95  # docs/results.md's prose and list items, in characters a line
+WRAP = 95  # docs/results.md's prose paragraphs, in characters a line (lists stay as written)
 
 
 def wrap(text: str, width: int = WRAP) -> str:
